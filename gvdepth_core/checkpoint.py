@@ -1,0 +1,69 @@
+"""Self-describing checkpoints: the model config and format version travel inside the file."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from . import __version__
+from .model import GVDepthModel, ModelConfig
+
+FORMAT = "gvdepth-checkpoint"
+FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, not ours, of another format version, or of another architecture."""
+
+
+def save_checkpoint(path: str | Path, model: GVDepthModel, *, half: bool = False,
+                    extra: dict[str, Any] | None = None) -> Path:
+    """Write ``model`` with its config. ``half`` stores float weights as fp16 (for the bundled model);
+    ``extra`` holds training state (optimizer, step, ...) and metadata."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, "gvdepth_version": __version__,
+                "config": model.config.to_dict(), "state_dict": state, "extra": extra or {}}, path)
+    return path
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checkpoint's contents, validated for format and version (weights not yet applied)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for a corrupt or foreign file
+        raise CheckpointError(f"cannot read checkpoint {path}: {err}") from err
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a GVDepth checkpoint (no '{FORMAT}' header)")
+    if data.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path} has checkpoint format version {data.get('format_version')}, "
+                              f"this GVDepth ({__version__}) reads version {FORMAT_VERSION}")
+    return data
+
+
+def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -> GVDepthModel:
+    """Build the model the checkpoint describes and load its weights, in eval mode, float32.
+
+    ``expect`` optionally names config values the caller needs (e.g. ``{"representation": "fusion"}``);
+    a mismatch, or weights that do not fit the described architecture, raise :class:`CheckpointError`.
+    """
+    data = read_checkpoint(path)
+    try:
+        config = ModelConfig.from_dict({**data["config"], "encoder_weights": None})
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"{path}: invalid model config: {err}") from err
+    for key, value in (expect or {}).items():
+        if getattr(config, key) != value:
+            raise CheckpointError(f"{path}: checkpoint has {key}={getattr(config, key)!r}, expected {value!r}")
+    model = GVDepthModel(config)
+    state = {k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()}
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as err:  # missing, unexpected or mis-shaped weights
+        raise CheckpointError(f"{path}: weights do not match the architecture in its config: {err}") from err
+    return model.eval()

@@ -1,0 +1,288 @@
+"""Camera geometry: the one home of every formula that ties pixels, depth and the ground plane.
+
+Conventions (see ../shared/docs/method.md):
+- Camera frame is REP-103 optical: x right, y down, z forward. Depth means z.
+- Pixel (u, v): u column, v row counted from the top, pixel centres at integers.
+- The ground plane in camera coordinates is ``n·p + h = 0`` with ``n = [0, -cos θ, sin θ]``;
+  ``n·p + h`` is the height of point p above the ground. θ < 0 looks down.
+- The horizon row is ``v_h = c_y + f_y tan θ``; the ground is visible only below it (v > v_h).
+
+The canonical vertical map C_Y stores, per pixel, the image row ``v_G`` (counted from the top,
+in the pixels of the image it belongs to) of the ground-plane projection of the pixel's 3D point.
+The paper's ``y = H - v_G`` counts from the bottom; counting from the top makes C_Y independent
+of how far the image extends downward, so padding and cropping the bottom change nothing.
+Rows beyond the bottom edge (``v_G > H``) are the paper's *virtual extension*.
+
+Batched functions take a camera tensor of shape [B, 6] = (fx, fy, cx, cy, height_m, pitch_rad),
+built by :meth:`Camera.tensor` / :func:`stack_cameras`, and broadcast against maps [B, 1, H, W].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+#: Order of the camera parameters in a camera tensor.
+CAMERA_FIELDS = ("fx", "fy", "cx", "cy", "height_m", "pitch_rad")
+
+# Denominators below this are treated as "at the horizon".
+_EPS = 1e-6
+
+
+class CameraError(ValueError):
+    """A camera whose parameters cannot describe a real pinhole camera."""
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics, image size and the camera's pose over the ground plane."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    height_m: float = 1.65
+    pitch_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        for name in ("fx", "fy", "cx", "cy", "height_m", "pitch_rad"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise CameraError(f"camera {name} is not finite ({value})")
+        if self.fx <= 0 or self.fy <= 0:
+            raise CameraError(f"focal length must be positive, got fx={self.fx}, fy={self.fy}")
+        if self.width < 1 or self.height < 1:
+            raise CameraError(f"image size must be at least 1x1, got {self.width}x{self.height}")
+        if self.height_m <= 0:
+            raise CameraError(f"camera height above ground must be positive, got {self.height_m} m")
+        if abs(self.pitch_rad) >= math.pi / 4:
+            raise CameraError(f"camera pitch {self.pitch_rad} rad is beyond ±45°: not a ground-vehicle camera")
+
+    # ---- constructors -------------------------------------------------------------------------
+    @classmethod
+    def from_K(cls, K: Sequence[float] | np.ndarray, width: int, height: int,
+               height_m: float = 1.65, pitch_rad: float = 0.0) -> "Camera":
+        """From a 3x3 K (row-major, 9 values as in sensor_msgs/CameraInfo.k, or a 3x3 array)."""
+        k = np.asarray(K, dtype=np.float64).reshape(-1)
+        if k.size not in (9, 12):
+            raise CameraError(f"K must have 9 values (or a 3x4 P with 12), got {k.size}")
+        k = k.reshape(3, -1)
+        return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                   int(width), int(height), float(height_m), float(pitch_rad))
+
+    @classmethod
+    def from_kitti_P(cls, P: Sequence[float] | np.ndarray, width: int, height: int,
+                     height_m: float = 1.65, pitch_rad: float = 0.0) -> "Camera":
+        """From a KITTI 3x4 rectified projection matrix (P2). Its translation column is ignored:
+        it is the baseline to camera 0, not part of the intrinsics."""
+        p = np.asarray(P, dtype=np.float64).reshape(3, 4)
+        return cls.from_K(p[:, :3], width, height, height_m, pitch_rad)
+
+    # ---- derived cameras ------------------------------------------------------------------------
+    def crop(self, left: int, top: int, width: int, height: int) -> "Camera":
+        """Camera of the sub-image ``[top:top+height, left:left+width]``."""
+        if width < 1 or height < 1:
+            raise CameraError(f"crop size must be positive, got {width}x{height}")
+        return replace(self, cx=self.cx - left, cy=self.cy - top, width=int(width), height=int(height))
+
+    def resize(self, width: int, height: int) -> "Camera":
+        """Camera of the image resized to ``width x height`` (as cv2.resize / align_corners=False:
+        pixel edges map to pixel edges, so ``c' + 0.5 = (c + 0.5) * scale``)."""
+        if width < 1 or height < 1:
+            raise CameraError(f"resize target must be positive, got {width}x{height}")
+        sx, sy = width / self.width, height / self.height
+        return replace(self, fx=self.fx * sx, fy=self.fy * sy,
+                       cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5,
+                       width=int(width), height=int(height))
+
+    def with_pose(self, height_m: float | None = None, pitch_rad: float | None = None) -> "Camera":
+        return replace(self,
+                       height_m=self.height_m if height_m is None else float(height_m),
+                       pitch_rad=self.pitch_rad if pitch_rad is None else float(pitch_rad))
+
+    # ---- conversions ----------------------------------------------------------------------------
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def tensor(self, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> Tensor:
+        """Camera tensor [6] in :data:`CAMERA_FIELDS` order."""
+        return torch.tensor([self.fx, self.fy, self.cx, self.cy, self.height_m, self.pitch_rad],
+                            dtype=dtype, device=device)
+
+    @property
+    def horizon_row(self) -> float:
+        return self.cy + self.fy * math.tan(self.pitch_rad)
+
+
+def stack_cameras(cameras: Sequence[Camera], dtype: torch.dtype = torch.float32,
+                  device: torch.device | str | None = None) -> Tensor:
+    """Batched camera tensor [B, 6]."""
+    return torch.stack([c.tensor(dtype, device) for c in cameras])
+
+
+# ---- helpers over camera tensors ------------------------------------------------------------------
+def _unpack(cam: Tensor) -> tuple[Tensor, ...]:
+    """Split [B, 6] into six [B, 1, 1, 1] tensors that broadcast over maps."""
+    if cam.dim() != 2 or cam.shape[-1] != 6:
+        raise CameraError(f"camera tensor must be [B, 6], got {tuple(cam.shape)}")
+    return tuple(cam[:, i].reshape(-1, 1, 1, 1) for i in range(6))
+
+
+def pixel_grid(height: int, width: int, stride: float = 1.0, *, like: Tensor) -> tuple[Tensor, Tensor]:
+    """Full-resolution coordinates (u, v) of the pixel centres of a map at ``stride``.
+
+    A map at stride s (H/s x W/s, from area-style downsampling) has its pixel (i, j) centred at
+    ``(j + 0.5) * s - 0.5`` in full-resolution pixels. Returns [1, 1, h, w] tensors.
+    """
+    v = (torch.arange(height, dtype=like.dtype, device=like.device) + 0.5) * stride - 0.5
+    u = (torch.arange(width, dtype=like.dtype, device=like.device) + 0.5) * stride - 0.5
+    return u.reshape(1, 1, 1, -1).expand(1, 1, height, width), v.reshape(1, 1, -1, 1).expand(1, 1, height, width)
+
+
+def horizon_row(cam: Tensor) -> Tensor:
+    """Horizon row v_h = c_y + f_y tan θ, shape [B]."""
+    _, fy, _, cy, _, pitch = (t.reshape(-1) for t in _unpack(cam))
+    return cy + fy * torch.tan(pitch)
+
+
+def inverse_ground_ratio(v: Tensor, cam: Tensor) -> Tensor:
+    """h / d of the ground at row v: ``((v - c_y)/f_y) cos θ - sin θ``.
+
+    Independent of the camera height, finite everywhere, positive exactly below the horizon.
+    """
+    _, fy, _, cy, _, pitch = _unpack(cam)
+    return (v - cy) / fy * torch.cos(pitch) - torch.sin(pitch)
+
+
+def ground_depth(v: Tensor, cam: Tensor) -> Tensor:
+    """Depth of the ground plane seen at row v: ``f_y h / ((v - c_y) cos θ - f_y sin θ)``.
+
+    +inf at and above the horizon, where the ray never meets the ground.
+    """
+    h = _unpack(cam)[4]
+    g = inverse_ground_ratio(v, cam)
+    return torch.where(g > _EPS, h / g.clamp_min(_EPS), torch.full_like(g, math.inf))
+
+
+def ground_depth_map(cam: Tensor, height: int, width: int) -> Tensor:
+    """Ground-plane depth for every pixel of an H x W image, [B, 1, H, W]; +inf above the horizon."""
+    _, v = pixel_grid(height, width, like=cam)
+    return ground_depth(v, cam).expand(-1, 1, height, width)
+
+
+def row_for_ground_ratio(ratio: Tensor | float, cam: Tensor) -> Tensor:
+    """Row whose ground depth is ``ratio * h`` (depth in camera heights), [B, 1, 1, 1].
+
+    Inverse of :func:`ground_depth`. Because it depends on ratio = d/h only, bounds built from it
+    do not change with the camera height.
+    """
+    _, fy, _, cy, _, pitch = _unpack(cam)
+    return cy + fy * (1.0 / ratio + torch.sin(pitch)) / torch.cos(pitch)
+
+
+def vct_bounds(cam: Tensor, far_ratio: float, near_ratio: float) -> tuple[Tensor, Tensor]:
+    """(v_far, v_near): the C_Y regression range.
+
+    v_far is the row of ground at ``far_ratio`` camera heights (the paper's y_max from d_max), strictly
+    below the horizon; v_near is the ground row at ``near_ratio`` heights, usually far below the image's
+    bottom edge (the virtual extension) so that near objects whose ground contact is out of view
+    still have a C_Y.
+    """
+    if not (0 < near_ratio < far_ratio):
+        raise ValueError(f"VCT bounds need 0 < near_ratio < far_ratio, got {near_ratio}, {far_ratio}")
+    return row_for_ground_ratio(far_ratio, cam), row_for_ground_ratio(near_ratio, cam)
+
+
+# ---- the two canonical transforms ----------------------------------------------------------------
+def fct(canonical: Tensor, cam: Tensor, focal_canonical: float = 1000.0) -> Tensor:
+    """Focal canonical transform C_F -> depth: ``D_F = f_y / f_c * C_F``."""
+    fy = _unpack(cam)[1]
+    return canonical * (fy / focal_canonical)
+
+
+def fct_inverse(depth: Tensor, cam: Tensor, focal_canonical: float = 1000.0) -> Tensor:
+    """Depth -> C_F = ``f_c / f_y * D``."""
+    fy = _unpack(cam)[1]
+    return depth * (focal_canonical / fy)
+
+
+def _pitch_factor(y_norm: Tensor, pitch: Tensor) -> Tensor:
+    # cos θ + y' sin θ: the ray's component along the ground's forward axis; positive for any pixel
+    # less than 90° - |θ| from the optical axis, i.e. every pixel of a real camera.
+    return (torch.cos(pitch) + y_norm * torch.sin(pitch)).clamp_min(_EPS)
+
+
+def vct(row_ground: Tensor, v: Tensor, cam: Tensor) -> Tensor:
+    """Vertical canonical transform: C_Y (row v_G of the ground projection) at pixel row v -> depth.
+
+    The 3D point P on the ray of pixel row v whose vertical drop onto the ground projects to row v_G has
+    depth ``z = h (cos θ + Y sin θ) / ((cos θ + y' sin θ)(Y cos θ - sin θ))`` with ``Y = (v_G - c_y)/f_y``,
+    ``y' = (v - c_y)/f_y``. For a ground pixel (v_G = v) it is the ground depth; for θ = 0 it is the ground
+    depth at row v_G. The column does not matter. v_G must lie below the horizon (use :func:`vct_bounds`).
+    """
+    _, fy, _, cy, h, pitch = _unpack(cam)
+    big_y = (row_ground - cy) / fy
+    denom = (big_y * torch.cos(pitch) - torch.sin(pitch)).clamp_min(_EPS)
+    return h * _pitch_factor(big_y, pitch) / (_pitch_factor((v - cy) / fy, pitch) * denom)
+
+
+def vct_inverse(depth: Tensor, v: Tensor, cam: Tensor) -> Tensor:
+    """Depth at pixel row v -> C_Y: the row of the ground projection of that pixel's 3D point.
+
+    With b = cos θ + y' sin θ the ground projection G of P = z·(x', y', 1) has
+    ``G_y = z b sin θ + h cos θ`` and ``G_z = z b cos θ - h sin θ``; v_G = c_y + f_y G_y / G_z.
+    """
+    _, fy, _, cy, h, pitch = _unpack(cam)
+    zb = depth * _pitch_factor((v - cy) / fy, pitch)
+    g_y = zb * torch.sin(pitch) + h * torch.cos(pitch)
+    g_z = (zb * torch.cos(pitch) - h * torch.sin(pitch)).clamp_min(_EPS)
+    return cy + fy * g_y / g_z
+
+
+# ---- 3D ------------------------------------------------------------------------------------------
+def backproject(depth: Tensor, cam: Tensor) -> Tensor:
+    """Depth [B, 1, H, W] -> camera-frame points [B, 3, H, W] (x, y, z in the optical frame)."""
+    fx, fy, cx, cy, _, _ = _unpack(cam)
+    u, v = pixel_grid(depth.shape[-2], depth.shape[-1], like=depth)
+    return torch.cat([(u - cx) / fx * depth, (v - cy) / fy * depth, depth], dim=1)
+
+
+def height_above_ground(points: Tensor, cam: Tensor) -> Tensor:
+    """Height above the ground plane of camera-frame points [B, 3, ...]: ``n·p + h``."""
+    _, _, _, _, h, pitch = _unpack(cam)
+    shape = (-1,) + (1,) * (points.dim() - 2)
+    h, pitch = h.reshape(shape), pitch.reshape(shape)
+    return -torch.cos(pitch) * points[:, 1] + torch.sin(pitch) * points[:, 2] + h
+
+
+def project_to_ground(points: Tensor, cam: Tensor) -> Tensor:
+    """Drop camera-frame points [B, 3, ...] vertically onto the ground plane."""
+    _, _, _, _, _, pitch = _unpack(cam)
+    shape = (-1,) + (1,) * (points.dim() - 2)
+    pitch = pitch.reshape(shape)
+    normal = torch.stack([torch.zeros_like(pitch), -torch.cos(pitch), torch.sin(pitch)], dim=1)
+    return points - height_above_ground(points, cam).unsqueeze(1) * normal
+
+
+def ground_embedding(cam: Tensor, height: int, width: int, stride: float) -> Tensor:
+    """Per-pixel ground-plane geometry for the decoder, [B, 2, h, w] at ``stride``.
+
+    Channel 0 is h / d_ground (the inverse ground depth in camera heights), channel 1 the horizontal ray
+    slope (u - c_x)/f_x. Both are independent of the camera height, so the canonical maps are too, and
+    D_Y scales exactly with h for a fixed image.
+    """
+    fx, _, cx, _, _, _ = _unpack(cam)
+    u, v = pixel_grid(height, width, stride, like=cam)
+    g = inverse_ground_ratio(v, cam)
+    x = (u - cx) / fx
+    return torch.cat([g.expand(-1, 1, height, width), x.expand(g.shape[0], 1, height, width)], dim=1)

@@ -1,0 +1,245 @@
+"""The GVDepth network: encoder, ground-embedded decoder, one small UNet per cue, and the fusion.
+
+One class serves every representation the paper compares, so the ablations run the same code:
+
+========== =====================================================================================
+baseline   direct metric depth regression
+focal      D = D_F, the focal canonical transform (Metric3D-style)
+vertical   D = D_Y, the vertical canonical transform (the paper's)
+fusion     D = (Σ_Y·D_F + Σ_F·D_Y) / (Σ_Y + Σ_F), both cues with their uncertainties (GVDepth)
+gedepth    D = A·D_G + (1 - A)·D_R, ground depth blended with residual depth by a sigmoid A (GEDepth)
+========== =====================================================================================
+
+The network input is RGB in [0, 1], [B, 3, H, W], any H and W (padded to the encoder stride inside),
+and a camera tensor [B, 6] (see :mod:`gvdepth_core.geometry`). Σ is an L1 error scale in metres; the
+heads predict it relative to the depth (Σ = D·exp(s)), so it follows the depth's scale.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .. import geometry
+from .encoders import build_encoder
+
+REPRESENTATIONS = ("baseline", "focal", "vertical", "fusion", "gedepth")
+
+#: Output maps, in the order ONNX graphs return them.
+OUTPUT_NAMES = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical",
+                "canonical_focal", "canonical_vertical")
+
+_IMAGENET_MEAN = (0.485, 0.456, 0.406)
+_IMAGENET_STD = (0.229, 0.224, 0.225)
+# Direct depth and C_F heads regress log-depth around this many metres (canonical metres for C_F).
+_DEPTH_PRIOR_M = 20.0
+_LOG_SIGMA_RANGE = (-7.0, 2.0)
+
+
+@dataclass
+class ModelConfig:
+    representation: str = "fusion"
+    backbone: str = "tf_efficientnet_lite0"
+    #: None (random), "imagenet" (bundled Lite0 weights) or a local checkpoint path. Only used when a model is
+    #: built from scratch; a GVDepth checkpoint carries all weights itself.
+    encoder_weights: str | None = "imagenet"
+    tiny_width: int = 8
+    #: Decoder widths at strides 16, 8, 4, 2 (the paper's GPU model uses 756, 512, 256, 128).
+    decoder_channels: tuple[int, ...] = (64, 48, 32, 16)
+    #: Per-cue UNet widths at strides 2, 4, 8, 16.
+    unet_channels: tuple[int, ...] = (12, 16, 24, 32)
+    ground_embedding: bool = True
+    focal_canonical: float = 1000.0
+    #: The far bound of C_Y: d_max at the reference height. Bounds are kept in camera heights so that D_Y
+    #: scales exactly with h; at height h the far bound is max_depth_m * h / reference_height_m.
+    max_depth_m: float = 80.0
+    near_depth_m: float = 1.0
+    reference_height_m: float = 1.65
+
+    def __post_init__(self) -> None:
+        self.decoder_channels = tuple(int(c) for c in self.decoder_channels)
+        self.unet_channels = tuple(int(c) for c in self.unet_channels)
+        if self.representation not in REPRESENTATIONS:
+            raise ValueError(f"representation must be one of {REPRESENTATIONS}, got {self.representation!r}")
+        if len(self.decoder_channels) != 4:
+            raise ValueError(f"decoder_channels needs 4 widths (strides 16, 8, 4, 2), got {self.decoder_channels}")
+        if len(self.unet_channels) != 4:
+            raise ValueError(f"unet_channels needs 4 widths (strides 2, 4, 8, 16), got {self.unet_channels}")
+        if not 0 < self.near_depth_m < self.max_depth_m:
+            raise ValueError("need 0 < near_depth_m < max_depth_m")
+
+    @property
+    def far_ratio(self) -> float:
+        return self.max_depth_m / self.reference_height_m
+
+    @property
+    def near_ratio(self) -> float:
+        return self.near_depth_m / self.reference_height_m
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["decoder_channels"] = list(self.decoder_channels)
+        d["unet_channels"] = list(self.unet_channels)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ModelConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown model config keys: {', '.join(unknown)}")
+        return cls(**data)
+
+
+def conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class Decoder(nn.Module):
+    """Stride 32 -> 2 with skip connections; the ground embedding joins every stage."""
+
+    def __init__(self, encoder_channels: list[int], widths: tuple[int, ...], embed_channels: int):
+        super().__init__()
+        skips = encoder_channels[-2::-1]  # strides 16, 8, 4, 2
+        self.embed_channels = embed_channels
+        self.blocks = nn.ModuleList()
+        cin = encoder_channels[-1]
+        for skip, width in zip(skips, widths):
+            self.blocks.append(conv_bn_relu(cin + skip + embed_channels, width))
+            cin = width
+
+    def forward(self, feats: list[Tensor], embeds: list[Tensor]) -> Tensor:
+        x = feats[-1]
+        for block, skip, embed in zip(self.blocks, feats[-2::-1], embeds):
+            x = F.interpolate(x, scale_factor=2.0, mode="nearest")
+            parts = [x, skip] + ([embed] if self.embed_channels else [])
+            x = block(torch.cat(parts, dim=1))
+        return x
+
+
+class CueUNet(nn.Module):
+    """3 down / 3 up conv blocks at strides 2-16, then a 1x1 head with ``out_channels`` maps."""
+
+    def __init__(self, cin: int, widths: tuple[int, ...], out_channels: int):
+        super().__init__()
+        self.inp = conv_bn_relu(cin, widths[0])
+        self.down = nn.ModuleList(conv_bn_relu(a, b, stride=2) for a, b in zip(widths[:-1], widths[1:]))
+        self.up = nn.ModuleList(conv_bn_relu(b + a, a) for a, b in zip(widths[-2::-1], widths[:0:-1]))
+        self.head = nn.Conv2d(widths[0], out_channels, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.inp(x)
+        skips = []
+        for down in self.down:
+            skips.append(x)
+            x = down(x)
+        for up, skip in zip(self.up, reversed(skips)):
+            x = up(torch.cat([F.interpolate(x, scale_factor=2.0, mode="nearest"), skip], dim=1))
+        return self.head(x)
+
+
+class GVDepthModel(nn.Module):
+    stride = 32
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        kwargs = {"width": config.tiny_width} if config.backbone == "tiny" else {}
+        self.encoder = build_encoder(config.backbone, config.encoder_weights, **kwargs)
+        if list(self.encoder.reductions) != [2, 4, 8, 16, 32]:
+            raise ValueError(f"encoder must give strides 2..32, {config.backbone} gives {self.encoder.reductions}")
+        embed = 2 if config.ground_embedding else 0
+        self.decoder = Decoder(list(self.encoder.channels), config.decoder_channels, embed)
+        cue_in = config.decoder_channels[-1] + embed
+        rep = config.representation
+        self.focal_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("baseline", "focal", "fusion") else None
+        self.vertical_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("vertical", "fusion") else None
+        self.residual_branch = CueUNet(cue_in, config.unet_channels, 3) if rep == "gedepth" else None
+        self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    # ---------------------------------------------------------------------------------------------
+    def forward(self, image: Tensor, camera: Tensor) -> dict[str, Tensor]:
+        """image [B, 3, H, W] RGB in [0, 1]; camera [B, 6]. Returns :data:`OUTPUT_NAMES` maps [B, 1, H, W]."""
+        cfg = self.config
+        height, width = image.shape[-2], image.shape[-1]
+        pad_h = (self.stride - height % self.stride) % self.stride
+        pad_w = (self.stride - width % self.stride) % self.stride
+        # Padding right and bottom leaves the intrinsics (and C_Y, counted from the top) unchanged.
+        x = F.pad((image - self.mean) / self.std, (0, pad_w, 0, pad_h), mode="replicate")
+        feats = self.encoder(x)
+        embeds = [geometry.ground_embedding(camera, f.shape[-2], f.shape[-1], s)
+                  for f, s in zip(feats[-2::-1], (16.0, 8.0, 4.0, 2.0))] if cfg.ground_embedding else [None] * 4
+        x = self.decoder(feats, embeds)
+        if cfg.ground_embedding:
+            x = torch.cat([x, embeds[-1]], dim=1)
+
+        h2, w2 = x.shape[-2], x.shape[-1]
+        _, v = geometry.pixel_grid(h2, w2, 2.0, like=x)
+        nan = torch.full_like(x[:, :1], math.nan)
+        out = dict.fromkeys(OUTPUT_NAMES, nan)
+        if self.focal_branch is not None:
+            y = self.focal_branch(x)
+            canonical = _DEPTH_PRIOR_M * torch.exp(y[:, :1].clamp(-6.0, 6.0))
+            depth_f = canonical if cfg.representation == "baseline" else geometry.fct(canonical, camera, cfg.focal_canonical)
+            out.update(depth_focal=depth_f, canonical_focal=canonical, sigma_focal=_sigma(depth_f, y[:, 1:2]))
+        if self.vertical_branch is not None:
+            y = self.vertical_branch(x)
+            v_far, v_near = geometry.vct_bounds(camera, cfg.far_ratio, cfg.near_ratio)
+            row = v_far + (v_near - v_far) * torch.sigmoid(y[:, :1])
+            depth_y = geometry.vct(row, v, camera)
+            out.update(depth_vertical=depth_y, canonical_vertical=row, sigma_vertical=_sigma(depth_y, y[:, 1:2]))
+        if self.residual_branch is not None:
+            y = self.residual_branch(x)
+            ratio = 1.0 / geometry.inverse_ground_ratio(v, camera).clamp_min(1.0 / cfg.far_ratio)
+            depth_ground = camera[:, 4].reshape(-1, 1, 1, 1) * ratio.clamp(cfg.near_ratio, cfg.far_ratio)
+            depth_residual = _DEPTH_PRIOR_M * torch.exp(y[:, :1].clamp(-6.0, 6.0))
+            attention = torch.sigmoid(y[:, 2:3])
+            out.update(depth=attention * depth_ground + (1 - attention) * depth_residual,
+                       depth_focal=depth_residual, sigma_focal=_sigma(depth_residual, y[:, 1:2]),
+                       depth_vertical=depth_ground)
+
+        if cfg.representation == "fusion":
+            sf, sy = out["sigma_focal"], out["sigma_vertical"]
+            out["depth"] = (sy * out["depth_focal"] + sf * out["depth_vertical"]) / (sf + sy)
+        elif cfg.representation in ("baseline", "focal"):
+            out["depth"] = out["depth_focal"]
+        elif cfg.representation == "vertical":
+            out["depth"] = out["depth_vertical"]
+
+        return {name: _upsample(out[name], height, width) for name in OUTPUT_NAMES}
+
+
+def _sigma(depth: Tensor, log_relative: Tensor) -> Tensor:
+    return depth * torch.exp(log_relative.clamp(*_LOG_SIGMA_RANGE))
+
+
+def _upsample(x: Tensor, height: int, width: int) -> Tensor:
+    x = F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+    return x[..., :height, :width]
+
+
+class OnnxWrapper(nn.Module):
+    """Returns the outputs as a tuple in :data:`OUTPUT_NAMES` order, as ONNX graphs need."""
+
+    def __init__(self, model: GVDepthModel):
+        super().__init__()
+        self.model = model
+
+    def forward(self, image: Tensor, camera: Tensor) -> tuple[Tensor, ...]:
+        out = self.model(image, camera)
+        return tuple(out[name] for name in OUTPUT_NAMES)
+
+
+def build_model(config: ModelConfig | dict[str, Any] | None = None, **overrides: Any) -> GVDepthModel:
+    if config is None:
+        config = ModelConfig(**overrides)
+    elif isinstance(config, dict):
+        config = ModelConfig.from_dict({**config, **overrides})
+    elif overrides:
+        config = ModelConfig.from_dict({**config.to_dict(), **overrides})
+    return GVDepthModel(config)
