@@ -67,3 +67,12 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
     except RuntimeError as err:  # missing, unexpected or mis-shaped weights
         raise CheckpointError(f"{path}: weights do not match the architecture in its config: {err}") from err
     return model.eval()
+
+
+#: Where the bundled demo model lives once it has been trained (see the training issue).
+BUNDLED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "gvdepth_lite0_synthetic.pt"
+
+
+def bundled_checkpoint() -> Path | None:
+    """The bundled trained model, or None while the package ships none."""
+    return BUNDLED_CHECKPOINT if BUNDLED_CHECKPOINT.is_file() else None

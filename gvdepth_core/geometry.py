@@ -286,3 +286,13 @@ def ground_embedding(cam: Tensor, height: int, width: int, stride: float) -> Ten
     g = inverse_ground_ratio(v, cam)
     x = (u - cx) / fx
     return torch.cat([g.expand(-1, 1, height, width), x.expand(g.shape[0], 1, height, width)], dim=1)
+
+
+def project_points(points: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera-frame points [N, 3] -> (u, v, depth) as float64 arrays; depth <= 0 means behind the camera."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    z = pts[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = camera.fx * pts[:, 0] / z + camera.cx
+        v = camera.fy * pts[:, 1] / z + camera.cy
+    return u, v, z

@@ -1,0 +1,121 @@
+"""Model speed benchmark: eager, TorchScript, torch.compile and onnxruntime side by side in one run.
+
+Also measures the machine's sustained conv throughput in the same run, so that each backend's
+achieved GFLOP/s can be read against the physical limit of this machine at this moment.
+"""
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.flop_counter import FlopCounterMode
+
+from .geometry import Camera
+from .model import GVDepthModel, OnnxWrapper
+
+DEFAULT_RESOLUTIONS = ((96, 320), (192, 640), (384, 1280))
+DEFAULT_BACKENDS = ("eager", "torchscript", "onnxruntime")
+ALL_BACKENDS = ("eager", "torchscript", "compile", "onnxruntime")
+
+
+def _time(fn: Callable[[], Any], runs: int, warmup: int = 2) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1000.0)
+    return times
+
+
+def machine_gflops(runs: int = 5) -> float:
+    """Sustained GFLOP/s of a large dense 3x3 convolution (256 -> 256 channels, 96 x 160)."""
+    x = torch.randn(1, 256, 96, 160)
+    w = torch.randn(256, 256, 3, 3)
+    flops = 2 * 9 * 256 * 256 * 96 * 160
+    with torch.inference_mode():
+        times = _time(lambda: F.conv2d(x, w, padding=1), runs)
+    return flops / (float(np.median(times)) / 1000.0) / 1e9
+
+
+def count_gflops(model: GVDepthModel, image: torch.Tensor, camera: torch.Tensor) -> float:
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        model(image, camera)
+    return counter.get_total_flops() / 1e9
+
+
+def _runner(backend: str, model: GVDepthModel, image: torch.Tensor, camera: torch.Tensor,
+            threads: int) -> Callable[[], Any]:
+    if backend == "eager":
+        return lambda: model(image, camera)
+    if backend == "torchscript":
+        with torch.inference_mode():
+            traced = torch.jit.freeze(torch.jit.trace(OnnxWrapper(model).eval(), (image, camera), check_trace=False))
+            traced = torch.jit.optimize_for_inference(traced)
+        return lambda: traced(image, camera)
+    if backend == "compile":
+        compiled = torch.compile(model, dynamic=False)
+        return lambda: compiled(image, camera)
+    if backend == "onnxruntime":
+        import onnxruntime as ort
+
+        from .export import export_onnx
+
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        session = ort.InferenceSession(export_onnx(model, sample_height=image.shape[2], sample_width=image.shape[3]),
+                                       options, providers=["CPUExecutionProvider"])
+        feeds = {"image": image.numpy(), "camera": camera.numpy()}
+        return lambda: session.run(None, feeds)
+    raise ValueError(f"unknown backend {backend!r}; choose from {ALL_BACKENDS}")
+
+
+def run_model_benchmark(model: GVDepthModel, *, resolutions: Sequence[tuple[int, int]] = DEFAULT_RESOLUTIONS,
+                        backends: Sequence[str] = DEFAULT_BACKENDS, runs: int = 10, threads: int = 2,
+                        progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Time ``model`` at each resolution on each backend. Returns the JSON-ready result."""
+    for backend in backends:
+        if backend not in ALL_BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; choose from {ALL_BACKENDS}")
+    torch.set_num_threads(threads)
+    model = model.eval()
+    params = sum(p.numel() for p in model.parameters())
+    peak = machine_gflops()
+    results = []
+    for height, width in resolutions:
+        camera = Camera(width * 1.13, width * 1.13, width / 2, height * 0.46, width, height, 1.65, -0.0116).tensor()[None]
+        image = torch.rand(1, 3, height, width)
+        gflops = count_gflops(model, image, camera)
+        for backend in backends:
+            if progress:
+                progress(f"{height}x{width} {backend}")
+            with torch.inference_mode():
+                fn = _runner(backend, model, image, camera, threads)
+                times = _time(fn, runs)
+            median = float(np.median(times))
+            results.append({"height": height, "width": width, "backend": backend, "median_ms": median,
+                            "p90_ms": float(np.percentile(times, 90)), "gflops": gflops, "params": params,
+                            "achieved_gflops_per_s": gflops / (median / 1000.0),
+                            "fraction_of_machine": gflops / (median / 1000.0) / peak, "runs": len(times)})
+    return {"machine_gflops": peak, "threads": threads, "config": model.config.to_dict(),
+            "torch": torch.__version__, "processor": platform.processor() or platform.machine(),
+            "results": results}
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """Markdown table of a :func:`run_model_benchmark` report."""
+    lines = [f"machine: {report['machine_gflops']:.0f} GFLOP/s sustained (3x3 conv), {report['threads']} threads",
+             "", "| resolution | backend | params (M) | GFLOPs | median ms | p90 ms | GFLOP/s | % of machine |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in report["results"]:
+        lines.append(f"| {r['height']}x{r['width']} | {r['backend']} | {r['params'] / 1e6:.2f} | {r['gflops']:.2f} | "
+                     f"{r['median_ms']:.1f} | {r['p90_ms']:.1f} | {r['achieved_gflops_per_s']:.0f} | "
+                     f"{100 * r['fraction_of_machine']:.0f}% |")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""Dataset readers (see the training issue for the full set)."""

@@ -1,0 +1,62 @@
+"""KITTI file formats: object-layout calibration files and velodyne scans."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..geometry import Camera
+
+
+@dataclass(frozen=True)
+class KittiCalib:
+    """One KITTI object-layout calib file: P2 (3x4), R0_rect (3x3), Tr_velo_to_cam (3x4)."""
+
+    P2: np.ndarray
+    R0_rect: np.ndarray
+    Tr_velo_to_cam: np.ndarray
+
+    @classmethod
+    def read(cls, path: str | Path) -> "KittiCalib":
+        values: dict[str, np.ndarray] = {}
+        for line in Path(path).read_text().splitlines():
+            if ":" not in line:
+                continue
+            key, rest = line.split(":", 1)
+            values[key.strip()] = np.array([float(x) for x in rest.split()])
+        missing = [k for k in ("P2", "R0_rect", "Tr_velo_to_cam") if k not in values]
+        if missing:
+            raise ValueError(f"{path}: KITTI calib lacks {', '.join(missing)}")
+        return cls(values["P2"].reshape(3, 4), values["R0_rect"].reshape(3, 3), values["Tr_velo_to_cam"].reshape(3, 4))
+
+    def velo_to_camera(self) -> np.ndarray:
+        """4x4 transform from the velodyne frame to the optical frame of camera 2 (the colour image).
+
+        P2 = K [I | t2] in rectified coordinates, so camera 2 sits at -t2 from the rectified origin:
+        X_cam2 = R0_rect Tr_velo_to_cam X_velo + K⁻¹ P2[:, 3].
+        """
+        rect = np.eye(4)
+        rect[:3, :3] = self.R0_rect
+        velo = np.eye(4)
+        velo[:3, :] = self.Tr_velo_to_cam
+        shift = np.eye(4)
+        shift[:3, 3] = np.linalg.solve(self.P2[:, :3], self.P2[:, 3])
+        return shift @ rect @ velo
+
+    def camera(self, width: int, height: int, height_m: float = 1.65, pitch_rad: float = 0.0) -> Camera:
+        return Camera.from_kitti_P(self.P2, width, height, height_m, pitch_rad)
+
+
+def read_velodyne(path: str | Path) -> np.ndarray:
+    """A KITTI .bin scan as float32 [N, 4] (x, y, z, reflectance) in the velodyne frame."""
+    data = np.fromfile(path, dtype=np.float32)
+    if data.size % 4:
+        raise ValueError(f"{path}: {data.size} floats is not a whole number of (x, y, z, r) points")
+    return data.reshape(-1, 4)
+
+
+def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 rigid transform to [N, 3] points."""
+    pts = np.asarray(points, dtype=np.float64)[:, :3]
+    return pts @ transform[:3, :3].T + transform[:3, 3]

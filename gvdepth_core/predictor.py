@@ -1,0 +1,152 @@
+"""The single inference path: an image array and a Camera in, metric depth and uncertainties out.
+
+The ROS node, bag replay and the demo all call :meth:`Predictor.predict`; none of them touches the
+model or the geometry directly.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .checkpoint import load_checkpoint
+from .geometry import Camera
+from .model import OUTPUT_NAMES, GVDepthModel
+
+#: Image encodings :meth:`Predictor.predict` accepts (sensor_msgs/Image names). 16-bit mono is scaled
+#: by 1/65535; cameras that put 12 bits in a 16-bit container should be rescaled by the caller.
+SUPPORTED_ENCODINGS = ("rgb8", "bgr8", "mono8", "mono16")
+BACKENDS = ("torch", "onnxruntime")
+#: Maps resampled back to the input resolution, in this order.
+PREDICTION_MAPS = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")
+MAX_IMAGE_PIXELS = 8192 * 8192
+
+
+class InputError(ValueError):
+    """An image or camera the predictor cannot work with; the message says why."""
+
+
+@dataclass
+class Prediction:
+    """float32 H x W maps at the input resolution; depth in metres, NaN where invalid. Σ in metres."""
+
+    depth: np.ndarray
+    depth_focal: np.ndarray
+    depth_vertical: np.ndarray
+    sigma_focal: np.ndarray
+    sigma_vertical: np.ndarray
+    camera: Camera
+    inference_ms: float
+
+
+def image_to_rgb(image: np.ndarray, encoding: str) -> np.ndarray:
+    """An H x W (x C) array in ``encoding`` -> float32 RGB H x W x 3 in [0, 1]."""
+    if encoding not in SUPPORTED_ENCODINGS:
+        raise InputError(f"unsupported encoding {encoding!r}; supported: {', '.join(SUPPORTED_ENCODINGS)}")
+    image = np.asarray(image)
+    want_dtype = np.uint16 if encoding == "mono16" else np.uint8
+    channels = 3 if encoding in ("rgb8", "bgr8") else 1
+    if image.dtype != want_dtype:
+        raise InputError(f"{encoding} image must be {np.dtype(want_dtype).name}, got {image.dtype}")
+    if channels == 3 and (image.ndim != 3 or image.shape[2] != 3):
+        raise InputError(f"{encoding} image must be H x W x 3, got shape {image.shape}")
+    if channels == 1 and not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1)):
+        raise InputError(f"{encoding} image must be H x W, got shape {image.shape}")
+    if image.shape[0] < 2 or image.shape[1] < 2 or image.shape[0] * image.shape[1] > MAX_IMAGE_PIXELS:
+        raise InputError(f"image size {image.shape[1]}x{image.shape[0]} is outside 2x2 .. {MAX_IMAGE_PIXELS} pixels")
+    scale = 1.0 / (65535.0 if encoding == "mono16" else 255.0)
+    if encoding == "bgr8":
+        image = image[..., ::-1]
+    elif channels == 1:
+        image = np.repeat(image.reshape(image.shape[0], image.shape[1], 1), 3, axis=2)
+    return np.ascontiguousarray(image, dtype=np.float32) * np.float32(scale)
+
+
+class Predictor:
+    """Runs a GVDepth model on single frames.
+
+    ``model``: a :class:`GVDepthModel` or a checkpoint path. ``backend``: ``torch`` or ``onnxruntime``
+    (the model is exported once at start-up, with the camera as a graph input). ``inference_height``:
+    resize the image to this height (width keeps the aspect ratio), with the intrinsics mapped exactly,
+    and resample the outputs back; None runs at the native size. ``threads`` sets the intra-op threads.
+    """
+
+    def __init__(self, model: GVDepthModel | str | Path, *, backend: str = "torch", device: str = "cpu",
+                 threads: int | None = 1, inference_height: int | None = None, max_depth_m: float = 80.0):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if device not in ("cpu", "cuda"):
+            raise ValueError(f"device must be cpu or cuda, got {device!r}")
+        if device == "cuda" and not torch.cuda.is_available():
+            raise RuntimeError("device=cuda was asked for, but torch sees no CUDA device")
+        if inference_height is not None and inference_height < 32:
+            raise ValueError(f"inference_height must be at least 32, got {inference_height}")
+        self.model = load_checkpoint(model) if isinstance(model, (str, Path)) else model.eval()
+        self.backend, self.device = backend, device
+        self.inference_height = inference_height
+        self.max_depth_m = float(max_depth_m)
+        self.threads = threads
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        self.model.to(device)
+        self._session = self._make_session() if backend == "onnxruntime" else None
+
+    def _make_session(self):
+        import onnxruntime as ort
+
+        from .export import export_onnx
+
+        options = ort.SessionOptions()
+        if self.threads is not None:
+            options.intra_op_num_threads = int(self.threads)
+            options.inter_op_num_threads = 1
+        providers = ["CUDAExecutionProvider", "CPUExecutionProvider"] if self.device == "cuda" else ["CPUExecutionProvider"]
+        return ort.InferenceSession(export_onnx(self.model.cpu()), options, providers=providers)
+
+    # ---------------------------------------------------------------------------------------------
+    def inference_camera(self, camera: Camera) -> Camera:
+        """The camera of the image the network actually sees."""
+        if self.inference_height is None or self.inference_height == camera.height:
+            return camera
+        width = max(1, round(camera.width * self.inference_height / camera.height))
+        return camera.resize(width, self.inference_height)
+
+    def run_network(self, rgb: np.ndarray, camera: Camera) -> dict[str, np.ndarray]:
+        """Raw network maps (H x W float32) for an RGB float image already at the camera's size."""
+        image = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None])
+        cam = camera.tensor()[None]
+        if self._session is not None:
+            outs = self._session.run(None, {"image": image, "camera": cam.numpy()})
+            return {name: out[0, 0] for name, out in zip(OUTPUT_NAMES, outs)}
+        with torch.inference_mode():
+            outs = self.model(torch.from_numpy(image).to(self.device), cam.to(self.device))
+        return {name: outs[name][0, 0].float().cpu().numpy() for name in OUTPUT_NAMES}
+
+    def predict(self, image: np.ndarray, camera: Camera, encoding: str = "rgb8") -> Prediction:
+        """Depth and per-cue uncertainties for one image (see :data:`SUPPORTED_ENCODINGS`)."""
+        rgb = image_to_rgb(image, encoding)
+        if (rgb.shape[1], rgb.shape[0]) != (camera.width, camera.height):
+            raise InputError(f"image is {rgb.shape[1]}x{rgb.shape[0]} but the camera is {camera.width}x{camera.height}")
+        start = time.perf_counter()
+        net_camera = self.inference_camera(camera)
+        if net_camera is not camera:
+            rgb = cv2.resize(rgb, (net_camera.width, net_camera.height), interpolation=cv2.INTER_AREA)
+        raw = self.run_network(rgb, net_camera)
+        maps = np.stack([raw[name] for name in PREDICTION_MAPS], axis=-1)
+        if net_camera is not camera:
+            maps = cv2.resize(maps, (camera.width, camera.height), interpolation=cv2.INTER_LINEAR)
+        maps = maps.astype(np.float32, copy=False)
+        for i in range(len(PREDICTION_MAPS)):
+            channel = maps[..., i]
+            with np.errstate(invalid="ignore"):
+                channel[~(np.isfinite(channel) & (channel > 0))] = np.nan
+        depth_like = maps[..., :3]
+        with np.errstate(invalid="ignore"):
+            depth_like[depth_like > self.max_depth_m] = np.nan
+        elapsed_ms = (time.perf_counter() - start) * 1000.0
+        return Prediction(*(np.ascontiguousarray(maps[..., i]) for i in range(len(PREDICTION_MAPS))),
+                          camera=camera, inference_ms=elapsed_ms)

@@ -1,0 +1,42 @@
+"""Shared fixtures. Real data is read by path from ../shared/data and skipped when absent."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("GVDEPTH_SHARED_DATA", REPO.parent / "shared" / "data"))
+KITTI_OBJECT = SHARED_DATA / "kitti_object" / "training"
+
+# Tests are single-threaded and must not reach the network.
+torch.set_num_threads(1)
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+def require_shared(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"real-data test: {path} is absent (../shared/data is not beside this checkout)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def kitti_object() -> Path:
+    return require_shared(KITTI_OBJECT)
+
+
+@pytest.fixture(scope="session")
+def tiny_model():
+    from gvdepth_core.model import build_model
+
+    torch.manual_seed(0)
+    return build_model(backbone="tiny", encoder_weights=None).eval()
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory, tiny_model) -> Path:
+    from gvdepth_core.checkpoint import save_checkpoint
+
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", tiny_model)
