@@ -1,0 +1,52 @@
+import pytest
+import torch
+
+from gvdepth_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from gvdepth_core.geometry import Camera
+from gvdepth_core.model import build_model
+
+CAM = Camera(200.0, 200.0, 64.0, 32.0, 128, 64, 1.65, -0.01).tensor()[None]
+
+
+def test_checkpoint_round_trip_needs_only_the_path(tmp_path, tiny_model):
+    path = save_checkpoint(tmp_path / "m.pt", tiny_model, extra={"step": 7})
+    loaded = load_checkpoint(path)
+    assert loaded.config == tiny_model.config
+    x = torch.rand(1, 3, 64, 128)
+    with torch.no_grad():
+        assert torch.equal(loaded(x, CAM)["depth"], tiny_model(x, CAM)["depth"])
+
+
+def test_fp16_checkpoint_loads_close_to_float(tmp_path, tiny_model):
+    loaded = load_checkpoint(save_checkpoint(tmp_path / "half.pt", tiny_model, half=True))
+    x = torch.rand(1, 3, 64, 128)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(x, CAM)["depth"], tiny_model(x, CAM)["depth"], rtol=2e-2, atol=0)
+
+
+def test_missing_foreign_and_mismatched_checkpoints_fail_clearly(tmp_path, tiny_model):
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        load_checkpoint(tmp_path / "nope.pt")
+    torch.save({"weights": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="is not a GVDepth checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+    (tmp_path / "garbage.pt").write_bytes(b"not a zip")
+    with pytest.raises(CheckpointError, match="cannot read checkpoint"):
+        load_checkpoint(tmp_path / "garbage.pt")
+
+    path = save_checkpoint(tmp_path / "v.pt", tiny_model)
+    data = torch.load(path, weights_only=True)
+    data["format_version"] = 99
+    torch.save(data, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match="format version 99"):
+        load_checkpoint(tmp_path / "future.pt")
+
+    other = build_model(backbone="tiny", encoder_weights=None, decoder_channels=(8, 8, 8, 8))
+    data = torch.load(path, weights_only=True)
+    data["state_dict"] = other.state_dict()
+    torch.save(data, tmp_path / "wrong_arch.pt")
+    with pytest.raises(CheckpointError, match="do not match the architecture"):
+        load_checkpoint(tmp_path / "wrong_arch.pt")
+
+    with pytest.raises(CheckpointError, match="representation='fusion', expected 'vertical'"):
+        load_checkpoint(path, expect={"representation": "vertical"})

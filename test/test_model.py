@@ -1,0 +1,104 @@
+import math
+
+import pytest
+import torch
+
+from gvdepth_core.geometry import Camera
+from gvdepth_core.model import OUTPUT_NAMES, REPRESENTATIONS, ModelConfig, build_model
+
+CAM = Camera(300.0, 300.0, 160.0, 45.0, 333, 101, 1.65, math.radians(-0.66))
+
+
+def run(model, height=101, width=333, camera=CAM, seed=0):
+    torch.manual_seed(seed)
+    image = torch.rand(1, 3, height, width)
+    with torch.no_grad():
+        return model(image, camera.tensor()[None])
+
+
+@pytest.mark.parametrize("representation", REPRESENTATIONS)
+def test_every_representation_gives_positive_depth_at_an_odd_input_size(representation):
+    torch.manual_seed(0)
+    model = build_model(backbone="tiny", encoder_weights=None, representation=representation).eval()
+    out = run(model)
+    assert set(out) == set(OUTPUT_NAMES)
+    for name in OUTPUT_NAMES:
+        assert out[name].shape == (1, 1, 101, 333), name
+    depth = out["depth"]
+    assert torch.isfinite(depth).all() and (depth > 0).all()
+    has_focal = representation in ("baseline", "focal", "fusion", "gedepth")
+    has_vertical = representation in ("vertical", "fusion", "gedepth")
+    assert torch.isfinite(out["depth_focal"]).all() == has_focal
+    assert torch.isfinite(out["depth_vertical"]).all() == has_vertical
+
+
+def test_fusion_weights_each_cue_by_the_other_cues_uncertainty():
+    torch.manual_seed(0)
+    model = build_model(backbone="tiny", encoder_weights=None).eval()
+    out = run(model)
+    sf, sy = out["sigma_focal"], out["sigma_vertical"]
+    # the fusion happens at H/2 before upsampling, so compare at the low-resolution grid through the same formula
+    fused = (sy * out["depth_focal"] + sf * out["depth_vertical"]) / (sf + sy)
+    lo = torch.minimum(out["depth_focal"], out["depth_vertical"])
+    hi = torch.maximum(out["depth_focal"], out["depth_vertical"])
+    assert ((out["depth"] >= lo - 1e-4) & (out["depth"] <= hi + 1e-4)).all()
+    assert torch.allclose(out["depth"], fused, rtol=0.05)
+    assert (sf > 0).all() and (sy > 0).all()
+
+
+def test_vertical_cue_scales_exactly_with_camera_height():
+    torch.manual_seed(0)
+    model = build_model(backbone="tiny", encoder_weights=None).eval()
+    low = run(model, camera=CAM.with_pose(height_m=1.2))
+    high = run(model, camera=CAM.with_pose(height_m=2.4))
+    torch.testing.assert_close(high["depth_vertical"], 2.0 * low["depth_vertical"], rtol=1e-5, atol=0)
+    torch.testing.assert_close(high["canonical_vertical"], low["canonical_vertical"], rtol=0, atol=1e-4)
+    torch.testing.assert_close(high["depth_focal"], low["depth_focal"], rtol=1e-6, atol=0)
+
+
+def test_the_ground_embedding_reaches_the_output():
+    torch.manual_seed(0)
+    model = build_model(backbone="tiny", encoder_weights=None).eval()
+    a = run(model, camera=CAM.with_pose(pitch_rad=-0.05))
+    b = run(model, camera=CAM.with_pose(pitch_rad=0.03))
+    assert not torch.allclose(a["canonical_focal"], b["canonical_focal"])
+    torch.manual_seed(0)
+    blind = build_model(backbone="tiny", encoder_weights=None, ground_embedding=False).eval()
+    a = run(blind, camera=CAM.with_pose(pitch_rad=-0.05))
+    b = run(blind, camera=CAM.with_pose(pitch_rad=0.03))
+    assert torch.equal(a["canonical_focal"], b["canonical_focal"])
+
+
+def test_eval_mode_is_deterministic_and_batch_independent():
+    torch.manual_seed(0)
+    model = build_model(backbone="tiny", encoder_weights=None).eval()
+    first, second = run(model), run(model)
+    for name in OUTPUT_NAMES:
+        assert torch.equal(first[name], second[name]), name
+    torch.manual_seed(0)
+    image = torch.rand(2, 3, 64, 96)
+    cams = torch.stack([CAM.tensor(), CAM.with_pose(height_m=2.0).tensor()])
+    with torch.no_grad():
+        both = model(image, cams)
+        one = model(image[1:], cams[1:])
+    torch.testing.assert_close(both["depth"][1:], one["depth"], rtol=1e-5, atol=1e-5)
+
+
+def test_config_validates_and_round_trips():
+    cfg = ModelConfig(backbone="tiny", decoder_channels=[8, 8, 8, 8])
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="representation must be one of"):
+        ModelConfig(representation="stereo")
+    with pytest.raises(ValueError, match="unknown model config keys: colour"):
+        ModelConfig.from_dict({"colour": "red"})
+    with pytest.raises(ValueError, match="decoder_channels needs 4 widths"):
+        ModelConfig(decoder_channels=(8, 8))
+
+
+def test_default_model_is_sized_for_a_cpu():
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model = build_model(encoder_weights=None).eval()
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        run(model, 192, 640, CAM.resize(640, 192))
+    assert 3.0e9 < counter.get_total_flops() < 4.5e9

@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+
+from gvdepth_core.geometry import Camera
+from gvdepth_core.predictor import InputError, Predictor, image_to_rgb
+
+CAM = Camera(240.0, 240.0, 160.0, 50.0, 320, 100, 1.65, -0.01)
+
+
+@pytest.fixture(scope="module")
+def predictor(tiny_checkpoint):
+    return Predictor(tiny_checkpoint, threads=1)
+
+
+def frame(seed=0, shape=(100, 320, 3)):
+    return np.random.default_rng(seed).integers(0, 256, shape, dtype=np.uint8)
+
+
+def test_prediction_maps_are_float32_at_input_resolution(predictor):
+    pred = predictor.predict(frame(), CAM, "rgb8")
+    for name in ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical"):
+        arr = getattr(pred, name)
+        assert arr.dtype == np.float32 and arr.shape == (100, 320), name
+    valid = np.isfinite(pred.depth)
+    assert valid.mean() > 0.5 and (pred.depth[valid] > 0).all()
+
+
+def test_encodings_agree(predictor):
+    rgb = frame()
+    a = predictor.predict(rgb, CAM, "rgb8").depth
+    b = predictor.predict(np.ascontiguousarray(rgb[..., ::-1]), CAM, "bgr8").depth
+    np.testing.assert_array_equal(a, b)
+    grey = rgb[..., 0]
+    c = predictor.predict(grey, CAM, "mono8").depth
+    d = predictor.predict(grey.astype(np.uint16) * 257, CAM, "mono16").depth
+    np.testing.assert_allclose(c, d, rtol=1e-5)
+
+
+@pytest.mark.parametrize("image, encoding, message", [
+    (frame(), "rgba8", "unsupported encoding"),
+    (frame(), "mono8", "must be H x W"),
+    (frame().astype(np.uint16), "rgb8", "must be uint8"),
+    (frame(shape=(1, 1, 3)), "rgb8", "outside 2x2"),
+    (frame(shape=(90, 320, 3)), "rgb8", "but the camera is 320x100"),
+])
+def test_bad_input_is_rejected_with_a_reason(predictor, image, encoding, message):
+    with pytest.raises(InputError, match=message):
+        predictor.predict(image, CAM, encoding)
+
+
+def test_inference_height_maps_intrinsics_and_returns_input_resolution(tiny_checkpoint):
+    pred = Predictor(tiny_checkpoint, inference_height=48)
+    cam = pred.inference_camera(CAM)
+    assert (cam.width, cam.height) == (154, 48)
+    assert cam.fy == pytest.approx(240.0 * 48 / 100)
+    out = pred.predict(frame(), CAM)
+    assert out.depth.shape == (100, 320)
+    assert np.isfinite(out.depth).mean() > 0.5
+
+
+def test_deterministic_and_backends_agree(tiny_checkpoint, predictor):
+    ort = Predictor(tiny_checkpoint, backend="onnxruntime", threads=1)
+    a, b = predictor.predict(frame(1), CAM), predictor.predict(frame(1), CAM)
+    c = ort.predict(frame(1), CAM)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_allclose(c.depth, a.depth, rtol=1e-4)
+    np.testing.assert_allclose(c.sigma_vertical, a.sigma_vertical, rtol=1e-4)
+
+
+def test_max_depth_marks_far_pixels_invalid(tiny_checkpoint, predictor):
+    limit = float(np.nanmedian(predictor.predict(frame(), CAM).depth))
+    near = Predictor(tiny_checkpoint, max_depth_m=limit).predict(frame(), CAM)
+    assert 0.2 < np.isnan(near.depth).mean() < 0.8
+    assert np.nanmax(near.depth) <= limit
+
+
+def test_image_to_rgb_scales_to_unit_range():
+    rgb = image_to_rgb(np.full((4, 4), 65535, np.uint16), "mono16")
+    assert rgb.shape == (4, 4, 3) and rgb.dtype == np.float32 and rgb.max() == 1.0
