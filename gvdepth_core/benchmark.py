@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import platform
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -55,7 +56,8 @@ def _runner(backend: str, model: GVDepthModel, image: torch.Tensor, camera: torc
     if backend == "eager":
         return lambda: model(image, camera)
     if backend == "torchscript":
-        with torch.inference_mode():
+        with torch.inference_mode(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # TorchScript's deprecation and tracer warnings
             traced = torch.jit.freeze(torch.jit.trace(OnnxWrapper(model).eval(), (image, camera), check_trace=False))
             traced = torch.jit.optimize_for_inference(traced)
         return lambda: traced(image, camera)

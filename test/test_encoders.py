@@ -79,3 +79,16 @@ def test_convnext_large_builds_from_a_local_checkpoint(tmp_path):
     encoder = build_encoder("convnext_large", str(path))
     key = "stages_3.blocks.2.conv_dw.weight"
     assert torch.equal(encoder.body.state_dict()[key], source.state_dict()[key])
+
+
+def test_static_same_padding_matches_timm_on_even_inputs():
+    timm = import_timm()
+    torch.manual_seed(0)
+    reference = timm.create_model("tf_efficientnet_lite0", pretrained=False, features_only=True).eval()
+    encoder = build_encoder("tf_efficientnet_lite0").eval()
+    encoder.body.load_state_dict(reference.state_dict())
+    assert sum(type(m).__name__ == "EvenInputSameConv2d" for m in encoder.modules()) == 5
+    x = torch.randn(1, 3, 96, 320)
+    with torch.no_grad():
+        for got, expected in zip(encoder(x), reference(x)):
+            torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 #: Backbones :func:`build_encoder` knows, with what each needs.
@@ -87,13 +88,55 @@ def remap_lite0_state_dict(source: dict[str, Tensor], stage_depths: list[int]) -
     return out
 
 
-class TimmEncoder(nn.Module):
-    """timm backbone in features_only mode; returns features at strides 2, 4, 8, 16, 32."""
+class EvenInputSameConv2d(nn.Conv2d):
+    """TF 'same' padding of a stride-2 conv, fixed for even input sizes.
 
-    def __init__(self, name: str, weights: str | None = None):
+    timm's Conv2dSame computes its (asymmetric) padding from the input size at run time, which exports as a
+    dynamic Pad op that onnxruntime cannot fold into the conv (about 3 ms at 192x640). For an even size n,
+    'same' padding of a stride-2 kernel k is always (k-2)//2 before and the rest after, so it can be a
+    constant. Parameter names are unchanged, so weights load as before.
+    """
+
+    @classmethod
+    def replacing(cls, conv: nn.Conv2d) -> "EvenInputSameConv2d":
+        new = cls(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, 0, conv.dilation,
+                  conv.groups, conv.bias is not None)
+        new.weight, new.bias = conv.weight, conv.bias
+        total = [k - 2 for k in conv.kernel_size]
+        new.static_pad = (total[1] // 2, total[1] - total[1] // 2, total[0] // 2, total[0] - total[0] // 2)
+        return new
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.conv2d(F.pad(x, self.static_pad), self.weight, self.bias, self.stride, 0, self.dilation, self.groups)
+
+
+def freeze_same_padding(module: nn.Module) -> int:
+    """Swap every stride-2 timm Conv2dSame in ``module`` for :class:`EvenInputSameConv2d`; returns how many.
+
+    Only valid when every such conv sees even input sizes, as in GVDepthModel, which pads to stride 32.
+    """
+    count = 0
+    for name, child in module.named_children():
+        if type(child).__name__ == "Conv2dSame" and tuple(child.stride) == (2, 2) and tuple(child.dilation) == (1, 1):
+            setattr(module, name, EvenInputSameConv2d.replacing(child))
+            count += 1
+        else:
+            count += freeze_same_padding(child)
+    return count
+
+
+class TimmEncoder(nn.Module):
+    """timm backbone in features_only mode; returns features at strides 2, 4, 8, 16, 32.
+
+    With ``even_inputs`` (the default; GVDepthModel pads inputs to stride 32) TF 'same' padding is made static.
+    """
+
+    def __init__(self, name: str, weights: str | None = None, even_inputs: bool = True):
         super().__init__()
         timm = import_timm()
         self.body = timm.create_model(name, pretrained=False, features_only=True)
+        if even_inputs:
+            freeze_same_padding(self.body)
         info = self.body.feature_info
         self.channels = list(info.channels())
         self.reductions = list(info.reduction())

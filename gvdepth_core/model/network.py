@@ -51,7 +51,7 @@ class ModelConfig:
     #: Decoder widths at strides 16, 8, 4, 2 (the paper's GPU model uses 756, 512, 256, 128).
     decoder_channels: tuple[int, ...] = (64, 48, 32, 16)
     #: Per-cue UNet widths at strides 2, 4, 8, 16.
-    unet_channels: tuple[int, ...] = (12, 16, 24, 32)
+    unet_channels: tuple[int, ...] = (16, 16, 16, 32)
     ground_embedding: bool = True
     focal_canonical: float = 1000.0
     #: The far bound of C_Y: d_max at the reference height. Bounds are kept in camera heights so that D_Y
@@ -99,25 +99,36 @@ def conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
+def conv1x1_bn_relu(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
 class Decoder(nn.Module):
-    """Stride 32 -> 2 with skip connections; the ground embedding joins every stage."""
+    """Stride 32 -> 2 with skip connections; the ground embedding joins every stage.
+
+    Each stage maps [skip, embedding] through a 1x1 lateral conv to the stage's width, then a 3x3 conv mixes
+    it with the upsampled coarser stage. Keeping every 3x3 conv's channels at the configured widths (multiples
+    of 16 by default) lets onnxruntime run them in its blocked NCHWc layout, about 2x faster on AVX-512 than
+    odd channel counts such as 16 + 2 embedding channels.
+    """
 
     def __init__(self, encoder_channels: list[int], widths: tuple[int, ...], embed_channels: int):
         super().__init__()
         skips = encoder_channels[-2::-1]  # strides 16, 8, 4, 2
         self.embed_channels = embed_channels
+        self.laterals = nn.ModuleList(conv1x1_bn_relu(skip + embed_channels, width) for skip, width in zip(skips, widths))
         self.blocks = nn.ModuleList()
         cin = encoder_channels[-1]
-        for skip, width in zip(skips, widths):
-            self.blocks.append(conv_bn_relu(cin + skip + embed_channels, width))
+        for width in widths:
+            self.blocks.append(conv_bn_relu(cin + width, width))
             cin = width
 
     def forward(self, feats: list[Tensor], embeds: list[Tensor]) -> Tensor:
         x = feats[-1]
-        for block, skip, embed in zip(self.blocks, feats[-2::-1], embeds):
+        for lateral, block, skip, embed in zip(self.laterals, self.blocks, feats[-2::-1], embeds):
             x = F.interpolate(x, scale_factor=2.0, mode="nearest")
-            parts = [x, skip] + ([embed] if self.embed_channels else [])
-            x = block(torch.cat(parts, dim=1))
+            side = lateral(torch.cat([skip, embed], dim=1) if self.embed_channels else skip)
+            x = block(torch.cat([x, side], dim=1))
         return x
 
 
@@ -154,7 +165,7 @@ class GVDepthModel(nn.Module):
             raise ValueError(f"encoder must give strides 2..32, {config.backbone} gives {self.encoder.reductions}")
         embed = 2 if config.ground_embedding else 0
         self.decoder = Decoder(list(self.encoder.channels), config.decoder_channels, embed)
-        cue_in = config.decoder_channels[-1] + embed
+        cue_in = config.decoder_channels[-1]  # the embedding reaches the cues through the decoder's last stage
         rep = config.representation
         self.focal_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("baseline", "focal", "fusion") else None
         self.vertical_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("vertical", "fusion") else None
@@ -175,8 +186,6 @@ class GVDepthModel(nn.Module):
         embeds = [geometry.ground_embedding(camera, f.shape[-2], f.shape[-1], s)
                   for f, s in zip(feats[-2::-1], (16.0, 8.0, 4.0, 2.0))] if cfg.ground_embedding else [None] * 4
         x = self.decoder(feats, embeds)
-        if cfg.ground_embedding:
-            x = torch.cat([x, embeds[-1]], dim=1)
 
         h2, w2 = x.shape[-2], x.shape[-1]
         _, v = geometry.pixel_grid(h2, w2, 2.0, like=x)

@@ -1,0 +1,43 @@
+import json
+import subprocess
+import sys
+
+import cv2
+
+from gvdepth_ros.cli import main
+
+
+def test_help_lists_every_subcommand():
+    out = subprocess.run([sys.executable, "-m", "gvdepth_ros.cli", "--help"], capture_output=True, text=True, check=True).stdout
+    for command in ("info", "bench-model", "demo"):
+        assert command in out
+    for command in ("info", "bench-model", "demo"):
+        sub = subprocess.run([sys.executable, "-m", "gvdepth_ros.cli", command, "--help"], capture_output=True, text=True)
+        assert sub.returncode == 0 and "example:" in sub.stdout, command
+
+
+def test_info_reports_versions_and_backbones(capsys):
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    for word in ("torch", "timm", "rclpy", "torch threads", "tf_efficientnet_lite0", "convnext_large"):
+        assert word in out
+
+
+def test_bench_model_writes_the_documented_json(tmp_path, tiny_checkpoint, capsys):
+    path = tmp_path / "bench.json"
+    assert main(["bench-model", "--checkpoint", str(tiny_checkpoint), "--resolutions", "64x128",
+                 "--backends", "eager,torchscript,onnxruntime", "--runs", "2", "--threads", "1",
+                 "--json", str(path)]) == 0
+    report = json.loads(path.read_text())
+    assert report["machine_gflops"] > 1
+    assert {r["backend"] for r in report["results"]} == {"eager", "torchscript", "onnxruntime"}
+    for r in report["results"]:
+        assert {"height", "width", "backend", "median_ms", "p90_ms", "gflops", "params"} <= set(r)
+        assert (r["height"], r["width"]) == (64, 128) and r["median_ms"] > 0 and r["gflops"] > 0
+    assert "| 64x128 | onnxruntime |" in capsys.readouterr().out
+
+
+def test_demo_writes_a_preview(tmp_path, tiny_checkpoint):
+    assert main(["demo", "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path), "--threads", "1"]) == 0
+    preview = cv2.imread(str(tmp_path / "demo_preview.png"))
+    assert preview is not None and preview.shape == (4 * 375, 1242, 3)

@@ -1,0 +1,53 @@
+"""The package builds with colcon as an ament_python package, as in a ROS workspace."""
+import os
+import re
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_package_xml_is_format_3_ament_python_with_the_runtime_dependencies():
+    root = ET.parse(REPO / "package.xml").getroot()
+    assert root.get("format") == "3" and root.findtext("name") == "gvdepth"
+    assert root.find("export/build_type").text == "ament_python"
+    deps = {e.text for e in root.findall("exec_depend")}
+    assert {"rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_msgs", "diagnostic_msgs"} <= deps
+
+
+def test_core_imports_nothing_from_ros():
+    ros_import = re.compile(r"^\s*(import|from)\s+(rclpy|rosidl|sensor_msgs|nav_msgs|geometry_msgs|std_msgs|gvdepth_ros)\b",
+                            re.MULTILINE)
+    for path in (REPO / "gvdepth_core").rglob("*.py"):
+        found = ros_import.search(path.read_text())
+        assert found is None, f"{path.relative_to(REPO)} imports {found and found.group(2)}"
+
+
+@pytest.mark.slow
+def test_colcon_build_installs_scripts_package_xml_and_params(tmp_path):
+    colcon = shutil.which("colcon", path=str(Path(sys.executable).parent)) or shutil.which("colcon")
+    if colcon is None:
+        pytest.skip("colcon is not installed (pip install colcon-core colcon-ros colcon-python-setup-py)")
+    src = tmp_path / "src" / "gvdepth"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".venv", ".git", "out", "build", "install", "log",
+                                                             "__pycache__", "*.egg-info"))
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+    result = subprocess.run([colcon, "build", "--base-paths", "src"], cwd=tmp_path, env=env,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    install = tmp_path / "install" / "gvdepth"
+    assert (install / "share" / "gvdepth" / "package.xml").is_file()
+    assert (install / "share" / "ament_index" / "resource_index" / "packages" / "gvdepth").is_file()
+    params = {p.name for p in (install / "share" / "gvdepth" / "params").iterdir()}
+    assert "kitti.yaml" in params and "template.yaml" in params
+    script = install / "lib" / "gvdepth" / "gvdepth"
+    assert script.is_file() and os.access(script, os.X_OK)
+    site = next(install.glob("lib/python3*/site-packages"))
+    out = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True,
+                         env={**env, "PYTHONPATH": str(site)})
+    assert out.returncode == 0 and "bench-model" in out.stdout, out.stderr
