@@ -283,9 +283,7 @@ def ground_embedding(cam: Tensor, height: int, width: int, stride: float) -> Ten
     """
     fx, _, cx, _, _, _ = _unpack(cam)
     u, v = pixel_grid(height, width, stride, like=cam)
-    g = inverse_ground_ratio(v, cam)
-    x = (u - cx) / fx
-    return torch.cat([g.expand(-1, 1, height, width), x.expand(g.shape[0], 1, height, width)], dim=1)
+    return torch.cat([inverse_ground_ratio(v, cam), (u - cx) / fx], dim=1)
 
 
 def project_points(points: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -52,8 +52,8 @@ def compute_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = 
 
     Predictions are clipped to [min_depth, max_depth] as in the standard protocol; a pixel whose
     prediction is NaN counts at ``max_depth`` rather than being skipped, so a model cannot improve its
-    score by declining to answer. SIlog is ``100·sqrt(Var[log d - log d*])``-style as in the KITTI
-    benchmark: ``sqrt(mean(e²) - mean(e)²) * 100``. With no valid pixel every metric is NaN.
+    score by declining to answer. SIlog follows the KITTI benchmark: ``100 * sqrt(mean(e²) - mean(e)²)``
+    with ``e = log d - log d*``. With no valid pixel every metric is NaN.
     """
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)

@@ -1,0 +1,165 @@
+"""Message <-> numpy conversions, shared by the live node and the bag tools.
+
+No rclpy import: every function reads attributes (``msg.height``, ``msg.k``, ...) that rclpy messages and
+rosbags-decoded messages both have, and writers return plain field dicts that the caller passes to its
+own message class (``sensor_msgs.msg.Image(**fields)`` or the rosbags typestore's class).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from gvdepth_core.geometry import Camera, CameraError
+from gvdepth_core.predictor import InputError
+
+#: bytes per pixel and numpy dtype / channel count per sensor_msgs/Image encoding this package reads or writes.
+ENCODINGS = {
+    "rgb8": (np.uint8, 3),
+    "bgr8": (np.uint8, 3),
+    "mono8": (np.uint8, 1),
+    "mono16": (np.uint16, 1),
+    "16UC1": (np.uint16, 1),
+    "32FC1": (np.float32, 1),
+}
+
+
+def image_to_array(msg: Any) -> tuple[np.ndarray, str]:
+    """sensor_msgs/Image -> (H x W [x C] array view, encoding). ``16UC1`` reads as ``mono16``.
+
+    Raises :class:`InputError` for an unsupported encoding or a step/size that does not match the data.
+    """
+    encoding = str(msg.encoding)
+    if encoding not in ENCODINGS:
+        raise InputError(f"unsupported image encoding {encoding!r}; supported: {', '.join(ENCODINGS)}")
+    dtype, channels = ENCODINGS[encoding]
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height < 1 or width < 1:
+        raise InputError(f"image size {width}x{height} is empty")
+    row_bytes = width * channels * np.dtype(dtype).itemsize
+    if step < row_bytes:
+        raise InputError(f"image step {step} is smaller than width x pixel size = {row_bytes} bytes")
+    data = msg.data if isinstance(msg.data, (bytes, bytearray, memoryview)) else np.asarray(msg.data, np.uint8)
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    if buffer.size != step * height:
+        raise InputError(f"image data has {buffer.size} bytes, expected step x height = {step * height}")
+    rows = buffer.reshape(height, step)[:, :row_bytes]
+    big_endian = bool(getattr(msg, "is_bigendian", False))
+    pixel = np.dtype(dtype).newbyteorder(">" if big_endian else "<")
+    array = np.ascontiguousarray(rows).view(pixel).reshape((height, width, channels) if channels > 1 else (height, width))
+    if big_endian:
+        array = array.astype(np.dtype(dtype).newbyteorder("="))
+    return array, ("mono16" if encoding == "16UC1" else encoding)
+
+
+def array_to_image_fields(array: np.ndarray, encoding: str) -> dict[str, Any]:
+    """H x W [x C] array -> the fields of a sensor_msgs/Image (without header), data as bytes.
+
+    ``data`` is ``bytes`` on purpose: assigning an ndarray to an rclpy message field is ~60x slower.
+    """
+    if encoding not in ENCODINGS:
+        raise ValueError(f"cannot write encoding {encoding!r}")
+    dtype, channels = ENCODINGS[encoding]
+    array = np.ascontiguousarray(array, dtype=np.dtype(dtype).newbyteorder("<"))
+    if array.ndim != (3 if channels > 1 else 2) or (channels > 1 and array.shape[2] != channels):
+        raise ValueError(f"{encoding} needs shape H x W{' x %d' % channels if channels > 1 else ''}, got {array.shape}")
+    return {"height": array.shape[0], "width": array.shape[1], "encoding": encoding, "is_bigendian": 0,
+            "step": array.shape[1] * channels * array.itemsize, "data": array.tobytes()}
+
+
+def camera_from_camera_info(msg: Any, *, height_m: float, pitch_rad: float, use_projection: bool = False) -> Camera:
+    """sensor_msgs/CameraInfo -> Camera. ``use_projection`` reads P (rectified images) instead of K.
+
+    Raises :class:`InputError` naming the bad value (zero or NaN focal length, empty size, ...).
+    """
+    values = np.asarray(msg.p if use_projection else msg.k, dtype=np.float64)
+    name = "P" if use_projection else "K"
+    if values.size != (12 if use_projection else 9):
+        raise InputError(f"CameraInfo.{name.lower()} has {values.size} values")
+    if not np.isfinite(values).all():
+        raise InputError(f"CameraInfo.{name.lower()} contains NaN or inf")
+    try:
+        return Camera.from_K(values, int(msg.width), int(msg.height), height_m, pitch_rad)
+    except CameraError as err:
+        raise InputError(f"CameraInfo: {err}") from err
+
+
+def camera_for_image(camera: Camera, width: int, height: int, tolerance: float = 0.01) -> Camera:
+    """The camera rescaled to an image of another size, when only the resolution differs.
+
+    A CameraInfo for 1242x375 applies to a 621x188 image (same aspect within ``tolerance``); other
+    mismatches raise :class:`InputError`.
+    """
+    if (camera.width, camera.height) == (width, height):
+        return camera
+    aspect_info, aspect_image = camera.width / camera.height, width / height
+    if abs(aspect_info / aspect_image - 1.0) > tolerance:
+        raise InputError(f"CameraInfo is {camera.width}x{camera.height} but the image is {width}x{height}, "
+                         "a different aspect ratio: cannot rescale K")
+    return camera.resize(width, height)
+
+
+def pitch_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Pitch (rotation about the body's y axis, REP-103 body frame: x forward, y left, z up) in radians.
+
+    Positive body pitch is nose *down* in REP-103 (right-handed about +y = left). The camera's
+    ``camera_pitch`` is negative when looking down, so callers use ``-pitch_from_quaternion(...)`` as the
+    camera pitch change; see the node for where the sign is applied.
+    """
+    values = (x, y, z, w)
+    if not all(math.isfinite(v) for v in values):
+        raise InputError("orientation quaternion contains NaN or inf")
+    norm = math.sqrt(sum(v * v for v in values))
+    if norm < 1e-9:
+        raise InputError("orientation quaternion has zero length")
+    x, y, z, w = (v / norm for v in values)
+    sin_pitch = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    return math.asin(sin_pitch)
+
+
+def pointcloud2_fields(points: np.ndarray) -> dict[str, Any]:
+    """A numpy structured array of float32 (and uint32 ``rgb``) fields -> sensor_msgs/PointCloud2 fields.
+
+    ``points`` is 1-D (unorganized, height 1) or 2-D (organized, H x W). Returns height, width, fields
+    (as dicts of name/offset/datatype/count for the caller's PointField class), is_bigendian,
+    point_step, row_step, data (bytes) and is_dense.
+    """
+    datatypes = {np.dtype(np.float32): 7, np.dtype(np.float64): 8, np.dtype(np.uint32): 6, np.dtype(np.uint8): 2}
+    if points.dtype.names is None:
+        raise ValueError("points must be a structured array with named fields (x, y, z, ...)")
+    fields = []
+    for name in points.dtype.names:
+        dtype, offset = points.dtype.fields[name][:2]
+        if dtype.newbyteorder("=") not in datatypes:
+            raise ValueError(f"field {name} has unsupported dtype {dtype}")
+        fields.append({"name": name, "offset": offset, "datatype": datatypes[dtype.newbyteorder("=")], "count": 1})
+    organized = points.ndim == 2
+    height, width = (points.shape if organized else (1, points.shape[0]))
+    data = np.ascontiguousarray(points)
+    has_nan = any(np.isnan(data[name]).any() for name in ("x", "y", "z") if name in data.dtype.names)
+    return {"height": height, "width": width, "fields": fields, "is_bigendian": False,
+            "point_step": points.dtype.itemsize, "row_step": points.dtype.itemsize * width,
+            "data": data.tobytes(), "is_dense": not has_nan}
+
+
+def pointcloud2_to_array(msg: Any) -> np.ndarray:
+    """sensor_msgs/PointCloud2 -> structured array of its fields (any field layout, padding kept out)."""
+    by_type = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+    order = ">" if msg.is_bigendian else "<"
+    names, formats, offsets = [], [], []
+    for field in msg.fields:
+        if int(field.datatype) not in by_type:
+            raise InputError(f"PointCloud2 field {field.name} has unknown datatype {field.datatype}")
+        names.append(field.name)
+        formats.append(order + by_type[int(field.datatype)])
+        offsets.append(int(field.offset))
+    dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(msg.point_step)})
+    count = int(msg.width) * int(msg.height)
+    data = msg.data if isinstance(msg.data, (bytes, bytearray, memoryview)) else np.asarray(msg.data, np.uint8)
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    if int(msg.row_step) * int(msg.height) != buffer.size or int(msg.point_step) * int(msg.width) > int(msg.row_step):
+        raise InputError(f"PointCloud2 data has {buffer.size} bytes, expected row_step x height = "
+                         f"{int(msg.row_step) * int(msg.height)}")
+    rows = buffer.reshape(int(msg.height), int(msg.row_step))[:, : int(msg.point_step) * int(msg.width)]
+    return np.ascontiguousarray(rows).view(dtype).reshape(count)
