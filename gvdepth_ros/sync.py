@@ -1,0 +1,99 @@
+"""Stamp-keyed pairing of images with CameraInfo (a small stand-in for message_filters).
+
+Pure Python with no rclpy import, so it is unit-tested in-process and reused by bag replay. Stamps are
+integer nanoseconds. Each image is paired with the CameraInfo of the same stamp, or the nearest one
+within ``slop_ns``; an image that finds none within ``wait_ns`` of newer CameraInfo traffic is reported
+unmatched, so that every frame is accounted for.
+"""
+from __future__ import annotations
+
+import bisect
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+Image = TypeVar("Image")
+Info = TypeVar("Info")
+
+
+@dataclass
+class Pair(Generic[Image, Info]):
+    stamp_ns: int
+    image: Image
+    info: Info | None  # None when unmatched
+    offset_ns: int = 0  # info stamp - image stamp
+    reason: str = ""
+
+
+class StampSync(Generic[Image, Info]):
+    """Pairs images with CameraInfo by stamp.
+
+    ``slop_ns`` = 0 asks for exact stamps. ``wait_ns`` is how far CameraInfo stamps may run ahead of an
+    image before that image is given up as unmatched. ``latch`` keeps using the newest CameraInfo when none
+    is near in time (common for a fixed camera that publishes CameraInfo rarely); it is off by default.
+    """
+
+    def __init__(self, slop_ns: int = 0, wait_ns: int = 500_000_000, max_infos: int = 100, max_images: int = 30,
+                 latch: bool = False):
+        if slop_ns < 0 or wait_ns < 0:
+            raise ValueError("slop_ns and wait_ns must be >= 0")
+        self.slop_ns, self.wait_ns, self.latch = int(slop_ns), int(wait_ns), latch
+        self.max_infos, self.max_images = max_infos, max_images
+        self._info_stamps: list[int] = []
+        self._infos: dict[int, Info] = {}
+        self._images: OrderedDict[int, Image] = OrderedDict()
+
+    def add_info(self, stamp_ns: int, info: Info) -> list[Pair[Image, Info]]:
+        """Store a CameraInfo; returns images that it completes or that can no longer be matched."""
+        if stamp_ns not in self._infos:
+            bisect.insort(self._info_stamps, stamp_ns)
+        self._infos[stamp_ns] = info
+        while len(self._info_stamps) > self.max_infos:
+            del self._infos[self._info_stamps.pop(0)]
+        return self._resolve()
+
+    def add_image(self, stamp_ns: int, image: Image) -> list[Pair[Image, Info]]:
+        """Store an image; returns it paired if its CameraInfo is already here, plus any images given up."""
+        self._images[stamp_ns] = image
+        out = self._resolve()
+        while len(self._images) > self.max_images:
+            old, img = self._images.popitem(last=False)
+            out.append(Pair(old, img, None, reason="no CameraInfo arrived before the image queue overflowed"))
+        return out
+
+    def _nearest(self, stamp_ns: int) -> tuple[int, Info] | None:
+        i = bisect.bisect_left(self._info_stamps, stamp_ns)
+        candidates = [s for s in self._info_stamps[max(0, i - 1): i + 1]]
+        if not candidates:
+            return None
+        best = min(candidates, key=lambda s: abs(s - stamp_ns))
+        return (best, self._infos[best]) if abs(best - stamp_ns) <= self.slop_ns else None
+
+    def _resolve(self) -> list[Pair[Image, Info]]:
+        out: list[Pair[Image, Info]] = []
+        newest = self._info_stamps[-1] if self._info_stamps else None
+        for stamp in list(self._images):
+            match = self._nearest(stamp)
+            if match is not None:
+                out.append(Pair(stamp, self._images.pop(stamp), match[1], match[0] - stamp))
+            elif newest is not None and self.latch:
+                out.append(Pair(stamp, self._images.pop(stamp), self._infos[newest], newest - stamp))
+            elif newest is not None and newest - stamp > self.slop_ns + self.wait_ns:
+                out.append(Pair(stamp, self._images.pop(stamp), None,
+                                reason=f"no CameraInfo within {self.slop_ns / 1e6:g} ms of the image stamp"))
+        return out
+
+    def flush(self) -> list[Pair[Image, Info]]:
+        """Give up on every waiting image (end of a bag, shutdown)."""
+        out = [Pair(stamp, image, None, reason="no CameraInfo before the end of input") for stamp, image in self._images.items()]
+        self._images.clear()
+        return out
+
+    @property
+    def waiting(self) -> int:
+        return len(self._images)
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time (``sec``, ``nanosec``) -> integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)

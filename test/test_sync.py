@@ -1,0 +1,47 @@
+from gvdepth_ros.sync import StampSync
+
+MS = 1_000_000
+
+
+def test_exact_pairs_in_either_arrival_order():
+    sync = StampSync(slop_ns=0)
+    assert sync.add_image(100, "img100") == []
+    [pair] = sync.add_info(100, "info100")
+    assert (pair.image, pair.info, pair.offset_ns) == ("img100", "info100", 0)
+    [pair] = sync.add_image(100, "again")
+    assert pair.info == "info100"
+
+
+def test_slop_picks_the_nearest_info():
+    sync = StampSync(slop_ns=10 * MS)
+    sync.add_info(0, "a")
+    sync.add_info(33 * MS, "b")
+    [pair] = sync.add_image(30 * MS, "img")
+    assert pair.info == "b" and pair.offset_ns == 3 * MS
+
+
+def test_unmatched_images_are_reported_not_dropped():
+    sync = StampSync(slop_ns=5 * MS, wait_ns=100 * MS)
+    assert sync.add_image(0, "orphan") == []
+    assert sync.add_info(50 * MS, "too late") == []  # might still be matched by an out-of-order info
+    [pair] = sync.add_info(200 * MS, "much later")
+    assert pair.image == "orphan" and pair.info is None and "within 5 ms" in pair.reason
+    sync.add_image(300 * MS, "left")
+    [pair] = sync.flush()
+    assert pair.image == "left" and pair.info is None and "end of input" in pair.reason
+
+
+def test_image_queue_overflow_reports_the_oldest():
+    sync = StampSync(max_images=2)
+    sync.add_image(1, "a")
+    sync.add_image(2, "b")
+    [pair] = sync.add_image(3, "c")
+    assert pair.image == "a" and pair.info is None and "overflowed" in pair.reason
+    assert sync.waiting == 2
+
+
+def test_latch_uses_the_newest_info_for_a_fixed_camera():
+    sync = StampSync(slop_ns=0, latch=True)
+    sync.add_info(0, "fixed")
+    [pair] = sync.add_image(5_000 * MS, "img")
+    assert pair.info == "fixed" and pair.offset_ns == -5_000 * MS
