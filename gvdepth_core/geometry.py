@@ -294,3 +294,42 @@ def project_points(points: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.n
         u = camera.fx * pts[:, 0] / z + camera.cx
         v = camera.fy * pts[:, 1] / z + camera.cy
     return u, v, z
+
+
+# ---- rigid transforms and sparse depth (numpy: LiDAR scans, TF, dataset extrinsics) -------------------------
+def rigid_transform(translation: Sequence[float], quaternion_xyzw: Sequence[float]) -> np.ndarray:
+    """4x4 transform from a translation and a unit quaternion (x, y, z, w), as in geometry_msgs/Transform."""
+    x, y, z, w = (float(v) for v in quaternion_xyzw)
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(norm) or norm < 1e-9:
+        raise ValueError(f"invalid rotation quaternion {quaternion_xyzw}")
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    out = np.eye(4)
+    out[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                   [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                   [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    out[:3, 3] = [float(v) for v in translation]
+    return out
+
+
+def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 rigid transform to [N, >=3] points (extra columns such as intensity are ignored)."""
+    pts = np.asarray(points, dtype=np.float64)[:, :3]
+    return pts @ transform[:3, :3].T + transform[:3, 3]
+
+
+def sparse_depth(points: np.ndarray, camera: Camera, min_depth_m: float = 1e-3) -> np.ndarray:
+    """Camera-frame points [N, 3] -> H x W float32 depth image, the nearest return per pixel, NaN elsewhere.
+
+    A point belongs to the pixel whose centre is nearest (pixel centres at integer coordinates).
+    """
+    u, v, z = project_points(points, camera)
+    with np.errstate(invalid="ignore"):
+        keep = np.isfinite(u) & np.isfinite(v) & (z > min_depth_m)
+    col, row, z = np.rint(u[keep]).astype(np.int64), np.rint(v[keep]).astype(np.int64), z[keep]
+    inside = (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
+    col, row, z = col[inside], row[inside], z[inside]
+    depth = np.full((camera.height, camera.width), np.nan, np.float32)
+    order = np.argsort(-z, kind="stable")  # far first, so the nearest return is written last and wins
+    depth[row[order], col[order]] = z[order]
+    return depth

@@ -189,7 +189,7 @@ def test_backproject_then_project_returns_the_pixel():
 
 # ---- real data -----------------------------------------------------------------------------------------
 def test_vct_ground_depth_matches_kitti_lidar_ground_returns(kitti_object):
-    from gvdepth_core.data.kitti import KittiCalib, read_velodyne, transform_points
+    from gvdepth_core.data.kitti import KittiCalib, read_velodyne
 
     medians = []
     for calib_path in sorted((kitti_object / "calib").glob("*.txt")):
@@ -197,7 +197,7 @@ def test_vct_ground_depth_matches_kitti_lidar_ground_returns(kitti_object):
         image = cv2.imread(str(kitti_object / "image_2" / f"{frame}.png"))
         calib = KittiCalib.read(calib_path)
         cam = calib.camera(image.shape[1], image.shape[0], height_m=1.65, pitch_rad=0.0)
-        pts = transform_points(calib.velo_to_camera(), read_velodyne(kitti_object / "velodyne" / f"{frame}.bin"))
+        pts = g.transform_points(calib.velo_to_camera(), read_velodyne(kitti_object / "velodyne" / f"{frame}.bin"))
         u, v, z = g.project_points(pts, cam)
         inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
         ground = inside & (np.abs(pts[:, 1] - 1.65) < 0.15) & (z > 5) & (z < 20)
@@ -208,3 +208,39 @@ def test_vct_ground_depth_matches_kitti_lidar_ground_returns(kitti_object):
     assert len(medians) == 12
     assert np.median(medians) < 0.05, medians
     assert max(medians) < 0.10, medians
+
+
+def test_sparse_depth_matches_kitti_projection_through_P2_R0_Tr(kitti_object):
+    """The core's projection equals KITTI's documented P2 · R0_rect · Tr_velo_to_cam, nearest return per pixel."""
+    from gvdepth_core.data.kitti import KittiCalib, read_velodyne
+
+    frame = "000003"
+    image = cv2.imread(str(kitti_object / "image_2" / f"{frame}.png"))
+    calib = KittiCalib.read(kitti_object / "calib" / f"{frame}.txt")
+    cam = calib.camera(image.shape[1], image.shape[0])
+    velo = read_velodyne(kitti_object / "velodyne" / f"{frame}.bin")
+    got = g.sparse_depth(g.transform_points(calib.velo_to_camera(), velo), cam)
+
+    homogeneous = np.c_[velo[:, :3], np.ones(len(velo))].T
+    rect = np.eye(4)
+    rect[:3, :3] = calib.R0_rect
+    projected = calib.P2 @ rect @ np.vstack([calib.Tr_velo_to_cam, [0, 0, 0, 1]]) @ homogeneous
+    depth = projected[2]
+    front = depth > 1e-3
+    u, v, depth = projected[0, front] / depth[front], projected[1, front] / depth[front], depth[front]
+    expected = np.full(got.shape, np.inf)
+    cols, rows = np.rint(u).astype(int), np.rint(v).astype(int)
+    ok = (cols >= 0) & (cols < cam.width) & (rows >= 0) & (rows < cam.height)
+    for r, c, d in zip(rows[ok], cols[ok], depth[ok]):
+        expected[r, c] = min(expected[r, c], d)
+    expected[np.isinf(expected)] = np.nan
+    assert np.isfinite(got).sum() > 10000
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(expected))
+    np.testing.assert_allclose(got[np.isfinite(got)], expected[np.isfinite(expected)], rtol=1e-5)
+
+
+def test_rigid_transform_from_quaternion():
+    quarter = g.rigid_transform([1.0, 2.0, 3.0], [0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)])
+    np.testing.assert_allclose(g.transform_points(quarter, np.array([[1.0, 0.0, 0.0]])), [[1.0, 3.0, 3.0]], atol=1e-12)
+    with pytest.raises(ValueError, match="invalid rotation quaternion"):
+        g.rigid_transform([0, 0, 0], [0, 0, 0, 0])

@@ -54,9 +54,3 @@ def read_velodyne(path: str | Path) -> np.ndarray:
     if data.size % 4:
         raise ValueError(f"{path}: {data.size} floats is not a whole number of (x, y, z, r) points")
     return data.reshape(-1, 4)
-
-
-def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 rigid transform to [N, 3] points."""
-    pts = np.asarray(points, dtype=np.float64)[:, :3]
-    return pts @ transform[:3, :3].T + transform[:3, 3]

@@ -1,0 +1,64 @@
+"""Static TF chains (a small stand-in for tf2 for /tf_static in bags)."""
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from gvdepth_core.geometry import rigid_transform
+
+
+class TfError(LookupError):
+    """No chain of static transforms connects the two frames."""
+
+
+class StaticTfTree:
+    """Static transforms between frames; looks up the composed transform between any two connected frames.
+
+    An edge parent -> child stores ``T_parent_child`` (it maps child-frame points into the parent frame), as
+    geometry_msgs/TransformStamped does with header.frame_id = parent and child_frame_id = child.
+    """
+
+    def __init__(self) -> None:
+        self._edges: dict[str, dict[str, np.ndarray]] = {}
+
+    def add(self, parent: str, child: str, transform: np.ndarray) -> None:
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        self._edges.setdefault(parent, {})[child] = transform
+        self._edges.setdefault(child, {})[parent] = np.linalg.inv(transform)
+
+    def add_message(self, msg: Any) -> int:
+        """Add every transform of a tf2_msgs/TFMessage (rclpy or rosbags); returns how many."""
+        for stamped in msg.transforms:
+            t, q = stamped.transform.translation, stamped.transform.rotation
+            self.add(stamped.header.frame_id, stamped.child_frame_id,
+                     rigid_transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w)))
+        return len(msg.transforms)
+
+    @property
+    def frames(self) -> list[str]:
+        return sorted(self._edges)
+
+    def lookup(self, target: str, source: str) -> np.ndarray:
+        """4x4 ``T_target_source``: maps points in ``source`` into ``target`` (tf2's lookupTransform order)."""
+        target, source = target.lstrip("/"), source.lstrip("/")
+        if target == source:
+            return np.eye(4)
+        missing = [f for f in (target, source) if f not in self._edges]
+        if missing:
+            raise TfError(f"no static transform mentions frame(s) {', '.join(repr(m) for m in missing)}; "
+                          f"known frames: {', '.join(self.frames) or 'none'}")
+        # breadth-first search from target; each step composes T_target_frame @ T_frame_next
+        chains = {target: np.eye(4)}
+        queue = deque([target])
+        while queue:
+            frame = queue.popleft()
+            for neighbour, transform in self._edges[frame].items():
+                if neighbour not in chains:
+                    chains[neighbour] = chains[frame] @ transform
+                    if neighbour == source:
+                        return chains[neighbour]
+                    queue.append(neighbour)
+        raise TfError(f"frames {target!r} and {source!r} are not connected by static transforms; "
+                      f"{target!r} reaches: {', '.join(sorted(chains))}")
