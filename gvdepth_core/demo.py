@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import torch
 
-from .geometry import Camera, row_for_ground_ratio
+from .geometry import Camera, project_points, row_for_ground_ratio
 
 
 def kitti_like_camera(width: int = 1242, height: int = 375) -> Camera:
@@ -25,8 +25,10 @@ def make_demo_frame(camera: Camera, seed: int = 0) -> np.ndarray:
     image[horizon:] = (95, 95, 100)
 
     def to_pixel(x_m: float, z_m: float) -> tuple[int, int]:
+        """Pixel of the ground point x_m to the right, z_m ahead (row from the ground geometry)."""
         v = float(row_for_ground_ratio(z_m / camera.height_m, cam))
-        return int(round(camera.cx + camera.fx * x_m / z_m)), int(round(v))
+        u = project_points(np.array([[x_m, 0.0, z_m]]), camera)[0][0]
+        return int(round(u)), int(round(v))
 
     for lane_x in (-5.4, -1.8, 1.8, 5.4):
         pts = np.array([to_pixel(lane_x, z) for z in np.geomspace(2.0, 80.0, 40)], np.int32)

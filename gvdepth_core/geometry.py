@@ -174,6 +174,16 @@ def ground_depth(v: Tensor, cam: Tensor) -> Tensor:
     return torch.where(g > _EPS, h / g.clamp_min(_EPS), torch.full_like(g, math.inf))
 
 
+def bounded_ground_depth(v: Tensor, cam: Tensor, near_ratio: float, far_ratio: float) -> Tensor:
+    """Ground depth clamped to [near_ratio, far_ratio] camera heights; far_ratio·h at and above the horizon.
+
+    The finite ground prior GEDepth-style models blend with (the sky and the horizon get the far bound).
+    """
+    h = _unpack(cam)[4]
+    ratio = 1.0 / inverse_ground_ratio(v, cam).clamp_min(1.0 / far_ratio)
+    return h * ratio.clamp(near_ratio, far_ratio)
+
+
 def ground_depth_map(cam: Tensor, height: int, width: int) -> Tensor:
     """Ground-plane depth for every pixel of an H x W image, [B, 1, H, W]; +inf above the horizon."""
     _, v = pixel_grid(height, width, like=cam)

@@ -244,3 +244,14 @@ def test_rigid_transform_from_quaternion():
     np.testing.assert_allclose(g.transform_points(quarter, np.array([[1.0, 0.0, 0.0]])), [[1.0, 3.0, 3.0]], atol=1e-12)
     with pytest.raises(ValueError, match="invalid rotation quaternion"):
         g.rigid_transform([0, 0, 0], [0, 0, 0, 0])
+
+
+def test_bounded_ground_depth_is_the_ground_depth_inside_the_bounds():
+    cam = Camera(721.0, 721.0, 609.0, 172.0, 1242, 375, 1.65, math.radians(-0.66))
+    t = cam.tensor(DT)[None]
+    v = torch.tensor([cam.horizon_row - 10, cam.horizon_row, 200.0, 374.0, 5000.0], dtype=DT).reshape(1, 1, 1, -1)
+    got = g.bounded_ground_depth(v, t, near_ratio=1.0, far_ratio=40.0).reshape(-1)
+    exact = g.ground_depth(v, t).reshape(-1)
+    assert got[0] == got[1] == pytest.approx(40.0 * 1.65)
+    assert got[2] == pytest.approx(float(exact[2])) and got[3] == pytest.approx(float(exact[3]))
+    assert got[4] == pytest.approx(1.65)

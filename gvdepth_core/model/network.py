@@ -204,8 +204,7 @@ class GVDepthModel(nn.Module):
             out.update(depth_vertical=depth_y, canonical_vertical=row, sigma_vertical=_sigma(depth_y, y[:, 1:2]))
         if self.residual_branch is not None:
             y = self.residual_branch(x)
-            ratio = 1.0 / geometry.inverse_ground_ratio(v, camera).clamp_min(1.0 / cfg.far_ratio)
-            depth_ground = camera[:, 4].reshape(-1, 1, 1, 1) * ratio.clamp(cfg.near_ratio, cfg.far_ratio)
+            depth_ground = geometry.bounded_ground_depth(v, camera, cfg.near_ratio, cfg.far_ratio)
             depth_residual = _DEPTH_PRIOR_M * torch.exp(y[:, :1].clamp(-6.0, 6.0))
             attention = torch.sigmoid(y[:, 2:3])
             out.update(depth=attention * depth_ground + (1 - attention) * depth_residual,
