@@ -22,5 +22,9 @@ setup(
     # in a ROS install, package.xml names the system ones.
     install_requires=["setuptools"],
     zip_safe=False,
-    entry_points={"console_scripts": ["gvdepth = gvdepth_ros.cli:main"]},
+    entry_points={"console_scripts": [
+        "gvdepth = gvdepth_ros.cli:main",
+        "gvdepth-node = gvdepth_ros.node:main",
+        "gvdepth_node = gvdepth_ros.node:main",  # the name `ros2 run gvdepth gvdepth_node` looks for
+    ]},
 )

@@ -104,6 +104,13 @@ class Camera:
                        cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5,
                        width=int(width), height=int(height))
 
+    def subsample(self, step: int) -> "Camera":
+        """Camera of ``image[::step, ::step]``: pixel u' = u / step, so f and c divide by step."""
+        if step < 1:
+            raise CameraError(f"subsample step must be >= 1, got {step}")
+        return replace(self, fx=self.fx / step, fy=self.fy / step, cx=self.cx / step, cy=self.cy / step,
+                       width=-(-self.width // step), height=-(-self.height // step))
+
     def with_pose(self, height_m: float | None = None, pitch_rad: float | None = None) -> "Camera":
         return replace(self,
                        height_m=self.height_m if height_m is None else float(height_m),

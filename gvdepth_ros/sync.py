@@ -2,12 +2,15 @@
 
 Pure Python with no rclpy import, so it is unit-tested in-process and reused by bag replay. Stamps are
 integer nanoseconds. Each image is paired with the CameraInfo of the same stamp, or the nearest one
-within ``slop_ns``; an image that finds none within ``wait_ns`` of newer CameraInfo traffic is reported
-unmatched, so that every frame is accounted for.
+within ``slop_ns``. An image is reported unmatched, so that every frame is accounted for, when CameraInfo
+stamps have moved more than ``wait_ns`` past it (the CameraInfo stream is in order, so its info is not
+coming), when it has waited ``wait_ns`` on the clock (:meth:`expire`, for a silent CameraInfo topic), or
+at :meth:`flush`. Image stamps never expire other images: the two topics are delivered independently.
 """
 from __future__ import annotations
 
 import bisect
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -28,13 +31,13 @@ class Pair(Generic[Image, Info]):
 class StampSync(Generic[Image, Info]):
     """Pairs images with CameraInfo by stamp.
 
-    ``slop_ns`` = 0 asks for exact stamps. ``wait_ns`` is how far CameraInfo stamps may run ahead of an
-    image before that image is given up as unmatched. ``latch`` keeps using the newest CameraInfo when none
+    ``slop_ns`` = 0 asks for exact stamps. ``wait_ns`` is how far CameraInfo stamps may run ahead of an image,
+    and how long it may wait on ``clock`` (seconds, monotonic by default), before it is given up. ``latch`` keeps using the newest CameraInfo when none
     is near in time (common for a fixed camera that publishes CameraInfo rarely); it is off by default.
     """
 
     def __init__(self, slop_ns: int = 0, wait_ns: int = 500_000_000, max_infos: int = 100, max_images: int = 30,
-                 latch: bool = False):
+                 latch: bool = False, clock=time.monotonic):
         if slop_ns < 0 or wait_ns < 0:
             raise ValueError("slop_ns and wait_ns must be >= 0")
         self.slop_ns, self.wait_ns, self.latch = int(slop_ns), int(wait_ns), latch
@@ -42,6 +45,8 @@ class StampSync(Generic[Image, Info]):
         self._info_stamps: list[int] = []
         self._infos: dict[int, Info] = {}
         self._images: OrderedDict[int, Image] = OrderedDict()
+        self._arrived: dict[int, float] = {}
+        self._clock = clock
 
     def add_info(self, stamp_ns: int, info: Info) -> list[Pair[Image, Info]]:
         """Store a CameraInfo; returns images that it completes or that can no longer be matched."""
@@ -55,9 +60,11 @@ class StampSync(Generic[Image, Info]):
     def add_image(self, stamp_ns: int, image: Image) -> list[Pair[Image, Info]]:
         """Store an image; returns it paired if its CameraInfo is already here, plus any images given up."""
         self._images[stamp_ns] = image
+        self._arrived[stamp_ns] = self._clock()
         out = self._resolve()
         while len(self._images) > self.max_images:
             old, img = self._images.popitem(last=False)
+            self._arrived.pop(old, None)
             out.append(Pair(old, img, None, reason="no CameraInfo arrived before the image queue overflowed"))
         return out
 
@@ -75,18 +82,30 @@ class StampSync(Generic[Image, Info]):
         for stamp in list(self._images):
             match = self._nearest(stamp)
             if match is not None:
-                out.append(Pair(stamp, self._images.pop(stamp), match[1], match[0] - stamp))
+                out.append(Pair(stamp, self._take(stamp), match[1], match[0] - stamp))
             elif newest is not None and self.latch:
-                out.append(Pair(stamp, self._images.pop(stamp), self._infos[newest], newest - stamp))
+                out.append(Pair(stamp, self._take(stamp), self._infos[newest], newest - stamp))
             elif newest is not None and newest - stamp > self.slop_ns + self.wait_ns:
-                out.append(Pair(stamp, self._images.pop(stamp), None,
+                out.append(Pair(stamp, self._take(stamp), None,
                                 reason=f"no CameraInfo within {self.slop_ns / 1e6:g} ms of the image stamp"))
         return out
+
+    def _take(self, stamp: int) -> Image:
+        self._arrived.pop(stamp, None)
+        return self._images.pop(stamp)
+
+    def expire(self) -> list[Pair[Image, Info]]:
+        """Give up on images that have waited longer than ``wait_ns`` on the clock."""
+        limit = self._clock() - self.wait_ns * 1e-9
+        return [Pair(stamp, self._take(stamp), None,
+                     reason=f"no CameraInfo arrived within {self.wait_ns * 1e-9:g} s")
+                for stamp in list(self._images) if self._arrived.get(stamp, limit) < limit]
 
     def flush(self) -> list[Pair[Image, Info]]:
         """Give up on every waiting image (end of a bag, shutdown)."""
         out = [Pair(stamp, image, None, reason="no CameraInfo before the end of input") for stamp, image in self._images.items()]
         self._images.clear()
+        self._arrived.clear()
         return out
 
     @property

@@ -45,3 +45,16 @@ def test_latch_uses_the_newest_info_for_a_fixed_camera():
     sync.add_info(0, "fixed")
     [pair] = sync.add_image(5_000 * MS, "img")
     assert pair.info == "fixed" and pair.offset_ns == -5_000 * MS
+
+
+def test_an_image_on_a_silent_camera_info_topic_expires_on_the_clock():
+    now = [0.0]
+    sync = StampSync(slop_ns=0, wait_ns=500 * MS, clock=lambda: now[0])
+    assert sync.add_image(0, "first") == []
+    now[0] = 0.4
+    assert sync.add_image(10 * 1000 * MS, "much later stamp") == [], "image stamps never expire other images"
+    assert sync.expire() == []
+    now[0] = 0.6
+    [pair] = sync.expire()
+    assert pair.image == "first" and pair.info is None and "within 0.5 s" in pair.reason
+    assert sync.waiting == 1

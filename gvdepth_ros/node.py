@@ -1,0 +1,384 @@
+"""gvdepth_node: live fused depth, per-cue depth and uncertainty, and a point cloud from Image + CameraInfo.
+
+A thin rclpy layer over :class:`gvdepth_core.predictor.Predictor`: message conversions come from
+:mod:`gvdepth_ros.conversions`, pairing from :mod:`gvdepth_ros.sync`, parameters from
+:mod:`gvdepth_ros.settings`. Subscription callbacks only pair and enqueue; one worker thread runs
+inference and publishes, so DDS callbacks never block. Every incoming frame is either published or
+counted as dropped with a reason on /diagnostics.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+
+from gvdepth_core import geometry
+from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
+from gvdepth_core.predictor import SUPPORTED_ENCODINGS, InputError, Prediction, Predictor
+from gvdepth_core.preview import colorize_depth
+
+from .conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info, image_to_array,
+                          pitch_from_quaternion, pointcloud2_fields)
+from .settings import PARAMETERS, SPECS, NodeSettings, validate
+from .stats import FrameStats
+from .sync import StampSync, stamp_to_ns
+
+NODE_NAME = "gvdepth_node"
+#: Input encodings: the predictor's, plus 16UC1 read as mono16.
+INPUT_ENCODINGS = SUPPORTED_ENCODINGS + ("16UC1",)
+DEPTH_TOPICS = {"depth": "depth", "depth_focal": "depth_focal", "depth_vertical": "depth_vertical",
+                "uncertainty_focal": "sigma_focal", "uncertainty_vertical": "sigma_vertical"}
+_ODOMETRY_HISTORY = 200
+
+
+class FrameRejected(Exception):
+    def __init__(self, reason: str, detail: str):
+        super().__init__(detail)
+        self.reason = reason
+
+
+def build_predictor(settings: NodeSettings) -> Predictor:
+    checkpoint = settings.checkpoint or bundled_checkpoint()
+    if not checkpoint:
+        raise CheckpointError("no checkpoint given and no bundled model is installed; set the 'checkpoint' parameter")
+    return Predictor(checkpoint, backend=settings.backend, device=settings.device, threads=settings.threads,
+                     inference_height=settings.inference_height or None, max_depth_m=settings.max_depth)
+
+
+def _descriptor(spec) -> ParameterDescriptor:
+    desc = ParameterDescriptor(name=spec.name, description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        desc.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.low is not None and spec.kind is float:
+        desc.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high))]
+    elif spec.low is not None and spec.kind is int:
+        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high))]
+    return desc
+
+
+class DepthNode(Node):
+    def __init__(self, **kwargs: Any):
+        super().__init__(NODE_NAME, **kwargs)
+        self.stats = FrameStats()
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        problems = [reason for name, value in values.items() if (reason := validate(name, value))]
+        if problems:
+            raise ValueError("invalid parameters: " + "; ".join(problems))
+        self._settings = NodeSettings(**{k: float(v) if SPECS[k].kind is float else v for k, v in values.items()})
+        self._predictor = build_predictor(self._settings)  # a bad checkpoint fails here, at start-up
+        self._lock = threading.Lock()  # guards settings/predictor swaps, the sync and odometry state
+        self._sync = self._make_sync(self._settings)
+        self._odometry: deque[tuple[int, float]] = deque(maxlen=_ODOMETRY_HISTORY)
+        self._rest_pitch: float | None = None if self._settings.odometry_rest_from_first else self._settings.odometry_rest_pitch
+        self._pose = (self._settings.camera_height, self._settings.camera_pitch, "parameter")
+        self._queue: deque = deque()
+        self._wake = threading.Condition()
+        self._stopping = False
+        self._last_log: dict[str, tuple[float, int]] = {}
+
+        s = self._settings
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.qos_depth,
+                         reliability=ReliabilityPolicy.BEST_EFFORT if s.qos_reliability == "best_effort"
+                         else ReliabilityPolicy.RELIABLE)
+        # Inputs run in a reentrant group: images and CameraInfo are taken concurrently (a mutually exclusive
+        # group lets a backlog of images starve CameraInfo), and a parameter change that rebuilds the predictor
+        # does not hold them up. The shared state is behind self._lock.
+        inputs = ReentrantCallbackGroup()
+        self.create_subscription(Image, "image", self._on_image, qos, callback_group=inputs)
+        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos, callback_group=inputs)
+        if s.use_odometry_pitch:
+            self.create_subscription(Odometry, "odom", self._on_odometry, qos, callback_group=inputs)
+        out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        self._depth_pubs = {topic: self.create_publisher(Image, topic, out_qos) for topic in DEPTH_TOPICS}
+        self._points_pub = self.create_publisher(PointCloud2, "points", out_qos)
+        self._preview_pub = self.create_publisher(Image, "depth_preview", out_qos)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(s.diagnostics_period, self._publish_diagnostics, callback_group=MutuallyExclusiveCallbackGroup())
+        self.add_pre_set_parameters_callback(self._count_bad_parameters)
+        self.add_on_set_parameters_callback(self._on_parameters)
+
+        self._worker = threading.Thread(target=self._work, name="gvdepth-inference", daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f"ready: {s.backend} on {s.device}, {s.threads} thread(s), inference height {s.inference_height or 'native'}, "
+            f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
+
+    # ---- parameters -----------------------------------------------------------------------------
+    @staticmethod
+    def _make_sync(s: NodeSettings) -> StampSync:
+        return StampSync(slop_ns=int(s.sync_slop * 1e9), wait_ns=int(s.camera_info_wait * 1e9))
+
+    def _count_bad_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        # Runs before rclpy applies the descriptors' ranges, so that every rejected value is counted.
+        for p in params:
+            reason = validate(p.name, p.value) if p.name in SPECS else None
+            if reason is None and p.name in SPECS and SPECS[p.name].read_only:
+                reason = f"{p.name} is read-only: set it at start-up"
+            if reason:
+                self.stats.reject("parameter", reason)
+                self.get_logger().warning(f"parameter change rejected: {reason}")
+        return params
+
+    def _on_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {}
+        for p in params:
+            if p.name not in SPECS:
+                continue
+            reason = validate(p.name, p.value) or (f"{p.name} is read-only: set it at start-up"
+                                                   if SPECS[p.name].read_only else None)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            changes[p.name] = float(p.value) if SPECS[p.name].kind is float else p.value
+        if not changes:
+            return SetParametersResult(successful=True)
+        new = self._settings.changed(**changes)
+        predictor = self._predictor
+        if new.predictor_key() != self._settings.predictor_key() or new.max_depth != self._settings.max_depth:
+            try:
+                predictor = build_predictor(new)
+            except Exception as err:  # a missing checkpoint, a backend that cannot start, ...
+                reason = f"cannot build the predictor: {err}"
+                self.stats.reject("parameter", reason)
+                return SetParametersResult(successful=False, reason=reason)
+        with self._lock:
+            if new.sync_slop != self._settings.sync_slop or new.camera_info_wait != self._settings.camera_info_wait:
+                self._sync = self._make_sync(new)
+            if new.odometry_rest_from_first != self._settings.odometry_rest_from_first or \
+                    new.odometry_rest_pitch != self._settings.odometry_rest_pitch:
+                self._rest_pitch = None if new.odometry_rest_from_first else new.odometry_rest_pitch
+            self._settings, self._predictor = new, predictor
+        self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
+        return SetParametersResult(successful=True)
+
+    # ---- subscriptions: pair, enqueue, never block ---------------------------------------------------------
+    def _on_image(self, msg: Image) -> None:
+        self.stats.frame_in()
+        with self._lock:
+            pairs = self._sync.add_image(stamp_to_ns(msg.header.stamp), msg) + self._sync.expire()
+        self._dispatch(pairs)
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        with self._lock:
+            pairs = self._sync.add_info(stamp_to_ns(msg.header.stamp), msg)
+        self._dispatch(pairs)
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        q = msg.pose.pose.orientation
+        try:
+            # odometry pitch, nose up positive like camera_pitch (REP-103's rotation about +y is nose down)
+            pitch = -pitch_from_quaternion(q.x, q.y, q.z, q.w)
+        except InputError as err:
+            self._reject_odometry(str(err))
+            return
+        with self._lock:
+            if self._rest_pitch is None:
+                self._rest_pitch = pitch
+            change = pitch - self._rest_pitch
+            if abs(change) > self._settings.odometry_max_pitch_change:
+                reason = (f"odometry pitch change {change:.3f} rad from rest exceeds "
+                          f"odometry_max_pitch_change={self._settings.odometry_max_pitch_change}")
+            else:
+                reason = ""
+                self._odometry.append((stamp_to_ns(msg.header.stamp), change))
+        if reason:
+            self._reject_odometry(reason)
+
+    def _reject_odometry(self, reason: str) -> None:
+        self.stats.reject("odometry", f"odometry ignored: {reason}")
+        self.get_logger().warning(f"odometry ignored: {reason}", throttle_duration_sec=1.0)
+
+    def _dispatch(self, pairs) -> None:
+        for pair in pairs:
+            if pair.info is None:
+                self._drop("no_camera_info", f"image {pair.stamp_ns * 1e-9:.3f}: {pair.reason}")
+                continue
+            with self._wake:
+                if self._settings.queue_policy == "latest":
+                    while self._queue:
+                        self._queue.popleft()
+                        self._drop("busy", "", log=False)
+                elif len(self._queue) >= self._settings.queue_size:
+                    self._queue.popleft()
+                    self._drop("queue_full", f"queue_size={self._settings.queue_size} frames waiting: dropped the oldest")
+                self._queue.append((pair.image, pair.info))
+                self._wake.notify()
+
+    def _drop(self, reason: str, detail: str, log: bool = True) -> None:
+        self.stats.drop(reason, detail)
+        if not (log and detail):
+            return
+        # one line per rejected frame, but at most one a second per reason (a camera with the wrong encoding
+        # would otherwise log at frame rate); the count on /diagnostics is exact either way
+        now = time.monotonic()
+        with self._lock:
+            last, suppressed = self._last_log.get(reason, (-1e9, 0))
+            if now - last < 1.0:
+                self._last_log[reason] = (last, suppressed + 1)
+                return
+            self._last_log[reason] = (now, 0)
+        more = f" (+{suppressed} more in the last second)" if suppressed else ""
+        self.get_logger().warning(f"frame dropped ({reason}): {detail}{more}")
+
+    # ---- the worker -----------------------------------------------------------------------------
+    def _work(self) -> None:
+        torch.set_num_threads(self._settings.threads)
+        while True:
+            with self._wake:
+                while not self._queue and not self._stopping:
+                    self._wake.wait()
+                if self._stopping:
+                    return
+                image, info = self._queue.popleft()
+            try:
+                self._process(image, info)
+            except FrameRejected as err:
+                self._drop(err.reason, str(err))
+            except Exception as err:  # keep serving: an unexpected failure costs one frame, counted
+                self._drop("inference_error", f"{type(err).__name__}: {err}")
+
+    def _camera_pose(self, s: NodeSettings, stamp_ns: int) -> tuple[float, float, str]:
+        if not s.use_odometry_pitch:
+            return s.camera_height, s.camera_pitch, "parameter"
+        with self._lock:
+            samples = list(self._odometry)
+        if not samples:
+            return s.camera_height, s.camera_pitch, "parameter (no odometry yet)"
+        odo_stamp, change = min(samples, key=lambda item: abs(item[0] - stamp_ns))
+        if abs(odo_stamp - stamp_ns) > s.odometry_timeout * 1e9:
+            return s.camera_height, s.camera_pitch, "parameter (odometry stale)"
+        return s.camera_height, s.camera_pitch + change, "odometry"
+
+    def _process(self, msg: Image, info: CameraInfo) -> None:
+        with self._lock:
+            s, predictor = self._settings, self._predictor
+        if msg.encoding not in INPUT_ENCODINGS:
+            raise FrameRejected("unsupported_encoding", f"encoding {msg.encoding!r} is not one of {', '.join(INPUT_ENCODINGS)}")
+        if msg.width < 2 or msg.height < 2 or msg.width * msg.height > s.max_image_pixels:
+            raise FrameRejected("bad_image_size", f"image {msg.width}x{msg.height} is outside 2x2 .. "
+                                                  f"max_image_pixels={s.max_image_pixels}")
+        try:
+            array, encoding = image_to_array(msg)
+        except InputError as err:
+            raise FrameRejected("bad_image", str(err)) from err
+        stamp = stamp_to_ns(msg.header.stamp)
+        height_m, pitch_rad, source = self._camera_pose(s, stamp)
+        self._pose = (height_m, pitch_rad, source)
+        try:
+            camera = camera_from_camera_info(info, height_m=height_m, pitch_rad=pitch_rad,
+                                             use_projection=s.use_projection_matrix)
+        except InputError as err:
+            raise FrameRejected("bad_camera_info", str(err)) from err
+        try:
+            camera = camera_for_image(camera, array.shape[1], array.shape[0])
+        except InputError as err:
+            raise FrameRejected("camera_info_mismatch", str(err)) from err
+        wanted = [t for t, pub in self._depth_pubs.items() if pub.get_subscription_count()]
+        want_points = self._points_pub.get_subscription_count() > 0
+        want_preview = self._preview_pub.get_subscription_count() > 0
+        if not (wanted or want_points or want_preview):
+            raise FrameRejected("no_subscribers", "")
+        pred = predictor.predict(array, camera, encoding)
+        for topic in wanted:
+            out = Image(header=msg.header, **array_to_image_fields(getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
+            self._depth_pubs[topic].publish(out)
+        if want_points:
+            self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s))
+        if want_preview:
+            preview = colorize_depth(pred.depth, max_depth=s.max_depth)
+            self._preview_pub.publish(Image(header=msg.header, **array_to_image_fields(preview, "bgr8")))
+        self.stats.frame_out(pred.inference_ms)
+
+    @staticmethod
+    def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> PointCloud2:
+        step = s.points_stride
+        depth = pred.depth[::step, ::step]
+        camera = pred.camera.subsample(step)
+        xyz = geometry.backproject(torch.from_numpy(np.ascontiguousarray(depth))[None, None],
+                                   camera.tensor()[None])[0].numpy()
+        valid = np.isfinite(depth) & (depth <= s.points_max_range)
+        names = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + ([("rgb", "<f4")] if s.points_rgb else [])
+        points = np.zeros(depth.shape, dtype=names)
+        for i, axis in enumerate("xyz"):
+            points[axis] = np.where(valid, xyz[i], np.nan)
+        if s.points_rgb:
+            rgb = array[::step, ::step]
+            if rgb.ndim == 2:
+                rgb = np.repeat((rgb >> 8 if rgb.dtype == np.uint16 else rgb)[..., None], 3, axis=2)
+            elif encoding == "bgr8":
+                rgb = rgb[..., ::-1]
+            rgb = rgb.astype(np.uint32)
+            points["rgb"] = ((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]).view(np.float32)
+        fields = pointcloud2_fields(points if s.points_organized else points[valid])
+        fields["fields"] = [PointField(**f) for f in fields["fields"]]
+        return PointCloud2(header=msg.header, **fields)
+
+    # ---- diagnostics and shutdown ----------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            expired = self._sync.expire()
+        self._dispatch(expired)
+        values = self.stats.snapshot()
+        height_m, pitch_rad, source = self._pose
+        s = self._settings
+        values.update(camera_height=f"{height_m:.4f}", camera_pitch=f"{pitch_rad:.6f}", pose_source=source,
+                      backend=s.backend, queue_policy=s.queue_policy)
+        dropped = int(values["frames_dropped"]) - int(values.get("dropped.no_subscribers", 0))
+        level = DiagnosticStatus.OK
+        message = f"{values['frames_out']} of {values['frames_in']} frames published"
+        if dropped or source != "parameter" and source != "odometry":
+            level = DiagnosticStatus.WARN
+            message += f", {dropped} dropped" + (f", pitch from {source}" if source not in ("parameter", "odometry") else "")
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: depth", message=message,
+                                  hardware_id=s.device, values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(array)
+
+    def stop(self) -> None:
+        with self._wake:
+            self._stopping = True
+            self._wake.notify_all()
+        self._worker.join(timeout=10.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    try:
+        node = DepthNode()
+    except Exception as err:  # bad checkpoint or parameters: one clear line, non-zero exit
+        print(f"gvdepth_node: cannot start: {err}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = MultiThreadedExecutor(num_threads=3)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""The node's parameters as data: names, types, defaults, ranges and docs, and one immutable settings object.
+
+No rclpy import: the node declares its parameters from :data:`PARAMETERS`, and the parameter callback
+calls :func:`validate` before swapping in a new :class:`NodeSettings`. README's parameter table is made
+from the same list (``python -m gvdepth_ros.settings``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, make_dataclass, replace
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False  # changing it needs a restart (subscriptions are created at start-up)
+    rebuilds_predictor: bool = False
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+
+PARAMETERS: tuple[Spec, ...] = (
+    Spec("checkpoint", "", "GVDepth checkpoint path; empty = the bundled model", rebuilds_predictor=True),
+    Spec("backend", "onnxruntime", "inference backend (onnxruntime is ~1.9x faster on a CPU, see README)",
+         choices=("onnxruntime", "torch"), rebuilds_predictor=True),
+    Spec("device", "cpu", "inference device", choices=("cpu", "cuda"), rebuilds_predictor=True),
+    Spec("threads", 1, "intra-op threads for inference", 1, 64, rebuilds_predictor=True),
+    Spec("inference_height", 192, "network input height in pixels (width keeps the aspect ratio); 0 = native size",
+         0, 4096, rebuilds_predictor=True),
+    Spec("camera_height", 1.65, "camera height above the ground plane (m)", 0.05, 20.0),
+    Spec("camera_pitch", 0.0, "camera pitch (rad), negative looks down", -0.5, 0.5),
+    Spec("use_projection_matrix", False, "read intrinsics from CameraInfo.p (rectified images) instead of .k"),
+    Spec("use_odometry_pitch", False, "add the odometry pitch change to camera_pitch (subscribes to 'odom')",
+         read_only=True),
+    Spec("odometry_rest_pitch", 0.0, "vehicle pitch at rest (rad, nose up positive) when not taken from the first message",
+         -0.5, 0.5),
+    Spec("odometry_rest_from_first", True, "take the rest pitch from the first odometry message"),
+    Spec("odometry_timeout", 0.5, "odometry older than this (s) is stale: fall back to camera_pitch", 0.01, 60.0),
+    Spec("odometry_max_pitch_change", 0.25, "reject odometry whose pitch differs from rest by more than this (rad)",
+         0.001, 1.0),
+    Spec("max_depth", 80.0, "depth beyond this (m) is published as NaN", 1.0, 1000.0),
+    Spec("points_stride", 2, "publish every n-th pixel in each direction in 'points'", 1, 64),
+    Spec("points_max_range", 80.0, "drop points farther than this (m) from 'points'", 0.1, 1000.0),
+    Spec("points_organized", False, "keep the strided image grid in 'points' (invalid points become NaN)"),
+    Spec("points_rgb", False, "add an rgb field (packed float32, PCL convention) to 'points'"),
+    Spec("sync_slop", 0.0, "largest image/CameraInfo stamp difference that still pairs (s); 0 = exact", 0.0, 1.0),
+    Spec("camera_info_wait", 0.5, "how long (s, in stamps) an image waits for its CameraInfo before it is dropped",
+         0.0, 10.0),
+    Spec("queue_policy", "latest", "latest: drop older frames while busy (counted); all: process every frame",
+         choices=("latest", "all")),
+    Spec("queue_size", 100, "frames held at most with queue_policy 'all' (overflow is counted)", 1, 10000),
+    Spec("max_image_pixels", 4096 * 4096, "reject images with more pixels", 4, 8192 * 8192),
+    Spec("qos_reliability", "best_effort", "input subscriptions' reliability (best_effort = SensorDataQoS)",
+         choices=("best_effort", "reliable"), read_only=True),
+    Spec("qos_depth", 5, "input subscriptions' history depth", 1, 1000, read_only=True),
+    Spec("diagnostics_period", 1.0, "period of /diagnostics (s)", 0.05, 60.0, read_only=True),
+)
+
+SPECS = {spec.name: spec for spec in PARAMETERS}
+
+
+def _changed(self, **values: Any):
+    return replace(self, **values)
+
+
+def _predictor_key(self) -> tuple:
+    """What the predictor is built from; a change rebuilds it."""
+    return tuple(getattr(self, s.name) for s in PARAMETERS if s.rebuilds_predictor)
+
+
+#: One immutable object holding every parameter's current value (fields and defaults from PARAMETERS).
+NodeSettings = make_dataclass("NodeSettings", [(s.name, s.kind, s.default) for s in PARAMETERS], frozen=True,
+                              namespace={"changed": _changed, "predictor_key": _predictor_key})
+
+
+def validate(name: str, value: Any) -> str | None:
+    """None when ``value`` is acceptable for parameter ``name``, else the reason."""
+    spec = SPECS.get(name)
+    if spec is None:
+        return f"unknown parameter {name!r}"
+    if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, spec.kind) or (spec.kind is int and isinstance(value, bool)):
+        return f"{name} must be {spec.kind.__name__}, got {type(value).__name__}"
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{name} must be finite, got {value}"
+    if spec.low is not None and not (spec.low <= value <= spec.high):
+        return f"{name}={value} is outside [{spec.low}, {spec.high}]"
+    if spec.choices and value not in spec.choices:
+        return f"{name} must be one of {', '.join(spec.choices)}, got {value!r}"
+    return None
+
+
+def markdown_table() -> str:
+    rows = ["| parameter | type | default | range / choices | description |", "|---|---|---|---|---|"]
+    for s in PARAMETERS:
+        allowed = ", ".join(s.choices) if s.choices else (f"[{s.low:g}, {s.high:g}]" if s.low is not None else "")
+        note = " (read-only: set at start-up)" if s.read_only else ""
+        rows.append(f"| `{s.name}` | {s.kind.__name__} | `{s.default!r}` | {allowed} | {s.description}{note} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    print(markdown_table())

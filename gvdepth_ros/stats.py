@@ -1,0 +1,58 @@
+"""Frame accounting for /diagnostics: every frame that comes in is either published or dropped with a reason."""
+from __future__ import annotations
+
+import threading
+from collections import Counter, deque
+
+import numpy as np
+
+
+class FrameStats:
+    """Thread-safe counters and a window of inference times."""
+
+    def __init__(self, window: int = 200):
+        self._lock = threading.Lock()
+        self.frames_in = 0
+        self.frames_out = 0
+        self.dropped: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()  # inputs other than frames: odometry, parameters
+        self.last_error = ""
+        self._times: deque[float] = deque(maxlen=window)
+
+    def frame_in(self) -> None:
+        with self._lock:
+            self.frames_in += 1
+
+    def frame_out(self, inference_ms: float) -> None:
+        with self._lock:
+            self.frames_out += 1
+            self._times.append(inference_ms)
+
+    def drop(self, reason: str, detail: str = "") -> None:
+        """A frame that will not be published; ``reason`` is a short key, ``detail`` the log line."""
+        with self._lock:
+            self.dropped[reason] += 1
+            if detail:
+                self.last_error = detail
+
+    def reject(self, what: str, detail: str) -> None:
+        with self._lock:
+            self.rejected[what] += 1
+            self.last_error = detail
+
+    def snapshot(self) -> dict[str, str]:
+        """Key/values for a DiagnosticStatus (strings, as diagnostic_msgs/KeyValue holds)."""
+        with self._lock:
+            times = np.array(self._times) if self._times else None
+            values = {
+                "frames_in": self.frames_in,
+                "frames_out": self.frames_out,
+                "frames_dropped": sum(self.dropped.values()),
+                "frames_pending": self.frames_in - self.frames_out - sum(self.dropped.values()),
+                "inference_ms_p50": f"{np.percentile(times, 50):.1f}" if times is not None else "n/a",
+                "inference_ms_p90": f"{np.percentile(times, 90):.1f}" if times is not None else "n/a",
+                **{f"dropped.{k}": v for k, v in sorted(self.dropped.items())},
+                **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())},
+                "last_error": self.last_error,
+            }
+        return {k: str(v) for k, v in values.items()}

@@ -1,0 +1,265 @@
+"""gvdepth_node over real DDS: the node runs as a subprocess, each test in its own ROS domain.
+
+The tests build their own tiny checkpoint; nothing depends on a trained model's accuracy. Expected depth
+comes from the same Predictor run in-process, so these tests check the ROS layer, not the network.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy", reason="rclpy (ros-jazzy-rclpy wheels) not installed")
+
+from gvdepth_core.data.kitti import KittiCalib  # noqa: E402
+from gvdepth_core.geometry import Camera, project_points  # noqa: E402
+from gvdepth_core.predictor import Predictor  # noqa: E402
+from gvdepth_ros.conversions import image_to_array, pointcloud2_to_array  # noqa: E402
+from gvdepth_ros.harness import (NodeProcess, Peer, camera_info_message, image_message, next_domain_id,  # noqa: E402
+                                 odometry_message, ros_environment)
+
+SEC = 1_000_000_000
+BASE_PARAMS = dict(backend="torch", threads=1, inference_height=96, camera_height=1.65, camera_pitch=-0.01,
+                   points_stride=4, diagnostics_period=0.2,
+               # reliable inputs: a best-effort reader may miss the first message right after discovery
+               qos_reliability="reliable", qos_depth=50)
+
+
+@pytest.fixture(scope="module")
+def kitti_frame(kitti_object):
+    image = cv2.imread(str(kitti_object / "image_2" / "000001.png"))  # BGR, 1242 x 375
+    calib = KittiCalib.read(kitti_object / "calib" / "000001.txt")
+    return image, calib.camera(image.shape[1], image.shape[0])
+
+
+@pytest.fixture
+def ros(tiny_checkpoint):
+    """Start a node with given parameters and a peer in a fresh domain; stops both afterwards."""
+    started = []
+
+    def start(**params):
+        domain = next_domain_id()
+        node = NodeProcess(domain, checkpoint=str(tiny_checkpoint), **{**BASE_PARAMS, **params})
+        peer = Peer(domain)
+        started.append((node, peer))
+        try:
+            peer.wait_connected(odometry=bool(params.get("use_odometry_pitch")))
+        except TimeoutError:
+            pytest.fail("node did not connect; its output:\n" + node.output())
+        return node, peer
+
+    yield start
+    for node, peer in started:
+        peer.close()
+        node.stop()
+
+
+def expected(tiny_checkpoint, image, camera, **pose):
+    predictor = Predictor(tiny_checkpoint, backend="torch", threads=1, inference_height=96)
+    return predictor.predict(image, camera.with_pose(**pose), "bgr8")
+
+
+def depth_of(msg) -> np.ndarray:
+    array, encoding = image_to_array(msg)
+    assert encoding == "32FC1"
+    return array
+
+
+def send_and_wait(peer, image, camera, stamp_ns, topic="depth", encoding="bgr8"):
+    """Send one frame and return the ``topic`` message published for it."""
+    peer.send(image_message(image, encoding, stamp_ns), camera_info_message(camera, stamp_ns))
+
+    def answered():
+        return any(stamp_ns == m.header.stamp.sec * SEC + m.header.stamp.nanosec for m in peer.received[topic])
+    try:
+        peer.wait_for(answered, 30, f"{topic} for stamp {stamp_ns}")
+    except TimeoutError as err:
+        raise AssertionError(f"{err}; diagnostics: {peer.diagnostics()}") from err
+    return next(m for m in peer.received[topic] if stamp_ns == m.header.stamp.sec * SEC + m.header.stamp.nanosec)
+
+
+def test_kitti_frame_gives_every_output_with_the_input_header(ros, kitti_frame, tiny_checkpoint):
+    image, camera = kitti_frame
+    node, peer = ros()
+    stamp_ns = 1_700_000_000 * SEC + 123_456_789
+    peer.send(image_message(image, "bgr8", stamp_ns), camera_info_message(camera, stamp_ns))
+    peer.wait_for(lambda: all(peer.count(t) for t in ("depth", "depth_focal", "depth_vertical", "uncertainty_focal",
+                                                       "uncertainty_vertical", "points", "depth_preview")),
+                  30, "all outputs")
+    for topic in ("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical", "depth_preview"):
+        msg = peer.received[topic][0]
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_700_000_000, 123_456_789), topic
+        assert msg.header.frame_id == "camera_optical", topic
+        assert (msg.height, msg.width) == (375, 1242), topic
+        assert msg.encoding == ("bgr8" if topic == "depth_preview" else "32FC1"), topic
+
+    depth = depth_of(peer.received["depth"][0])
+    valid = np.isfinite(depth)
+    assert valid.mean() > 0.5 and (depth[valid] > 0).all() and np.isnan(depth[~valid]).all()
+    # the node is a thin layer: its depth is the core predictor's on the same input
+    reference = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01)
+    np.testing.assert_allclose(depth, reference.depth, rtol=1e-5, equal_nan=True)
+    np.testing.assert_allclose(depth_of(peer.received["uncertainty_vertical"][0]), reference.sigma_vertical,
+                               rtol=1e-5, equal_nan=True)
+
+    cloud = peer.received["points"][0]
+    assert cloud.header.frame_id == "camera_optical" and cloud.height == 1
+    points = pointcloud2_to_array(cloud)
+    assert len(points) > 1000 and np.isfinite(points["z"]).all()
+    xyz = np.stack([points["x"], points["y"], points["z"]], 1)
+    u, v, z = project_points(xyz, camera)
+    cols, rows = np.rint(u).astype(int), np.rint(v).astype(int)
+    assert np.abs(u - cols).max() < 1e-2 and np.abs(v - rows).max() < 1e-2, "points back-project onto pixel centres"
+    assert (cols % 4 == 0).all() and (rows % 4 == 0).all(), "points_stride=4 keeps every 4th pixel"
+    np.testing.assert_allclose(z, depth[rows, cols], rtol=1e-5)
+
+
+def test_camera_height_at_run_time_scales_the_vertical_cue_and_bad_values_are_rejected(ros, kitti_frame):
+    image, camera = kitti_frame
+    node, peer = ros()
+    low = depth_of(send_and_wait(peer, image, camera, 10 * SEC, "depth_vertical"))
+    [result] = peer.set_parameters(camera_height=2.2)
+    assert result.successful, result.reason
+    high = depth_of(send_and_wait(peer, image, camera, 11 * SEC, "depth_vertical"))
+    both = np.isfinite(low) & np.isfinite(high)
+    assert both.mean() > 0.5
+    np.testing.assert_allclose(high[both], low[both] * (2.2 / 1.65), rtol=1e-5)
+
+    for bad in (math.nan, -1.0, 100.0):
+        [result] = peer.set_parameters(camera_height=bad)
+        assert not result.successful and "camera_height" in result.reason
+    [result] = peer.set_parameters(camera_pitch=math.nan)
+    assert not result.successful
+    [result] = peer.set_parameters(backend="tensorflow")
+    assert not result.successful and "one of" in result.reason
+    diag = peer.wait_diagnostics(lambda d: d.get("rejected.parameter") == "5", what="5 counted parameter rejections")
+    assert diag["camera_height"] == "2.2000"
+    high_again = depth_of(send_and_wait(peer, image, camera, 12 * SEC, "depth_vertical"))
+    np.testing.assert_allclose(high_again, high, rtol=1e-6, equal_nan=True)
+
+
+def test_odometry_pitch_moves_the_vertical_cue_and_stale_odometry_falls_back(ros, kitti_frame, tiny_checkpoint):
+    image, camera = kitti_frame
+    node, peer = ros(use_odometry_pitch=True, odometry_timeout=0.5)
+    t0 = 100 * SEC
+    peer.odom_pub.publish(odometry_message(0.01, t0))  # the first message is the rest pitch
+    peer.odom_pub.publish(odometry_message(0.01 + 0.03, t0 + SEC))  # nose up 0.03 rad
+    peer.wait_diagnostics(lambda d: True, what="diagnostics")  # odometry is processed in order before the image
+    moved = depth_of(send_and_wait(peer, image, camera, t0 + SEC, "depth_vertical"))
+    want = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01 + 0.03).depth_vertical
+    np.testing.assert_allclose(moved, want, rtol=1e-5, equal_nan=True)
+    still = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01).depth_vertical
+    assert np.nanmax(np.abs(moved - still) / still) > 0.01, "the pitch change must move D_Y far beyond the tolerance"
+    diag = peer.wait_diagnostics(lambda d: d.get("pose_source") == "odometry", what="pose from odometry")
+    assert float(diag["camera_pitch"]) == pytest.approx(0.02, abs=1e-6)
+
+    stale = depth_of(send_and_wait(peer, image, camera, t0 + 3 * SEC, "depth_vertical"))
+    np.testing.assert_allclose(stale, still, rtol=1e-5, equal_nan=True)
+    peer.wait_diagnostics(lambda d: d.get("pose_source") == "parameter (odometry stale)", what="stale fallback")
+
+    bad = odometry_message(0.0, t0 + 4 * SEC)
+    bad.pose.pose.orientation.y = math.nan
+    peer.odom_pub.publish(bad)
+    peer.odom_pub.publish(odometry_message(0.01 + 0.6, t0 + 4 * SEC))  # implausible: 0.6 rad from rest
+    peer.wait_diagnostics(lambda d: d.get("rejected.odometry") == "2", what="2 rejected odometry messages")
+
+
+def test_every_bad_input_is_counted_while_valid_frames_keep_flowing(ros, kitti_frame):
+    image, camera = kitti_frame
+    # queue_policy "all" so that each bad frame reaches validation (with "latest" it may be dropped as busy first)
+    node, peer = ros(max_image_pixels=600_000, camera_info_wait=1.0, queue_policy="all")
+    t = [200 * SEC]
+
+    def valid(gap=SEC):
+        t[0] += gap
+        send_and_wait(peer, image, camera, t[0])
+
+    def bad(image_msg, info_msg):
+        t[0] += SEC
+        image_msg.header.stamp = camera_info_message(camera, t[0]).header.stamp
+        if info_msg is not None:
+            info_msg.header.stamp = image_msg.header.stamp
+        peer.send(image_msg, info_msg)
+
+    valid()
+    bad(image_message(image, "bgr8", 0), None)  # no CameraInfo: given up after camera_info_wait
+    peer.wait_diagnostics(lambda d: d.get("dropped.no_camera_info") == "1", what="the image without CameraInfo")
+    valid()
+    msg = image_message(image, "bgr8", 0)
+    msg.encoding = "yuv422"
+    bad(msg, camera_info_message(camera, 0))
+    msg = image_message(image, "bgr8", 0)
+    msg.step -= 3  # step/size mismatch
+    bad(msg, camera_info_message(camera, 0))
+    info = camera_info_message(camera, 0)
+    info.k[0] = 0.0  # zero focal length
+    bad(image_message(image, "bgr8", 0), info)
+    info = camera_info_message(camera, 0)
+    info.k[4] = math.nan
+    bad(image_message(image, "bgr8", 0), info)
+    bad(image_message(image, "bgr8", 0), camera_info_message(camera.resize(640, 480), 0))  # other aspect ratio
+    bad(image_message(np.zeros((1, 1, 3), np.uint8), "bgr8", 0), camera_info_message(camera.resize(1, 1), 0))
+    bad(image_message(np.zeros((800, 1000, 3), np.uint8), "bgr8", 0), camera_info_message(camera.resize(1000, 800), 0))
+    valid()
+    # CameraInfo for half the resolution at the same aspect ratio is rescaled, not rejected
+    half = camera.resize(621, 188)
+    t[0] += SEC
+    peer.send(image_message(image, "bgr8", t[0]), camera_info_message(half, t[0]))
+    valid()
+
+    reasons = {"no_camera_info": 1, "unsupported_encoding": 1, "bad_image": 1, "bad_camera_info": 2,
+               "camera_info_mismatch": 1, "bad_image_size": 2}
+    try:
+        diag = peer.wait_diagnostics(lambda d: d["frames_pending"] == "0" and
+                                     all(d.get(f"dropped.{k}") == str(v) for k, v in reasons.items()),
+                                     what=f"drop counts {reasons}")
+    except TimeoutError as err:
+        raise AssertionError(f"{err}; last diagnostics: {peer.diagnostics()}\n{node.output()[-4000:]}") from err
+    assert diag["frames_out"] == "5", diag
+    assert diag["last_error"]
+
+    # a burst: with queue_policy latest, frames are dropped while busy, and every one is accounted for
+    [result] = peer.set_parameters(queue_policy="latest")
+    assert result.successful, result.reason
+    for i in range(20):
+        t[0] += SEC // 100
+        peer.send(image_message(image, "bgr8", t[0]), camera_info_message(camera, t[0]))
+    try:
+        diag = peer.wait_diagnostics(lambda d: int(d["frames_pending"]) == 0 and int(d["frames_in"]) == 33,
+                                     what="the burst to be processed")
+    except TimeoutError as err:
+        raise AssertionError(f"{err}; last diagnostics: {peer.diagnostics()}\n{node.output()[-4000:]}") from err
+    assert int(diag["frames_out"]) + int(diag["frames_dropped"]) == 33
+    assert int(diag.get("dropped.busy", 0)) > 0
+    valid()
+    assert node.process.poll() is None, "the node must keep running"
+
+
+def test_bad_checkpoint_or_parameters_stop_the_start_with_a_clear_error(tmp_path, tiny_checkpoint):
+    import torch
+
+    torch.save({"not": "a checkpoint"}, tmp_path / "foreign.pt")
+    env = ros_environment(next_domain_id())
+    cases = [(["-p", f"checkpoint:={tmp_path / 'foreign.pt'}"], "is not a GVDepth checkpoint"),
+             (["-p", f"checkpoint:={tmp_path / 'missing.pt'}"], "checkpoint not found"),
+             (["-p", f"checkpoint:={tiny_checkpoint}", "-p", "camera_height:=-1.0"], "camera_height")]
+    for args, message in cases:
+        run = subprocess.run([sys.executable, "-m", "gvdepth_ros.node", "--ros-args", *args], env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert run.returncode != 0, (args, run.stderr)
+        assert message in run.stderr, run.stderr
+
+
+def test_sigterm_mid_inference_shuts_down_cleanly(ros, kitti_frame):
+    image, camera = kitti_frame
+    node, peer = ros(inference_height=0, queue_policy="all")
+    for i in range(5):
+        peer.send(image_message(image, "bgr8", (300 + i) * SEC), camera_info_message(camera, (300 + i) * SEC))
+    peer.wait_diagnostics(lambda d: int(d["frames_in"]) >= 2, what="frames in flight")
+    assert node.stop(signal.SIGTERM) == 0, node.output()
+    assert "Traceback" not in node.output(), node.output()
