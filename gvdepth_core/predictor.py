@@ -23,6 +23,7 @@ SUPPORTED_ENCODINGS = ("rgb8", "bgr8", "mono8", "mono16")
 BACKENDS = ("torch", "onnxruntime")
 #: Maps resampled back to the input resolution, in this order.
 PREDICTION_MAPS = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")
+DEPTH_MAPS = ("depth", "depth_focal", "depth_vertical")
 MAX_IMAGE_PIXELS = 8192 * 8192
 
 
@@ -43,11 +44,10 @@ class Prediction:
     inference_ms: float
 
 
-def image_to_rgb(image: np.ndarray, encoding: str) -> np.ndarray:
-    """An H x W (x C) array in ``encoding`` -> float32 RGB H x W x 3 in [0, 1]."""
+def check_image(image: np.ndarray, encoding: str) -> None:
+    """Raise :class:`InputError` unless ``image`` is a valid array for ``encoding``."""
     if encoding not in SUPPORTED_ENCODINGS:
         raise InputError(f"unsupported encoding {encoding!r}; supported: {', '.join(SUPPORTED_ENCODINGS)}")
-    image = np.asarray(image)
     want_dtype = np.uint16 if encoding == "mono16" else np.uint8
     channels = 3 if encoding in ("rgb8", "bgr8") else 1
     if image.dtype != want_dtype:
@@ -58,12 +58,18 @@ def image_to_rgb(image: np.ndarray, encoding: str) -> np.ndarray:
         raise InputError(f"{encoding} image must be H x W, got shape {image.shape}")
     if image.shape[0] < 2 or image.shape[1] < 2 or image.shape[0] * image.shape[1] > MAX_IMAGE_PIXELS:
         raise InputError(f"image size {image.shape[1]}x{image.shape[0]} is outside 2x2 .. {MAX_IMAGE_PIXELS} pixels")
-    scale = 1.0 / (65535.0 if encoding == "mono16" else 255.0)
+
+
+def image_to_rgb(image: np.ndarray, encoding: str) -> np.ndarray:
+    """An H x W (x C) array in ``encoding`` -> float32 RGB H x W x 3 in [0, 1]."""
+    image = np.asarray(image)
+    check_image(image, encoding)
+    scale = np.float32(1.0 / (65535.0 if encoding == "mono16" else 255.0))
     if encoding == "bgr8":
         image = image[..., ::-1]
-    elif channels == 1:
+    elif encoding in ("mono8", "mono16"):
         image = np.repeat(image.reshape(image.shape[0], image.shape[1], 1), 3, axis=2)
-    return np.ascontiguousarray(image, dtype=np.float32) * np.float32(scale)
+    return np.multiply(image, scale, dtype=np.float32)
 
 
 class Predictor:
@@ -128,25 +134,26 @@ class Predictor:
 
     def predict(self, image: np.ndarray, camera: Camera, encoding: str = "rgb8") -> Prediction:
         """Depth and per-cue uncertainties for one image (see :data:`SUPPORTED_ENCODINGS`)."""
-        rgb = image_to_rgb(image, encoding)
-        if (rgb.shape[1], rgb.shape[0]) != (camera.width, camera.height):
-            raise InputError(f"image is {rgb.shape[1]}x{rgb.shape[0]} but the camera is {camera.width}x{camera.height}")
+        check_image(image, encoding)
+        if (image.shape[1], image.shape[0]) != (camera.width, camera.height):
+            raise InputError(f"image is {image.shape[1]}x{image.shape[0]} but the camera is {camera.width}x{camera.height}")
         start = time.perf_counter()
         net_camera = self.inference_camera(camera)
         if net_camera is not camera:
-            rgb = cv2.resize(rgb, (net_camera.width, net_camera.height), interpolation=cv2.INTER_AREA)
-        raw = self.run_network(rgb, net_camera)
-        maps = np.stack([raw[name] for name in PREDICTION_MAPS], axis=-1)
-        if net_camera is not camera:
-            maps = cv2.resize(maps, (camera.width, camera.height), interpolation=cv2.INTER_LINEAR)
-        maps = maps.astype(np.float32, copy=False)
-        for i in range(len(PREDICTION_MAPS)):
-            channel = maps[..., i]
+            # resize the integer image: a quarter of the pixels to convert to float afterwards
+            image = cv2.resize(np.ascontiguousarray(image), (net_camera.width, net_camera.height),
+                               interpolation=cv2.INTER_AREA)
+        raw = self.run_network(image_to_rgb(image, encoding), net_camera)
+        maps = []
+        for name in PREDICTION_MAPS:
+            low = raw[name]
             with np.errstate(invalid="ignore"):
-                channel[~(np.isfinite(channel) & (channel > 0))] = np.nan
-        depth_like = maps[..., :3]
-        with np.errstate(invalid="ignore"):
-            depth_like[depth_like > self.max_depth_m] = np.nan
+                # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling
+                low = np.where(np.isfinite(low) & (low > 0), low, np.float32(np.nan)).astype(np.float32, copy=False)
+                if name in DEPTH_MAPS:
+                    low[low > self.max_depth_m] = np.nan
+            full = low if net_camera is camera else cv2.resize(low, (camera.width, camera.height),
+                                                                interpolation=cv2.INTER_LINEAR)
+            maps.append(full)
         elapsed_ms = (time.perf_counter() - start) * 1000.0
-        return Prediction(*(np.ascontiguousarray(maps[..., i]) for i in range(len(PREDICTION_MAPS))),
-                          camera=camera, inference_ms=elapsed_ms)
+        return Prediction(*maps, camera=camera, inference_ms=elapsed_ms)

@@ -20,8 +20,7 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -97,20 +96,16 @@ class DepthNode(Node):
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.qos_depth,
                          reliability=ReliabilityPolicy.BEST_EFFORT if s.qos_reliability == "best_effort"
                          else ReliabilityPolicy.RELIABLE)
-        # Inputs run in a reentrant group: images and CameraInfo are taken concurrently (a mutually exclusive
-        # group lets a backlog of images starve CameraInfo), and a parameter change that rebuilds the predictor
-        # does not hold them up. The shared state is behind self._lock.
-        inputs = ReentrantCallbackGroup()
-        self.create_subscription(Image, "image", self._on_image, qos, callback_group=inputs)
-        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos, callback_group=inputs)
+        self.create_subscription(Image, "image", self._on_image, qos)
+        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
         if s.use_odometry_pitch:
-            self.create_subscription(Odometry, "odom", self._on_odometry, qos, callback_group=inputs)
+            self.create_subscription(Odometry, "odom", self._on_odometry, qos)
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self._depth_pubs = {topic: self.create_publisher(Image, topic, out_qos) for topic in DEPTH_TOPICS}
         self._points_pub = self.create_publisher(PointCloud2, "points", out_qos)
         self._preview_pub = self.create_publisher(Image, "depth_preview", out_qos)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_timer(s.diagnostics_period, self._publish_diagnostics, callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_timer(s.diagnostics_period, self._publish_diagnostics)
         self.add_pre_set_parameters_callback(self._count_bad_parameters)
         self.add_on_set_parameters_callback(self._on_parameters)
 
@@ -366,7 +361,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gvdepth_node: cannot start: {err}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = MultiThreadedExecutor(num_threads=3)
+    # One executor thread: callbacks only pair and enqueue, and inference runs in the node's own worker.
+    # (rclpy's MultiThreadedExecutor busy-polls while a callback of a busy group is ready: a core at 85%.)
+    # A parameter change that rebuilds the predictor blocks this thread for its build time.
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         executor.spin()

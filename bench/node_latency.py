@@ -1,0 +1,128 @@
+#!/usr/bin/env python3
+"""Node latency benchmark: real-size frames over DDS into gvdepth_node, timed against the bare predictor.
+
+Publishes a 375x1242 frame (inference at 192 rows) from this process to the node in a subprocess, with every
+output subscribed (points included), and measures end-to-end latency (publish -> `depth` received), output
+rate and drops. The bare Predictor is timed in this process in the same run, with the node idle.
+
+    python bench/node_latency.py --json out/node_latency.json [--rate 10 --duration 30] [--threads 1]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gvdepth_core.checkpoint import bundled_checkpoint, save_checkpoint
+from gvdepth_core.demo import kitti_like_camera, make_demo_frame
+from gvdepth_core.model import build_model
+from gvdepth_core.predictor import Predictor
+from gvdepth_ros.harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id
+
+SEC = 1_000_000_000
+
+
+def stamp_of(msg) -> int:
+    return msg.header.stamp.sec * SEC + msg.header.stamp.nanosec
+
+
+def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duration_s: float, base_ns: int) -> dict:
+    sent: dict[int, float] = {}
+    start_count = peer.count("depth")
+    period = 1.0 / rate_hz
+    start = time.perf_counter()
+    i = 0
+    while time.perf_counter() - start < duration_s:
+        stamp = base_ns + i * int(period * SEC)
+        peer.info_pub.publish(camera_info_message(camera, stamp))
+        image_msg = image_message(image, "bgr8", stamp)
+        sent[stamp] = time.perf_counter()
+        peer.image_pub.publish(image_msg)
+        i += 1
+        time.sleep(max(0.0, start + i * period - time.perf_counter()))
+    time.sleep(1.0)  # let the last frames arrive
+    received = peer.received["depth"][start_count:]
+    arrivals = peer.arrival["depth"][start_count:]
+    latencies = [(t - sent[stamp_of(m)]) * 1000 for m, t in zip(received, arrivals) if stamp_of(m) in sent]
+    span = (arrivals[-1] - arrivals[0]) if len(arrivals) > 1 else float("nan")
+    return {"rate_hz": rate_hz, "duration_s": duration_s, "frames_sent": len(sent), "frames_received": len(received),
+            "output_hz": (len(arrivals) - 1) / span if len(arrivals) > 1 else 0.0,
+            "latency_ms_p50": float(np.percentile(latencies, 50)) if latencies else float("nan"),
+            "latency_ms_p90": float(np.percentile(latencies, 90)) if latencies else float("nan")}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", help="default: the bundled model, else the default (untrained) architecture")
+    parser.add_argument("--backend", default="onnxruntime", choices=("onnxruntime", "torch"))
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--inference-height", type=int, default=192)
+    parser.add_argument("--rate", type=float, default=10.0, help="publish rate of the latency phase (Hz)")
+    parser.add_argument("--duration", type=float, default=30.0, help="length of the latency phase (s)")
+    parser.add_argument("--burst-rate", type=float, default=30.0, help="publish rate of the throughput phase (Hz)")
+    parser.add_argument("--burst-duration", type=float, default=10.0)
+    parser.add_argument("--json", help="write the results here")
+    args = parser.parse_args(argv)
+
+    checkpoint = args.checkpoint or bundled_checkpoint()
+    if checkpoint is None:
+        checkpoint = Path(tempfile.mkdtemp()) / "default_untrained.pt"
+        save_checkpoint(checkpoint, build_model())
+        print(f"no bundled model: benchmarking the default architecture, untrained ({checkpoint})", file=sys.stderr)
+    camera = kitti_like_camera()
+    image = np.ascontiguousarray(make_demo_frame(camera)[..., ::-1])  # BGR, 375 x 1242
+
+    predictor = Predictor(checkpoint, backend=args.backend, threads=args.threads, inference_height=args.inference_height)
+    for _ in range(3):
+        predictor.predict(image, camera, "bgr8")
+    bare = []
+    for _ in range(30):
+        start = time.perf_counter()
+        predictor.predict(image, camera, "bgr8")
+        bare.append((time.perf_counter() - start) * 1000)
+    bare_ms = float(np.median(bare))
+    del predictor
+
+    domain = next_domain_id()
+    node = NodeProcess(domain, checkpoint=str(checkpoint), backend=args.backend, threads=args.threads,
+                       inference_height=args.inference_height, qos_reliability="reliable", queue_policy="latest",
+                       points_stride=2)
+    peer = Peer(domain)
+    try:
+        peer.wait_connected(timeout=120)
+        publish_phase(peer, image, camera, 5.0, 2.0, 1 * SEC)  # warm-up
+        latency = publish_phase(peer, image, camera, args.rate, args.duration, 1000 * SEC)
+        burst = publish_phase(peer, image, camera, args.burst_rate, args.burst_duration, 5000 * SEC)
+        diagnostics = peer.diagnostics()
+    finally:
+        peer.close()
+        node.stop()
+
+    report = {"bare_predictor_ms_p50": bare_ms, "bare_predictor_ms_p90": float(np.percentile(bare, 90)),
+              "backend": args.backend, "threads": args.threads, "inference_height": args.inference_height,
+              "latency_phase": latency, "throughput_phase": burst,
+              "latency_over_bare": latency["latency_ms_p50"] / bare_ms,
+              "node_diagnostics": diagnostics}
+    print(f"bare predictor ({args.backend}, {args.threads} thread(s), 375x1242 -> {args.inference_height} rows): "
+          f"p50 {bare_ms:.1f} ms")
+    print("| phase | publish Hz | sent | received | output Hz | e2e p50 ms | e2e p90 ms |")
+    print("|---|---|---|---|---|---|---|")
+    for name, phase in (("latency", latency), ("throughput", burst)):
+        print(f"| {name} | {phase['rate_hz']:.0f} | {phase['frames_sent']} | {phase['frames_received']} | "
+              f"{phase['output_hz']:.1f} | {phase['latency_ms_p50']:.1f} | {phase['latency_ms_p90']:.1f} |")
+    print(f"e2e p50 / bare p50 = {report['latency_over_bare']:.2f}; node counted "
+          f"{diagnostics.get('frames_in')} in, {diagnostics.get('frames_out')} out, {diagnostics.get('frames_dropped')} dropped")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
