@@ -92,7 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     node = NodeProcess(domain, checkpoint=str(checkpoint), backend=args.backend, threads=args.threads,
                        inference_height=args.inference_height, qos_reliability="reliable", queue_policy="latest",
                        points_stride=2)
-    peer = Peer(domain)
+    # every output is subscribed; all but `depth` arrive undecoded, so that the subscriber's own decoding
+    # does not take the CPU the node runs on
+    peer = Peer(domain, raw_topics=("depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
+                                    "points", "depth_preview"))
     try:
         peer.wait_connected(timeout=120)
         publish_phase(peer, image, camera, 5.0, 2.0, 1 * SEC)  # warm-up

@@ -85,9 +85,11 @@ def odometry_message(pitch_nose_up_rad: float, stamp_ns: int) -> Odometry:
 class NodeProcess:
     """gvdepth_node in a subprocess: ``NodeProcess(domain, checkpoint=..., camera_height=1.65, ...)``."""
 
-    def __init__(self, domain_id: int, **parameters: Any):
+    def __init__(self, domain_id: int, params_file: str | Path | None = None, **parameters: Any):
         self.log = tempfile.NamedTemporaryFile("w+", prefix="gvdepth_node_", suffix=".log", delete=False)
         args = [sys.executable, "-m", "gvdepth_ros.node", "--ros-args"]
+        if params_file is not None:
+            args += ["--params-file", str(params_file)]
         for name, value in parameters.items():
             args += ["-p", f"{name}:={_yaml_value(value)}"]
         self.process = subprocess.Popen(args, env=ros_environment(domain_id), stdout=self.log, stderr=subprocess.STDOUT)
@@ -118,7 +120,9 @@ def _yaml_value(value: Any) -> str:
 class Peer:
     """The test side: publishers for the node's inputs, subscriptions to all its outputs, a parameter client."""
 
-    def __init__(self, domain_id: int, node_name: str = "gvdepth_node"):
+    def __init__(self, domain_id: int, node_name: str = "gvdepth_node", raw_topics: tuple[str, ...] = ()):
+        """``raw_topics`` are received as serialized bytes (not decoded): a benchmark's subscriber then costs
+        little CPU on the machine the node runs on, while the node still builds and sends everything."""
         # This process's participant needs the same discovery range and transport profile as the node's:
         # read at context creation, so set them first.
         env = ros_environment(domain_id)
@@ -135,7 +139,8 @@ class Peer:
         self.received: dict[str, list] = defaultdict(list)
         self.arrival: dict[str, list[float]] = defaultdict(list)
         self._cond = threading.Condition()
-        self.subscriptions = {topic: self.node.create_subscription(kind, topic, self._collector(topic), reliable)
+        self.subscriptions = {topic: self.node.create_subscription(kind, topic, self._collector(topic), reliable,
+                                                                   raw=topic in raw_topics)
                               for topic, kind in OUTPUT_TOPICS.items()}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._collector("/diagnostics"), 10)
         self.param_client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")

@@ -9,6 +9,7 @@ import math
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -24,6 +25,7 @@ from gvdepth_ros.harness import (NodeProcess, Peer, camera_info_message, image_m
                                  odometry_message, ros_environment)
 
 SEC = 1_000_000_000
+REPO = Path(__file__).resolve().parents[1]
 BASE_PARAMS = dict(backend="torch", threads=1, inference_height=96, camera_height=1.65, camera_pitch=-0.01,
                    points_stride=4, diagnostics_period=0.2,
                # reliable inputs: a best-effort reader may miss the first message right after discovery
@@ -42,9 +44,10 @@ def ros(tiny_checkpoint):
     """Start a node with given parameters and a peer in a fresh domain; stops both afterwards."""
     started = []
 
-    def start(**params):
+    def start(params_file=None, **params):
         domain = next_domain_id()
-        node = NodeProcess(domain, checkpoint=str(tiny_checkpoint), **{**BASE_PARAMS, **params})
+        base = {k: v for k, v in BASE_PARAMS.items() if not (params_file and k in ("camera_height", "camera_pitch"))}
+        node = NodeProcess(domain, params_file, checkpoint=str(tiny_checkpoint), **{**base, **params})
         peer = Peer(domain)
         started.append((node, peer))
         try:
@@ -238,6 +241,16 @@ def test_every_bad_input_is_counted_while_valid_frames_keep_flowing(ros, kitti_f
     assert int(diag.get("dropped.busy", 0)) > 0
     valid()
     assert node.process.poll() is None, "the node must keep running"
+
+
+@pytest.mark.parametrize("preset, height_m, pitch_deg", [("kitti", 1.659, -0.664), ("waymo", 2.145, -0.331)])
+def test_a_params_file_sets_the_camera_setup(ros, kitti_frame, preset, height_m, pitch_deg):
+    image, camera = kitti_frame
+    node, peer = ros(params_file=REPO / "params" / f"{preset}.yaml")
+    send_and_wait(peer, image, camera, 400 * SEC)
+    diag = peer.wait_diagnostics(lambda d: d["frames_out"] == "1", what="one frame")
+    assert float(diag["camera_height"]) == pytest.approx(height_m, abs=1e-4)
+    assert float(diag["camera_pitch"]) == pytest.approx(math.radians(pitch_deg), abs=1e-6)
 
 
 def test_bad_checkpoint_or_parameters_stop_the_start_with_a_clear_error(tmp_path, tiny_checkpoint):

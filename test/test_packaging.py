@@ -45,8 +45,9 @@ def test_colcon_build_installs_scripts_package_xml_and_params(tmp_path):
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "gvdepth").is_file()
     params = {p.name for p in (install / "share" / "gvdepth" / "params").iterdir()}
     assert "kitti.yaml" in params and "template.yaml" in params
+    for name in ("gvdepth", "gvdepth_node", "gvdepth-node"):  # `ros2 run gvdepth gvdepth_node` looks in lib/gvdepth
+        assert os.access(install / "lib" / "gvdepth" / name, os.X_OK), name
     script = install / "lib" / "gvdepth" / "gvdepth"
-    assert script.is_file() and os.access(script, os.X_OK)
     site = next(install.glob("lib/python3*/site-packages"))
     out = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True,
                          env={**env, "PYTHONPATH": str(site)})
