@@ -6,7 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+import cv2
+
 from ..geometry import Camera
+from .base import DepthDataset, Sample, lidar_sample
+
+#: KITTI's camera height (setup documentation) and a level pitch; the paper calibrates 1.659 m, -0.664°.
+KITTI_HEIGHT_M = 1.65
 
 
 @dataclass(frozen=True)
@@ -54,3 +60,33 @@ def read_velodyne(path: str | Path) -> np.ndarray:
     if data.size % 4:
         raise ValueError(f"{path}: {data.size} floats is not a whole number of (x, y, z, r) points")
     return data.reshape(-1, 4)
+
+
+class KittiObject(DepthDataset):
+    """KITTI 3D-object layout: ``image_2/``, ``velodyne/``, ``calib/`` (``training/`` or its parent)."""
+
+    format_name = "kitti-object"
+
+    def __init__(self, root: str | Path, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0):
+        root = Path(root)
+        if (root / "training" / "image_2").is_dir():
+            root = root / "training"
+        for sub in ("image_2", "velodyne", "calib"):
+            if not (root / sub).is_dir():
+                raise FileNotFoundError(f"{root} is not a KITTI object folder: {sub}/ is missing")
+        self.root, self.height_m, self.pitch_rad = root, height_m, pitch_rad
+        self.names = sorted(p.stem for p in (root / "image_2").glob("*.png"))
+        if not self.names:
+            raise FileNotFoundError(f"no images in {root / 'image_2'}")
+
+    def load(self, name: str) -> Sample:
+        bgr = cv2.imread(str(self.root / "image_2" / f"{name}.png"), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise OSError(f"cannot read {self.root / 'image_2' / name}.png")
+        calib = KittiCalib.read(self.root / "calib" / f"{name}.txt")
+        camera = calib.camera(bgr.shape[1], bgr.shape[0], self.height_m, self.pitch_rad)
+        lidar = read_velodyne(self.root / "velodyne" / f"{name}.bin")
+        # KITTI object frames have no time stamps; number them 0.1 s apart so that bags keep their order
+        stamp = (self.names.index(name) + 1) * 100_000_000
+        return lidar_sample(name, bgr[..., ::-1].copy(), camera, lidar, calib.velo_to_camera(), stamp,
+                            {"camera": "camera2_optical", "lidar": "velodyne"})

@@ -1,0 +1,75 @@
+import math
+
+import numpy as np
+import pytest
+
+from conftest import SHARED_DATA, require_shared
+from gvdepth_core.calibrate import calibrate, fit_ground_plane
+from gvdepth_core.data.ddad import DDADScene
+from gvdepth_core.data.kitti import KittiObject
+from gvdepth_core.geometry import transform_points
+
+
+def synthetic_scan(height_m, pitch_rad, seed=0):
+    """Ground points for a camera at height h, pitched by θ, plus clutter above the ground."""
+    rng = np.random.default_rng(seed)
+    n = 3000
+    ego = np.stack([rng.uniform(-8, 8, n), rng.uniform(2, 25, n), rng.normal(0, 0.01, n)], 1)
+    clutter = np.stack([rng.uniform(-8, 8, 800), rng.uniform(2, 25, 800), rng.uniform(0.2, 2.5, 800)], 1)
+    s, c = math.sin(pitch_rad), math.cos(pitch_rad)
+    R = np.array([[1, 0, 0], [0, s, -c], [0, c, s]])
+    return (np.vstack([ego, clutter]) - [0, 0, height_m]) @ R.T
+
+
+@pytest.mark.parametrize("height_m, pitch_deg", [(1.65, 0.0), (0.4, -1.0), (2.2, 1.5), (1.5, -3.0)])
+def test_plane_fit_recovers_height_and_pitch_with_the_node_sign(height_m, pitch_deg):
+    fit = fit_ground_plane(synthetic_scan(height_m, math.radians(pitch_deg)), min_below_m=0.1)
+    assert fit.ok
+    assert fit.height_m == pytest.approx(height_m, abs=0.005)
+    assert math.degrees(fit.pitch_rad) == pytest.approx(pitch_deg, abs=0.05)
+
+
+def test_no_ground_gives_a_reason_not_a_number():
+    fit = fit_ground_plane(np.zeros((10, 3)))
+    assert not fit.ok and "candidate points" in fit.status
+    with pytest.raises(ValueError, match="no frame gave a ground plane"):
+        calibrate([("empty", np.zeros((10, 3)))])
+
+
+def test_kitti_height_within_2cm_of_the_documented_1_65m(kitti_object, tmp_path):
+    result = calibrate((s.name, s.lidar_in_camera()) for s in KittiObject(kitti_object))
+    assert sum(f.ok for f in result.frames) == 12
+    assert result.height_m == pytest.approx(1.65, abs=0.02)
+    assert abs(result.pitch_deg) < 1.0
+    report = result.to_json()
+    assert {"height_m", "pitch_rad", "pitch_deg", "per_frame"} <= set(report)
+    assert "camera_height: 1.6" in result.params_yaml()
+    assert result.histogram(tmp_path / "hist.png").stat().st_size > 1000
+
+
+def ddad_extrinsic_height(data):
+    """Camera height from the calibration file: camera z in the vehicle frame plus the ground's depth below the
+    vehicle origin (which is not on the ground), from a plane fit in the vehicle frame right under the car."""
+    sample = data[0]
+    poses = data.extrinsics(data._frames[sample.name][2])
+    vehicle = transform_points(poses["LIDAR"], sample.lidar)
+    near = (vehicle[:, 0] > -3) & (vehicle[:, 0] < 8) & (np.abs(vehicle[:, 1]) < 4) & (vehicle[:, 2] < 0.5)
+    as_optical = np.stack([-vehicle[near, 1], -vehicle[near, 2], vehicle[near, 0] + 3.5], 1)  # a view from behind
+    origin_above_ground = fit_ground_plane(as_optical, min_below_m=-1.0, max_depth_m=12.0).height_m
+    return poses["CAMERA_01"][2, 3] + origin_above_ground, origin_above_ground
+
+
+def test_ddad_height_against_its_own_extrinsics():
+    data = DDADScene(require_shared(SHARED_DATA / "ddad_format" / "test_scene" / "scene_01"))
+    expected, origin_above_ground = ddad_extrinsic_height(data)
+    assert 0.08 < origin_above_ground < 0.2, "the vehicle frame's origin sits about 0.13 m above the ground"
+    result = calibrate((s.name, s.lidar_in_camera()) for s in data)
+    assert result.height_m == pytest.approx(expected, abs=0.08)
+
+
+@pytest.mark.xfail(strict=True, reason="the road ahead tilts ~1° against the vehicle in these 3 frames: the plane over "
+                                       "0.5-20 m gives 1.54-1.56 m, the extrinsics 1.49 m (see the issue note)")
+def test_ddad_height_within_5cm_of_its_extrinsics():
+    data = DDADScene(require_shared(SHARED_DATA / "ddad_format" / "test_scene" / "scene_01"))
+    expected, _ = ddad_extrinsic_height(data)
+    assert calibrate((s.name, s.lidar_in_camera()) for s in data).height_m == pytest.approx(expected, abs=0.05)
