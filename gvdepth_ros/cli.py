@@ -12,7 +12,46 @@ EXAMPLES = {
     "info": "gvdepth info",
     "bench-model": "gvdepth bench-model --json out/bench_model.json",
     "demo": "gvdepth demo --out out/demo",
+    "replay": "gvdepth replay drive.mcap --checkpoint model.pt --params params/kitti.yaml --out out/replay",
+    "calibrate": "gvdepth calibrate kitti-object:../shared/data/kitti_object --write-params params/mine.yaml",
+    "convert": "gvdepth convert kitti-object:../shared/data/kitti_object out/kitti.mcap",
 }
+
+DATA_FORMATS = ("kitti-object", "ddad")
+
+
+def open_dataset(source: str):
+    """``FORMAT:PATH``, or a folder whose layout is recognised (KITTI object, DGP scene)."""
+    from gvdepth_core.data.ddad import DDADScene
+    from gvdepth_core.data.kitti import KittiObject
+
+    readers = {"kitti-object": KittiObject, "ddad": DDADScene}
+    fmt, sep, path = source.partition(":")
+    if sep and fmt in readers:
+        return readers[fmt](path)
+    folder = Path(source)
+    if (folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir():
+        return KittiObject(folder)
+    if list(folder.glob("scene_*.json")):
+        return DDADScene(folder)
+    scenes = sorted(folder.glob("*/scene_*.json")) + sorted(folder.glob("*/*/scene_*.json"))
+    if len(scenes) == 1:
+        return DDADScene(scenes[0].parent)
+    raise SystemExit(f"gvdepth: cannot tell the format of {source}; use FORMAT:PATH with FORMAT one of "
+                     f"{', '.join(DATA_FORMATS)}")
+
+
+def _read_params(path: str | None) -> dict:
+    """camera_height / camera_pitch from a node params YAML."""
+    if not path:
+        return {}
+    import yaml
+
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    for node in data.values():
+        if isinstance(node, dict) and "ros__parameters" in node:
+            return node["ros__parameters"]
+    raise SystemExit(f"gvdepth: {path} has no <node>: ros__parameters: section")
 
 
 def _version(module: str) -> str:
@@ -108,6 +147,112 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress(total: int | None, unit: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit=unit, dynamic_ncols=True, file=sys.stderr)
+
+    def update(count: int) -> None:
+        bar.update(count - bar.n)
+    return bar, update
+
+
+def _lidar_to_camera(value: str | None):
+    import numpy as np
+
+    if not value:
+        return None
+    path = Path(value)
+    if path.is_file():
+        import yaml
+
+        data = yaml.safe_load(path.read_text())
+        matrix = np.asarray(data.get("lidar_to_camera", data) if isinstance(data, dict) else data, dtype=float)
+    else:
+        matrix = np.asarray([float(v) for v in value.replace(",", " ").split()], dtype=float)
+    if matrix.size not in (12, 16):
+        raise SystemExit(f"gvdepth: --lidar-to-camera needs 12 or 16 numbers (3x4 or 4x4), got {matrix.size}")
+    out = np.eye(4)
+    out[: matrix.size // 4] = matrix.reshape(-1, 4)
+    return out
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from gvdepth_core.predictor import Predictor
+    from gvdepth_ros.bags.replay import Replay, ReplayError, ReplayOptions, format_report
+
+    params = _read_params(args.params)
+    options = ReplayOptions(image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
+                            lidar_topic=args.lidar_topic, lidar_to_camera=_lidar_to_camera(args.lidar_to_camera),
+                            height_m=float(params.get("camera_height", args.camera_height)),
+                            pitch_rad=float(params.get("camera_pitch", args.camera_pitch)),
+                            use_projection=bool(params.get("use_projection_matrix", False)),
+                            garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth)
+    predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
+                          inference_height=args.inference_height or None, max_depth_m=args.max_depth)
+    bar, update = _progress(None, "frame")
+    try:
+        replay = Replay(args.bags, predictor, options).run(progress=update, write_bag=args.write_bag)
+    except ReplayError as err:
+        bar.close()
+        print(f"gvdepth replay: {err}", file=sys.stderr)
+        return 2
+    bar.close()
+    summary = replay.summary()
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
+    if args.out:
+        written = replay.write_reports(args.out)
+        print("\n".join(f"{k}: {v}" for k, v in written.items()))
+    print(format_report(summary))
+    if args.write_bag:
+        print(f"output bag: {args.write_bag}")
+    return 0 if summary["frames_scored"] else 1
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from gvdepth_core.calibrate import calibrate
+
+    dataset = open_dataset(args.source)
+    bar, update = _progress(len(dataset), "frame")
+
+    def frames():
+        for i, sample in enumerate(dataset):
+            update(i + 1)
+            yield sample.name, sample.lidar_in_camera()
+    result = calibrate(frames(), max_depth_m=args.max_depth)
+    bar.close()
+    report = result.to_json()
+    print(f"camera height {result.height_m:.3f} m, pitch {result.pitch_rad:.5f} rad ({result.pitch_deg:.3f}°) "
+          f"over {report['frames_used']} of {len(result.frames)} frames")
+    print(f"pitch sign: {report['pitch_convention']}")
+    for f in result.frames:
+        print(f"  {f.name}: h {f.height_m:.3f} m, pitch {f.pitch_rad:.4f} rad, {f.inliers} inliers"
+              + ("" if f.ok else f" ({f.status})"))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    if args.histogram:
+        print(f"histogram: {result.histogram(args.histogram)}")
+    if args.write_params:
+        Path(args.write_params).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.write_params).write_text(result.params_yaml())
+        print(f"params: {args.write_params}")
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from gvdepth_ros.bags.convert import write_samples
+
+    dataset = open_dataset(args.source)
+    bar, update = _progress(len(dataset), "frame")
+    count = write_samples(dataset, args.output, args.storage, progress=update)
+    bar.close()
+    print(f"wrote {count} frames to {args.output} ({args.storage})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gvdepth", description="GVDepth: metric monocular depth for ground vehicles.",
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -139,6 +284,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inference-height", type=int, default=192)
     p.add_argument("--out", default="out/demo", help="output folder (default: %(default)s)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("replay", help="run GVDepth over bags and score it against their LiDAR",
+                       epilog=f"example: {EXAMPLES['replay']}")
+    model_options(p)
+    p.add_argument("bags", nargs="+", help="rosbag1 .bag, rosbag2 folder (sqlite3 or MCAP), or bare .mcap files")
+    p.add_argument("--image-topic")
+    p.add_argument("--camera-info-topic")
+    p.add_argument("--lidar-topic", help="sensor_msgs/PointCloud2 (auto-detected when the bag has one)")
+    p.add_argument("--lidar-to-camera", help="4x4 or 3x4 matrix (numbers, or a YAML file) instead of /tf_static")
+    p.add_argument("--params", help="node params YAML with camera_height and camera_pitch")
+    p.add_argument("--camera-height", type=float, default=1.65)
+    p.add_argument("--camera-pitch", type=float, default=0.0)
+    p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
+    p.add_argument("--inference-height", type=int, default=192)
+    p.add_argument("--garg-crop", action="store_true")
+    p.add_argument("--min-depth", type=float, default=1e-3)
+    p.add_argument("--max-depth", type=float, default=80.0)
+    p.add_argument("--out", help="folder for report.md, metrics.json, frames.csv and plots")
+    p.add_argument("--json", help="write metrics.json alone here")
+    p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("calibrate", help="camera height and pitch from LiDAR ground points",
+                       epilog=f"example: {EXAMPLES['calibrate']}")
+    p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder")
+    p.add_argument("--max-depth", type=float, default=20.0, help="ground candidates nearer than this (m)")
+    p.add_argument("--json", help="write the result (height_m, pitch_rad, pitch_deg, per_frame) here")
+    p.add_argument("--histogram", help="PNG histogram of per-frame height and pitch")
+    p.add_argument("--write-params", help="node params YAML with camera_height and camera_pitch")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("convert", help="a dataset to a bag (Image, CameraInfo, PointCloud2, /tf_static)",
+                       epilog=f"example: {EXAMPLES['convert']}")
+    p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder")
+    p.add_argument("output", help="output bag (a folder for rosbag2, a .bag file for rosbag1)")
+    p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3", "rosbag1"))
+    p.set_defaults(func=cmd_convert)
     return parser
 
 

@@ -73,7 +73,10 @@ def camera_from_camera_info(msg: Any, *, height_m: float, pitch_rad: float, use_
 
     Raises :class:`InputError` naming the bad value (zero or NaN focal length, empty size, ...).
     """
-    values = np.asarray(msg.p if use_projection else msg.k, dtype=np.float64)
+    # rosbag1 messages (ROS 1 field names) spell them K and P
+    field = "p" if use_projection else "k"
+    values = np.asarray(getattr(msg, field, None) if hasattr(msg, field) else getattr(msg, field.upper()),
+                        dtype=np.float64)
     name = "P" if use_projection else "K"
     if values.size != (12 if use_projection else 9):
         raise InputError(f"CameraInfo.{name.lower()} has {values.size} values")

@@ -255,3 +255,13 @@ def test_bounded_ground_depth_is_the_ground_depth_inside_the_bounds():
     assert got[0] == got[1] == pytest.approx(40.0 * 1.65)
     assert got[2] == pytest.approx(float(exact[2])) and got[3] == pytest.approx(float(exact[3]))
     assert got[4] == pytest.approx(1.65)
+
+
+def test_quaternion_from_matrix_inverts_rigid_transform():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        T = g.rigid_transform([0, 0, 0], q)
+        back = g.quaternion_from_matrix(T[:3, :3])
+        np.testing.assert_allclose(g.rigid_transform([0, 0, 0], back), T, atol=1e-9)

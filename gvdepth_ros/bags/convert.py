@@ -1,0 +1,57 @@
+"""Datasets -> bags: Image, CameraInfo, PointCloud2 in the LiDAR frame, and /tf_static with the real extrinsics."""
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+
+from gvdepth_core.data.base import Sample
+
+from .io import BagWriter
+
+DEFAULT_TOPICS = {"image": "/camera/image_raw", "camera_info": "/camera/camera_info", "lidar": "/lidar/points",
+                  "tf_static": "/tf_static"}
+
+
+def lidar_points(scan: np.ndarray) -> np.ndarray:
+    """A LiDAR scan [N, >=3 (+intensity)] as a structured array for PointCloud2."""
+    names = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + ([("intensity", "<f4")] if scan.shape[1] > 3 else [])
+    points = np.zeros(len(scan), dtype=names)
+    for i, (name, _) in enumerate(names):
+        points[name] = scan[:, i]
+    return points
+
+
+def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mcap",
+                  topics: dict[str, str] | None = None, progress: Callable[[int], None] | None = None) -> int:
+    """Write samples to a bag; returns the number of frames. The LiDAR scan is stamped 10 ms before its image.
+
+    Each distinct LiDAR-to-camera calibration gets its own LiDAR frame id (``velodyne``, ``velodyne_1``, ...)
+    and /tf_static entry, since a static TF cannot change over time (KITTI object frames come from drives
+    with different calibrations).
+    """
+    topics = {**DEFAULT_TOPICS, **(topics or {})}
+    count = 0
+    calibrations: list[np.ndarray] = []
+    with BagWriter(out, storage) as bag:
+        for sample in samples:
+            camera_frame, lidar_frame = sample.frames["camera"], sample.frames["lidar"]
+            if sample.lidar_to_camera is not None:
+                index = next((i for i, T in enumerate(calibrations) if np.allclose(T, sample.lidar_to_camera)), None)
+                if index is None:
+                    index = len(calibrations)
+                    calibrations.append(sample.lidar_to_camera)
+                    lidar_frame = lidar_frame if index == 0 else f"{lidar_frame}_{index}"
+                    bag.static_transform(topics["tf_static"], camera_frame, lidar_frame, sample.lidar_to_camera,
+                                         sample.stamp_ns)
+                lidar_frame = sample.frames["lidar"] if index == 0 else f"{sample.frames['lidar']}_{index}"
+            stamp = sample.stamp_ns
+            if sample.lidar is not None:
+                bag.point_cloud(topics["lidar"], lidar_points(sample.lidar), stamp - 10_000_000, lidar_frame)
+            bag.image(topics["image"], sample.image, "rgb8", stamp, camera_frame)
+            bag.camera_info(topics["camera_info"], sample.camera, stamp, camera_frame)
+            count += 1
+            if progress:
+                progress(count)
+    return count

@@ -1,0 +1,247 @@
+"""Reading and writing bags without ROS: rosbags for rosbag1 / rosbag2 (sqlite3, MCAP), mcap for bare .mcap files.
+
+Readers yield :class:`BagMessage` with the decoded message, whose attributes match rclpy's (``msg.header.stamp``,
+``msg.data``...), so the conversions in :mod:`gvdepth_ros.conversions` work on them unchanged. A read error
+part-way (a truncated or corrupt file) ends the iteration and is kept in ``BagReader.error``: everything read
+before it is still used.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gvdepth_core.geometry import Camera, quaternion_from_matrix
+
+from ..conversions import array_to_image_fields, pointcloud2_fields
+
+#: rosbag2 storage formats `convert` and `--write-bag` can write, and rosbag1
+FORMATS = ("mcap", "sqlite3", "rosbag1")
+
+
+@dataclass
+class BagMessage:
+    topic: str
+    msgtype: str
+    timestamp_ns: int  # the bag's receive time
+    message: Any | None  # None when decoding failed (see ``error``)
+    error: str = ""
+
+
+def _is_bare_mcap(path: Path) -> bool:
+    return path.is_file() and path.suffix == ".mcap" and not (path.parent / "metadata.yaml").is_file()
+
+
+class BagReader:
+    """All messages of one or more bags in time order (rosbag1, rosbag2 folders or files, bare MCAP)."""
+
+    def __init__(self, paths: Sequence[str | Path]):
+        self.paths = [Path(p) for p in paths]
+        missing = [str(p) for p in self.paths if not p.exists()]
+        if missing:
+            raise FileNotFoundError(f"bag not found: {', '.join(missing)}")
+        self.error = ""
+        self.topics: dict[str, str] = {}
+        self._bare = [p for p in self.paths if _is_bare_mcap(p)]
+        self._rosbags = [p.parent if p.is_file() and p.suffix in (".mcap", ".db3") else p
+                         for p in self.paths if p not in self._bare]
+        if self._bare and self._rosbags:
+            raise ValueError("mix bare .mcap files and rosbag folders in separate runs")
+        if self._rosbags:
+            from rosbags.highlevel import AnyReader
+
+            try:
+                self._reader = AnyReader(self._rosbags)
+                self._reader.open()
+                self.topics = {c.topic: c.msgtype for c in self._reader.connections}
+            except Exception as err:
+                # A rosbag2 MCAP cut short has no summary and rosbags cannot open it: stream its .mcap files.
+                streamable = [f for p in self._rosbags for f in ([p] if p.is_file() else sorted(p.glob("*.mcap")))]
+                if not streamable:
+                    raise
+                self.error = f"{type(err).__name__}: {err}; read as a stream instead"
+                self._bare, self._rosbags = streamable, []
+        if self._bare:
+            for path in self._bare:
+                for kind, record in _stream_mcap(path, decode=False):
+                    if kind == "channel":
+                        self.topics[record[0]] = record[1]
+            self._notes = self.error
+
+    def close(self) -> None:
+        if self._rosbags:
+            self._reader.close()
+
+    def __enter__(self) -> "BagReader":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def messages(self, topics: Sequence[str] | None = None) -> Iterator[BagMessage]:
+        wanted = set(topics) if topics else None
+        try:
+            if self._bare:
+                yield from self._bare_messages(wanted)
+            else:
+                connections = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
+                for connection, timestamp, raw in self._reader.messages(connections=connections):
+                    try:
+                        message = self._reader.deserialize(raw, connection.msgtype)
+                        yield BagMessage(connection.topic, connection.msgtype, timestamp, message)
+                    except Exception as err:  # one bad message costs that message only
+                        yield BagMessage(connection.topic, connection.msgtype, timestamp, None,
+                                         f"cannot decode: {type(err).__name__}: {err}")
+        except Exception as err:  # truncated or corrupt: keep what was read
+            self.error = f"bag read stopped: {type(err).__name__}: {err}"
+
+    def _bare_messages(self, wanted: set[str] | None) -> Iterator[BagMessage]:
+        for path in self._bare:
+            for kind, record in _stream_mcap(path, decode=True, topics=wanted):
+                if kind == "message":
+                    yield record
+                elif kind == "error":
+                    self.error = f"{path.name}: {record}"
+
+
+def _stream_mcap(path: Path, decode: bool, topics: set[str] | None = None) -> Iterator[tuple[str, Any]]:
+    """Records of an MCAP file read front to back, so that a file cut short still gives what precedes the cut.
+
+    Yields ("channel", (topic, schema name)), ("message", BagMessage) and finally ("error", text) if the file
+    ends early or is corrupt.
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap_ros2.decoder import DecoderFactory
+
+    factory = DecoderFactory()
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    decoders: dict[int, Any] = {}
+    with path.open("rb") as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                    schema = schemas.get(record.schema_id)
+                    yield "channel", (record.topic, schema.name if schema else "")
+                elif isinstance(record, Message) and decode:
+                    channel = channels.get(record.channel_id)
+                    if channel is None or (topics and channel.topic not in topics):
+                        continue
+                    schema = schemas.get(channel.schema_id)
+                    try:
+                        if record.channel_id not in decoders:
+                            decoders[record.channel_id] = factory.decoder_for(channel.message_encoding, schema)
+                        message = decoders[record.channel_id](record.data)
+                        yield "message", BagMessage(channel.topic, schema.name if schema else "", record.log_time, message)
+                    except Exception as err:
+                        yield "message", BagMessage(channel.topic, schema.name if schema else "", record.log_time, None,
+                                                    f"cannot decode: {type(err).__name__}: {err}")
+        except Exception as err:  # the end of a truncated file, or a corrupt record
+            yield "error", f"stopped reading: {type(err).__name__}: {err}"
+
+
+# ---- writing -------------------------------------------------------------------------------------------
+class BagWriter:
+    """Writes rclpy-shaped field dicts as messages to rosbag2 (MCAP or sqlite3) or rosbag1 through rosbags."""
+
+    def __init__(self, path: str | Path, storage: str = "mcap"):
+        from rosbags.typesys import Stores, get_typestore
+
+        if storage not in FORMATS:
+            raise ValueError(f"storage must be one of {FORMATS}, got {storage!r}")
+        self.path, self.storage = Path(path), storage
+        if self.path.exists():
+            raise FileExistsError(f"{self.path} exists; remove it or choose another output")
+        if storage == "rosbag1":
+            from rosbags.rosbag1 import Writer
+
+            from rosbags.typesys import get_types_from_msg
+
+            self.store = get_typestore(Stores.ROS1_NOETIC)
+            if "tf2_msgs/msg/TFMessage" not in self.store.types:  # not in rosbags' noetic store
+                self.store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
+                                                       "tf2_msgs/msg/TFMessage"))
+            self._writer = Writer(self.path)
+        else:
+            from rosbags.rosbag2 import StoragePlugin, Writer
+
+            self.store = get_typestore(Stores.ROS2_JAZZY)
+            plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+            self._writer = Writer(self.path, version=9, storage_plugin=plugin)
+        self._writer.open()
+        self._connections: dict[str, Any] = {}
+
+    def _type(self, name: str):
+        return self.store.types[name]
+
+    def header(self, stamp_ns: int, frame_id: str):
+        Time = self._type("builtin_interfaces/msg/Time")
+        stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+        if self.storage == "rosbag1":
+            return self._type("std_msgs/msg/Header")(seq=0, stamp=stamp, frame_id=frame_id)
+        return self._type("std_msgs/msg/Header")(stamp=stamp, frame_id=frame_id)
+
+    def write(self, topic: str, msgtype: str, message: Any, timestamp_ns: int) -> None:
+        if topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self.store)
+        if self.storage == "rosbag1":
+            data = self.store.serialize_ros1(message, msgtype)
+        else:
+            data = self.store.serialize_cdr(message, msgtype)
+        self._writer.write(self._connections[topic], timestamp_ns, data)
+
+    # typed helpers
+    def image(self, topic: str, array: np.ndarray, encoding: str, stamp_ns: int, frame_id: str) -> None:
+        fields = array_to_image_fields(array, encoding)
+        fields["data"] = np.frombuffer(fields["data"], np.uint8)
+        self.write(topic, "sensor_msgs/msg/Image",
+                   self._type("sensor_msgs/msg/Image")(header=self.header(stamp_ns, frame_id), **fields), stamp_ns)
+
+    def camera_info(self, topic: str, camera: Camera, stamp_ns: int, frame_id: str) -> None:
+        RoI = self._type("sensor_msgs/msg/RegionOfInterest")
+        k = camera.K.reshape(-1)
+        p = np.array([camera.fx, 0, camera.cx, 0, 0, camera.fy, camera.cy, 0, 0, 0, 1, 0], np.float64)
+        names = {"k": "K", "r": "R", "p": "P", "d": "D"} if self.storage == "rosbag1" else {}
+        values = {"k": k, "r": np.eye(3).reshape(-1), "p": p, "d": np.zeros(5)}
+        msg = self._type("sensor_msgs/msg/CameraInfo")(
+            header=self.header(stamp_ns, frame_id), height=camera.height, width=camera.width,
+            distortion_model="plumb_bob", binning_x=0, binning_y=0,
+            roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+            **{names.get(key, key): value for key, value in values.items()})
+        self.write(topic, "sensor_msgs/msg/CameraInfo", msg, stamp_ns)
+
+    def point_cloud(self, topic: str, points: np.ndarray, stamp_ns: int, frame_id: str) -> None:
+        fields = pointcloud2_fields(points)
+        PointField = self._type("sensor_msgs/msg/PointField")
+        fields["fields"] = [PointField(**f) for f in fields["fields"]]
+        fields["data"] = np.frombuffer(fields["data"], np.uint8)
+        self.write(topic, "sensor_msgs/msg/PointCloud2",
+                   self._type("sensor_msgs/msg/PointCloud2")(header=self.header(stamp_ns, frame_id), **fields), stamp_ns)
+
+    def static_transform(self, topic: str, parent: str, child: str, transform: np.ndarray, stamp_ns: int) -> None:
+        """A tf2_msgs/TFMessage with one transform that maps ``child`` points into ``parent``."""
+        T = self._type
+        x, y, z, w = quaternion_from_matrix(transform[:3, :3])
+        t = transform[:3, 3]
+        stamped = T("geometry_msgs/msg/TransformStamped")(
+            header=self.header(stamp_ns, parent), child_frame_id=child,
+            transform=T("geometry_msgs/msg/Transform")(
+                translation=T("geometry_msgs/msg/Vector3")(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+                rotation=T("geometry_msgs/msg/Quaternion")(x=x, y=y, z=z, w=w)))
+        self.write(topic, "tf2_msgs/msg/TFMessage", T("tf2_msgs/msg/TFMessage")(transforms=[stamped]), stamp_ns)
+
+    def close(self) -> None:
+        self._writer.close()
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

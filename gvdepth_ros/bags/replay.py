@@ -1,0 +1,360 @@
+"""`gvdepth replay`: run the predictor over recorded drives and score every cue against the LiDAR.
+
+Pass 1 reads the LiDAR scans and /tf_static; pass 2 pairs images with CameraInfo by stamp (the same
+:class:`StampSync` as the node), predicts, projects the scan nearest in time into the image and scores
+fused depth and each cue over the same pixels. Frames that cannot be scored are reported with the reason;
+a bag that breaks off part-way keeps every frame read before the break.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gvdepth_core.geometry import sparse_depth, transform_points
+from gvdepth_core.metrics import METRIC_NAMES, compute_metrics, garg_crop_mask
+from gvdepth_core.predictor import InputError, Prediction, Predictor
+
+from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
+from ..sync import StampSync, stamp_to_ns
+from .io import BagReader, BagWriter
+from .tf import StaticTfTree, TfError
+
+CUES = {"fused": "depth", "focal": "depth_focal", "vertical": "depth_vertical"}
+DEPTH_BINS_M = (0.0, 10.0, 20.0, 40.0, 80.0)
+TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo",
+         "lidar": "sensor_msgs/msg/PointCloud2", "tf_static": "tf2_msgs/msg/TFMessage"}
+
+
+class ReplayError(RuntimeError):
+    """Nothing can be replayed (topics not found, unreadable bag); the message says why."""
+
+
+@dataclass
+class ReplayOptions:
+    image_topic: str | None = None
+    camera_info_topic: str | None = None
+    lidar_topic: str | None = None
+    lidar_to_camera: np.ndarray | None = None  # overrides /tf_static
+    height_m: float = 1.65
+    pitch_rad: float = 0.0
+    use_projection: bool = False
+    sync_slop_s: float = 0.0
+    max_lidar_offset_s: float = 0.1
+    min_depth_m: float = 1e-3
+    max_depth_m: float = 80.0
+    garg_crop: bool = False
+
+
+@dataclass
+class FrameResult:
+    stamp_ns: int
+    status: str  # "scored" or "skipped"
+    reason: str = ""
+    gt_points: int = 0
+    lidar_offset_ms: float = math.nan
+    metrics: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def row(self) -> dict[str, Any]:
+        out = {"stamp": self.stamp_ns, "status": self.status, "reason": self.reason, "gt_points": self.gt_points,
+               "lidar_offset_ms": self.lidar_offset_ms}
+        for cue in CUES:
+            for name in METRIC_NAMES:
+                out[f"{cue}_{name}"] = self.metrics.get(cue, {}).get(name, math.nan)
+        return out
+
+
+def pick_topic(topics: dict[str, str], kind: str, given: str | None, required: bool = True) -> str | None:
+    if given:
+        if given not in topics:
+            raise ReplayError(f"--{kind.replace('_', '-')}-topic {given} is not in the bag; topics: {', '.join(sorted(topics))}")
+        return given
+    matches = sorted(t for t, typ in topics.items() if typ.replace("/msg/", "/") == TYPES[kind].replace("/msg/", "/"))
+    if len(matches) == 1:
+        return matches[0]
+    if not matches and not required:
+        return None
+    raise ReplayError(f"{'no' if not matches else 'several'} {TYPES[kind]} topics ({', '.join(matches) or 'none'}): "
+                      f"name one with --{kind.replace('_', '-')}-topic")
+
+
+@dataclass
+class Scan:
+    stamp_ns: int
+    frame_id: str
+    xyz: np.ndarray
+
+
+class Replay:
+    """Runs :meth:`run` over ``paths``; results in ``frames``, aggregate in :meth:`summary`."""
+
+    def __init__(self, paths: Sequence[str | Path], predictor: Predictor, options: ReplayOptions | None = None):
+        self.paths, self.predictor, self.options = list(paths), predictor, options or ReplayOptions()
+        self.frames: list[FrameResult] = []
+        self.read_errors: list[str] = []
+        self._bins: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
+        self._sigma_pairs: dict[str, list[np.ndarray]] = {"focal": [], "vertical": []}
+        self.previews: list[tuple[np.ndarray, Prediction, np.ndarray]] = []
+
+    # ---- reading ---------------------------------------------------------------------------------
+    def _scans_and_tf(self, reader: BagReader, lidar_topic: str | None, tf_topic: str | None):
+        scans: list[Scan] = []
+        tree = StaticTfTree()
+        wanted = [t for t in (lidar_topic, tf_topic) if t]
+        for item in reader.messages(wanted) if wanted else ():
+            if item.message is None:
+                self.read_errors.append(f"{item.topic}: {item.error}")
+            elif item.topic == tf_topic:
+                tree.add_message(item.message)
+            else:
+                try:
+                    cloud = pointcloud2_to_array(item.message)
+                except InputError as err:
+                    self.read_errors.append(f"{item.topic} at {item.timestamp_ns}: {err}")
+                    continue
+                xyz = np.stack([cloud["x"], cloud["y"], cloud["z"]], 1).astype(np.float64)
+                scans.append(Scan(stamp_to_ns(item.message.header.stamp), item.message.header.frame_id,
+                                  xyz[np.isfinite(xyz).all(1)]))
+        if reader.error:
+            self.read_errors.append(reader.error)
+        scans.sort(key=lambda s: s.stamp_ns)
+        return scans, tree
+
+    def run(self, progress: Callable[[int], None] | None = None,
+            write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
+        opts = self.options
+        try:
+            reader = BagReader(self.paths)
+        except Exception as err:
+            raise ReplayError(f"cannot open {', '.join(map(str, self.paths))}: {err}") from err
+        with reader:
+            image_topic = pick_topic(reader.topics, "image", opts.image_topic)
+            info_topic = pick_topic(reader.topics, "camera_info", opts.camera_info_topic)
+            lidar_topic = pick_topic(reader.topics, "lidar", opts.lidar_topic, required=False)
+            tf_topic = "/tf_static" if "/tf_static" in reader.topics else None
+            scans, tree = self._scans_and_tf(reader, lidar_topic, tf_topic)
+            reader.error = ""
+            sync = StampSync(slop_ns=int(opts.sync_slop_s * 1e9), wait_ns=int(1e18), max_images=1000)
+            writer = BagWriter(write_bag, "mcap") if write_bag else None
+            try:
+                for item in reader.messages([image_topic, info_topic]):
+                    if item.message is None:
+                        self.read_errors.append(f"{item.topic}: {item.error}")
+                        if item.topic == image_topic:
+                            self.frames.append(FrameResult(item.timestamp_ns, "skipped", f"image: {item.error}"))
+                        continue
+                    stamp = stamp_to_ns(item.message.header.stamp)
+                    if item.topic == info_topic:
+                        pairs = sync.add_info(stamp, item.message)
+                    else:
+                        pairs = sync.add_image(stamp, item.message)
+                    for pair in pairs:
+                        self._frame(pair, scans, tree, writer, preview_frames)
+                        if progress:
+                            progress(len(self.frames))
+                for pair in sync.flush():
+                    self._frame(pair, scans, tree, writer, preview_frames)
+            finally:
+                if writer:
+                    writer.close()
+            if reader.error:
+                self.read_errors.append(reader.error)
+        self.frames.sort(key=lambda f: f.stamp_ns)
+        return self
+
+    # ---- one frame -------------------------------------------------------------------------------------
+    def _frame(self, pair, scans: list[Scan], tree: StaticTfTree, writer: BagWriter | None, preview_frames: int) -> None:
+        opts = self.options
+        result = FrameResult(pair.stamp_ns, "skipped")
+        self.frames.append(result)
+        if pair.info is None:
+            result.reason = pair.reason
+            return
+        try:
+            array, encoding = image_to_array(pair.image)
+            camera = camera_from_camera_info(pair.info, height_m=opts.height_m, pitch_rad=opts.pitch_rad,
+                                             use_projection=opts.use_projection)
+            camera = camera_for_image(camera, array.shape[1], array.shape[0])
+            pred = self.predictor.predict(array, camera, encoding)
+        except InputError as err:
+            result.reason = str(err)
+            return
+        if writer is not None:
+            self._write_outputs(writer, pair, array, encoding, pred)
+        if not scans:
+            result.reason = "no LiDAR scan in the bag"
+            return
+        stamps = np.array([s.stamp_ns for s in scans])
+        nearest = scans[int(np.argmin(np.abs(stamps - pair.stamp_ns)))]
+        result.lidar_offset_ms = (nearest.stamp_ns - pair.stamp_ns) / 1e6
+        if abs(result.lidar_offset_ms) > opts.max_lidar_offset_s * 1e3:
+            result.reason = f"nearest LiDAR scan is {result.lidar_offset_ms:.0f} ms away (max {opts.max_lidar_offset_s * 1e3:.0f})"
+            return
+        try:
+            transform = opts.lidar_to_camera if opts.lidar_to_camera is not None else \
+                tree.lookup(pair.image.header.frame_id, nearest.frame_id)
+        except TfError as err:
+            result.reason = f"LiDAR to camera: {err}; pass --lidar-to-camera"
+            return
+        gt = sparse_depth(transform_points(transform, nearest.xyz), camera)
+        mask = np.isfinite(gt) & (gt >= opts.min_depth_m) & (gt <= opts.max_depth_m)
+        if opts.garg_crop:
+            mask &= garg_crop_mask(*gt.shape)
+        result.gt_points = int(mask.sum())
+        if result.gt_points == 0:
+            result.reason = "no LiDAR point projects into the image"
+            return
+        result.status = "scored"
+        for cue, attr in CUES.items():
+            depth = getattr(pred, attr)
+            if np.isfinite(depth).any():
+                result.metrics[cue] = compute_metrics(depth, gt, mask, min_depth=opts.min_depth_m,
+                                                      max_depth=opts.max_depth_m).as_dict()
+                g, p = gt[mask], np.nan_to_num(depth[mask], nan=opts.max_depth_m)
+                self._bins[cue].append(np.stack([g, np.clip(p, opts.min_depth_m, opts.max_depth_m)], 1))
+        for cue in ("focal", "vertical"):
+            depth, sigma = getattr(pred, f"depth_{cue}"), getattr(pred, f"sigma_{cue}")
+            ok = mask & np.isfinite(depth) & np.isfinite(sigma)
+            self._sigma_pairs[cue].append(np.stack([sigma[ok], np.abs(depth[ok] - gt[ok])], 1))
+        if len(self.previews) < preview_frames:
+            rgb = array if encoding == "rgb8" else (array[..., ::-1] if encoding == "bgr8" else np.repeat(
+                (array >> 8 if array.dtype == np.uint16 else array)[..., None].astype(np.uint8), 3, 2))
+            self.previews.append((np.ascontiguousarray(rgb), pred, gt))
+
+    @staticmethod
+    def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction) -> None:
+        frame, stamp = pair.image.header.frame_id, pair.stamp_ns
+        writer.image("/camera/image", array, encoding, stamp, frame)
+        writer.camera_info("/camera/camera_info", pred.camera, stamp, frame)
+        for topic, attr in (("depth", "depth"), ("depth_focal", "depth_focal"), ("depth_vertical", "depth_vertical"),
+                            ("uncertainty_focal", "sigma_focal"), ("uncertainty_vertical", "sigma_vertical")):
+            writer.image(f"/gvdepth/{topic}", getattr(pred, attr), "32FC1", stamp, frame)
+
+    # ---- results --------------------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        scored = [f for f in self.frames if f.status == "scored"]
+        metrics = {}
+        for cue in CUES:
+            rows = [f.metrics[cue] for f in scored if cue in f.metrics]
+            metrics[cue] = {name: float(np.mean([r[name] for r in rows])) if rows else math.nan for name in METRIC_NAMES}
+        bins = {}
+        for cue, chunks in self._bins.items():
+            if not chunks:
+                continue
+            data = np.concatenate(chunks)
+            bins[cue] = []
+            for lo, hi in zip(DEPTH_BINS_M[:-1], DEPTH_BINS_M[1:]):
+                sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
+                g, p = data[sel, 0], data[sel, 1]
+                bins[cue].append({"bin_m": [lo, hi], "count": int(sel.sum()),
+                                  "abs_rel": float(np.mean(np.abs(p - g) / g)) if sel.any() else math.nan,
+                                  "rmse": float(np.sqrt(np.mean((p - g) ** 2))) if sel.any() else math.nan})
+        skipped: dict[str, int] = {}
+        for f in self.frames:
+            if f.status != "scored":
+                skipped[f.reason] = skipped.get(f.reason, 0) + 1
+        return {"frames_total": len(self.frames), "frames_scored": len(scored),
+                "frames_skipped": len(self.frames) - len(scored), "skipped_reasons": skipped,
+                "read_errors": list(dict.fromkeys(self.read_errors)), "metrics": metrics, "depth_bins": bins,
+                "per_frame": [{"stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
+                               "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
+                               **{cue: f.metrics.get(cue) for cue in CUES}} for f in self.frames]}
+
+    def write_reports(self, out_dir: str | Path) -> dict[str, Path]:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        summary = self.summary()
+        paths = {"metrics": out / "metrics.json", "frames": out / "frames.csv", "report": out / "report.md"}
+        paths["metrics"].write_text(json.dumps(summary, indent=2, default=float))
+        with paths["frames"].open("w", newline="") as f:
+            rows = [fr.row() for fr in self.frames]
+            writer = csv.DictWriter(f, fieldnames=list(FrameResult(0, "").row()))
+            writer.writeheader()
+            writer.writerows(rows)
+        paths["report"].write_text(format_report(summary))
+        paths.update(self._plots(out))
+        return paths
+
+    def _plots(self, out: Path) -> dict[str, Path]:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from gvdepth_core.preview import colorize_depth
+
+        written = {}
+        if any(self._bins.values()):
+            fig, ax = plt.subplots(figsize=(6, 3.5))
+            edges = np.linspace(0, 80, 17)
+            for cue, chunks in self._bins.items():
+                if chunks:
+                    data = np.concatenate(chunks)
+                    centres, values = [], []
+                    for lo, hi in zip(edges[:-1], edges[1:]):
+                        sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
+                        if sel.sum() > 20:
+                            centres.append((lo + hi) / 2)
+                            values.append(np.mean(np.abs(data[sel, 1] - data[sel, 0]) / data[sel, 0]))
+                    ax.plot(centres, values, marker="o", label=cue)
+            ax.set(xlabel="LiDAR depth (m)", ylabel="A.Rel", title="error vs depth")
+            ax.legend()
+            fig.tight_layout()
+            written["error_vs_depth"] = out / "error_vs_depth.png"
+            fig.savefig(written["error_vs_depth"], dpi=100)
+            plt.close(fig)
+        if any(self._sigma_pairs.values()):
+            fig, ax = plt.subplots(figsize=(6, 3.5))
+            for cue, chunks in self._sigma_pairs.items():
+                data = np.concatenate(chunks) if chunks else np.zeros((0, 2))
+                if len(data) > 50:
+                    order = np.argsort(data[:, 0])
+                    groups = np.array_split(data[order], 10)
+                    ax.plot([g[:, 0].mean() for g in groups], [g[:, 1].mean() for g in groups], marker="o", label=cue)
+            lim = ax.get_xlim()
+            ax.plot(lim, lim, "k--", lw=1, label="calibrated")
+            ax.set(xlabel="predicted Σ (m)", ylabel="actual |error| (m)", title="uncertainty vs error")
+            ax.legend()
+            fig.tight_layout()
+            written["sigma_vs_error"] = out / "sigma_vs_error.png"
+            fig.savefig(written["sigma_vs_error"], dpi=100)
+            plt.close(fig)
+        if self.previews:
+            rows = []
+            for rgb, pred, gt in self.previews:
+                err = np.where(np.isfinite(gt), np.abs(pred.depth - gt), np.nan)
+                tiles = [rgb[..., ::-1], colorize_depth(pred.depth), colorize_depth(gt)]
+                scaled = np.clip(np.nan_to_num(err, nan=0) / 5.0, 0, 1)
+                import cv2
+
+                tiles.append(cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_INFERNO))
+                width, height = 480, round(480 * rgb.shape[0] / rgb.shape[1])  # the same for every frame
+                rows.append(np.concatenate([cv2.resize(t, (width, height)) for t in tiles], 1))
+            import cv2
+
+            written["preview"] = out / "preview.png"
+            cv2.imwrite(str(written["preview"]), np.concatenate(rows, 0))
+        return written
+
+
+def format_report(summary: dict[str, Any]) -> str:
+    lines = ["# GVDepth replay report", "",
+             f"Frames: {summary['frames_total']} total, {summary['frames_scored']} scored, "
+             f"{summary['frames_skipped']} skipped.", "",
+             "| cue | A.Rel | Sq.Rel | RMS | RMSlog | SIlog | δ1 | δ2 | δ3 |", "|---|---|---|---|---|---|---|---|---|"]
+    for cue, m in summary["metrics"].items():
+        lines.append(f"| {cue} | " + " | ".join(f"{m[n]:.3f}" for n in METRIC_NAMES) + " |")
+    for cue, bins in summary["depth_bins"].items():
+        lines += ["", f"Depth bins, {cue}:", "", "| bin (m) | pixels | A.Rel | RMS |", "|---|---|---|---|"]
+        lines += [f"| {b['bin_m'][0]:g}-{b['bin_m'][1]:g} | {b['count']} | {b['abs_rel']:.3f} | {b['rmse']:.2f} |" for b in bins]
+    if summary["skipped_reasons"]:
+        lines += ["", "Skipped frames:", ""] + [f"- {n} × {reason}" for reason, n in summary["skipped_reasons"].items()]
+    if summary["read_errors"]:
+        lines += ["", "Read errors:", ""] + [f"- {e}" for e in summary["read_errors"][:20]]
+    return "\n".join(lines) + "\n"

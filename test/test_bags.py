@@ -1,0 +1,180 @@
+"""Bag tools: convert -> replay round trips in every storage format, bare MCAP, truncation, TF errors."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from gvdepth_core.data.kitti import KittiObject
+from gvdepth_core.predictor import Predictor
+from gvdepth_ros.bags.convert import lidar_points, write_samples
+from gvdepth_ros.bags.io import BagReader
+from gvdepth_ros.bags.replay import Replay, ReplayError, ReplayOptions
+from gvdepth_ros.cli import main
+
+
+@pytest.fixture(scope="module")
+def samples(kitti_object):
+    return KittiObject(kitti_object)[:3]
+
+
+@pytest.fixture(scope="module")
+def predictor(tiny_checkpoint):
+    return Predictor(tiny_checkpoint, inference_height=96)
+
+
+def bag_path(tmp_path, storage):
+    return tmp_path / ("drive.bag" if storage == "rosbag1" else f"drive_{storage}")
+
+
+@pytest.fixture(scope="module")
+def reference(samples, predictor, tmp_path_factory):
+    path = tmp_path_factory.mktemp("ref") / "drive_mcap"
+    write_samples(samples, path, "mcap")
+    return Replay([path], predictor).run().summary()
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3", "rosbag1"])
+def test_convert_then_replay_scores_every_frame_in_every_format(tmp_path, samples, predictor, reference, storage):
+    path = bag_path(tmp_path, storage)
+    assert write_samples(samples, path, storage) == 3
+    summary = Replay([path], predictor).run().summary()
+    assert (summary["frames_total"], summary["frames_scored"], summary["frames_skipped"]) == (3, 3, 0)
+    # the projected GT is the dataset's own LiDAR depth image, pixel for pixel
+    assert [f["gt_points"] for f in summary["per_frame"]] == [int(s.valid.sum()) for s in samples]
+    assert [f["lidar_offset_ms"] for f in summary["per_frame"]] == [-10.0] * 3
+    for cue in ("fused", "focal", "vertical"):
+        for name, value in summary["metrics"][cue].items():
+            assert value == pytest.approx(reference["metrics"][cue][name], rel=1e-6), (storage, cue, name)
+
+
+def test_a_bare_mcap_from_the_mcap_writer_replays_the_same(tmp_path, samples, predictor, reference):
+    """Written with mcap + mcap-ros2-support and inline message definitions, not rosbags."""
+    from mcap_ros2.writer import Writer
+
+    from gvdepth_ros.conversions import array_to_image_fields, pointcloud2_fields
+
+    header = "std_msgs/Header header\n"
+    image_def = header + "uint32 height\nuint32 width\nstring encoding\nuint8 is_bigendian\nuint32 step\nuint8[] data\n"
+    info_def = header + ("uint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\nfloat64[9] k\n"
+                         "float64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n")
+    cloud_def = header + ("uint32 height\nuint32 width\nsensor_msgs/PointField[] fields\nbool is_bigendian\n"
+                          "uint32 point_step\nuint32 row_step\nuint8[] data\nbool is_dense\n")
+    deps = ("\n================================================================================\nMSG: std_msgs/Header\n"
+            "builtin_interfaces/Time stamp\nstring frame_id\n"
+            "================================================================================\nMSG: builtin_interfaces/Time\n"
+            "int32 sec\nuint32 nanosec\n")
+    roi = ("================================================================================\nMSG: sensor_msgs/RegionOfInterest\n"
+           "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n")
+    field = ("================================================================================\nMSG: sensor_msgs/PointField\n"
+             "string name\nuint32 offset\nuint8 datatype\nuint32 count\n")
+    tf_def = ("geometry_msgs/TransformStamped[] transforms\n"
+              "================================================================================\nMSG: geometry_msgs/TransformStamped\n"
+              "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n"
+              "================================================================================\nMSG: geometry_msgs/Transform\n"
+              "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n"
+              "================================================================================\nMSG: geometry_msgs/Vector3\n"
+              "float64 x\nfloat64 y\nfloat64 z\n"
+              "================================================================================\nMSG: geometry_msgs/Quaternion\n"
+              "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n" + deps.lstrip("\n"))
+    from gvdepth_core.geometry import quaternion_from_matrix
+
+    path = tmp_path / "foreign.mcap"
+    with path.open("wb") as f:
+        writer = Writer(f)
+        schemas = {"image": writer.register_msgdef("sensor_msgs/msg/Image", image_def + deps),
+                   "info": writer.register_msgdef("sensor_msgs/msg/CameraInfo", info_def + deps + roi),
+                   "cloud": writer.register_msgdef("sensor_msgs/msg/PointCloud2", cloud_def + deps + field),
+                   "tf": writer.register_msgdef("tf2_msgs/msg/TFMessage", tf_def)}
+        for i, s in enumerate(samples):
+            hdr = lambda frame: {"stamp": {"sec": s.stamp_ns // 10**9, "nanosec": s.stamp_ns % 10**9}, "frame_id": frame}
+            lidar_frame = f"lidar_{i}"  # one frame per sample: the samples come from differently calibrated drives
+            if s.lidar_to_camera is not None:
+                x, y, z, w = quaternion_from_matrix(s.lidar_to_camera[:3, :3])
+                t = s.lidar_to_camera[:3, 3]
+                writer.write_message("/tf_static", schemas["tf"], {"transforms": [{
+                    "header": hdr(s.frames["camera"]), "child_frame_id": lidar_frame,
+                    "transform": {"translation": {"x": t[0], "y": t[1], "z": t[2]},
+                                  "rotation": {"x": x, "y": y, "z": z, "w": w}}}]}, log_time=s.stamp_ns)
+            cloud = pointcloud2_fields(lidar_points(s.lidar))
+            lidar_hdr = hdr(lidar_frame)
+            lidar_hdr["stamp"]["nanosec"] -= 10_000_000
+            writer.write_message("/velodyne_points", schemas["cloud"], {**cloud, "header": lidar_hdr},
+                                 log_time=s.stamp_ns - 10_000_000)
+            writer.write_message("/image", schemas["image"], {**array_to_image_fields(s.image, "rgb8"),
+                                                              "header": hdr(s.frames["camera"])}, log_time=s.stamp_ns)
+            c = s.camera
+            writer.write_message("/camera_info", schemas["info"], {
+                "header": hdr(s.frames["camera"]), "height": c.height, "width": c.width, "distortion_model": "plumb_bob",
+                "d": [0.0] * 5, "k": list(c.K.reshape(-1)), "r": list(np.eye(3).reshape(-1)),
+                "p": [c.fx, 0, c.cx, 0, 0, c.fy, c.cy, 0, 0, 0, 1, 0], "binning_x": 0, "binning_y": 0,
+                "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}, log_time=s.stamp_ns)
+        writer.finish()
+    summary = Replay([path], predictor).run().summary()
+    assert summary["frames_scored"] == 3
+    assert summary["metrics"]["fused"]["abs_rel"] == pytest.approx(reference["metrics"]["fused"]["abs_rel"], rel=1e-6)
+
+
+def test_a_bag_cut_at_60_percent_scores_the_frames_before_the_cut(tmp_path, samples, predictor, kitti_object):
+    path = tmp_path / "drive_mcap"
+    write_samples(KittiObject(kitti_object), path, "mcap")
+    cut = tmp_path / "cut"
+    shutil.copytree(path, cut)
+    [mcap_file] = cut.glob("*.mcap")
+    data = mcap_file.read_bytes()
+    mcap_file.write_bytes(data[: int(len(data) * 0.6)])
+    summary = Replay([cut], predictor).run().summary()
+    assert 4 <= summary["frames_scored"] < 12
+    assert any("stopped reading" in e for e in summary["read_errors"])
+    assert summary["frames_total"] == summary["frames_scored"] + summary["frames_skipped"]
+    full = Replay([path], predictor).run().summary()
+    for part, whole in zip(summary["per_frame"], full["per_frame"]):
+        if part["status"] == "scored":
+            assert part["fused"]["abs_rel"] == pytest.approx(whole["fused"]["abs_rel"], rel=1e-9)
+
+
+def test_missing_tf_names_the_frames_and_explicit_extrinsics_fix_it(tmp_path, samples, predictor):
+    path = tmp_path / "no_tf"
+    write_samples(samples, path, "mcap", topics={"tf_static": "/tf_other"})
+    summary = Replay([path], predictor).run().summary()
+    assert summary["frames_scored"] == 0
+    reasons = list(summary["skipped_reasons"])
+    assert reasons and all("'velodyne" in r and "camera2_optical" in r and "--lidar-to-camera" in r for r in reasons)
+    fixed = Replay([path], predictor, ReplayOptions(lidar_to_camera=samples[0].lidar_to_camera)).run().summary()
+    assert fixed["frames_scored"] == 3
+
+
+def test_topic_detection_errors_are_clear(tmp_path, samples, predictor):
+    path = tmp_path / "drive"
+    write_samples(samples, path, "mcap")
+    with pytest.raises(ReplayError, match="--image-topic /nope is not in the bag"):
+        Replay([path], predictor, ReplayOptions(image_topic="/nope")).run()
+    with pytest.raises(ReplayError, match="cannot open"):
+        Replay([tmp_path / "missing"], predictor).run()
+    assert BagReader([path]).topics["/lidar/points"] == "sensor_msgs/msg/PointCloud2"
+
+
+def test_cli_convert_replay_calibrate(tmp_path, kitti_object, tiny_checkpoint, capsys):
+    bag = tmp_path / "kitti"
+    assert main(["convert", f"kitti-object:{kitti_object}", str(bag)]) == 0
+    out = tmp_path / "report"
+    code = main(["replay", str(bag), "--checkpoint", str(tiny_checkpoint), "--params", "params/kitti.yaml",
+                 "--out", str(out), "--inference-height", "96", "--threads", "1", "--write-bag", str(tmp_path / "out")])
+    assert code == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["frames_scored"] == 12 and set(metrics["metrics"]) == {"fused", "focal", "vertical"}
+    for name in ("report.md", "frames.csv", "error_vs_depth.png", "sigma_vs_error.png", "preview.png"):
+        assert (out / name).stat().st_size > 100, name
+    topics = BagReader([tmp_path / "out"]).topics
+    assert {"/gvdepth/depth", "/gvdepth/uncertainty_vertical", "/camera/image"} <= set(topics)
+    assert main(["calibrate", str(kitti_object), "--json", str(tmp_path / "cal.json"),
+                 "--write-params", str(tmp_path / "cal.yaml")]) == 0
+    cal = json.loads((tmp_path / "cal.json").read_text())
+    assert cal["height_m"] == pytest.approx(1.65, abs=0.02)
+    assert "camera_height:" in (tmp_path / "cal.yaml").read_text()
+    # nothing scorable: non-zero exit
+    empty = tmp_path / "empty"
+    write_samples(KittiObject(kitti_object)[:1], empty, "mcap", topics={"tf_static": "/elsewhere"})
+    assert main(["replay", str(empty), "--checkpoint", str(tiny_checkpoint), "--inference-height", "96"]) == 1
