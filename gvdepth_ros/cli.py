@@ -306,18 +306,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs")
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("calibrate", help="camera height and pitch from LiDAR ground points",
-                       epilog=f"example: {EXAMPLES['calibrate']}")
-    p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder")
+    def dataset_command(name: str, help: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help, epilog=f"example: {EXAMPLES[name]}")
+        p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder")
+        return p
+
+    p = dataset_command("calibrate", "camera height and pitch from LiDAR ground points")
     p.add_argument("--max-depth", type=float, default=20.0, help="ground candidates nearer than this (m)")
     p.add_argument("--json", help="write the result (height_m, pitch_rad, pitch_deg, per_frame) here")
     p.add_argument("--histogram", help="PNG histogram of per-frame height and pitch")
     p.add_argument("--write-params", help="node params YAML with camera_height and camera_pitch")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("convert", help="a dataset to a bag (Image, CameraInfo, PointCloud2, /tf_static)",
-                       epilog=f"example: {EXAMPLES['convert']}")
-    p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder")
+    p = dataset_command("convert", "a dataset to a bag (Image, CameraInfo, PointCloud2, /tf_static)")
     p.add_argument("output", help="output bag (a folder for rosbag2, a .bag file for rosbag1)")
     p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3", "rosbag1"))
     p.set_defaults(func=cmd_convert)

@@ -282,64 +282,18 @@ class Replay:
         return paths
 
     def _plots(self, out: Path) -> dict[str, Path]:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        from gvdepth_core.preview import colorize_depth
+        from gvdepth_core.plots import plot_error_vs_depth, plot_sigma_vs_error, preview_strip
 
         written = {}
-        if any(self._bins.values()):
-            fig, ax = plt.subplots(figsize=(6, 3.5))
-            edges = np.linspace(0, 80, 17)
-            for cue, chunks in self._bins.items():
-                if chunks:
-                    data = np.concatenate(chunks)
-                    centres, values = [], []
-                    for lo, hi in zip(edges[:-1], edges[1:]):
-                        sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
-                        if sel.sum() > 20:
-                            centres.append((lo + hi) / 2)
-                            values.append(np.mean(np.abs(data[sel, 1] - data[sel, 0]) / data[sel, 0]))
-                    ax.plot(centres, values, marker="o", label=cue)
-            ax.set(xlabel="LiDAR depth (m)", ylabel="A.Rel", title="error vs depth")
-            ax.legend()
-            fig.tight_layout()
-            written["error_vs_depth"] = out / "error_vs_depth.png"
-            fig.savefig(written["error_vs_depth"], dpi=100)
-            plt.close(fig)
-        if any(self._sigma_pairs.values()):
-            fig, ax = plt.subplots(figsize=(6, 3.5))
-            for cue, chunks in self._sigma_pairs.items():
-                data = np.concatenate(chunks) if chunks else np.zeros((0, 2))
-                if len(data) > 50:
-                    order = np.argsort(data[:, 0])
-                    groups = np.array_split(data[order], 10)
-                    ax.plot([g[:, 0].mean() for g in groups], [g[:, 1].mean() for g in groups], marker="o", label=cue)
-            lim = ax.get_xlim()
-            ax.plot(lim, lim, "k--", lw=1, label="calibrated")
-            ax.set(xlabel="predicted Σ (m)", ylabel="actual |error| (m)", title="uncertainty vs error")
-            ax.legend()
-            fig.tight_layout()
-            written["sigma_vs_error"] = out / "sigma_vs_error.png"
-            fig.savefig(written["sigma_vs_error"], dpi=100)
-            plt.close(fig)
+        bins = {cue: np.concatenate(chunks) for cue, chunks in self._bins.items() if chunks}
+        if bins:
+            written["error_vs_depth"] = plot_error_vs_depth(bins, out / "error_vs_depth.png", self.options.max_depth_m)
+        sigmas = {cue: np.concatenate(chunks) for cue, chunks in self._sigma_pairs.items() if chunks}
+        if sigmas:
+            written["sigma_vs_error"] = plot_sigma_vs_error(sigmas, out / "sigma_vs_error.png")
         if self.previews:
-            rows = []
-            for rgb, pred, gt in self.previews:
-                err = np.where(np.isfinite(gt), np.abs(pred.depth - gt), np.nan)
-                tiles = [rgb[..., ::-1], colorize_depth(pred.depth), colorize_depth(gt)]
-                scaled = np.clip(np.nan_to_num(err, nan=0) / 5.0, 0, 1)
-                import cv2
-
-                tiles.append(cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_INFERNO))
-                width, height = 480, round(480 * rgb.shape[0] / rgb.shape[1])  # the same for every frame
-                rows.append(np.concatenate([cv2.resize(t, (width, height)) for t in tiles], 1))
-            import cv2
-
-            written["preview"] = out / "preview.png"
-            cv2.imwrite(str(written["preview"]), np.concatenate(rows, 0))
+            written["preview"] = preview_strip([(rgb, pred.depth, gt) for rgb, pred, gt in self.previews],
+                                               out / "preview.png")
         return written
 
 

@@ -1,0 +1,72 @@
+"""Plots shared by replay and evaluation: error vs depth, uncertainty vs error, and a preview strip."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .preview import colorize_depth
+
+
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt, *plt.subplots(figsize=(6, 3.5))
+
+
+def _save(plt, fig, ax, path: Path, **labels: str) -> Path:
+    ax.set(**labels)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_error_vs_depth(pairs: dict[str, np.ndarray], path: str | Path, max_depth: float = 80.0) -> Path:
+    """A.Rel in 5 m depth bins per cue; ``pairs[cue]`` is [N, 2] of (GT depth, predicted depth)."""
+    plt, fig, ax = _figure()
+    edges = np.linspace(0, max_depth, 17)
+    for cue, data in pairs.items():
+        centres, values = [], []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
+            if sel.sum() > 20:
+                centres.append((lo + hi) / 2)
+                values.append(np.mean(np.abs(data[sel, 1] - data[sel, 0]) / data[sel, 0]))
+        ax.plot(centres, values, marker="o", label=cue)
+    return _save(plt, fig, ax, Path(path), xlabel="ground-truth depth (m)", ylabel="A.Rel", title="error vs depth")
+
+
+def plot_sigma_vs_error(pairs: dict[str, np.ndarray], path: str | Path) -> Path:
+    """Calibration of the uncertainties: mean |error| per decile of predicted Σ; ``pairs[cue]`` is (Σ, |error|)."""
+    plt, fig, ax = _figure()
+    for cue, data in pairs.items():
+        if len(data) > 50:
+            groups = np.array_split(data[np.argsort(data[:, 0])], 10)
+            ax.plot([g[:, 0].mean() for g in groups], [g[:, 1].mean() for g in groups], marker="o", label=cue)
+    lim = ax.get_xlim()
+    ax.plot(lim, lim, "k--", lw=1, label="calibrated")
+    return _save(plt, fig, ax, Path(path), xlabel="predicted Σ (m)", ylabel="actual |error| (m)",
+                 title="uncertainty vs error")
+
+
+def preview_strip(rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], path: str | Path, tile_width: int = 480) -> Path:
+    """One row per frame: image | predicted depth | ground truth | |error| (0-5 m); (RGB, depth, GT) per row."""
+    out = []
+    for rgb, depth, gt in rows:
+        err = np.where(np.isfinite(gt), np.abs(depth - gt), np.nan)
+        scaled = np.clip(np.nan_to_num(err, nan=0.0) / 5.0, 0, 1)
+        tiles = [rgb[..., ::-1], colorize_depth(depth), colorize_depth(gt),
+                 cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)]
+        height = round(tile_width * rgb.shape[0] / rgb.shape[1])
+        out.append(np.concatenate([cv2.resize(t, (tile_width, height)) for t in tiles], 1))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.concatenate(out, 0))
+    return path
