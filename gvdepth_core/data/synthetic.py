@@ -1,0 +1,260 @@
+"""A synthetic multi-camera driving world with exact dense depth, rendered for any camera.
+
+Scenes are a flat road (lanes, kerb lines, sidewalks, verges) with axis-aligned boxes standing on it: cars,
+vans, trucks, pedestrians, cyclists, poles, signs, tree trunks and crowns, and buildings along both sides.
+Each pixel's ray is intersected analytically with the ground and every box (no rasterisation error), so the
+depth map is exact; colour is rendered with 2x2 supersampling for anti-aliased edges. Each "city" scales
+vehicle and building sizes differently, so that the object-size cue carries a domain bias, as the paper
+argues. Everything is deterministic from (preset, seed, index).
+
+Ego frame: x right, y forward, z up, ground at z = 0, camera at (0, 0, h) (see geometry.py).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..geometry import Camera
+from .base import DepthDataset, Sample, lidar_sample
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A camera setup modelled on one of the paper's datasets (full-resolution intrinsics)."""
+
+    name: str
+    width: int
+    height: int
+    focal_px: float
+    height_m: float
+    pitch_deg: float
+    city: str
+
+
+PRESETS = {p.name: p for p in (
+    Preset("kitti", 1242, 375, 721.0, 1.659, -0.664, "karlsruhe"),
+    Preset("ddad", 1936, 1216, 2180.0, 1.459, -0.519, "ann_arbor"),
+    Preset("waymo", 1920, 1280, 2060.0, 2.145, -0.331, "phoenix"),
+    Preset("argoverse", 2464, 2056, 3894.0, 1.678, 0.021, "pittsburgh"),
+    Preset("drivingstereo", 1762, 800, 2000.0, 1.739, -0.561, "beijing"),
+)}
+
+#: Per-city size multipliers for (vehicles, buildings), and road width in lanes.
+CITIES = {"karlsruhe": (0.95, 0.9, 2), "ann_arbor": (1.08, 0.8, 3), "phoenix": (1.12, 0.7, 3),
+          "pittsburgh": (1.0, 1.1, 2), "beijing": (0.98, 1.3, 3)}
+
+# (kind, width, length, height) means in metres, before the city's scale; sizes vary ±12% per object
+OBJECTS = (("car", 1.8, 4.4, 1.5), ("van", 2.0, 5.2, 2.1), ("truck", 2.5, 9.0, 3.4), ("pedestrian", 0.5, 0.4, 1.72),
+           ("cyclist", 0.6, 1.7, 1.7), ("pole", 0.15, 0.15, 5.0), ("sign", 0.7, 0.1, 2.6))
+LANE_WIDTH_M = 3.5
+LIDAR_BEAMS = 64
+LIDAR_ELEVATION_DEG = (-24.8, 2.0)  # HDL-64-like vertical field of view
+
+
+@dataclass
+class Box:
+    lo: np.ndarray  # (x, y, z) min corner, ego frame
+    hi: np.ndarray
+    colour: np.ndarray  # RGB 0..1
+    kind: str
+
+
+def preset_camera(preset: Preset, width: int, pitch_rad: float | None = None) -> Camera:
+    """The preset's camera at ``width`` pixels wide (intrinsics scaled exactly), at its height and pitch."""
+    full = Camera(preset.focal_px, preset.focal_px, preset.width / 2 - 0.5, preset.height / 2 - 0.5,
+                  preset.width, preset.height, preset.height_m,
+                  math.radians(preset.pitch_deg) if pitch_rad is None else pitch_rad)
+    return full.resize(width, max(8, round(preset.height * width / preset.width)))
+
+
+def sample_scene(rng: np.random.Generator, city: str) -> tuple[list[Box], dict]:
+    vehicle_scale, building_scale, lanes = CITIES[city]
+    road_half = lanes * LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3)
+    style = {"road_half": road_half, "lanes": lanes, "sidewalk": rng.uniform(2.0, 4.0),
+             "asphalt": rng.uniform(0.28, 0.42), "sun": np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.8, -0.2), 1.0]),
+             "sky": np.array([rng.uniform(0.45, 0.65), rng.uniform(0.6, 0.8), rng.uniform(0.85, 1.0)])}
+    style["sun"] /= np.linalg.norm(style["sun"])
+    boxes: list[Box] = []
+
+    def add(kind, x, y, w, length, h, z0=0.0, colour=None):
+        colour = rng.uniform(0.1, 0.9, 3) if colour is None else colour
+        boxes.append(Box(np.array([x - w / 2, y - length / 2, z0]), np.array([x + w / 2, y + length / 2, z0 + h]),
+                         np.asarray(colour, float), kind))
+
+    for _ in range(rng.integers(4, 14)):
+        kind, w, length, h = OBJECTS[rng.choice(len(OBJECTS), p=[0.45, 0.1, 0.06, 0.16, 0.07, 0.1, 0.06])]
+        jitter = rng.uniform(0.88, 1.12, 3)
+        scale = vehicle_scale if kind in ("car", "van", "truck") else 1.0
+        w, length, h = w * jitter[0] * scale, length * jitter[1] * scale, h * jitter[2] * scale
+        if kind in ("car", "van", "truck"):
+            lane = rng.integers(0, lanes)
+            x = -road_half + (lane + 0.5) * (2 * road_half / lanes) + rng.uniform(-0.4, 0.4)
+        elif kind in ("pole", "sign"):
+            x = rng.choice([-1, 1]) * (road_half + rng.uniform(0.3, 1.0))
+        else:
+            x = rng.choice([-1, 1]) * (road_half + rng.uniform(0.2, style["sidewalk"])) if rng.random() < 0.7 \
+                else rng.uniform(-road_half, road_half)
+        y = rng.uniform(1.5, 60.0)  # some are near enough to be cut by the image's bottom edge
+        add(kind, x, y, w, length, h)
+        if kind == "sign":  # a plate on top of its post
+            add("sign", x, y, 0.8, 0.05, 0.6, z0=h, colour=rng.choice([[0.8, 0.1, 0.1], [0.1, 0.3, 0.8]]))
+    for side in (-1, 1):  # trees on the verge and buildings behind
+        for _ in range(rng.integers(1, 4)):
+            x, y = side * (road_half + style["sidewalk"] + rng.uniform(0.5, 2.0)), rng.uniform(5, 70)
+            trunk = rng.uniform(2.0, 3.5)
+            add("tree", x, y, 0.35, 0.35, trunk, colour=[0.35, 0.25, 0.15])
+            crown = rng.uniform(2.0, 4.0)
+            add("tree", x, y, crown, crown, crown, z0=trunk, colour=[0.15, rng.uniform(0.35, 0.55), 0.15])
+        y = rng.uniform(-5, 10)
+        while y < 120:
+            length = rng.uniform(8, 30) * building_scale
+            setback = road_half + style["sidewalk"] + rng.uniform(3.0, 8.0)
+            depth = rng.uniform(8, 15)
+            add("building", side * (setback + depth / 2), y + length / 2, depth, length,
+                rng.uniform(6, 25) * building_scale, colour=rng.uniform(0.35, 0.85, 3))
+            y += length + rng.uniform(0.0, 6.0)
+    return boxes, style
+
+
+def _rotation(pitch: float) -> np.ndarray:
+    s, c = math.sin(pitch), math.cos(pitch)
+    return np.array([[1.0, 0.0, 0.0], [0.0, s, -c], [0.0, c, s]])  # ego -> camera, as in method.md
+
+
+def cast(camera: Camera, boxes: list[Box], u: np.ndarray, v: np.ndarray):
+    """Ray-cast pixel positions (u, v): depth (camera z, inf for sky), hit point (ego), face normal (ego), box id."""
+    rays_cam = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1)
+    rays = rays_cam @ _rotation(camera.pitch_rad)  # R^T applied to each ray: ego directions, camera-z = 1
+    origin = np.array([0.0, 0.0, camera.height_m])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(rays[..., 2] < -1e-9, -camera.height_m / rays[..., 2], np.inf)
+        hit_id = np.full(u.shape, -1, np.int32)
+        normal = np.zeros(u.shape + (3,))
+        normal[..., 2] = 1.0
+        inv = 1.0 / rays
+        for i, box in enumerate(boxes):
+            t0 = (box.lo - origin) * inv
+            t1 = (box.hi - origin) * inv
+            near = np.minimum(t0, t1)
+            t_enter = near.max(-1)
+            t_exit = np.maximum(t0, t1).min(-1)
+            hit = (t_enter <= t_exit) & (t_enter > 0) & (t_enter < depth)
+            if hit.any():
+                depth[hit] = t_enter[hit]
+                hit_id[hit] = i
+                axis = near[hit].argmax(-1)
+                n = np.zeros((hit.sum(), 3))
+                n[np.arange(len(axis)), axis] = -np.sign(rays[hit][np.arange(len(axis)), axis])
+                normal[hit] = n
+    points = origin + rays * depth[..., None]
+    return depth, points, normal, hit_id
+
+
+def shade(points, normal, hit_id, depth, boxes: list[Box], style: dict, v_norm: np.ndarray) -> np.ndarray:
+    """RGB 0..1 for each ray: procedural textures from world coordinates, sun shading, sky gradient."""
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    colour = np.zeros(depth.shape + (3,))
+    ground = (hit_id < 0) & np.isfinite(depth)
+    with np.errstate(invalid="ignore"):
+        noise = 0.5 + 0.5 * np.sin(x * 7.3 + np.sin(y * 3.1) * 2.0) * np.sin(y * 5.7 + np.cos(x * 2.3))
+    road_half, lane_w = style["road_half"], 2 * style["road_half"] / style["lanes"]
+    gx, gy = x[ground], y[ground]
+    base = np.full(gx.shape, style["asphalt"])
+    lane_pos = (gx + road_half) / lane_w
+    dash = (np.abs(lane_pos - np.round(lane_pos)) * lane_w < 0.07) & ((gy % 6.0) < 3.0) & \
+           (np.round(lane_pos) > 0) & (np.round(lane_pos) < style["lanes"])
+    edge = np.abs(np.abs(gx) - (road_half - 0.25)) < 0.08
+    kerb = (np.abs(gx) > road_half) & (np.abs(gx) < road_half + 0.2)
+    sidewalk = (np.abs(gx) >= road_half + 0.2) & (np.abs(gx) < road_half + style["sidewalk"])
+    verge = np.abs(gx) >= road_half + style["sidewalk"]
+    ground_rgb = np.repeat(base[:, None], 3, 1) * (0.85 + 0.3 * noise[ground][:, None])
+    ground_rgb[dash | edge] = 0.9
+    ground_rgb[kerb] = [0.75, 0.75, 0.72]
+    ground_rgb[sidewalk] = np.array([0.62, 0.6, 0.57]) * (0.9 + 0.2 * ((np.floor(gx[sidewalk] * 2) + np.floor(gy[sidewalk] * 2)) % 2))[:, None]
+    ground_rgb[verge] = np.array([0.25, 0.45, 0.18]) * (0.8 + 0.4 * noise[ground][verge])[:, None]
+    colour[ground] = ground_rgb
+    objects = hit_id >= 0
+    if objects.any():
+        table = np.stack([b.colour for b in boxes])
+        rgb = table[hit_id[objects]] * (0.85 + 0.3 * noise[objects][:, None])
+        building = np.array([boxes[i].kind == "building" for i in hit_id[objects]])
+        windows = building & ((np.floor(z[objects] / 1.5) % 2 == 1) & (np.floor((x[objects] + y[objects]) / 1.8) % 2 == 0))
+        rgb[windows] = rgb[windows] * 0.35 + np.array([0.1, 0.15, 0.25])
+        colour[objects] = rgb
+    light = 0.55 + 0.45 * np.clip(normal @ style["sun"], 0, 1)
+    colour *= light[..., None]
+    sky = ~np.isfinite(depth)
+    colour[sky] = style["sky"] * (0.75 + 0.35 * np.clip(1 - v_norm[sky], 0, 1))[:, None]
+    fog = np.exp(-np.nan_to_num(depth, posinf=1e4) / 250.0)[..., None]
+    return np.where(sky[..., None], colour, colour * fog + style["sky"] * (1 - fog))
+
+
+def render(camera: Camera, boxes: list[Box], style: dict, supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """(RGB uint8 H x W x 3, depth float32 H x W with NaN for sky)."""
+    vv, uu = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+    depth = cast(camera, boxes, uu, vv)[0]
+    offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+    acc = np.zeros((camera.height, camera.width, 3))
+    for dv in offsets:
+        for du in offsets:
+            d, points, normal, hit = cast(camera, boxes, uu + du, vv + dv)
+            acc += shade(points, normal, hit, d, boxes, style, (vv + dv) / camera.height)
+    rgb = np.clip(acc / supersample ** 2 * 255, 0, 255).astype(np.uint8)
+    return rgb, np.where(np.isfinite(depth), depth, np.nan).astype(np.float32)
+
+
+def lidar_rows_cols(camera: Camera, columns: int = 400) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions a 64-beam LiDAR would sample: beams at fixed elevations, ``columns`` per beam."""
+    elevations = np.radians(np.linspace(*LIDAR_ELEVATION_DEG, LIDAR_BEAMS))
+    # a beam at elevation e (about the level horizon) meets the image at this row
+    rows = camera.cy - camera.fy * np.tan(elevations + camera.pitch_rad)
+    rows = rows[(rows >= 0) & (rows <= camera.height - 1)]
+    cols = np.linspace(0, camera.width - 1, columns)
+    return np.meshgrid(cols, rows)
+
+
+class SyntheticWorld(DepthDataset):
+    """``count`` frames of one preset's camera, rendered ``width`` pixels wide (intrinsics scaled exactly).
+
+    Each frame draws a new scene and a small pitch jitter (``pitch_jitter_deg``, the vehicle's body motion).
+    ``lidar=True`` replaces the dense depth with a 64-beam LiDAR-like sampling (and keeps the scan).
+    """
+
+    format_name = "synthetic"
+
+    def __init__(self, preset: str = "kitti", count: int = 100, width: int = 416, seed: int = 0,
+                 pitch_jitter_deg: float = 0.3, lidar: bool = False):
+        if preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
+        self.preset, self.width, self.seed = PRESETS[preset], width, seed
+        self.pitch_jitter_deg, self.lidar = pitch_jitter_deg, lidar
+        self.names = [f"{preset}_{seed}_{i:05d}" for i in range(count)]
+
+    def frame_pitch(self, index: int) -> float:
+        rng = np.random.default_rng([self.seed, index, 1])
+        return math.radians(self.preset.pitch_deg + rng.normal(0.0, self.pitch_jitter_deg))
+
+    def load(self, name: str) -> Sample:
+        index = self.names.index(name)
+        rng = np.random.default_rng([self.seed, index, 0])
+        camera = preset_camera(self.preset, self.width, self.frame_pitch(index))
+        boxes, style = sample_scene(rng, self.preset.city)
+        rgb, depth = render(camera, boxes, style)
+        stamp = (index + 1) * 100_000_000
+        if not self.lidar:
+            return Sample(name, rgb, camera, depth, stamp)
+        cols, rows = lidar_rows_cols(camera)
+        d = cast(camera, boxes, cols.ravel(), rows.ravel())[0]
+        ok = np.isfinite(d) & (d < 120.0)
+        u, v, d = cols.ravel()[ok], rows.ravel()[ok], d[ok]
+        scan = np.stack([(u - camera.cx) / camera.fx * d, (v - camera.cy) / camera.fy * d, d], 1)
+        # the scan is stored in the camera frame's coordinates: lidar_to_camera is the identity here; bag
+        # conversion adds a real LiDAR mounting (see gvdepth_ros.bags.sample)
+        return lidar_sample(name, rgb, camera, scan, np.eye(4), stamp)
+
+
+def scaled_image(rgb: np.ndarray, width: int) -> np.ndarray:
+    return cv2.resize(rgb, (width, round(rgb.shape[0] * width / rgb.shape[1])), interpolation=cv2.INTER_AREA)

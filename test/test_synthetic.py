@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+import torch
+
+from gvdepth_core import geometry as g
+from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld, cast, preset_camera, sample_scene
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_ground_pixels_have_the_analytic_ground_depth(preset):
+    world = SyntheticWorld(preset, 2, width=160)
+    camera = preset_camera(world.preset, 160, world.frame_pitch(0))
+    boxes, _ = sample_scene(np.random.default_rng([0, 0, 0]), world.preset.city)
+    vv, uu = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+    depth, _, _, hit = cast(camera, boxes, uu, vv)
+    ground = (hit < 0) & np.isfinite(depth)
+    assert ground.sum() > 0.05 * ground.size
+    expected = g.ground_depth(torch.from_numpy(vv)[None, None], camera.tensor(torch.float64)[None])[0, 0].numpy()
+    np.testing.assert_allclose(depth[ground], expected[ground], rtol=1e-9)
+    # the rendered sample carries the same depth map (sky is NaN)
+    sample = world[0]
+    np.testing.assert_allclose(sample.depth[ground], expected[ground], rtol=1e-6)
+    assert np.isnan(sample.depth[~np.isfinite(depth)]).all()
+
+
+def test_objects_stand_on_the_ground():
+    """The lowest visible pixel of an object whose ground contact is in view has the ground's depth at that row."""
+    world = SyntheticWorld("kitti", 1, width=416)
+    checked = 0
+    for seed in range(6):
+        camera = preset_camera(world.preset, 416)
+        boxes, _ = sample_scene(np.random.default_rng([seed, 0, 0]), world.preset.city)
+        vv, uu = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+        depth, points, _, hit = cast(camera, boxes, uu, vv)
+        cam_t = camera.tensor(torch.float64)[None]
+        for i, box in enumerate(boxes):
+            if box.lo[2] > 0 or box.kind == "building":
+                continue  # crowns and sign plates hang above the ground; buildings reach behind the sidewalk
+            rows, cols = np.nonzero(hit == i)
+            if len(rows) < 20:
+                continue
+            bottom = rows.max()
+            if bottom >= camera.height - 1:
+                continue  # cut off by the image's bottom edge: the contact is out of view
+            col = cols[rows == bottom][len(cols[rows == bottom]) // 2]
+            below = hit[bottom + 1, col]
+            if below != -1:
+                continue  # occluded by something in front
+            contact = float(depth[bottom, col])
+            ground_here = float(g.ground_depth(torch.tensor([[[[bottom + 0.5]]]], dtype=torch.float64), cam_t))
+            assert contact == pytest.approx(ground_here, rel=0.08), (box.kind, bottom, contact, ground_here)
+            assert points[bottom, col, 2] < 0.1 * (contact / 10 + 1), "the hit is at the object's foot"
+            checked += 1
+    assert checked >= 5
+
+
+def test_rendering_is_deterministic_and_presets_scale_intrinsics_exactly():
+    a, b = SyntheticWorld("ddad", 1, width=200)[0], SyntheticWorld("ddad", 1, width=200)[0]
+    assert np.array_equal(a.image, b.image) and np.array_equal(a.depth, b.depth, equal_nan=True)
+    cam = preset_camera(PRESETS["ddad"], 200)
+    assert cam.fx == pytest.approx(2180.0 * 200 / 1936)
+    assert (cam.width, cam.height) == (200, 126)
+
+
+def test_lidar_sampling_is_sparse_and_on_beam_rows():
+    sample = SyntheticWorld("kitti", 1, width=416, lidar=True)[0]
+    assert 2000 < sample.valid.sum() < 0.4 * sample.depth.size
+    assert sample.lidar.shape[1] == 3
