@@ -16,8 +16,12 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
+# The main job: replay the sample bag, score depth against its LiDAR, write the report, plots and an output bag.
 demo: venv
-	$(VENV)/bin/gvdepth demo --out out/demo
+	rm -rf out/demo
+	$(VENV)/bin/gvdepth replay bags/sample_synthetic --params params/kitti.yaml --odom-topic /odom \
+		--out out/demo --write-bag out/demo/gvdepth_output
+	@echo "report: out/demo/report.md, plots: out/demo/*.png, output bag: out/demo/gvdepth_output"
 
 # Default suite: everything but the tests marked slow (see pytest.ini).
 test: venv

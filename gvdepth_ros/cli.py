@@ -183,7 +183,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     params = _read_params(args.params)
     options = ReplayOptions(image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
-                            lidar_topic=args.lidar_topic, lidar_to_camera=_lidar_to_camera(args.lidar_to_camera),
+                            lidar_topic=args.lidar_topic, odom_topic=args.odom_topic, lidar_to_camera=_lidar_to_camera(args.lidar_to_camera),
                             height_m=float(params.get("camera_height", args.camera_height)),
                             pitch_rad=float(params.get("camera_pitch", args.camera_pitch)),
                             use_projection=bool(params.get("use_projection_matrix", False)),
@@ -242,6 +242,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_make_sample_bag(args: argparse.Namespace) -> int:
+    from gvdepth_ros.bags.sample import write_sample_bag
+
+    print(f"wrote {write_sample_bag(args.output, frames=args.frames)}")
+    return 0
+
+
 def cmd_convert(args: argparse.Namespace) -> int:
     from gvdepth_ros.bags.convert import write_samples
 
@@ -292,6 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-topic")
     p.add_argument("--camera-info-topic")
     p.add_argument("--lidar-topic", help="sensor_msgs/PointCloud2 (auto-detected when the bag has one)")
+    p.add_argument("--odom-topic", help="nav_msgs/Odometry for per-frame pitch (camera_pitch + change from the first)")
     p.add_argument("--lidar-to-camera", help="4x4 or 3x4 matrix (numbers, or a YAML file) instead of /tf_static")
     p.add_argument("--params", help="node params YAML with camera_height and camera_pitch")
     p.add_argument("--camera-height", type=float, default=1.65)
@@ -322,6 +330,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("output", help="output bag (a folder for rosbag2, a .bag file for rosbag1)")
     p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3", "rosbag1"))
     p.set_defaults(func=cmd_convert)
+
+    p = sub.add_parser("make-sample-bag", help="regenerate the synthetic sample bag of bags/",
+                       epilog="example: gvdepth make-sample-bag bags/sample_synthetic")
+    p.add_argument("output")
+    p.add_argument("--frames", type=int, default=12)
+    p.set_defaults(func=cmd_make_sample_bag)
     return parser
 
 

@@ -32,7 +32,8 @@ from gvdepth_core.predictor import SUPPORTED_ENCODINGS, InputError, Prediction, 
 from gvdepth_core.preview import colorize_depth
 
 from .conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info, image_to_array,
-                          pitch_from_quaternion, pointcloud2_fields)
+                          pointcloud2_fields)
+from .odometry import PitchHistory
 from .settings import PARAMETERS, SPECS, NodeSettings, validate
 from .stats import FrameStats
 from .sync import StampSync, stamp_to_ns
@@ -42,7 +43,6 @@ NODE_NAME = "gvdepth_node"
 INPUT_ENCODINGS = SUPPORTED_ENCODINGS + ("16UC1",)
 DEPTH_TOPICS = {"depth": "depth", "depth_focal": "depth_focal", "depth_vertical": "depth_vertical",
                 "uncertainty_focal": "sigma_focal", "uncertainty_vertical": "sigma_vertical"}
-_ODOMETRY_HISTORY = 200
 
 
 class FrameRejected(Exception):
@@ -84,8 +84,7 @@ class DepthNode(Node):
         self._predictor = build_predictor(self._settings)  # a bad checkpoint fails here, at start-up
         self._lock = threading.Lock()  # guards settings/predictor swaps, the sync and odometry state
         self._sync = self._make_sync(self._settings)
-        self._odometry: deque[tuple[int, float]] = deque(maxlen=_ODOMETRY_HISTORY)
-        self._rest_pitch: float | None = None if self._settings.odometry_rest_from_first else self._settings.odometry_rest_pitch
+        self._odometry = self._make_odometry(self._settings)
         self._pose = (self._settings.camera_height, self._settings.camera_pitch, "parameter")
         self._queue: deque = deque()
         self._wake = threading.Condition()
@@ -116,6 +115,10 @@ class DepthNode(Node):
             f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
 
     # ---- parameters -----------------------------------------------------------------------------
+    @staticmethod
+    def _make_odometry(s: NodeSettings) -> PitchHistory:
+        return PitchHistory(None if s.odometry_rest_from_first else s.odometry_rest_pitch, s.odometry_max_pitch_change)
+
     @staticmethod
     def _make_sync(s: NodeSettings) -> StampSync:
         return StampSync(slop_ns=int(s.sync_slop * 1e9), wait_ns=int(s.camera_info_wait * 1e9))
@@ -155,9 +158,10 @@ class DepthNode(Node):
         with self._lock:
             if new.sync_slop != self._settings.sync_slop or new.camera_info_wait != self._settings.camera_info_wait:
                 self._sync = self._make_sync(new)
-            if new.odometry_rest_from_first != self._settings.odometry_rest_from_first or \
-                    new.odometry_rest_pitch != self._settings.odometry_rest_pitch:
-                self._rest_pitch = None if new.odometry_rest_from_first else new.odometry_rest_pitch
+            if (new.odometry_rest_from_first, new.odometry_rest_pitch, new.odometry_max_pitch_change) != \
+                    (self._settings.odometry_rest_from_first, self._settings.odometry_rest_pitch,
+                     self._settings.odometry_max_pitch_change):
+                self._odometry = self._make_odometry(new)
             self._settings, self._predictor = new, predictor
         self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
         return SetParametersResult(successful=True)
@@ -175,25 +179,10 @@ class DepthNode(Node):
         self._dispatch(pairs)
 
     def _on_odometry(self, msg: Odometry) -> None:
-        q = msg.pose.pose.orientation
         try:
-            # odometry pitch, nose up positive like camera_pitch (REP-103's rotation about +y is nose down)
-            pitch = -pitch_from_quaternion(q.x, q.y, q.z, q.w)
+            self._odometry.add(msg)
         except InputError as err:
             self._reject_odometry(str(err))
-            return
-        with self._lock:
-            if self._rest_pitch is None:
-                self._rest_pitch = pitch
-            change = pitch - self._rest_pitch
-            if abs(change) > self._settings.odometry_max_pitch_change:
-                reason = (f"odometry pitch change {change:.3f} rad from rest exceeds "
-                          f"odometry_max_pitch_change={self._settings.odometry_max_pitch_change}")
-            else:
-                reason = ""
-                self._odometry.append((stamp_to_ns(msg.header.stamp), change))
-        if reason:
-            self._reject_odometry(reason)
 
     def _reject_odometry(self, reason: str) -> None:
         self.stats.reject("odometry", f"odometry ignored: {reason}")
@@ -251,14 +240,8 @@ class DepthNode(Node):
     def _camera_pose(self, s: NodeSettings, stamp_ns: int) -> tuple[float, float, str]:
         if not s.use_odometry_pitch:
             return s.camera_height, s.camera_pitch, "parameter"
-        with self._lock:
-            samples = list(self._odometry)
-        if not samples:
-            return s.camera_height, s.camera_pitch, "parameter (no odometry yet)"
-        odo_stamp, change = min(samples, key=lambda item: abs(item[0] - stamp_ns))
-        if abs(odo_stamp - stamp_ns) > s.odometry_timeout * 1e9:
-            return s.camera_height, s.camera_pitch, "parameter (odometry stale)"
-        return s.camera_height, s.camera_pitch + change, "odometry"
+        pitch, source = self._odometry.pitch_at(stamp_ns, s.camera_pitch, s.odometry_timeout)
+        return s.camera_height, pitch, source
 
     def _process(self, msg: Image, info: CameraInfo) -> None:
         with self._lock:

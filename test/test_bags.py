@@ -178,3 +178,25 @@ def test_cli_convert_replay_calibrate(tmp_path, kitti_object, tiny_checkpoint, c
     empty = tmp_path / "empty"
     write_samples(KittiObject(kitti_object)[:1], empty, "mcap", topics={"tf_static": "/elsewhere"})
     assert main(["replay", str(empty), "--checkpoint", str(tiny_checkpoint), "--inference-height", "96"]) == 1
+
+
+def test_sample_bag_replays_with_per_frame_pitch_from_odometry(tmp_path, predictor):
+    import math
+
+    from gvdepth_core.data.synthetic import SyntheticWorld
+    from gvdepth_ros.bags.sample import write_sample_bag
+
+    path = write_sample_bag(tmp_path / "sample", frames=4, width=160)
+    base = math.radians(-0.664)
+    summary = Replay([path], predictor, ReplayOptions(odom_topic="/odom", pitch_rad=base)).run().summary()
+    assert summary["frames_scored"] == 4
+    assert {f["pose_source"] for f in summary["per_frame"]} == {"odometry"}
+    world = SyntheticWorld("kitti", 4, width=160, seed=7, lidar=True, pitch_jitter_deg=0.05,
+                           pitch_oscillation_deg=0.6, oscillation_period_s=1.2)
+    # the rest pitch is the first message's, so frames match the rendered pitch up to frame 0's change
+    for i, frame in enumerate(summary["per_frame"]):
+        assert frame["pitch_rad"] == pytest.approx(world.frame_pitch(i) - world.pitch_change(0), abs=1e-9)
+    # GT survives the LiDAR mounting and /tf_static: the same pixels as the world's own LiDAR depth
+    assert [f["gt_points"] for f in summary["per_frame"]] == [int((s.valid & (s.depth <= 80.0)).sum()) for s in world]
+    without = Replay([path], predictor, ReplayOptions(pitch_rad=base)).run().summary()
+    assert {f["pose_source"] for f in without["per_frame"]} == {"parameter"}

@@ -226,16 +226,24 @@ class SyntheticWorld(DepthDataset):
     format_name = "synthetic"
 
     def __init__(self, preset: str = "kitti", count: int = 100, width: int = 416, seed: int = 0,
-                 pitch_jitter_deg: float = 0.3, lidar: bool = False):
+                 pitch_jitter_deg: float = 0.3, lidar: bool = False, pitch_oscillation_deg: float = 0.0,
+                 oscillation_period_s: float = 2.0):
         if preset not in PRESETS:
             raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
         self.preset, self.width, self.seed = PRESETS[preset], width, seed
         self.pitch_jitter_deg, self.lidar = pitch_jitter_deg, lidar
+        self.pitch_oscillation_deg, self.oscillation_period_s = pitch_oscillation_deg, oscillation_period_s
         self.names = [f"{preset}_{seed}_{i:05d}" for i in range(count)]
 
-    def frame_pitch(self, index: int) -> float:
+    def pitch_change(self, index: int) -> float:
+        """The vehicle's pitch change from rest at frame ``index`` (rad, nose up positive = camera pitch sign):
+        an oscillation as from braking and bumps, plus jitter. Frames are 0.1 s apart."""
         rng = np.random.default_rng([self.seed, index, 1])
-        return math.radians(self.preset.pitch_deg + rng.normal(0.0, self.pitch_jitter_deg))
+        wave = self.pitch_oscillation_deg * math.sin(2 * math.pi * index * 0.1 / self.oscillation_period_s)
+        return math.radians(wave + rng.normal(0.0, self.pitch_jitter_deg))
+
+    def frame_pitch(self, index: int) -> float:
+        return math.radians(self.preset.pitch_deg) + self.pitch_change(index)
 
     def load(self, name: str) -> Sample:
         index = self.names.index(name)

@@ -7,6 +7,7 @@ before it is still used.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -236,6 +237,22 @@ class BagWriter:
                 translation=T("geometry_msgs/msg/Vector3")(x=float(t[0]), y=float(t[1]), z=float(t[2])),
                 rotation=T("geometry_msgs/msg/Quaternion")(x=x, y=y, z=z, w=w)))
         self.write(topic, "tf2_msgs/msg/TFMessage", T("tf2_msgs/msg/TFMessage")(transforms=[stamped]), stamp_ns)
+
+    def odometry(self, topic: str, pitch_nose_up_rad: float, stamp_ns: int, frame_id: str = "odom",
+                 child_frame_id: str = "base_link") -> None:
+        """nav_msgs/Odometry with a pure-pitch orientation (REP-103: rotation about +y is nose down)."""
+        T = self._type
+        half = -pitch_nose_up_rad / 2.0
+        pose = T("geometry_msgs/msg/Pose")(position=T("geometry_msgs/msg/Point")(x=0.0, y=0.0, z=0.0),
+                                           orientation=T("geometry_msgs/msg/Quaternion")(x=0.0, y=math.sin(half), z=0.0,
+                                                                                         w=math.cos(half)))
+        zero = T("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0)
+        msg = T("nav_msgs/msg/Odometry")(
+            header=self.header(stamp_ns, frame_id), child_frame_id=child_frame_id,
+            pose=T("geometry_msgs/msg/PoseWithCovariance")(pose=pose, covariance=np.zeros(36)),
+            twist=T("geometry_msgs/msg/TwistWithCovariance")(twist=T("geometry_msgs/msg/Twist")(linear=zero, angular=zero),
+                                                             covariance=np.zeros(36)))
+        self.write(topic, "nav_msgs/msg/Odometry", msg, stamp_ns)
 
     def close(self) -> None:
         self._writer.close()

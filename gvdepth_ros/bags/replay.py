@@ -21,6 +21,7 @@ from gvdepth_core.geometry import sparse_depth, transform_points
 from gvdepth_core.metrics import METRIC_NAMES, compute_metrics, garg_crop_mask
 from gvdepth_core.predictor import InputError, Prediction, Predictor
 
+from ..odometry import PitchHistory
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
 from ..sync import StampSync, stamp_to_ns
 from .io import BagReader, BagWriter
@@ -41,6 +42,8 @@ class ReplayOptions:
     image_topic: str | None = None
     camera_info_topic: str | None = None
     lidar_topic: str | None = None
+    odom_topic: str | None = None  # per-frame pitch, as in the node's use_odometry_pitch
+    odometry_timeout_s: float = 0.5
     lidar_to_camera: np.ndarray | None = None  # overrides /tf_static
     height_m: float = 1.65
     pitch_rad: float = 0.0
@@ -59,11 +62,13 @@ class FrameResult:
     reason: str = ""
     gt_points: int = 0
     lidar_offset_ms: float = math.nan
+    pitch_rad: float = math.nan
+    pose_source: str = "parameter"
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def row(self) -> dict[str, Any]:
         out = {"stamp": self.stamp_ns, "status": self.status, "reason": self.reason, "gt_points": self.gt_points,
-               "lidar_offset_ms": self.lidar_offset_ms}
+               "lidar_offset_ms": self.lidar_offset_ms, "pitch_rad": self.pitch_rad, "pose_source": self.pose_source}
         for cue in CUES:
             for name in METRIC_NAMES:
                 out[f"{cue}_{name}"] = self.metrics.get(cue, {}).get(name, math.nan)
@@ -101,17 +106,23 @@ class Replay:
         self._bins: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
         self._sigma_pairs: dict[str, list[np.ndarray]] = {"focal": [], "vertical": []}
         self.previews: list[tuple[np.ndarray, Prediction, np.ndarray]] = []
+        self.odometry = PitchHistory()
 
     # ---- reading ---------------------------------------------------------------------------------
-    def _scans_and_tf(self, reader: BagReader, lidar_topic: str | None, tf_topic: str | None):
+    def _scans_and_tf(self, reader: BagReader, lidar_topic: str | None, tf_topic: str | None, odom_topic: str | None):
         scans: list[Scan] = []
         tree = StaticTfTree()
-        wanted = [t for t in (lidar_topic, tf_topic) if t]
+        wanted = [t for t in (lidar_topic, tf_topic, odom_topic) if t]
         for item in reader.messages(wanted) if wanted else ():
             if item.message is None:
                 self.read_errors.append(f"{item.topic}: {item.error}")
             elif item.topic == tf_topic:
                 tree.add_message(item.message)
+            elif item.topic == odom_topic:
+                try:
+                    self.odometry.add(item.message)
+                except InputError as err:
+                    self.read_errors.append(f"{odom_topic} at {item.timestamp_ns}: {err}")
             else:
                 try:
                     cloud = pointcloud2_to_array(item.message)
@@ -138,7 +149,9 @@ class Replay:
             info_topic = pick_topic(reader.topics, "camera_info", opts.camera_info_topic)
             lidar_topic = pick_topic(reader.topics, "lidar", opts.lidar_topic, required=False)
             tf_topic = "/tf_static" if "/tf_static" in reader.topics else None
-            scans, tree = self._scans_and_tf(reader, lidar_topic, tf_topic)
+            if opts.odom_topic and opts.odom_topic not in reader.topics:
+                raise ReplayError(f"--odom-topic {opts.odom_topic} is not in the bag; topics: {', '.join(sorted(reader.topics))}")
+            scans, tree = self._scans_and_tf(reader, lidar_topic, tf_topic, opts.odom_topic)
             reader.error = ""
             sync = StampSync(slop_ns=int(opts.sync_slop_s * 1e9), wait_ns=int(1e18), max_images=1000)
             writer = BagWriter(write_bag, "mcap") if write_bag else None
@@ -176,9 +189,13 @@ class Replay:
         if pair.info is None:
             result.reason = pair.reason
             return
+        pitch = opts.pitch_rad
+        if opts.odom_topic:
+            pitch, result.pose_source = self.odometry.pitch_at(pair.stamp_ns, opts.pitch_rad, opts.odometry_timeout_s)
+        result.pitch_rad = pitch
         try:
             array, encoding = image_to_array(pair.image)
-            camera = camera_from_camera_info(pair.info, height_m=opts.height_m, pitch_rad=opts.pitch_rad,
+            camera = camera_from_camera_info(pair.info, height_m=opts.height_m, pitch_rad=pitch,
                                              use_projection=opts.use_projection)
             camera = camera_for_image(camera, array.shape[1], array.shape[0])
             pred = self.predictor.predict(array, camera, encoding)
@@ -264,6 +281,7 @@ class Replay:
                 "read_errors": list(dict.fromkeys(self.read_errors)), "metrics": metrics, "depth_bins": bins,
                 "per_frame": [{"stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
                                "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
+                               "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
                                **{cue: f.metrics.get(cue) for cue in CUES}} for f in self.frames]}
 
     def write_reports(self, out_dir: str | Path) -> dict[str, Path]:

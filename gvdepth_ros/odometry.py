@@ -1,0 +1,53 @@
+"""Per-frame camera pitch from odometry, shared by the node and bag replay (no rclpy import).
+
+The odometry pitch is taken nose-up positive (REP-103's rotation about +y is nose-down), the sign of
+``camera_pitch``; the camera pitch for a frame is ``camera_pitch + (odometry pitch - rest pitch)``.
+"""
+from __future__ import annotations
+
+import threading
+from collections import deque
+from typing import Any
+
+from gvdepth_core.predictor import InputError
+
+from .conversions import pitch_from_quaternion
+from .sync import stamp_to_ns
+
+
+def odometry_pitch(msg: Any) -> float:
+    """nav_msgs/Odometry -> pitch (rad, nose up positive). Raises InputError for NaN or zero quaternions."""
+    q = msg.pose.pose.orientation
+    return -pitch_from_quaternion(q.x, q.y, q.z, q.w)
+
+
+class PitchHistory:
+    """Recent odometry pitch changes by stamp. Thread-safe (the node adds from a callback, reads in its worker)."""
+
+    def __init__(self, rest_pitch: float | None = None, max_change: float = 0.25, size: int = 200):
+        self.rest_pitch, self.max_change = rest_pitch, max_change
+        self._samples: deque[tuple[int, float]] = deque(maxlen=size)
+        self._lock = threading.Lock()
+
+    def add(self, msg: Any) -> None:
+        """Add an Odometry message; raises InputError (with the reason) for one that must be ignored."""
+        pitch = odometry_pitch(msg)
+        with self._lock:
+            if self.rest_pitch is None:
+                self.rest_pitch = pitch
+            change = pitch - self.rest_pitch
+            if abs(change) > self.max_change:
+                raise InputError(f"odometry pitch change {change:.3f} rad from rest exceeds {self.max_change} rad")
+            self._samples.append((stamp_to_ns(msg.header.stamp), change))
+
+    def pitch_at(self, stamp_ns: int, camera_pitch: float, timeout_s: float) -> tuple[float, str]:
+        """(camera pitch, source) for a frame: the sample nearest in stamp, or ``camera_pitch`` if none is
+        within ``timeout_s``."""
+        with self._lock:
+            samples = list(self._samples)
+        if not samples:
+            return camera_pitch, "parameter (no odometry yet)"
+        stamp, change = min(samples, key=lambda item: abs(item[0] - stamp_ns))
+        if abs(stamp - stamp_ns) > timeout_s * 1e9:
+            return camera_pitch, "parameter (odometry stale)"
+        return camera_pitch + change, "odometry"
