@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+from concurrent.futures import ThreadPoolExecutor
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -140,6 +141,7 @@ class Replay:
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
         opts = self.options
+        self._scorer, self._pending = ThreadPoolExecutor(max_workers=1), []
         try:
             reader = BagReader(self.paths)
         except Exception as err:
@@ -173,7 +175,10 @@ class Replay:
                             progress(len(self.frames))
                 for pair in sync.flush():
                     self._frame(pair, scans, tree, writer, preview_frames)
+                for future in self._pending:
+                    future.result()
             finally:
+                self._scorer.shutdown(wait=True)
                 if writer:
                     writer.close()
             if reader.error:
@@ -207,6 +212,13 @@ class Replay:
         if not scans:
             result.reason = "no LiDAR scan in the bag"
             return
+        # LiDAR projection and scoring run on the other core while the next frame is predicted
+        self._pending.append(self._scorer.submit(self._score, result, pair, scans, tree, camera, pred, array,
+                                                 encoding, preview_frames))
+
+    def _score(self, result: FrameResult, pair, scans: list[Scan], tree: StaticTfTree, camera, pred: Prediction,
+               array: np.ndarray, encoding: str, preview_frames: int) -> None:
+        opts = self.options
         stamps = np.array([s.stamp_ns for s in scans])
         nearest = scans[int(np.argmin(np.abs(stamps - pair.stamp_ns)))]
         result.lidar_offset_ms = (nearest.stamp_ns - pair.stamp_ns) / 1e6

@@ -1,0 +1,82 @@
+#!/usr/bin/env python3
+"""Replay throughput against the bare predictor, side by side in one run (medians of several runs).
+
+Converts N synthetic frames to a bag, then times (a) Predictor.predict alone on the same frames, and
+(b) a full replay (bag reading, pairing, prediction, LiDAR projection, scoring). Prints a table, writes JSON.
+
+    python bench/replay_speed.py --json out/replay_speed.json [--frames 12 --repeats 3 --threads 1]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gvdepth_core.checkpoint import bundled_checkpoint, save_checkpoint
+from gvdepth_core.model import build_model
+from gvdepth_core.predictor import Predictor
+from gvdepth_ros.bags.io import BagReader
+from gvdepth_ros.bags.replay import Replay, ReplayOptions
+from gvdepth_ros.bags.sample import write_sample_bag
+from gvdepth_ros.conversions import camera_from_camera_info, image_to_array
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint")
+    parser.add_argument("--bag", help="default: a synthetic bag made for the run")
+    parser.add_argument("--frames", type=int, default=12)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--backend", default="onnxruntime")
+    parser.add_argument("--inference-height", type=int, default=0, help="0 = native (the synthetic bag is 126 rows)")
+    parser.add_argument("--json")
+    args = parser.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp())
+    checkpoint = args.checkpoint or bundled_checkpoint() or save_checkpoint(tmp / "untrained.pt", build_model())
+    bag = Path(args.bag) if args.bag else write_sample_bag(tmp / "bag", frames=args.frames)
+    predictor = Predictor(checkpoint, backend=args.backend, threads=args.threads,
+                          inference_height=args.inference_height or None)
+
+    with BagReader([bag]) as reader:  # decode the frames once for the bare predictor
+        infos = {}
+        frames = []
+        for item in reader.messages():
+            if item.msgtype.endswith("CameraInfo"):
+                infos[item.timestamp_ns] = item.message
+            elif item.msgtype.endswith("/Image"):
+                frames.append((item.timestamp_ns, image_to_array(item.message)))
+    cams = {t: camera_from_camera_info(m, height_m=1.659, pitch_rad=-0.0116) for t, m in infos.items()}
+    inputs = [(array, enc, cams[t]) for t, (array, enc) in frames if t in cams]
+    predictor.predict(inputs[0][0], inputs[0][2], inputs[0][1])  # warm-up
+
+    bare, full = [], []
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        for array, enc, cam in inputs:
+            predictor.predict(array, cam, enc)
+        bare.append(len(inputs) / (time.perf_counter() - start))
+        start = time.perf_counter()
+        summary = Replay([bag], predictor, ReplayOptions(pitch_rad=-0.0116, height_m=1.659)).run().summary()
+        full.append(summary["frames_total"] / (time.perf_counter() - start))
+    report = {"frames": len(inputs), "repeats": args.repeats, "threads": args.threads, "backend": args.backend,
+              "bare_predictor_fps": float(np.median(bare)), "replay_fps": float(np.median(full)),
+              "ratio": float(np.median(full) / np.median(bare)), "frames_scored": summary["frames_scored"]}
+    print("| path | frames/s (median of %d) |" % args.repeats)
+    print("|---|---|")
+    print(f"| bare predictor | {report['bare_predictor_fps']:.1f} |")
+    print(f"| replay (read, pair, predict, project, score) | {report['replay_fps']:.1f} |")
+    print(f"replay / bare = {report['ratio']:.2f} (target >= 0.8)")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
