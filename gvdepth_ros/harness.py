@@ -146,14 +146,17 @@ class Peer:
         self.param_client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._stop = threading.Event()
         self._spinner = threading.Thread(target=self._spin, daemon=True)
         self._spinner.start()
 
     def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # context shut down while spinning
-            pass
+        # spin_once in a loop we can stop: closing while Executor.spin() runs can leave it polling hot
+        while not self._stop.is_set():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # context shut down while spinning
+                return
 
     def _collector(self, topic: str) -> Callable[[Any], None]:
         def callback(msg: Any) -> None:
@@ -228,6 +231,8 @@ class Peer:
         return future.result().results
 
     def close(self) -> None:
+        self._stop.set()
+        self._spinner.join(timeout=5.0)
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
