@@ -17,7 +17,7 @@ EXAMPLES = {
     "convert": "gvdepth convert kitti-object:../shared/data/kitti_object out/kitti.mcap",
 }
 
-DATA_FORMATS = ("kitti-object", "ddad")
+DATA_FORMATS = ("kitti-object", "ddad", "synthetic")
 
 
 def open_dataset(source: str):
@@ -27,6 +27,11 @@ def open_dataset(source: str):
 
     readers = {"kitti-object": KittiObject, "ddad": DDADScene}
     fmt, sep, path = source.partition(":")
+    if sep and fmt == "synthetic":  # synthetic:PRESET[:COUNT], with a LiDAR-like scan and /odom
+        from gvdepth_core.data.synthetic import SyntheticWorld
+
+        preset, _, count = path.partition(":")
+        return SyntheticWorld(preset, int(count or 20), lidar=True, pitch_oscillation_deg=0.5)
     if sep and fmt in readers:
         return readers[fmt](path)
     folder = Path(source)
@@ -254,7 +259,8 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
     dataset = open_dataset(args.source)
     bar, update = _progress(len(dataset), "frame")
-    count = write_samples(dataset, args.output, args.storage, progress=update)
+    count = write_samples(dataset, args.output, args.storage, progress=update,
+                          pitch_change=getattr(dataset, "pitch_change", None))
     bar.close()
     print(f"wrote {count} frames to {args.output} ({args.storage})")
     return 0

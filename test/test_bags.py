@@ -183,16 +183,14 @@ def test_cli_convert_replay_calibrate(tmp_path, kitti_object, tiny_checkpoint, c
 def test_sample_bag_replays_with_per_frame_pitch_from_odometry(tmp_path, predictor):
     import math
 
-    from gvdepth_core.data.synthetic import SyntheticWorld
-    from gvdepth_ros.bags.sample import write_sample_bag
+    from gvdepth_ros.bags.sample import sample_world, write_sample_bag
 
     path = write_sample_bag(tmp_path / "sample", frames=4, width=160)
     base = math.radians(-0.664)
     summary = Replay([path], predictor, ReplayOptions(odom_topic="/odom", pitch_rad=base)).run().summary()
     assert summary["frames_scored"] == 4
     assert {f["pose_source"] for f in summary["per_frame"]} == {"odometry"}
-    world = SyntheticWorld("kitti", 4, width=160, seed=7, lidar=True, pitch_jitter_deg=0.05,
-                           pitch_oscillation_deg=0.6, oscillation_period_s=1.2)
+    world = sample_world(4, width=160)
     # the rest pitch is the first message's, so frames match the rendered pitch up to frame 0's change
     for i, frame in enumerate(summary["per_frame"]):
         assert frame["pitch_rad"] == pytest.approx(world.frame_pitch(i) - world.pitch_change(0), abs=1e-9)

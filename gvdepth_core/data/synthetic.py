@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..geometry import Camera
+from ..geometry import Camera, transform_points
 from .base import DepthDataset, Sample, lidar_sample
 
 
@@ -51,6 +51,9 @@ OBJECTS = (("car", 1.8, 4.4, 1.5), ("van", 2.0, 5.2, 2.1), ("truck", 2.5, 9.0, 3
            ("cyclist", 0.6, 1.7, 1.7), ("pole", 0.15, 0.15, 5.0), ("sign", 0.7, 0.1, 2.6))
 LANE_WIDTH_M = 3.5
 LIDAR_BEAMS = 64
+#: LiDAR frame (REP-103 body axes: x forward, y left, z up) mounted 0.3 m behind and 0.08 m above the camera:
+#: the 4x4 transform from LiDAR to camera optical coordinates.
+LIDAR_TO_CAMERA = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, -0.08], [1.0, 0.0, 0.0, -0.3], [0.0, 0.0, 0.0, 1.0]])
 LIDAR_ELEVATION_DEG = (-24.8, 2.0)  # HDL-64-like vertical field of view
 
 
@@ -258,10 +261,10 @@ class SyntheticWorld(DepthDataset):
         d = cast(camera, boxes, cols.ravel(), rows.ravel())[0]
         ok = np.isfinite(d) & (d < 120.0)
         u, v, d = cols.ravel()[ok], rows.ravel()[ok], d[ok]
-        scan = np.stack([(u - camera.cx) / camera.fx * d, (v - camera.cy) / camera.fy * d, d], 1)
-        # the scan is stored in the camera frame's coordinates: lidar_to_camera is the identity here; bag
-        # conversion adds a real LiDAR mounting (see gvdepth_ros.bags.sample)
-        return lidar_sample(name, rgb, camera, scan, np.eye(4), stamp)
+        in_camera = np.stack([(u - camera.cx) / camera.fx * d, (v - camera.cy) / camera.fy * d, d], 1)
+        scan = transform_points(np.linalg.inv(LIDAR_TO_CAMERA), in_camera)  # as the mounted LiDAR sees it
+        return lidar_sample(name, rgb, camera, scan, LIDAR_TO_CAMERA, stamp,
+                            {"camera": "camera_optical", "lidar": "velodyne"})
 
 
 def scaled_image(rgb: np.ndarray, width: int) -> np.ndarray:

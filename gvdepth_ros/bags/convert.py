@@ -11,7 +11,7 @@ from gvdepth_core.data.base import Sample
 from .io import BagWriter
 
 DEFAULT_TOPICS = {"image": "/camera/image_raw", "camera_info": "/camera/camera_info", "lidar": "/lidar/points",
-                  "tf_static": "/tf_static"}
+                  "tf_static": "/tf_static", "odom": "/odom"}
 
 
 def lidar_points(scan: np.ndarray) -> np.ndarray:
@@ -24,12 +24,14 @@ def lidar_points(scan: np.ndarray) -> np.ndarray:
 
 
 def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mcap",
-                  topics: dict[str, str] | None = None, progress: Callable[[int], None] | None = None) -> int:
+                  topics: dict[str, str] | None = None, progress: Callable[[int], None] | None = None,
+                  pitch_change: Callable[[int], float] | None = None) -> int:
     """Write samples to a bag; returns the number of frames. The LiDAR scan is stamped 10 ms before its image.
 
     Each distinct LiDAR-to-camera calibration gets its own LiDAR frame id (``velodyne``, ``velodyne_1``, ...)
     and /tf_static entry, since a static TF cannot change over time (KITTI object frames come from drives
-    with different calibrations).
+    with different calibrations). ``pitch_change(index)`` (nose up positive, rad), where the source has the
+    vehicle's pose, is written as /odom 5 ms before each image.
     """
     topics = {**DEFAULT_TOPICS, **(topics or {})}
     count = 0
@@ -47,6 +49,8 @@ def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mc
                                          sample.stamp_ns)
                 lidar_frame = sample.frames["lidar"] if index == 0 else f"{sample.frames['lidar']}_{index}"
             stamp = sample.stamp_ns
+            if pitch_change is not None:
+                bag.odometry(topics["odom"], pitch_change(count), stamp - 5_000_000)
             if sample.lidar is not None:
                 bag.point_cloud(topics["lidar"], lidar_points(sample.lidar), stamp - 10_000_000, lidar_frame)
             bag.image(topics["image"], sample.image, "rgb8", stamp, camera_frame)
