@@ -15,6 +15,8 @@ EXAMPLES = {
     "replay": "gvdepth replay drive.mcap --checkpoint model.pt --params params/kitti.yaml --out out/replay",
     "calibrate": "gvdepth calibrate kitti-object:../shared/data/kitti_object --write-params params/mine.yaml",
     "convert": "gvdepth convert kitti-object:../shared/data/kitti_object out/kitti.mcap",
+    "train": "gvdepth train --config configs/smoke.yaml",
+    "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
 DATA_FORMATS = ("kitti-object", "ddad", "synthetic")
@@ -184,7 +186,8 @@ def _lidar_to_camera(value: str | None):
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from gvdepth_core.predictor import Predictor
-    from gvdepth_ros.bags.replay import Replay, ReplayError, ReplayOptions, format_report
+    from gvdepth_core.scoring import format_report
+    from gvdepth_ros.bags.replay import Replay, ReplayError, ReplayOptions
 
     params = _read_params(args.params)
     options = ReplayOptions(image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
@@ -210,7 +213,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.out:
         written = replay.write_reports(args.out)
         print("\n".join(f"{k}: {v}" for k, v in written.items()))
-    print(format_report(summary))
+    print(format_report(summary, "GVDepth replay report"))
     if args.write_bag:
         print(f"output bag: {args.write_bag}")
     return 0 if summary["frames_scored"] else 1
@@ -245,6 +248,35 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         Path(args.write_params).write_text(result.params_yaml())
         print(f"params: {args.write_params}")
     return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from gvdepth_core.train import TrainConfig, train
+
+    result = train(TrainConfig.load(args.config), resume=args.resume)
+    print(f"checkpoint: {result.checkpoint} (step {result.step}; last losses "
+          + ", ".join(f"{k} {v:.3f}" for k, v in result.last_losses.items()) + ")")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from gvdepth_core.evaluate import evaluate, write_evaluation
+    from gvdepth_core.predictor import Predictor
+    from gvdepth_core.scoring import format_report
+
+    dataset = open_dataset(args.data)
+    predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
+                          inference_height=args.inference_height or None, max_depth_m=args.max_depth)
+    bar, update = _progress(len(dataset), "frame")
+    summary, board = evaluate(predictor, dataset, garg_crop=args.garg_crop, max_depth_m=args.max_depth, progress=update)
+    bar.close()
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
+    if args.out:
+        print("\n".join(f"{k}: {v}" for k, v in write_evaluation(summary, board, args.out, f"GVDepth on {args.data}").items()))
+    print(format_report(summary, f"GVDepth on {args.data}"))
+    return 0 if summary["frames_scored"] else 1
 
 
 def cmd_make_sample_bag(args: argparse.Namespace) -> int:
@@ -336,6 +368,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("output", help="output bag (a folder for rosbag2, a .bag file for rosbag1)")
     p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3", "rosbag1"))
     p.set_defaults(func=cmd_convert)
+
+    p = sub.add_parser("train", help="train a model from a YAML config", epilog=f"example: {EXAMPLES['train']}")
+    p.add_argument("--config", required=True, help="training config YAML (see configs/)")
+    p.add_argument("--resume", help="continue from this checkpoint (weights, optimizer and step)")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="score a checkpoint on a dataset", epilog=f"example: {EXAMPLES['evaluate']}")
+    model_options(p)
+    p.add_argument("--data", required=True, help="FORMAT:PATH (kitti-object, ddad, synthetic:PRESET[:COUNT])")
+    p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
+    p.add_argument("--inference-height", type=int, default=0, help="0 = native size")
+    p.add_argument("--garg-crop", action="store_true")
+    p.add_argument("--max-depth", type=float, default=80.0)
+    p.add_argument("--json", help="write metrics.json here")
+    p.add_argument("--out", help="folder for metrics.json, report.md and plots")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("make-sample-bag", help="regenerate the synthetic sample bag of bags/",
                        epilog="example: gvdepth make-sample-bag bags/sample_synthetic")

@@ -17,7 +17,7 @@ heads predict it relative to the depth (Σ = D·exp(s)), so it follows the depth
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import torch

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from gvdepth_core.geometry import sparse_depth, transform_points
-from gvdepth_core.metrics import METRIC_NAMES, compute_metrics, garg_crop_mask
+from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
+from gvdepth_core.scoring import CUES, ScoreBoard, format_report
 from gvdepth_core.predictor import InputError, Prediction, Predictor
 
 from ..odometry import PitchHistory
@@ -28,8 +29,6 @@ from ..sync import StampSync, stamp_to_ns
 from .io import BagReader, BagWriter
 from .tf import StaticTfTree, TfError
 
-CUES = {"fused": "depth", "focal": "depth_focal", "vertical": "depth_vertical"}
-DEPTH_BINS_M = (0.0, 10.0, 20.0, 40.0, 80.0)
 TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo",
          "lidar": "sensor_msgs/msg/PointCloud2", "tf_static": "tf2_msgs/msg/TFMessage"}
 
@@ -104,9 +103,7 @@ class Replay:
         self.paths, self.predictor, self.options = list(paths), predictor, options or ReplayOptions()
         self.frames: list[FrameResult] = []
         self.read_errors: list[str] = []
-        self._bins: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
-        self._sigma_pairs: dict[str, list[np.ndarray]] = {"focal": [], "vertical": []}
-        self.previews: list[tuple[np.ndarray, Prediction, np.ndarray]] = []
+        self.board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m)
         self.odometry = PitchHistory()
 
     # ---- reading ---------------------------------------------------------------------------------
@@ -141,6 +138,7 @@ class Replay:
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
         opts = self.options
+        self.board.preview_frames = preview_frames
         self._scorer, self._pending = ThreadPoolExecutor(max_workers=1), []
         try:
             reader = BagReader(self.paths)
@@ -170,11 +168,11 @@ class Replay:
                     else:
                         pairs = sync.add_image(stamp, item.message)
                     for pair in pairs:
-                        self._frame(pair, scans, tree, writer, preview_frames)
+                        self._frame(pair, scans, tree, writer)
                         if progress:
                             progress(len(self.frames))
                 for pair in sync.flush():
-                    self._frame(pair, scans, tree, writer, preview_frames)
+                    self._frame(pair, scans, tree, writer)
                 for future in self._pending:
                     future.result()
             finally:
@@ -187,7 +185,7 @@ class Replay:
         return self
 
     # ---- one frame -------------------------------------------------------------------------------------
-    def _frame(self, pair, scans: list[Scan], tree: StaticTfTree, writer: BagWriter | None, preview_frames: int) -> None:
+    def _frame(self, pair, scans: list[Scan], tree: StaticTfTree, writer: BagWriter | None) -> None:
         opts = self.options
         result = FrameResult(pair.stamp_ns, "skipped")
         self.frames.append(result)
@@ -214,10 +212,10 @@ class Replay:
             return
         # LiDAR projection and scoring run on the other core while the next frame is predicted
         self._pending.append(self._scorer.submit(self._score, result, pair, scans, tree, camera, pred, array,
-                                                 encoding, preview_frames))
+                                                 encoding))
 
     def _score(self, result: FrameResult, pair, scans: list[Scan], tree: StaticTfTree, camera, pred: Prediction,
-               array: np.ndarray, encoding: str, preview_frames: int) -> None:
+               array: np.ndarray, encoding: str) -> None:
         opts = self.options
         stamps = np.array([s.stamp_ns for s in scans])
         nearest = scans[int(np.argmin(np.abs(stamps - pair.stamp_ns)))]
@@ -240,21 +238,9 @@ class Replay:
             result.reason = "no LiDAR point projects into the image"
             return
         result.status = "scored"
-        for cue, attr in CUES.items():
-            depth = getattr(pred, attr)
-            if np.isfinite(depth).any():
-                result.metrics[cue] = compute_metrics(depth, gt, mask, min_depth=opts.min_depth_m,
-                                                      max_depth=opts.max_depth_m).as_dict()
-                g, p = gt[mask], np.nan_to_num(depth[mask], nan=opts.max_depth_m)
-                self._bins[cue].append(np.stack([g, np.clip(p, opts.min_depth_m, opts.max_depth_m)], 1))
-        for cue in ("focal", "vertical"):
-            depth, sigma = getattr(pred, f"depth_{cue}"), getattr(pred, f"sigma_{cue}")
-            ok = mask & np.isfinite(depth) & np.isfinite(sigma)
-            self._sigma_pairs[cue].append(np.stack([sigma[ok], np.abs(depth[ok] - gt[ok])], 1))
-        if len(self.previews) < preview_frames:
-            rgb = array if encoding == "rgb8" else (array[..., ::-1] if encoding == "bgr8" else np.repeat(
-                (array >> 8 if array.dtype == np.uint16 else array)[..., None].astype(np.uint8), 3, 2))
-            self.previews.append((np.ascontiguousarray(rgb), pred, gt))
+        rgb = array if encoding == "rgb8" else (array[..., ::-1] if encoding == "bgr8" else np.repeat(
+            (array >> 8 if array.dtype == np.uint16 else array)[..., None].astype(np.uint8), 3, 2))
+        result.metrics = self.board.score(pred, gt, mask, rgb)
 
     @staticmethod
     def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction) -> None:
@@ -268,29 +254,14 @@ class Replay:
     # ---- results --------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
         scored = [f for f in self.frames if f.status == "scored"]
-        metrics = {}
-        for cue in CUES:
-            rows = [f.metrics[cue] for f in scored if cue in f.metrics]
-            metrics[cue] = {name: float(np.mean([r[name] for r in rows])) if rows else math.nan for name in METRIC_NAMES}
-        bins = {}
-        for cue, chunks in self._bins.items():
-            if not chunks:
-                continue
-            data = np.concatenate(chunks)
-            bins[cue] = []
-            for lo, hi in zip(DEPTH_BINS_M[:-1], DEPTH_BINS_M[1:]):
-                sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
-                g, p = data[sel, 0], data[sel, 1]
-                bins[cue].append({"bin_m": [lo, hi], "count": int(sel.sum()),
-                                  "abs_rel": float(np.mean(np.abs(p - g) / g)) if sel.any() else math.nan,
-                                  "rmse": float(np.sqrt(np.mean((p - g) ** 2))) if sel.any() else math.nan})
         skipped: dict[str, int] = {}
         for f in self.frames:
             if f.status != "scored":
                 skipped[f.reason] = skipped.get(f.reason, 0) + 1
         return {"frames_total": len(self.frames), "frames_scored": len(scored),
                 "frames_skipped": len(self.frames) - len(scored), "skipped_reasons": skipped,
-                "read_errors": list(dict.fromkeys(self.read_errors)), "metrics": metrics, "depth_bins": bins,
+                "read_errors": list(dict.fromkeys(self.read_errors)),
+                "metrics": self.board.mean_metrics([f.metrics for f in scored]), "depth_bins": self.board.depth_bins(),
                 "per_frame": [{"stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
                                "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
                                "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
@@ -307,38 +278,6 @@ class Replay:
             writer = csv.DictWriter(f, fieldnames=list(FrameResult(0, "").row()))
             writer.writeheader()
             writer.writerows(rows)
-        paths["report"].write_text(format_report(summary))
-        paths.update(self._plots(out))
+        paths["report"].write_text(format_report(summary, "GVDepth replay report"))
+        paths.update(self.board.write_plots(out))
         return paths
-
-    def _plots(self, out: Path) -> dict[str, Path]:
-        from gvdepth_core.plots import plot_error_vs_depth, plot_sigma_vs_error, preview_strip
-
-        written = {}
-        bins = {cue: np.concatenate(chunks) for cue, chunks in self._bins.items() if chunks}
-        if bins:
-            written["error_vs_depth"] = plot_error_vs_depth(bins, out / "error_vs_depth.png", self.options.max_depth_m)
-        sigmas = {cue: np.concatenate(chunks) for cue, chunks in self._sigma_pairs.items() if chunks}
-        if sigmas:
-            written["sigma_vs_error"] = plot_sigma_vs_error(sigmas, out / "sigma_vs_error.png")
-        if self.previews:
-            written["preview"] = preview_strip([(rgb, pred.depth, gt) for rgb, pred, gt in self.previews],
-                                               out / "preview.png")
-        return written
-
-
-def format_report(summary: dict[str, Any]) -> str:
-    lines = ["# GVDepth replay report", "",
-             f"Frames: {summary['frames_total']} total, {summary['frames_scored']} scored, "
-             f"{summary['frames_skipped']} skipped.", "",
-             "| cue | A.Rel | Sq.Rel | RMS | RMSlog | SIlog | δ1 | δ2 | δ3 |", "|---|---|---|---|---|---|---|---|---|"]
-    for cue, m in summary["metrics"].items():
-        lines.append(f"| {cue} | " + " | ".join(f"{m[n]:.3f}" for n in METRIC_NAMES) + " |")
-    for cue, bins in summary["depth_bins"].items():
-        lines += ["", f"Depth bins, {cue}:", "", "| bin (m) | pixels | A.Rel | RMS |", "|---|---|---|---|"]
-        lines += [f"| {b['bin_m'][0]:g}-{b['bin_m'][1]:g} | {b['count']} | {b['abs_rel']:.3f} | {b['rmse']:.2f} |" for b in bins]
-    if summary["skipped_reasons"]:
-        lines += ["", "Skipped frames:", ""] + [f"- {n} × {reason}" for reason, n in summary["skipped_reasons"].items()]
-    if summary["read_errors"]:
-        lines += ["", "Read errors:", ""] + [f"- {e}" for e in summary["read_errors"][:20]]
-    return "\n".join(lines) + "\n"

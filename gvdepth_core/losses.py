@@ -1,0 +1,50 @@
+"""Training losses: L = L_SIlog + 0.5 L_unc + 0.1 L_con (method.md, Training)."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+
+def silog_loss(pred: Tensor, gt: Tensor, mask: Tensor, alpha: float = 10.0, lam: float = 0.15) -> Tensor:
+    """``alpha * sqrt(Var[E] + lam * Mean[E]^2)`` with ``E = log D - log D*`` over valid pixels (per batch)."""
+    e = torch.log(pred.clamp_min(1e-3)[mask]) - torch.log(gt[mask])
+    if e.numel() < 2:
+        return pred.sum() * 0.0
+    return alpha * torch.sqrt(e.var(unbiased=False) + lam * e.mean() ** 2 + 1e-8)
+
+
+def uncertainty_l1_loss(outputs: dict[str, Tensor], gt: Tensor, mask: Tensor) -> Tensor:
+    """``Σ_F⁻¹|D_F - D*| + Σ_Y⁻¹|D_Y - D*| + log Σ_F + log Σ_Y``, averaged over valid pixels.
+
+    Cues a representation lacks (NaN maps) contribute nothing.
+    """
+    total = gt.new_zeros(())
+    for cue in ("focal", "vertical"):
+        depth, sigma = outputs[f"depth_{cue}"], outputs[f"sigma_{cue}"]
+        ok = mask & torch.isfinite(depth) & torch.isfinite(sigma)
+        if ok.any():
+            s = sigma[ok].clamp_min(1e-4)
+            total = total + (torch.abs(depth[ok] - gt[ok]) / s + torch.log(s)).mean()
+    return total
+
+
+def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, valid: Tensor) -> Tensor:
+    """``|T2 ∘ T1⁻¹ ∘ D_1 - sg(D_2)|`` over the overlap: D_1 resampled at view 2's pixels (``grid_1_in_2``,
+    normalised coordinates of view 2's pixels in view 1, as grid_sample takes them), against a detached D_2."""
+    warped = F.grid_sample(depth_1, grid_1_in_2, mode="bilinear", padding_mode="zeros", align_corners=False)
+    ok = valid & torch.isfinite(warped) & torch.isfinite(depth_2)
+    if not ok.any():
+        return depth_1.sum() * 0.0
+    return torch.abs(warped[ok] - depth_2.detach()[ok]).mean()
+
+
+def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Tensor, mask: Tensor,
+               grid: Tensor | None, overlap: Tensor | None, weights: dict[str, float]) -> tuple[Tensor, dict[str, float]]:
+    """The weighted sum and its parts (as floats for logging)."""
+    parts = {"silog": silog_loss(out_1["depth"], gt, mask),
+             "unc": uncertainty_l1_loss(out_1, gt, mask)}
+    if out_2 is not None and grid is not None and overlap is not None:
+        parts["con"] = consistency_loss(out_1["depth"], out_2["depth"], grid, overlap)
+    loss = sum(weights.get(name, 0.0) * value for name, value in parts.items())
+    return loss, {name: float(value.detach()) for name, value in parts.items()}

@@ -1,0 +1,109 @@
+"""Scoring predictions against ground truth, frame by frame, and the aggregate report.
+
+Replay (bags against LiDAR) and evaluation (datasets) both use :class:`ScoreBoard`, so their JSON, markdown
+and plots have one shape: ``metrics`` with ``fused``, ``focal`` and ``vertical`` (the mean over frames of each
+frame's metrics), ``depth_bins`` (pooled pixels), ``frames_total`` and ``frames_scored``.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import METRIC_NAMES, compute_metrics
+from .predictor import Prediction
+
+CUES = {"fused": "depth", "focal": "depth_focal", "vertical": "depth_vertical"}
+DEPTH_BINS_M = (0.0, 10.0, 20.0, 40.0, 80.0)
+
+
+class ScoreBoard:
+    """Collects per-frame metrics, depth-binned errors, Σ/error pairs and a few preview frames. Thread-safe."""
+
+    def __init__(self, min_depth_m: float = 1e-3, max_depth_m: float = 80.0, preview_frames: int = 3):
+        self.min_depth_m, self.max_depth_m, self.preview_frames = min_depth_m, max_depth_m, preview_frames
+        self._bins: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
+        self._sigma: dict[str, list[np.ndarray]] = {"focal": [], "vertical": []}
+        self.previews: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._lock = threading.Lock()
+
+    def score(self, pred: Prediction, gt: np.ndarray, mask: np.ndarray, rgb: np.ndarray | None = None) -> dict[str, dict]:
+        """Metrics per cue over ``mask`` (the same pixels for every cue); cues the model lacks are left out."""
+        metrics = {}
+        bins, sigmas = {}, {}
+        for cue, attr in CUES.items():
+            depth = getattr(pred, attr)
+            if np.isfinite(depth).any():
+                metrics[cue] = compute_metrics(depth, gt, mask, min_depth=self.min_depth_m,
+                                               max_depth=self.max_depth_m).as_dict()
+                p = np.clip(np.nan_to_num(depth[mask], nan=self.max_depth_m), self.min_depth_m, self.max_depth_m)
+                bins[cue] = np.stack([gt[mask], p], 1)
+        for cue in ("focal", "vertical"):
+            depth, sigma = getattr(pred, f"depth_{cue}"), getattr(pred, f"sigma_{cue}")
+            ok = mask & np.isfinite(depth) & np.isfinite(sigma)
+            sigmas[cue] = np.stack([sigma[ok], np.abs(depth[ok] - gt[ok])], 1)
+        with self._lock:
+            for cue, data in bins.items():
+                self._bins[cue].append(data)
+            for cue, data in sigmas.items():
+                self._sigma[cue].append(data)
+            if rgb is not None and len(self.previews) < self.preview_frames:
+                self.previews.append((np.ascontiguousarray(rgb), pred.depth, gt))
+        return metrics
+
+    @staticmethod
+    def mean_metrics(per_frame: list[dict[str, dict]]) -> dict[str, dict[str, float]]:
+        out = {}
+        for cue in CUES:
+            rows = [m[cue] for m in per_frame if cue in m]
+            out[cue] = {n: float(np.mean([r[n] for r in rows])) if rows else math.nan for n in METRIC_NAMES}
+        return out
+
+    def depth_bins(self) -> dict[str, list[dict[str, Any]]]:
+        out = {}
+        for cue, chunks in self._bins.items():
+            if not chunks:
+                continue
+            data = np.concatenate(chunks)
+            out[cue] = []
+            for lo, hi in zip(DEPTH_BINS_M[:-1], DEPTH_BINS_M[1:]):
+                sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
+                g, p = data[sel, 0], data[sel, 1]
+                out[cue].append({"bin_m": [lo, hi], "count": int(sel.sum()),
+                                 "abs_rel": float(np.mean(np.abs(p - g) / g)) if sel.any() else math.nan,
+                                 "rmse": float(np.sqrt(np.mean((p - g) ** 2))) if sel.any() else math.nan})
+        return out
+
+    def write_plots(self, out: Path) -> dict[str, Path]:
+        from .plots import plot_error_vs_depth, plot_sigma_vs_error, preview_strip
+
+        written = {}
+        bins = {cue: np.concatenate(chunks) for cue, chunks in self._bins.items() if chunks}
+        if bins:
+            written["error_vs_depth"] = plot_error_vs_depth(bins, out / "error_vs_depth.png", self.max_depth_m)
+        sigmas = {cue: np.concatenate(chunks) for cue, chunks in self._sigma.items() if chunks}
+        if sigmas:
+            written["sigma_vs_error"] = plot_sigma_vs_error(sigmas, out / "sigma_vs_error.png")
+        if self.previews:
+            written["preview"] = preview_strip(self.previews, out / "preview.png")
+        return written
+
+
+def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str:
+    lines = [f"# {title}", "",
+             f"Frames: {summary['frames_total']} total, {summary['frames_scored']} scored, "
+             f"{summary['frames_total'] - summary['frames_scored']} skipped.", "",
+             "| cue | A.Rel | Sq.Rel | RMS | RMSlog | SIlog | δ1 | δ2 | δ3 |", "|---|---|---|---|---|---|---|---|---|"]
+    for cue, m in summary["metrics"].items():
+        lines.append(f"| {cue} | " + " | ".join(f"{m[n]:.3f}" for n in METRIC_NAMES) + " |")
+    for cue, bins in summary.get("depth_bins", {}).items():
+        lines += ["", f"Depth bins, {cue}:", "", "| bin (m) | pixels | A.Rel | RMS |", "|---|---|---|---|"]
+        lines += [f"| {b['bin_m'][0]:g}-{b['bin_m'][1]:g} | {b['count']} | {b['abs_rel']:.3f} | {b['rmse']:.2f} |" for b in bins]
+    if summary.get("skipped_reasons"):
+        lines += ["", "Skipped frames:", ""] + [f"- {n} × {reason}" for reason, n in summary["skipped_reasons"].items()]
+    if summary.get("read_errors"):
+        lines += ["", "Read errors:", ""] + [f"- {e}" for e in summary["read_errors"][:20]]
+    return "\n".join(lines) + "\n"

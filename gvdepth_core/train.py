@@ -1,0 +1,216 @@
+"""GVDepth training: one loop for every representation, on one or many CPUs/GPUs (torchrun + DDP).
+
+Configs are data (YAML); :class:`TrainConfig` validates them once and names any unknown key. Each update
+accumulates ``accumulate`` micro-batches, each at its own random output size (mixed resolutions), and every
+sample is seen through two random crop/resize views for the consistency loss.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from .augment import consistency_grid, random_view
+from .checkpoint import read_checkpoint, save_checkpoint
+from .data.base import DepthDataset, Sample
+from .losses import total_loss
+from .model import GVDepthModel, ModelConfig
+
+
+@dataclass
+class TrainConfig:
+    model: dict[str, Any] = field(default_factory=dict)
+    data: list[dict[str, Any]] = field(default_factory=lambda: [{"format": "synthetic", "preset": "kitti", "count": 200}])
+    height_range: tuple[int, int] = (96, 160)
+    crop_range: tuple[float, float] = (0.6, 1.0)
+    batch_size: int = 4
+    accumulate: int = 2
+    steps: int = 1000
+    lr: float = 1e-4
+    lr_end: float = 1e-5
+    weight_decay: float = 0.01
+    loss_weights: dict[str, float] = field(default_factory=lambda: {"silog": 1.0, "unc": 0.5, "con": 0.1})
+    seed: int = 0
+    threads: int = 1
+    checkpoint_every: int = 200
+    out_dir: str = "out/train"
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown training config keys: {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        cfg = cls(**data)
+        ModelConfig.from_dict(cfg.model)  # validates the model section now, not at step 0
+        if not cfg.data:
+            raise ValueError("training config: 'data' lists no dataset")
+        for spec in cfg.data:
+            if "format" not in spec:
+                raise ValueError(f"training config: data entry {spec} has no 'format'")
+        if cfg.height_range[0] < 32 or cfg.height_range[0] > cfg.height_range[1]:
+            raise ValueError(f"height_range {cfg.height_range} must be increasing and >= 32")
+        return cfg
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TrainConfig":
+        return cls.from_dict(yaml.safe_load(Path(path).read_text()) or {})
+
+
+def build_dataset(spec: dict[str, Any]) -> DepthDataset:
+    """A dataset from a config entry: ``{format: synthetic, preset: kitti, count: 200, width: 320, seed: 0}``,
+    ``{format: kitti-object, path: ...}`` or ``{format: ddad, path: ...}``."""
+    spec = dict(spec)
+    fmt = spec.pop("format")
+    if fmt == "synthetic":
+        from .data.synthetic import SyntheticWorld
+
+        return SyntheticWorld(**spec)
+    if fmt == "kitti-object":
+        from .data.kitti import KittiObject
+
+        return KittiObject(**spec)
+    if fmt == "ddad":
+        from .data.ddad import DDADScene
+
+        return DDADScene(**spec)
+    raise ValueError(f"unknown data format {fmt!r}; formats: synthetic, kitti-object, ddad")
+
+
+class CachedSamples:
+    """Samples of several datasets, loaded (rendered) once and kept: synthetic frames take ~0.1-1 s each."""
+
+    def __init__(self, datasets: list[DepthDataset]):
+        self.index = [(d, i) for d in datasets for i in range(len(d))]
+        self._cache: dict[int, Sample] = {}
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> Sample:
+        if i not in self._cache:
+            dataset, j = self.index[i]
+            self._cache[i] = dataset[j]
+        return self._cache[i]
+
+
+def cosine_lr(step: int, total: int, start: float, end: float) -> float:
+    return end + 0.5 * (start - end) * (1 + math.cos(math.pi * min(step, total) / max(total, 1)))
+
+
+def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator):
+    aspect = samples[0].image.shape[1] / samples[0].image.shape[0]
+    height = int(rng.integers(cfg.height_range[0], cfg.height_range[1] + 1))
+    size = (height, max(32, round(height * aspect)))
+    firsts, seconds, grids, overlaps = [], [], [], []
+    for index in rng.integers(0, len(samples), cfg.batch_size):
+        sample = samples[int(index)]
+        first, second = random_view(sample, size, cfg.crop_range, rng), random_view(sample, size, cfg.crop_range, rng)
+        grid, overlap = consistency_grid(first, second)
+        firsts.append(first)
+        seconds.append(second)
+        grids.append(grid)
+        overlaps.append(overlap)
+
+    def stack(views):
+        images = torch.from_numpy(np.stack([v.image.transpose(2, 0, 1) for v in views]))
+        cams = torch.stack([v.camera.tensor() for v in views])
+        return images, cams
+    gt = torch.from_numpy(np.stack([v.depth for v in firsts]))[:, None]
+    return stack(firsts), stack(seconds), gt, torch.cat(grids), torch.cat(overlaps)
+
+
+@dataclass
+class TrainResult:
+    checkpoint: Path
+    model: GVDepthModel
+    step: int
+    last_losses: dict[str, float]
+
+
+def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> TrainResult:
+    """Train; returns the final checkpoint path, the model and the last losses. Under torchrun (WORLD_SIZE > 1)
+    runs DistributedDataParallel; rank 0 writes the checkpoints."""
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    rank = 0
+    if distributed:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        rank = dist.get_rank()
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+    model = GVDepthModel(ModelConfig.from_dict(cfg.model))
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step = 0
+    if resume:
+        data = read_checkpoint(resume)
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()})
+        optimizer.load_state_dict(data["extra"]["optimizer"])
+        step = int(data["extra"]["step"])
+    net = model
+    if distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model)
+    rng = np.random.default_rng([cfg.seed, rank, step])  # each rank sees other samples; resume continues fresh
+    samples = CachedSamples([build_dataset(spec) for spec in cfg.data])
+    out = Path(cfg.out_dir)
+    bar = None
+    if progress and rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
+    model.train()
+    path = out / "last.pt"
+    logged: dict[str, float] = {}
+    while step < cfg.steps:
+        for group in optimizer.param_groups:
+            group["lr"] = cosine_lr(step, cfg.steps, cfg.lr, cfg.lr_end)
+        optimizer.zero_grad(set_to_none=True)
+        logged: dict[str, float] = {}
+        for _ in range(cfg.accumulate):
+            (img_1, cam_1), (img_2, cam_2), gt, grid, overlap = _batch(samples, cfg, rng)
+            out_1 = net(img_1, cam_1)
+            with torch.no_grad():
+                out_2 = model(img_2, cam_2)  # the stop-gradient view (no DDP sync needed)
+            mask = torch.isfinite(gt) & (gt > 1e-3) & (gt < 80.0)
+            loss, parts = total_loss(out_1, out_2, gt, mask, grid, overlap, cfg.loss_weights)
+            (loss / cfg.accumulate).backward()
+            for k, v in parts.items():
+                logged[k] = logged.get(k, 0.0) + v / cfg.accumulate
+        optimizer.step()
+        step += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix({k: f"{v:.3f}" for k, v in logged.items()})
+        if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
+            save_checkpoint(path, model, extra={"step": step, "optimizer": optimizer.state_dict(),
+                                                "train_config": _plain(asdict(cfg))})
+    if bar is not None:
+        bar.close()
+    if distributed:
+        import torch.distributed as dist
+
+        # BatchNorm statistics move on every rank's own forward passes (DDP re-broadcasts them only at the next
+        # forward): leave every rank with rank 0's, as its checkpoint holds them
+        for buffer in model.buffers():
+            dist.broadcast(buffer, 0)
+        dist.barrier()
+        dist.destroy_process_group()
+    return TrainResult(path, model, step, logged)
+
+
+def _plain(value: Any) -> Any:
+    """Config values as plain lists/dicts/scalars (torch.load(weights_only=True) reads those back)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
