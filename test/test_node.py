@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("rclpy", reason="rclpy (ros-jazzy-rclpy wheels) not installed")
 
 from gvdepth_core.data.kitti import KittiCalib  # noqa: E402
-from gvdepth_core.geometry import Camera, project_points  # noqa: E402
+from gvdepth_core.geometry import project_points  # noqa: E402
 from gvdepth_core.predictor import Predictor  # noqa: E402
 from gvdepth_ros.conversions import image_to_array, pointcloud2_to_array  # noqa: E402
 from gvdepth_ros.harness import (NodeProcess, Peer, camera_info_message, image_message, next_domain_id,  # noqa: E402

@@ -138,20 +138,37 @@ def cast(camera: Camera, boxes: list[Box], u: np.ndarray, v: np.ndarray):
         normal = np.zeros(u.shape + (3,))
         normal[..., 2] = 1.0
         inv = 1.0 / rays
+        R = _rotation(camera.pitch_rad)
         for i, box in enumerate(boxes):
-            t0 = (box.lo - origin) * inv
-            t1 = (box.hi - origin) * inv
+            # only the rays inside the box's projected bounding rectangle can hit it
+            corners = np.array([[x, y, z] for x in (box.lo[0], box.hi[0]) for y in (box.lo[1], box.hi[1])
+                                for z in (box.lo[2], box.hi[2])])
+            cam = (corners - origin) @ R.T
+            if (cam[:, 2] > 0.05).all():
+                cu = camera.fx * cam[:, 0] / cam[:, 2] + camera.cx
+                cv = camera.fy * cam[:, 1] / cam[:, 2] + camera.cy
+                sel = np.nonzero((u >= cu.min() - 1) & (u <= cu.max() + 1) & (v >= cv.min() - 1) & (v <= cv.max() + 1))
+            elif (cam[:, 2] <= 0.05).all():
+                continue  # behind the camera
+            else:
+                sel = np.nonzero(np.ones(u.shape, bool))
+            if len(sel[0]) == 0:
+                continue
+            r, ir = rays[sel], inv[sel]
+            t0 = (box.lo - origin) * ir
+            t1 = (box.hi - origin) * ir
             near = np.minimum(t0, t1)
             t_enter = near.max(-1)
             t_exit = np.maximum(t0, t1).min(-1)
-            hit = (t_enter <= t_exit) & (t_enter > 0) & (t_enter < depth)
+            hit = (t_enter <= t_exit) & (t_enter > 0) & (t_enter < depth[sel])
             if hit.any():
-                depth[hit] = t_enter[hit]
-                hit_id[hit] = i
+                idx = tuple(a[hit] for a in sel)
+                depth[idx] = t_enter[hit]
+                hit_id[idx] = i
                 axis = near[hit].argmax(-1)
-                n = np.zeros((hit.sum(), 3))
-                n[np.arange(len(axis)), axis] = -np.sign(rays[hit][np.arange(len(axis)), axis])
-                normal[hit] = n
+                n = np.zeros((len(axis), 3))
+                n[np.arange(len(axis)), axis] = -np.sign(r[hit][np.arange(len(axis)), axis])
+                normal[idx] = n
     points = origin + rays * depth[..., None]
     return depth, points, normal, hit_id
 
