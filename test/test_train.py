@@ -116,3 +116,21 @@ def test_ddp_on_cpu_keeps_the_weights_identical_across_ranks(tmp_path):
     for key in a:
         assert torch.equal(a[key], b[key]), key
     assert any(not torch.equal(a[k], initial[k]) for k in a if a[k].is_floating_point()), "the ranks trained"
+
+
+@pytest.mark.slow
+def test_cross_camera_benchmark_quick_mode_writes_its_table(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, str(repo / "bench" / "cross_camera.py"), "--quick", "--threads", "1",
+                          "--train-presets", "kitti", "--out", str(tmp_path)], capture_output=True, text=True, timeout=1200)
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads((tmp_path / "cross_camera_quick.json").read_text())
+    assert {r["test"] for r in report["runs"]} == {"kitti", "ddad", "waymo", "argoverse", "drivingstereo"}
+    assert {r["representation"] for r in report["runs"]} == set(REPRESENTATIONS)
+    assert all({"train", "test", "representation", "abs_rel", "rmse", "a1"} <= set(r) for r in report["runs"])
+    assert "| ddad |" in (tmp_path / "cross_camera_quick.md").read_text()
