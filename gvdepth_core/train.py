@@ -76,11 +76,15 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
         from .data.kitti import KittiObject
 
         return KittiObject(**spec)
+    if fmt == "kitti-raw":
+        from .data.kitti import KittiRaw
+
+        return KittiRaw(**spec)
     if fmt == "ddad":
         from .data.ddad import DDADScene
 
         return DDADScene(**spec)
-    raise ValueError(f"unknown data format {fmt!r}; formats: synthetic, kitti-object, ddad")
+    raise ValueError(f"unknown data format {fmt!r}; formats: synthetic, kitti-object, kitti-raw, ddad")
 
 
 class CachedSamples:

@@ -19,15 +19,15 @@ EXAMPLES = {
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
-DATA_FORMATS = ("kitti-object", "ddad", "synthetic")
+DATA_FORMATS = ("kitti-object", "kitti-raw", "ddad", "synthetic")
 
 
 def open_dataset(source: str):
     """``FORMAT:PATH``, or a folder whose layout is recognised (KITTI object, DGP scene)."""
     from gvdepth_core.data.ddad import DDADScene
-    from gvdepth_core.data.kitti import KittiObject
+    from gvdepth_core.data.kitti import KittiObject, KittiRaw
 
-    readers = {"kitti-object": KittiObject, "ddad": DDADScene}
+    readers = {"kitti-object": KittiObject, "kitti-raw": KittiRaw, "ddad": DDADScene}
     fmt, sep, path = source.partition(":")
     if sep and fmt == "synthetic":  # synthetic:PRESET[:COUNT], with a LiDAR-like scan and /odom
         from gvdepth_core.data.synthetic import SyntheticWorld
@@ -39,6 +39,8 @@ def open_dataset(source: str):
     folder = Path(source)
     if (folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir():
         return KittiObject(folder)
+    if (folder / "image_02" / "data").is_dir():
+        return KittiRaw(folder)
     if list(folder.glob("scene_*.json")):
         return DDADScene(folder)
     scenes = sorted(folder.glob("*/scene_*.json")) + sorted(folder.glob("*/*/scene_*.json"))

@@ -43,3 +43,37 @@ def test_readers_reject_folders_of_another_layout(tmp_path):
         KittiObject(tmp_path)
     with pytest.raises(FileNotFoundError, match="no scene_"):
         DDADScene(tmp_path)
+
+
+def test_kitti_raw_drive_uses_the_raw_calibration(tmp_path, kitti_object):
+    """A drive laid out as KITTI raw (frames borrowed from the object set), calibrated by the raw calib files."""
+    import shutil
+
+    from gvdepth_core.data.kitti import KittiCalib, KittiRaw, read_velodyne
+
+    calib_dir = require_shared(SHARED_DATA / "kitti_raw_calib" / "2011_09_26")
+    date = tmp_path / "2011_09_26"
+    drive = date / "2011_09_26_drive_0001_sync"
+    (drive / "image_02" / "data").mkdir(parents=True)
+    (drive / "velodyne_points" / "data").mkdir(parents=True)
+    for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
+        shutil.copy(calib_dir / name, date / name)
+    for i, frame in enumerate(("000001", "000002")):
+        shutil.copy(kitti_object / "image_2" / f"{frame}.png", drive / "image_02" / "data" / f"{i:010d}.png")
+        shutil.copy(kitti_object / "velodyne" / f"{frame}.bin", drive / "velodyne_points" / "data" / f"{i:010d}.bin")
+    (drive / "image_02" / "timestamps.txt").write_text("2011-09-26 13:02:25.964389445\n2011-09-26 13:02:26.068482070\n")
+    data = KittiRaw(drive)
+    assert len(data) == 2
+    sample = data[1]
+    assert sample.stamp_ns - data[0].stamp_ns == 104_092_625
+    assert sample.camera.fx == pytest.approx(721.5377) and sample.camera.cx == pytest.approx(609.5593)
+    # independent projection with the raw calibration: P_rect_02 · R_rect_00 · [R | T]
+    raw = KittiCalib.read_raw(date)
+    velo = read_velodyne(drive / "velodyne_points" / "data" / "0000000001.bin")
+    rect = np.eye(4)
+    rect[:3, :3] = raw.R0_rect
+    proj = raw.P2 @ rect @ np.vstack([raw.Tr_velo_to_cam, [0, 0, 0, 1]]) @ np.c_[velo[:, :3], np.ones(len(velo))].T
+    front = proj[2] > 1e-3
+    u, v = proj[0, front] / proj[2, front], proj[1, front] / proj[2, front]
+    inside = (np.rint(u) >= 0) & (np.rint(u) < 1242) & (np.rint(v) >= 0) & (np.rint(v) < 375)
+    assert abs(int(sample.valid.sum()) - len(set(zip(np.rint(u[inside]).astype(int), np.rint(v[inside]).astype(int))))) == 0

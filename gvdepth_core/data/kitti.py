@@ -36,6 +36,22 @@ class KittiCalib:
             raise ValueError(f"{path}: KITTI calib lacks {', '.join(missing)}")
         return cls(values["P2"].reshape(3, 4), values["R0_rect"].reshape(3, 3), values["Tr_velo_to_cam"].reshape(3, 4))
 
+    @classmethod
+    def read_raw(cls, date_dir: str | Path) -> "KittiCalib":
+        """KITTI raw calibration (calib_cam_to_cam.txt + calib_velo_to_cam.txt of one recording date)."""
+        date_dir = Path(date_dir)
+        values: dict[str, np.ndarray] = {}
+        for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
+            path = date_dir / name
+            if not path.is_file():
+                raise FileNotFoundError(f"KITTI raw calibration {path} is missing")
+            for line in path.read_text().splitlines():
+                key, sep, rest = line.partition(":")
+                if sep and key != "calib_time":
+                    values[key.strip()] = np.array([float(x) for x in rest.split()])
+        velo = np.hstack([values["R"].reshape(3, 3), values["T"].reshape(3, 1)])
+        return cls(values["P_rect_02"].reshape(3, 4), values["R_rect_00"].reshape(3, 3), velo)
+
     def velo_to_camera(self) -> np.ndarray:
         """4x4 transform from the velodyne frame to the optical frame of camera 2 (the colour image).
 
@@ -90,3 +106,48 @@ class KittiObject(DepthDataset):
         stamp = (self.names.index(name) + 1) * 100_000_000
         return lidar_sample(name, bgr[..., ::-1].copy(), camera, lidar, calib.velo_to_camera(), stamp,
                             {"camera": "camera2_optical", "lidar": "velodyne"})
+
+
+class KittiRaw(DepthDataset):
+    """One synced KITTI raw drive (``<date>_drive_<n>_sync/`` with ``image_02/data`` and
+    ``velodyne_points/data``), calibrated from the ``calib_*.txt`` of its date folder (the drive's parent)."""
+
+    format_name = "kitti-raw"
+
+    def __init__(self, drive: str | Path, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0,
+                 calib_dir: str | Path | None = None):
+        drive = Path(drive)
+        self.images, self.scans = drive / "image_02" / "data", drive / "velodyne_points" / "data"
+        for folder in (self.images, self.scans):
+            if not folder.is_dir():
+                raise FileNotFoundError(f"{drive} is not a KITTI raw drive: {folder.relative_to(drive)}/ is missing")
+        self.calib = KittiCalib.read_raw(calib_dir or drive.parent)
+        self.height_m, self.pitch_rad = height_m, pitch_rad
+        self.names = sorted(p.stem for p in self.images.glob("*.png") if (self.scans / f"{p.stem}.bin").is_file())
+        if not self.names:
+            raise FileNotFoundError(f"no frame of {drive} has both an image and a scan")
+        self._stamps = self._read_stamps(drive / "image_02" / "timestamps.txt")
+
+    def _read_stamps(self, path: Path) -> list[int]:
+        if not path.is_file():
+            return [(i + 1) * 100_000_000 for i in range(len(self.names))]
+        from datetime import datetime, timezone
+
+        stamps = []
+        for line in path.read_text().split("\n"):
+            if line.strip():
+                day, clock = line.strip().split(" ")
+                whole, _, fraction = clock.partition(".")
+                t = datetime.strptime(f"{day} {whole}", "%Y-%m-%d %H:%M:%S").replace(tzinfo=timezone.utc)
+                stamps.append(int(t.timestamp()) * 1_000_000_000 + int((fraction + "000000000")[:9]))
+        return stamps
+
+    def load(self, name: str) -> Sample:
+        bgr = cv2.imread(str(self.images / f"{name}.png"), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise OSError(f"cannot read {self.images / name}.png")
+        camera = self.calib.camera(bgr.shape[1], bgr.shape[0], self.height_m, self.pitch_rad)
+        index = int(name)
+        stamp = self._stamps[index] if index < len(self._stamps) else (index + 1) * 100_000_000
+        return lidar_sample(name, bgr[..., ::-1].copy(), camera, read_velodyne(self.scans / f"{name}.bin"),
+                            self.calib.velo_to_camera(), stamp, {"camera": "camera2_optical", "lidar": "velodyne"})
