@@ -80,11 +80,15 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
         from .data.kitti import KittiRaw
 
         return KittiRaw(**spec)
+    if fmt in ("kitti-depth", "folder"):
+        from .data.folder import DepthFolder, KittiDepth
+
+        return (KittiDepth if fmt == "kitti-depth" else DepthFolder)(**spec)
     if fmt == "ddad":
         from .data.ddad import DDADScene
 
         return DDADScene(**spec)
-    raise ValueError(f"unknown data format {fmt!r}; formats: synthetic, kitti-object, kitti-raw, ddad")
+    raise ValueError(f"unknown data format {fmt!r}; formats: synthetic, kitti-object, kitti-raw, kitti-depth, folder, ddad")
 
 
 class CachedSamples:

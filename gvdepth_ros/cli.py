@@ -19,7 +19,7 @@ EXAMPLES = {
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
-DATA_FORMATS = ("kitti-object", "kitti-raw", "ddad", "synthetic")
+DATA_FORMATS = ("kitti-object", "kitti-raw", "kitti-depth", "ddad", "folder", "synthetic")
 
 
 def open_dataset(source: str):
@@ -27,7 +27,10 @@ def open_dataset(source: str):
     from gvdepth_core.data.ddad import DDADScene
     from gvdepth_core.data.kitti import KittiObject, KittiRaw
 
-    readers = {"kitti-object": KittiObject, "kitti-raw": KittiRaw, "ddad": DDADScene}
+    from gvdepth_core.data.folder import DepthFolder, KittiDepth
+
+    readers = {"kitti-object": KittiObject, "kitti-raw": KittiRaw, "kitti-depth": KittiDepth, "ddad": DDADScene,
+               "folder": DepthFolder}
     fmt, sep, path = source.partition(":")
     if sep and fmt == "synthetic":  # synthetic:PRESET[:COUNT], with a LiDAR-like scan and /odom
         from gvdepth_core.data.synthetic import SyntheticWorld

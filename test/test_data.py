@@ -77,3 +77,37 @@ def test_kitti_raw_drive_uses_the_raw_calibration(tmp_path, kitti_object):
     u, v = proj[0, front] / proj[2, front], proj[1, front] / proj[2, front]
     inside = (np.rint(u) >= 0) & (np.rint(u) < 1242) & (np.rint(v) >= 0) & (np.rint(v) < 375)
     assert abs(int(sample.valid.sum()) - len(set(zip(np.rint(u[inside]).astype(int), np.rint(v[inside]).astype(int))))) == 0
+
+
+def test_kitti_depth_gt_reader():
+    from gvdepth_core.data.folder import KittiDepth
+
+    data = KittiDepth(require_shared(SHARED_DATA / "kitti_depth_gt"))
+    assert len(data) == 3
+    sample = data[0]
+    assert sample.camera.fx == pytest.approx(707.0493)
+    assert sample.image.shape[:2] == sample.depth.shape
+    assert 0.05 < sample.valid.mean() < 0.5 and np.nanmax(sample.depth) < 90
+
+
+def test_generic_folder_reader_round_trips_npy_and_png_depth(tmp_path):
+    import cv2
+
+    from gvdepth_core.data.folder import DepthFolder
+
+    (tmp_path / "images").mkdir()
+    (tmp_path / "depth").mkdir()
+    (tmp_path / "camera.yaml").write_text("fx: 500\nfy: 500\ncx: 32\ncy: 16\nheight_m: 0.4\npitch_rad: -0.02\n")
+    depth = np.random.default_rng(0).uniform(1, 20, (32, 64)).astype(np.float32)
+    cv2.imwrite(str(tmp_path / "images" / "a.png"), np.zeros((32, 64, 3), np.uint8))
+    cv2.imwrite(str(tmp_path / "images" / "b.jpg"), np.zeros((32, 64, 3), np.uint8))
+    np.save(tmp_path / "depth" / "a.npy", depth)
+    cv2.imwrite(str(tmp_path / "depth" / "b.png"), np.round(depth * 256).astype(np.uint16))
+    data = DepthFolder(tmp_path)
+    assert data.names == ["a", "b"]
+    np.testing.assert_array_equal(data[0].depth, depth)
+    np.testing.assert_allclose(data[1].depth, depth, atol=1 / 512)
+    assert data[0].camera.height_m == 0.4
+    (tmp_path / "camera.yaml").write_text("fx: 500\n")
+    with pytest.raises(ValueError, match="missing fy, cx, cy, height_m, pitch_rad"):
+        DepthFolder(tmp_path)
