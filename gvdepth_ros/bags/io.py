@@ -70,7 +70,6 @@ class BagReader:
                 for kind, record in _stream_mcap(path, decode=False):
                     if kind == "channel":
                         self.topics[record[0]] = record[1]
-            self._notes = self.error
 
     def close(self) -> None:
         if self._rosbags:
