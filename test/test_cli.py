@@ -9,9 +9,10 @@ from gvdepth_ros.cli import main
 
 def test_help_lists_every_subcommand():
     out = subprocess.run([sys.executable, "-m", "gvdepth_ros.cli", "--help"], capture_output=True, text=True, check=True).stdout
-    for command in ("info", "bench-model", "demo"):
+    commands = ("info", "bench-model", "demo", "replay", "calibrate", "convert", "train", "evaluate", "make-sample-bag")
+    for command in commands:
         assert command in out
-    for command in ("info", "bench-model", "demo"):
+    for command in commands:
         sub = subprocess.run([sys.executable, "-m", "gvdepth_ros.cli", command, "--help"], capture_output=True, text=True)
         assert sub.returncode == 0 and "example:" in sub.stdout, command
 
