@@ -66,3 +66,21 @@ def test_lidar_sampling_is_sparse_and_on_beam_rows():
     sample = SyntheticWorld("kitti", 1, width=416, lidar=True)[0]
     assert 2000 < sample.valid.sum() < 0.4 * sample.depth.size
     assert sample.lidar.shape[1] == 3
+
+
+def test_modulated_ground_is_hit_exactly_and_differs_from_the_plane():
+    from gvdepth_core.data.synthetic import Ground, _ground_hits
+
+    ground = Ground(slope=0.015, amplitude=0.06, wavelength=20.0, phase=0.3)
+    camera = preset_camera(PRESETS["kitti"], 200)
+    vv, uu = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+    boxes = []
+    depth, points, _, hit = cast(camera, boxes, uu, vv, ground)
+    ground_px = np.isfinite(depth)
+    assert ground_px.mean() > 0.4
+    np.testing.assert_allclose(points[ground_px][:, 2], ground.height(points[ground_px][:, 1]), atol=1e-6)
+    flat = cast(camera, boxes, uu, vv)[0]
+    both = ground_px & np.isfinite(flat)
+    assert np.nanmax(np.abs(depth[both] - flat[both]) / flat[both]) > 0.02, "the modulation must matter"
+    world = SyntheticWorld("kitti", 1, width=160, ground_modulation=True)
+    assert np.isfinite(world[0].depth).mean() > 0.3

@@ -73,17 +73,41 @@ def preset_camera(preset: Preset, width: int, pitch_rad: float | None = None) ->
     return full.resize(width, max(8, round(preset.height * width / preset.width)))
 
 
-def sample_scene(rng: np.random.Generator, city: str) -> tuple[list[Box], dict]:
+@dataclass(frozen=True)
+class Ground:
+    """Ground height along the road, ``z = slope·y + amplitude·sin(2π y / wavelength + phase)`` (the paper's
+    "ground plane modulation"); all zero gives the flat plane of the geometry module."""
+
+    slope: float = 0.0
+    amplitude: float = 0.0
+    wavelength: float = 30.0
+    phase: float = 0.0
+
+    @property
+    def flat(self) -> bool:
+        return self.slope == 0.0 and self.amplitude == 0.0
+
+    def height(self, y: np.ndarray | float) -> np.ndarray | float:
+        return self.slope * y + self.amplitude * np.sin(2 * np.pi * y / self.wavelength + self.phase)
+
+    def dheight(self, y: np.ndarray) -> np.ndarray:
+        return self.slope + self.amplitude * 2 * np.pi / self.wavelength * np.cos(2 * np.pi * y / self.wavelength + self.phase)
+
+
+def sample_scene(rng: np.random.Generator, city: str, modulated: bool = False) -> tuple[list[Box], dict]:
     vehicle_scale, building_scale, lanes = CITIES[city]
     road_half = lanes * LANE_WIDTH_M / 2 + rng.uniform(-0.3, 0.3)
     style = {"road_half": road_half, "lanes": lanes, "sidewalk": rng.uniform(2.0, 4.0),
              "asphalt": rng.uniform(0.28, 0.42), "sun": np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.8, -0.2), 1.0]),
              "sky": np.array([rng.uniform(0.45, 0.65), rng.uniform(0.6, 0.8), rng.uniform(0.85, 1.0)])}
     style["sun"] /= np.linalg.norm(style["sun"])
+    style["ground"] = Ground(rng.uniform(-0.02, 0.02), rng.uniform(0.0, 0.08), rng.uniform(15, 40),
+                             rng.uniform(0, 2 * np.pi)) if modulated else Ground()
     boxes: list[Box] = []
 
     def add(kind, x, y, w, length, h, z0=0.0, colour=None):
         colour = rng.uniform(0.1, 0.9, 3) if colour is None else colour
+        z0 = z0 + style["ground"].height(y)  # objects stand on the (modulated) ground at their centre
         boxes.append(Box(np.array([x - w / 2, y - length / 2, z0]), np.array([x + w / 2, y + length / 2, z0 + h]),
                          np.asarray(colour, float), kind))
 
@@ -127,13 +151,30 @@ def _rotation(pitch: float) -> np.ndarray:
     return np.array([[1.0, 0.0, 0.0], [0.0, s, -c], [0.0, c, s]])  # ego -> camera, as in method.md
 
 
-def cast(camera: Camera, boxes: list[Box], u: np.ndarray, v: np.ndarray):
+def _ground_hits(rays: np.ndarray, height_m: float, ground: Ground) -> np.ndarray:
+    """Ray parameter (= camera depth) where each ray meets the ground; inf where it does not."""
+    dz, dy = rays[..., 2], rays[..., 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if ground.flat:
+            return np.where(dz < -1e-9, -height_m / dz, np.inf)
+        # the tilted plane first, then Newton steps on h + t·d_z - z_g(t·d_y) = 0
+        denom = dz - ground.slope * dy
+        t = np.where(denom < -1e-9, -height_m / denom, np.inf)
+        ok = np.isfinite(t)
+        for _ in range(8):
+            f = height_m + t * dz - ground.height(t * dy)
+            t = np.where(ok, t - f / (dz - ground.dheight(t * dy) * dy), t)
+        f = height_m + t * dz - ground.height(t * dy)
+        return np.where(ok & (t > 0) & (np.abs(f) < 1e-6), t, np.inf)
+
+
+def cast(camera: Camera, boxes: list[Box], u: np.ndarray, v: np.ndarray, ground: Ground = Ground()):
     """Ray-cast pixel positions (u, v): depth (camera z, inf for sky), hit point (ego), face normal (ego), box id."""
     rays_cam = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1)
     rays = rays_cam @ _rotation(camera.pitch_rad)  # R^T applied to each ray: ego directions, camera-z = 1
     origin = np.array([0.0, 0.0, camera.height_m])
     with np.errstate(divide="ignore", invalid="ignore"):
-        depth = np.where(rays[..., 2] < -1e-9, -camera.height_m / rays[..., 2], np.inf)
+        depth = _ground_hits(rays, camera.height_m, ground)
         hit_id = np.full(u.shape, -1, np.int32)
         normal = np.zeros(u.shape + (3,))
         normal[..., 2] = 1.0
@@ -215,12 +256,12 @@ def shade(points, normal, hit_id, depth, boxes: list[Box], style: dict, v_norm: 
 def render(camera: Camera, boxes: list[Box], style: dict, supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """(RGB uint8 H x W x 3, depth float32 H x W with NaN for sky)."""
     vv, uu = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
-    depth = cast(camera, boxes, uu, vv)[0]
+    depth = cast(camera, boxes, uu, vv, style["ground"])[0]
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
     acc = np.zeros((camera.height, camera.width, 3))
     for dv in offsets:
         for du in offsets:
-            d, points, normal, hit = cast(camera, boxes, uu + du, vv + dv)
+            d, points, normal, hit = cast(camera, boxes, uu + du, vv + dv, style["ground"])
             acc += shade(points, normal, hit, d, boxes, style, (vv + dv) / camera.height)
     rgb = np.clip(acc / supersample ** 2 * 255, 0, 255).astype(np.uint8)
     return rgb, np.where(np.isfinite(depth), depth, np.nan).astype(np.float32)
@@ -241,18 +282,21 @@ class SyntheticWorld(DepthDataset):
 
     Each frame draws a new scene and a small pitch jitter (``pitch_jitter_deg``, the vehicle's body motion).
     ``lidar=True`` replaces the dense depth with a 64-beam LiDAR-like sampling (and keeps the scan).
+    ``ground_modulation=True`` gives each scene a mild slope (±1.1°) and bumps (up to 8 cm), so that the ground
+    is no longer the plane the vertical cue assumes.
     """
 
     format_name = "synthetic"
 
     def __init__(self, preset: str = "kitti", count: int = 100, width: int = 416, seed: int = 0,
                  pitch_jitter_deg: float = 0.3, lidar: bool = False, pitch_oscillation_deg: float = 0.0,
-                 oscillation_period_s: float = 2.0):
+                 oscillation_period_s: float = 2.0, ground_modulation: bool = False):
         if preset not in PRESETS:
             raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
         self.preset, self.width, self.seed = PRESETS[preset], width, seed
         self.pitch_jitter_deg, self.lidar = pitch_jitter_deg, lidar
         self.pitch_oscillation_deg, self.oscillation_period_s = pitch_oscillation_deg, oscillation_period_s
+        self.ground_modulation = ground_modulation
         self.names = [f"{preset}_{seed}_{i:05d}" for i in range(count)]
 
     def pitch_change(self, index: int) -> float:
@@ -269,13 +313,13 @@ class SyntheticWorld(DepthDataset):
         index = self.names.index(name)
         rng = np.random.default_rng([self.seed, index, 0])
         camera = preset_camera(self.preset, self.width, self.frame_pitch(index))
-        boxes, style = sample_scene(rng, self.preset.city)
+        boxes, style = sample_scene(rng, self.preset.city, self.ground_modulation)
         rgb, depth = render(camera, boxes, style)
         stamp = (index + 1) * 100_000_000
         if not self.lidar:
             return Sample(name, rgb, camera, depth, stamp)
         cols, rows = lidar_rows_cols(camera)
-        d = cast(camera, boxes, cols.ravel(), rows.ravel())[0]
+        d = cast(camera, boxes, cols.ravel(), rows.ravel(), style["ground"])[0]
         ok = np.isfinite(d) & (d < 120.0)
         u, v, d = cols.ravel()[ok], rows.ravel()[ok], d[ok]
         in_camera = np.stack([(u - camera.cx) / camera.fx * d, (v - camera.cy) / camera.fy * d, d], 1)
