@@ -50,3 +50,22 @@ def test_missing_foreign_and_mismatched_checkpoints_fail_clearly(tmp_path, tiny_
 
     with pytest.raises(CheckpointError, match="representation='fusion', expected 'vertical'"):
         load_checkpoint(path, expect={"representation": "vertical"})
+
+
+def test_the_bundled_model_loads_offline_and_runs(monkeypatch):
+    """Only that it is there, fp16, the documented architecture and runnable: never its accuracy."""
+    import socket
+
+    from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, bundled_checkpoint
+
+    if bundled_checkpoint() is None:
+        pytest.skip("no bundled model in this checkout")
+    monkeypatch.setattr(socket.socket, "connect", lambda *a, **k: (_ for _ in ()).throw(AssertionError("network")))
+    data = torch.load(BUNDLED_CHECKPOINT, weights_only=True)
+    assert all(v.dtype == torch.float16 for v in data["state_dict"].values() if v.is_floating_point())
+    assert BUNDLED_CHECKPOINT.stat().st_size < 10_000_000
+    model = load_checkpoint(BUNDLED_CHECKPOINT, expect={"representation": "fusion", "backbone": "tf_efficientnet_lite0"})
+    with torch.no_grad():
+        out = model(torch.rand(1, 3, 96, 320), CAM)
+    assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
+    assert (BUNDLED_CHECKPOINT.parent / "MODEL_CARD.md").is_file()
