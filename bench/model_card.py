@@ -74,8 +74,7 @@ parameters stored as fp16. Trained on the synthetic world only, on two camera se
 the other three setups are unseen. **This is a small CPU-trained demonstration model, not the paper's model.**
 
 - Command: `gvdepth train --config {args.config}` (the config is embedded in the checkpoint too)
-- Steps: {extra['step']} of {extra['train_config']['steps']} planned (stopped at the session's time budget;
-  the checkpoint is the last one written)
+- Steps: {extra['step']} of {extra['train_config']['steps']} planned (the checkpoint is the last one written)
 - Training progress at the end: `{wall}`
 - Made at commit {commit}; evaluated with `python bench/model_card.py` (inference at 96 rows, 2 threads)
 

@@ -125,6 +125,9 @@ def sample_scene(rng: np.random.Generator, city: str, modulated: bool = False) -
             x = rng.choice([-1, 1]) * (road_half + rng.uniform(0.2, style["sidewalk"])) if rng.random() < 0.7 \
                 else rng.uniform(-road_half, road_half)
         y = rng.uniform(1.5, 60.0)  # some are near enough to be cut by the image's bottom edge
+        if abs(x) < road_half + w / 2:
+            # on the road: nothing overlaps the ego vehicle (its front is ~2 m ahead of the camera)
+            y = max(y, length / 2 + 3.0)
         add(kind, x, y, w, length, h)
         if kind == "sign":  # a plate on top of its post
             add("sign", x, y, 0.8, 0.05, 0.6, z0=h, colour=rng.choice([[0.8, 0.1, 0.1], [0.1, 0.3, 0.8]]))
