@@ -8,10 +8,11 @@ import torch
 from .geometry import Camera, project_points, row_for_ground_ratio
 
 
-def kitti_like_camera(width: int = 1242, height: int = 375) -> Camera:
-    """A KITTI-like camera (f ≈ 721 px at 1242 x 375, h 1.659 m, θ -0.664°) at any size."""
-    base = Camera(721.5, 721.5, 609.6, 172.9, 1242, 375, 1.659, float(np.deg2rad(-0.664)))
-    return base if (width, height) == (1242, 375) else base.resize(width, height)
+def kitti_like_camera(width: int = 1242) -> Camera:
+    """The synthetic world's KITTI preset (f ≈ 721 px at 1242 x 375, h 1.659 m, θ -0.664°) at ``width``."""
+    from .data.synthetic import PRESETS, preset_camera
+
+    return preset_camera(PRESETS["kitti"], width)
 
 
 def make_demo_frame(camera: Camera, seed: int = 0) -> np.ndarray:
