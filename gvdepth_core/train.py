@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ import yaml
 
 from .augment import consistency_grid, random_view
 from .checkpoint import read_checkpoint, save_checkpoint
+from .config import from_section
 from .data.base import DepthDataset, Sample
 from .losses import total_loss
 from .model import GVDepthModel, ModelConfig
@@ -43,11 +44,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown training config keys: {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-        cfg = cls(**data)
+        cfg = from_section(cls, data, "training config")
         ModelConfig.from_dict(cfg.model)  # validates the model section now, not at step 0
         if not cfg.data:
             raise ValueError("training config: 'data' lists no dataset")

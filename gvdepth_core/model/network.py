@@ -17,7 +17,7 @@ heads predict it relative to the depth (Σ = D·exp(s)), so it follows the depth
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import geometry
+from ..config import from_section
 from .encoders import build_encoder
 
 REPRESENTATIONS = ("baseline", "focal", "vertical", "fusion", "gedepth")
@@ -88,11 +89,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "ModelConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown model config keys: {', '.join(unknown)}")
-        return cls(**data)
+        return from_section(cls, data, "model config")
 
 
 def conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
