@@ -69,10 +69,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--representations", default=",".join(REPRESENTATIONS))
     parser.add_argument("--out", default=str(REPO / "docs" / "results"))
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--steps", type=int, help="override the training steps of every run")
+    parser.add_argument("--train-count", type=int, help="override the training frames per setup")
+    parser.add_argument("--eval-count", type=int, help="override the evaluation frames per setup")
+    parser.add_argument("--name", help="output file name (default cross_camera, or cross_camera_quick)")
     args = parser.parse_args(argv)
     quick = args.quick
     budget = dict(steps=6 if quick else 1200, train_count=6 if quick else 300, eval_count=2 if quick else 40,
                   width=96 if quick else 320, height_range=(32, 48) if quick else (64, 96))
+    for key in ("steps", "train_count", "eval_count"):
+        if getattr(args, key) is not None:
+            budget[key] = getattr(args, key)
     backbone = {"backbone": "tiny", "encoder_weights": None} if quick else \
         {"backbone": "tf_efficientnet_lite0", "encoder_weights": "imagenet"}
     start = time.time()
@@ -115,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
               "wall_time_s": time.time() - start, "runs": runs, **extra}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = "cross_camera_quick" if quick else "cross_camera"
+    name = args.name or ("cross_camera_quick" if quick else "cross_camera")
     (out / f"{name}.json").write_text(json.dumps(report, indent=2))
     (out / f"{name}.md").write_text(markdown(report))
     print(f"wrote {out / name}.md and .json in {report['wall_time_s'] / 60:.1f} min")
