@@ -102,3 +102,16 @@ def test_default_model_is_sized_for_a_cpu():
     with torch.no_grad(), FlopCounterMode(display=False) as counter:
         run(model, 192, 640, CAM.resize(640, 192))
     assert 3.0e9 < counter.get_total_flops() < 4.5e9
+
+
+def test_the_vertical_head_starts_at_the_depth_prior_for_any_camera():
+    """With its head's weights zeroed, D_Y is the prior depth (20 m at the reference height) everywhere: the
+    canonical cue starts where the direct heads do, whatever the camera."""
+    for height_m, fy in ((1.65, 300.0), (2.2, 800.0)):
+        torch.manual_seed(0)
+        model = build_model(backbone="tiny", encoder_weights=None, representation="vertical").eval()
+        with torch.no_grad():
+            model.vertical_branch.head.weight.zero_()
+        cam = Camera(fy, fy, 160.0, 45.0, 333, 101, height_m, 0.0)
+        depth = run(model, camera=cam)["depth_vertical"]
+        torch.testing.assert_close(depth, torch.full_like(depth, 20.0 * height_m / 1.65), rtol=1e-4, atol=0)

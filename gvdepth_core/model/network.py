@@ -166,6 +166,13 @@ class GVDepthModel(nn.Module):
         rep = config.representation
         self.focal_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("baseline", "focal", "fusion") else None
         self.vertical_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("vertical", "fusion") else None
+        if self.vertical_branch is not None:
+            # Start C_Y at the ground row of the depth prior, as the direct heads start at it: the sigmoid's
+            # position between the far and near rows is affine in h/d, so this bias holds for every camera.
+            prior = config.reference_height_m / _DEPTH_PRIOR_M
+            fraction = (prior - 1 / config.far_ratio) / (1 / config.near_ratio - 1 / config.far_ratio)
+            with torch.no_grad():
+                self.vertical_branch.head.bias[0] = math.log(fraction / (1 - fraction))
         self.residual_branch = CueUNet(cue_in, config.unet_channels, 3) if rep == "gedepth" else None
         self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
