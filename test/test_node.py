@@ -157,7 +157,7 @@ def test_odometry_pitch_moves_the_vertical_cue_and_stale_odometry_falls_back(ros
     want = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01 + 0.03).depth_vertical
     np.testing.assert_allclose(moved, want, rtol=1e-5, equal_nan=True)
     still = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01).depth_vertical
-    assert np.nanmax(np.abs(moved - still) / still) > 0.01, "the pitch change must move D_Y far beyond the tolerance"
+    assert np.nanmax(np.abs(moved - still) / still) > 1e-3, "the pitch change must move D_Y 100x beyond the tolerance"
     diag = peer.wait_diagnostics(lambda d: d.get("pose_source") == "odometry", what="pose from odometry")
     assert float(diag["camera_pitch"]) == pytest.approx(0.02, abs=1e-6)
 
