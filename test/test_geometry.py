@@ -265,3 +265,13 @@ def test_quaternion_from_matrix_inverts_rigid_transform():
         T = g.rigid_transform([0, 0, 0], q)
         back = g.quaternion_from_matrix(T[:3, :3])
         np.testing.assert_allclose(g.rigid_transform([0, 0, 0], back), T, atol=1e-9)
+
+
+def test_ground_depth_map_is_the_ground_depth_of_each_row():
+    cam = Camera(721.0, 721.0, 609.0, 172.0, 1242, 375, 1.65, math.radians(-0.66))
+    t = cam.tensor(DT)[None]
+    depth = g.ground_depth_map(t, 375, 1242)[0, 0]
+    assert depth.shape == (375, 1242)
+    assert torch.isinf(depth[0]).all(), "above the horizon"
+    assert float(depth[374, 0]) == pytest.approx(float(g.ground_depth(torch.tensor([[[[374.0]]]], dtype=DT), t)))
+    assert torch.equal(depth[300], depth[300, :1].expand(1242)), "constant along a row"

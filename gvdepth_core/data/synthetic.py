@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from ..geometry import Camera, transform_points
@@ -329,7 +328,3 @@ class SyntheticWorld(DepthDataset):
         scan = transform_points(np.linalg.inv(LIDAR_TO_CAMERA), in_camera)  # as the mounted LiDAR sees it
         return lidar_sample(name, rgb, camera, scan, LIDAR_TO_CAMERA, stamp,
                             {"camera": "camera_optical", "lidar": "velodyne"})
-
-
-def scaled_image(rgb: np.ndarray, width: int) -> np.ndarray:
-    return cv2.resize(rgb, (width, round(rgb.shape[0] * width / rgb.shape[1])), interpolation=cv2.INTER_AREA)
