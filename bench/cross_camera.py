@@ -75,8 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--name", help="output file name (default cross_camera, or cross_camera_quick)")
     args = parser.parse_args(argv)
     quick = args.quick
-    budget = dict(steps=6 if quick else 1200, train_count=6 if quick else 300, eval_count=2 if quick else 40,
-                  width=96 if quick else 320, height_range=(32, 48) if quick else (64, 96))
+    # Every test setup runs at the top of the training height band (eval_height rows), as the paper's
+    # H in [200, 500] band covers its test resolutions: at native size the 320-px-wide renders are 97-267 rows
+    # high, and the focal cue then meets focal lengths up to 2.7x beyond any it was trained on.
+    budget = dict(steps=6 if quick else 700, train_count=6 if quick else 300, eval_count=2 if quick else 40,
+                  width=96 if quick else 320, height_range=(32, 48) if quick else (64, 96),
+                  eval_height=48 if quick else 96)
     for key in ("steps", "train_count", "eval_count"):
         if getattr(args, key) is not None:
             budget[key] = getattr(args, key)
@@ -96,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                 height_range=budget["height_range"], batch_size=4, accumulate=2, steps=budget["steps"],
                 lr=3e-4, checkpoint_every=budget["steps"], threads=args.threads, out_dir=str(work / f"{train_preset}_{rep}")))
             result = train(cfg, progress=not quick)
-            predictor = Predictor(result.checkpoint, threads=args.threads)
+            predictor = Predictor(result.checkpoint, threads=args.threads, inference_height=budget["eval_height"])
             for test_preset, data in tests.items():
                 summary, _ = evaluate(predictor, data)
                 m = summary["metrics"]["fused"]
@@ -134,7 +138,8 @@ def markdown(report: dict) -> str:
     lines = [f"# Cross-camera benchmark{' (quick)' if report['quick'] else ''}", "",
              f"Commit `{report['commit']}`, {report['wall_time_s'] / 60:.1f} min, budget {report['budget']}, "
              f"backbone {report['backbone']['backbone']}. Synthetic world; each model trained on one setup, "
-             "evaluated zero-shot on all five. Cells: A.Rel / RMS / δ1 of the fused output.", ""]
+             "evaluated zero-shot on all five at "
+             f"{report['budget'].get('eval_height') or 'native'} rows. Cells: A.Rel / RMS / δ1 of the fused output.", ""]
     for train_preset in dict.fromkeys(r["train"] for r in report["runs"]):
         lines += [f"## Trained on {train_preset}", "", "| test | " + " | ".join(reps) + " |",
                   "|---|" + "---|" * len(reps)]

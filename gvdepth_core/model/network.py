@@ -54,7 +54,10 @@ class ModelConfig:
     #: Per-cue UNet widths at strides 2, 4, 8, 16.
     unet_channels: tuple[int, ...] = (16, 16, 16, 32)
     ground_embedding: bool = True
-    focal_canonical: float = 1000.0
+    #: The focal length (px) at which C_F is metric. Kept near the focal lengths the network sees at its
+    #: inference resolutions (~100-400 px), so that D_F starts at the 20 m prior as the other heads do: at
+    #: 1000 px it started ~5x too near, a log-offset the head bias needs thousands of AdamW steps to cross.
+    focal_canonical: float = 200.0
     #: The far bound of C_Y: d_max at the reference height. Bounds are kept in camera heights so that D_Y
     #: scales exactly with h; at height h the far bound is max_depth_m * h / reference_height_m.
     max_depth_m: float = 80.0
