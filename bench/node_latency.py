@@ -23,34 +23,34 @@ from gvdepth_core.demo import kitti_like_camera, make_demo_frame
 from gvdepth_core.model import build_model
 from gvdepth_core.predictor import Predictor
 from gvdepth_ros.harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id
+from gvdepth_ros.harness import stamp as harness_stamp
 
 SEC = 1_000_000_000
-
-
-def stamp_of(msg) -> int:
-    return msg.header.stamp.sec * SEC + msg.header.stamp.nanosec
 
 
 def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duration_s: float, base_ns: int) -> dict:
     sent: dict[int, float] = {}
     start_count = peer.count("depth")
     period = 1.0 / rate_hz
+    # one message of each, restamped per frame: a camera driver does not rebuild frames in Python, and
+    # this process shares the node's two cores
+    image_msg, info_msg = image_message(image, "bgr8", base_ns), camera_info_message(camera, base_ns)
     start = time.perf_counter()
     i = 0
     while time.perf_counter() - start < duration_s:
         stamp = base_ns + i * int(period * SEC)
-        peer.info_pub.publish(camera_info_message(camera, stamp))
-        image_msg = image_message(image, "bgr8", stamp)
+        info_msg.header.stamp = image_msg.header.stamp = harness_stamp(stamp)
+        peer.info_pub.publish(info_msg)
         sent[stamp] = time.perf_counter()
         peer.image_pub.publish(image_msg)
         i += 1
         time.sleep(max(0.0, start + i * period - time.perf_counter()))
     time.sleep(1.0)  # let the last frames arrive
-    received = peer.received["depth"][start_count:]
+    stamps = peer.stamps["depth"][start_count:]
     arrivals = peer.arrival["depth"][start_count:]
-    latencies = [(t - sent[stamp_of(m)]) * 1000 for m, t in zip(received, arrivals) if stamp_of(m) in sent]
+    latencies = [(t - sent[stamp]) * 1000 for stamp, t in zip(stamps, arrivals) if stamp in sent]
     span = (arrivals[-1] - arrivals[0]) if len(arrivals) > 1 else float("nan")
-    return {"rate_hz": rate_hz, "duration_s": duration_s, "frames_sent": len(sent), "frames_received": len(received),
+    return {"rate_hz": rate_hz, "duration_s": duration_s, "frames_sent": len(sent), "frames_received": len(stamps),
             "output_hz": (len(arrivals) - 1) / span if len(arrivals) > 1 else 0.0,
             "latency_ms_p50": float(np.percentile(latencies, 50)) if latencies else float("nan"),
             "latency_ms_p90": float(np.percentile(latencies, 90)) if latencies else float("nan")}
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     bare = []
     for _ in range(30):
         start = time.perf_counter()
-        predictor.predict(image, camera, "bgr8")
+        predictor.predict(image, camera, "bgr8").depth  # the depth map at the input resolution, as published
         bare.append((time.perf_counter() - start) * 1000)
     bare_ms = float(np.median(bare))
     del predictor
@@ -92,9 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     node = NodeProcess(domain, checkpoint=str(checkpoint), backend=args.backend, threads=args.threads,
                        inference_height=args.inference_height, qos_reliability="reliable", queue_policy="latest",
                        points_stride=2)
-    # every output is subscribed; all but `depth` arrive undecoded, so that the subscriber's own decoding
-    # does not take the CPU the node runs on
-    peer = Peer(domain, raw_topics=("depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
+    # every output is subscribed; all but `depth` arrive undecoded and are only counted, so that the
+    # subscriber's own decoding and storage do not take the CPU the node runs on
+    peer = Peer(domain, count_only=("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
                                     "points", "depth_preview"))
     try:
         peer.wait_connected(timeout=120)

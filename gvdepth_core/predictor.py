@@ -6,7 +6,6 @@ model or the geometry directly.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -31,17 +30,49 @@ class InputError(ValueError):
     """An image or camera the predictor cannot work with; the message says why."""
 
 
-@dataclass
-class Prediction:
-    """float32 H x W maps at the input resolution; depth in metres, NaN where invalid. Σ in metres."""
+def _map_accessors(name: str):
+    """Getter and setter of one full-resolution map (a setter, so that a caller can substitute a map)."""
+    return (lambda self: self.map(name)), (lambda self, value: self._full.__setitem__(name, value))
 
-    depth: np.ndarray
-    depth_focal: np.ndarray
-    depth_vertical: np.ndarray
-    sigma_focal: np.ndarray
-    sigma_vertical: np.ndarray
-    camera: Camera
-    inference_ms: float
+
+class Prediction:
+    """float32 H x W maps at the input resolution; depth in metres, NaN where invalid. Σ in metres.
+
+    The maps are resampled from the network's resolution on first access and then kept, so that a caller
+    pays only for the maps it reads, in the thread that reads them: the node publishes ``depth`` before
+    it touches the rest, and replay resamples on its scoring thread.
+    """
+
+    __slots__ = ("camera", "inference_ms", "network_camera", "_low", "_full")
+
+    def __init__(self, low_res: dict[str, np.ndarray], camera: Camera, network_camera: Camera, inference_ms: float):
+        self.camera, self.network_camera, self.inference_ms = camera, network_camera, inference_ms
+        self._low, self._full = low_res, {}
+
+    def map(self, name: str) -> np.ndarray:
+        """One of :data:`PREDICTION_MAPS` at the input resolution."""
+        full = self._full.get(name)
+        if full is None:
+            low = self._low[name]
+            full = low if self.network_camera is self.camera else cv2.resize(
+                low, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
+            self._full[name] = full
+        return full
+
+    @property
+    def resampled_maps(self) -> tuple[str, ...]:
+        """The maps resampled (or substituted) so far, in the order it happened."""
+        return tuple(self._full)
+
+    def network_map(self, name: str) -> np.ndarray:
+        """One of :data:`PREDICTION_MAPS` at the network's resolution (``network_camera``)."""
+        return self._low[name]
+
+    depth = property(*_map_accessors("depth"))
+    depth_focal = property(*_map_accessors("depth_focal"))
+    depth_vertical = property(*_map_accessors("depth_vertical"))
+    sigma_focal = property(*_map_accessors("sigma_focal"))
+    sigma_vertical = property(*_map_accessors("sigma_vertical"))
 
 
 def check_image(image: np.ndarray, encoding: str) -> None:
@@ -144,16 +175,14 @@ class Predictor:
             image = cv2.resize(np.ascontiguousarray(image), (net_camera.width, net_camera.height),
                                interpolation=cv2.INTER_AREA)
         raw = self.run_network(image_to_rgb(image, encoding), net_camera)
-        maps = []
+        maps = {}
         for name in PREDICTION_MAPS:
-            low = raw[name]
+            low = np.array(raw[name], dtype=np.float32)  # our own copy, masked in place
+            upper = self.max_depth_m if name in DEPTH_MAPS else np.finfo(np.float32).max  # finite
             with np.errstate(invalid="ignore"):
-                # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling
-                low = np.where(np.isfinite(low) & (low > 0), low, np.float32(np.nan)).astype(np.float32, copy=False)
-                if name in DEPTH_MAPS:
-                    low[low > self.max_depth_m] = np.nan
-            full = low if net_camera is camera else cv2.resize(low, (camera.width, camera.height),
-                                                                interpolation=cv2.INTER_LINEAR)
-            maps.append(full)
+                # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling;
+                # NaN fails both comparisons
+                np.putmask(low, ~((low > 0) & (low <= upper)), np.float32(np.nan))
+            maps[name] = low
         elapsed_ms = (time.perf_counter() - start) * 1000.0
-        return Prediction(*maps, camera=camera, inference_ms=elapsed_ms)
+        return Prediction(maps, camera, net_camera, elapsed_ms)

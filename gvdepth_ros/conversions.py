@@ -6,6 +6,7 @@ own message class (``sensor_msgs.msg.Image(**fields)`` or the rosbags typestore'
 """
 from __future__ import annotations
 
+import array as array_module
 import math
 from typing import Any
 
@@ -53,11 +54,19 @@ def image_to_array(msg: Any) -> tuple[np.ndarray, str]:
     return array, ("mono16" if encoding == "16UC1" else encoding)
 
 
-def array_to_image_fields(array: np.ndarray, encoding: str) -> dict[str, Any]:
-    """H x W [x C] array -> the fields of a sensor_msgs/Image (without header), data as bytes.
+def message_bytes(array: np.ndarray) -> array_module.array:
+    """A C-contiguous array's bytes as ``array.array('B')``, in one copy.
 
-    ``data`` is ``bytes`` on purpose: assigning an ndarray to an rclpy message field is ~60x slower.
+    rclpy's uint8[] setters keep an ``array.array('B')`` as it is; ``bytes`` is copied once more (2.4x
+    slower for a 375 x 1242 depth image) and an ndarray element by element (~60x slower).
     """
+    data = array_module.array("B")
+    data.frombytes(memoryview(np.ascontiguousarray(array)).cast("B"))
+    return data
+
+
+def array_to_image_fields(array: np.ndarray, encoding: str) -> dict[str, Any]:
+    """H x W [x C] array -> the fields of a sensor_msgs/Image (without header), data as :func:`message_bytes`."""
     if encoding not in ENCODINGS:
         raise ValueError(f"cannot write encoding {encoding!r}")
     dtype, channels = ENCODINGS[encoding]
@@ -65,7 +74,7 @@ def array_to_image_fields(array: np.ndarray, encoding: str) -> dict[str, Any]:
     if array.ndim != (3 if channels > 1 else 2) or (channels > 1 and array.shape[2] != channels):
         raise ValueError(f"{encoding} needs shape H x W{' x %d' % channels if channels > 1 else ''}, got {array.shape}")
     return {"height": array.shape[0], "width": array.shape[1], "encoding": encoding, "is_bigendian": 0,
-            "step": array.shape[1] * channels * array.itemsize, "data": array.tobytes()}
+            "step": array.shape[1] * channels * array.itemsize, "data": message_bytes(array)}
 
 
 def camera_from_camera_info(msg: Any, *, height_m: float, pitch_rad: float, use_projection: bool = False) -> Camera:
@@ -126,7 +135,7 @@ def pointcloud2_fields(points: np.ndarray) -> dict[str, Any]:
 
     ``points`` is 1-D (unorganized, height 1) or 2-D (organized, H x W). Returns height, width, fields
     (as dicts of name/offset/datatype/count for the caller's PointField class), is_bigendian,
-    point_step, row_step, data (bytes) and is_dense.
+    point_step, row_step, data (:func:`message_bytes`) and is_dense.
     """
     datatypes = {np.dtype(np.float32): 7, np.dtype(np.float64): 8, np.dtype(np.uint32): 6, np.dtype(np.uint8): 2}
     if points.dtype.names is None:
@@ -143,7 +152,7 @@ def pointcloud2_fields(points: np.ndarray) -> dict[str, Any]:
     has_nan = any(np.isnan(data[name]).any() for name in ("x", "y", "z") if name in data.dtype.names)
     return {"height": height, "width": width, "fields": fields, "is_bigendian": False,
             "point_step": points.dtype.itemsize, "row_step": points.dtype.itemsize * width,
-            "data": data.tobytes(), "is_dense": not has_nan}
+            "data": message_bytes(data), "is_dense": not has_nan}
 
 
 def pointcloud2_to_array(msg: Any) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import os
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -62,6 +63,15 @@ def image_message(array: np.ndarray, encoding: str, stamp_ns: int, frame_id: str
     msg = Image(**array_to_image_fields(array, encoding))
     msg.header.stamp, msg.header.frame_id = stamp(stamp_ns), frame_id
     return msg
+
+
+def header_stamp_ns(serialized: bytes) -> int:
+    """The header stamp (ns) of a serialized message whose first field is a std_msgs/Header.
+
+    CDR: a 4-byte encapsulation header (byte 1 is 1 for little endian), then sec (int32), nanosec (uint32).
+    """
+    sec, nanosec = struct.unpack_from("<iI" if serialized[1] == 1 else ">iI", serialized, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def camera_info_message(camera: Camera, stamp_ns: int, frame_id: str = "camera_optical") -> CameraInfo:
@@ -120,9 +130,10 @@ def _yaml_value(value: Any) -> str:
 class Peer:
     """The test side: publishers for the node's inputs, subscriptions to all its outputs, a parameter client."""
 
-    def __init__(self, domain_id: int, node_name: str = "gvdepth_node", raw_topics: tuple[str, ...] = ()):
-        """``raw_topics`` are received as serialized bytes (not decoded): a benchmark's subscriber then costs
-        little CPU on the machine the node runs on, while the node still builds and sends everything."""
+    def __init__(self, domain_id: int, node_name: str = "gvdepth_node", count_only: tuple[str, ...] = ()):
+        """``count_only`` topics are received undecoded and not kept: only their arrival times and header
+        stamps are (``arrival``, ``stamps``). A benchmark's subscriber then costs little CPU and memory on
+        the machine the node runs on, while the node still builds and sends everything."""
         # This process's participant needs the same discovery range and transport profile as the node's:
         # read at context creation, so set them first.
         env = ros_environment(domain_id)
@@ -138,9 +149,11 @@ class Peer:
         self.odom_pub = self.node.create_publisher(Odometry, "odom", reliable)
         self.received: dict[str, list] = defaultdict(list)
         self.arrival: dict[str, list[float]] = defaultdict(list)
+        self.stamps: dict[str, list[int]] = defaultdict(list)
         self._cond = threading.Condition()
+        self._count_only = frozenset(count_only)
         self.subscriptions = {topic: self.node.create_subscription(kind, topic, self._collector(topic), reliable,
-                                                                   raw=topic in raw_topics)
+                                                                   raw=topic in count_only)
                               for topic, kind in OUTPUT_TOPICS.items()}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._collector("/diagnostics"), 10)
         self.param_client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
@@ -161,7 +174,10 @@ class Peer:
     def _collector(self, topic: str) -> Callable[[Any], None]:
         def callback(msg: Any) -> None:
             with self._cond:
-                self.received[topic].append(msg)
+                if topic in self._count_only:
+                    self.stamps[topic].append(header_stamp_ns(msg))
+                else:
+                    self.received[topic].append(msg)
                 self.arrival[topic].append(time.perf_counter())
                 self._cond.notify_all()
         return callback
@@ -193,7 +209,7 @@ class Peer:
 
     def count(self, topic: str) -> int:
         with self._cond:
-            return len(self.received[topic])
+            return len(self.arrival[topic])
 
     def diagnostics(self) -> dict[str, str]:
         """Key/values of the newest /diagnostics status of the node."""

@@ -8,6 +8,8 @@ counted as dropped with a reason on /diagnostics.
 """
 from __future__ import annotations
 
+import contextlib
+import queue
 import sys
 import threading
 import time
@@ -108,8 +110,14 @@ class DepthNode(Node):
         self.add_pre_set_parameters_callback(self._count_bad_parameters)
         self.add_on_set_parameters_callback(self._on_parameters)
 
+        # Two stages: the worker runs inference and publishes `depth` at once; the publisher resamples and
+        # publishes the other outputs while the worker already runs the next frame. The one-slot hand-off
+        # makes the worker wait rather than drop when the publisher falls behind.
+        self._outbox: queue.Queue = queue.Queue(maxsize=1)
         self._worker = threading.Thread(target=self._work, name="gvdepth-inference", daemon=True)
+        self._publisher = threading.Thread(target=self._publish_outputs, name="gvdepth-publisher", daemon=True)
         self._worker.start()
+        self._publisher.start()
         self.get_logger().info(
             f"ready: {s.backend} on {s.device}, {s.threads} thread(s), inference height {s.inference_height or 'native'}, "
             f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
@@ -273,15 +281,27 @@ class DepthNode(Node):
         if not (wanted or want_points or want_preview):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
-        for topic in wanted:
-            out = Image(header=msg.header, **array_to_image_fields(getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
-            self._depth_pubs[topic].publish(out)
-        if want_points:
-            self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s))
-        if want_preview:
-            preview = colorize_depth(pred.depth, max_depth=s.max_depth)
-            self._preview_pub.publish(Image(header=msg.header, **array_to_image_fields(preview, "bgr8")))
-        self.stats.frame_out(pred.inference_ms)
+        if "depth" in wanted:  # first, so that latency is inference plus one message
+            self._depth_pubs["depth"].publish(Image(header=msg.header, **array_to_image_fields(pred.depth, "32FC1")))
+        self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
+                          want_preview))
+
+    def _publish_outputs(self) -> None:
+        while (job := self._outbox.get()) is not None:
+            msg, pred, array, encoding, s, topics, want_points, want_preview = job
+            try:
+                for topic in topics:
+                    out = Image(header=msg.header, **array_to_image_fields(getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
+                    self._depth_pubs[topic].publish(out)
+                if want_points:
+                    self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s))
+                if want_preview:
+                    preview = colorize_depth(pred.depth, max_depth=s.max_depth)
+                    self._preview_pub.publish(Image(header=msg.header, **array_to_image_fields(preview, "bgr8")))
+            except Exception as err:  # counted like any failed frame; the next one is published as usual
+                self._drop("publish_error", f"{type(err).__name__}: {err}")
+                continue
+            self.stats.frame_out(pred.inference_ms)
 
     @staticmethod
     def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> PointCloud2:
@@ -334,6 +354,9 @@ class DepthNode(Node):
             self._stopping = True
             self._wake.notify_all()
         self._worker.join(timeout=10.0)
+        with contextlib.suppress(queue.Full):  # the publisher drains what the worker handed over, then ends
+            self._outbox.put(None, timeout=10.0)
+        self._publisher.join(timeout=10.0)
 
 
 def main(argv: list[str] | None = None) -> int:

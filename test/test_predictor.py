@@ -77,3 +77,31 @@ def test_max_depth_marks_far_pixels_invalid(tiny_checkpoint, predictor):
 def test_image_to_rgb_scales_to_unit_range():
     rgb = image_to_rgb(np.full((4, 4), 65535, np.uint16), "mono16")
     assert rgb.shape == (4, 4, 3) and rgb.dtype == np.float32 and rgb.max() == 1.0
+
+
+def test_full_resolution_maps_are_resampled_only_when_read(tiny_checkpoint):
+    camera = Camera(fx=200.0, fy=200.0, cx=80.0, cy=30.0, width=160, height=60, height_m=1.6, pitch_rad=0.0)
+    image = np.random.default_rng(0).integers(0, 255, (60, 160, 3), dtype=np.uint8)
+    pred = Predictor(tiny_checkpoint, inference_height=32).predict(image, camera)
+    assert pred.resampled_maps == ()
+    assert pred.network_map("depth").shape == (32, pred.network_camera.width)
+    assert pred.depth.shape == (60, 160) and pred.resampled_maps == ("depth",)
+    assert pred.depth is pred.depth  # kept, not resampled again
+    assert pred.sigma_vertical.shape == (60, 160) and pred.resampled_maps == ("depth", "sigma_vertical")
+    pred.depth = np.ones((60, 160), np.float32)  # a caller may substitute a map
+    assert (pred.depth == 1).all()
+
+
+def test_non_finite_non_positive_and_too_far_outputs_become_nan(tiny_checkpoint):
+    values = np.array([[np.inf, -1.0, 0.0, np.nan, 100.0, 5.0]] * 2, np.float32)
+
+    class Crafted(Predictor):
+        def run_network(self, rgb, camera):
+            return {name: values.copy() for name in ("depth", "depth_focal", "depth_vertical", "sigma_focal",
+                                                      "sigma_vertical", "canonical_focal", "canonical_vertical")}
+
+    camera = Camera(fx=10.0, fy=10.0, cx=3.0, cy=0.5, width=6, height=2, height_m=1.6, pitch_rad=0.0)
+    pred = Crafted(tiny_checkpoint, max_depth_m=80.0).predict(np.zeros((2, 6, 3), np.uint8), camera)
+    nan = np.nan
+    np.testing.assert_array_equal(pred.network_map("depth")[0], [nan, nan, nan, nan, nan, 5.0])
+    np.testing.assert_array_equal(pred.network_map("sigma_vertical")[0], [nan, nan, nan, nan, 100.0, 5.0])
