@@ -5,7 +5,7 @@ Publishes a 375x1242 frame (inference at 192 rows) from this process to the node
 output subscribed (points included), and measures end-to-end latency (publish -> `depth` received), output
 rate and drops. The bare Predictor is timed in this process in the same run, with the node idle.
 
-    python bench/node_latency.py --json out/node_latency.json [--rate 10 --duration 30] [--threads 1]
+    python bench/node_latency.py --json out/node_latency.json [--rate 10 --duration 30] [--threads 1] [--repeats 3]
 """
 from __future__ import annotations
 
@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=30.0, help="length of the latency phase (s)")
     parser.add_argument("--burst-rate", type=float, default=30.0, help="publish rate of the throughput phase (Hz)")
     parser.add_argument("--burst-duration", type=float, default=10.0)
+    parser.add_argument("--repeats", type=int, default=3, help="rounds of bare predictor + both phases")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
 
@@ -80,46 +81,63 @@ def main(argv: list[str] | None = None) -> int:
     predictor = Predictor(checkpoint, backend=args.backend, threads=args.threads, inference_height=args.inference_height)
     for _ in range(3):
         predictor.predict(image, camera, "bgr8")
-    bare = []
-    for _ in range(30):
-        start = time.perf_counter()
-        predictor.predict(image, camera, "bgr8").depth  # the depth map at the input resolution, as published
-        bare.append((time.perf_counter() - start) * 1000)
-    bare_ms = float(np.median(bare))
-    del predictor
+
+    def time_bare() -> list[float]:
+        times = []
+        for _ in range(30):
+            start = time.perf_counter()
+            predictor.predict(image, camera, "bgr8").depth  # the depth map at the input resolution, as published
+            times.append((time.perf_counter() - start) * 1000)
+        return times
 
     domain = next_domain_id()
     node = NodeProcess(domain, checkpoint=str(checkpoint), backend=args.backend, threads=args.threads,
                        inference_height=args.inference_height, qos_reliability="reliable", queue_policy="latest",
                        points_stride=2)
-    # every output is subscribed; all but `depth` arrive undecoded and are only counted, so that the
+    # every output is subscribed; all arrive undecoded and are only counted and stamped, so that the
     # subscriber's own decoding and storage do not take the CPU the node runs on
     peer = Peer(domain, count_only=("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
                                     "points", "depth_preview"))
+    rounds = []
     try:
         peer.wait_connected(timeout=120)
         publish_phase(peer, image, camera, 5.0, 2.0, 1 * SEC)  # warm-up
-        latency = publish_phase(peer, image, camera, args.rate, args.duration, 1000 * SEC)
-        burst = publish_phase(peer, image, camera, args.burst_rate, args.burst_duration, 5000 * SEC)
+        # Rounds interleave the bare predictor (node idle) with the node phases, so that each ratio is
+        # measured side by side; the summary is the median over rounds (this machine is shared and noisy).
+        for r in range(args.repeats):
+            bare = time_bare()
+            latency = publish_phase(peer, image, camera, args.rate, args.duration, (1000 + 10000 * r) * SEC)
+            burst = publish_phase(peer, image, camera, args.burst_rate, args.burst_duration, (5000 + 10000 * r) * SEC)
+            rounds.append({"bare_predictor_ms_p50": float(np.median(bare)),
+                           "bare_predictor_ms_p90": float(np.percentile(bare, 90)),
+                           "latency_phase": latency, "throughput_phase": burst,
+                           "latency_over_bare": latency["latency_ms_p50"] / float(np.median(bare))})
         diagnostics = peer.diagnostics()
     finally:
         peer.close()
         node.stop()
 
-    report = {"bare_predictor_ms_p50": bare_ms, "bare_predictor_ms_p90": float(np.percentile(bare, 90)),
-              "backend": args.backend, "threads": args.threads, "inference_height": args.inference_height,
-              "latency_phase": latency, "throughput_phase": burst,
-              "latency_over_bare": latency["latency_ms_p50"] / bare_ms,
+    def median_of(key, phase=None):
+        return float(np.median([(r[phase] if phase else r)[key] for r in rounds]))
+
+    report = {"backend": args.backend, "threads": args.threads, "inference_height": args.inference_height,
+              "repeats": args.repeats, "rounds": rounds,
+              "bare_predictor_ms_p50": median_of("bare_predictor_ms_p50"),
+              "latency_ms_p50": median_of("latency_ms_p50", "latency_phase"),
+              "latency_over_bare": median_of("latency_over_bare"),
+              "throughput_output_hz": median_of("output_hz", "throughput_phase"),
               "node_diagnostics": diagnostics}
-    print(f"bare predictor ({args.backend}, {args.threads} thread(s), 375x1242 -> {args.inference_height} rows): "
-          f"p50 {bare_ms:.1f} ms")
-    print("| phase | publish Hz | sent | received | output Hz | e2e p50 ms | e2e p90 ms |")
+    print(f"{args.backend}, {args.threads} thread(s), 375x1242 -> {args.inference_height} rows, {args.repeats} rounds")
+    print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
     print("|---|---|---|---|---|---|---|")
-    for name, phase in (("latency", latency), ("throughput", burst)):
-        print(f"| {name} | {phase['rate_hz']:.0f} | {phase['frames_sent']} | {phase['frames_received']} | "
-              f"{phase['output_hz']:.1f} | {phase['latency_ms_p50']:.1f} | {phase['latency_ms_p90']:.1f} |")
-    print(f"e2e p50 / bare p50 = {report['latency_over_bare']:.2f}; node counted "
-          f"{diagnostics.get('frames_in')} in, {diagnostics.get('frames_out')} out, {diagnostics.get('frames_dropped')} dropped")
+    for i, r in enumerate(rounds):
+        lat, burst = r["latency_phase"], r["throughput_phase"]
+        print(f"| {i + 1} | {r['bare_predictor_ms_p50']:.1f} | {lat['latency_ms_p50']:.1f} / {lat['latency_ms_p90']:.1f} | "
+              f"{r['latency_over_bare']:.2f} | {lat['output_hz']:.1f} | {burst['output_hz']:.1f} | {burst['latency_ms_p50']:.1f} |")
+    print(f"| median | {report['bare_predictor_ms_p50']:.1f} | {report['latency_ms_p50']:.1f} | "
+          f"{report['latency_over_bare']:.2f} | | {report['throughput_output_hz']:.1f} | |")
+    print(f"node counted {diagnostics.get('frames_in')} in, {diagnostics.get('frames_out')} out, "
+          f"{diagnostics.get('frames_dropped')} dropped ({', '.join(f'{k[8:]}: {v}' for k, v in diagnostics.items() if k.startswith('dropped.'))})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=2))
