@@ -4,7 +4,7 @@
 Converts N synthetic frames to a bag, then times (a) Predictor.predict alone on the same frames, and
 (b) a full replay (bag reading, pairing, prediction, LiDAR projection, scoring). Prints a table, writes JSON.
 
-    python bench/replay_speed.py --json out/replay_speed.json [--frames 12 --repeats 3 --threads 1]
+    python bench/replay_speed.py --json out/replay_speed.json [--frames 12 --repeats 5 --threads 1]
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint")
     parser.add_argument("--bag", help="default: a synthetic bag made for the run")
     parser.add_argument("--frames", type=int, default=12)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--backend", default="onnxruntime")
     parser.add_argument("--inference-height", type=int, default=0, help="0 = native (the synthetic bag is 126 rows)")
@@ -59,19 +59,23 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.repeats):
         start = time.perf_counter()
         for array, enc, cam in inputs:
-            predictor.predict(array, cam, enc)
+            predictor.predict(array, cam, enc).depth  # the depth map at the input resolution
         bare.append(len(inputs) / (time.perf_counter() - start))
         start = time.perf_counter()
         summary = Replay([bag], predictor, ReplayOptions(pitch_rad=-0.0116, height_m=1.659)).run().summary()
         full.append(summary["frames_total"] / (time.perf_counter() - start))
     report = {"frames": len(inputs), "repeats": args.repeats, "threads": args.threads, "backend": args.backend,
               "bare_predictor_fps": float(np.median(bare)), "replay_fps": float(np.median(full)),
-              "ratio": float(np.median(full) / np.median(bare)), "frames_scored": summary["frames_scored"]}
+              # each repeat times both paths back to back; the median of the per-repeat ratios is robust to
+              # the slow phases this shared machine has
+              "ratio": float(np.median(np.array(full) / np.array(bare))), "ratios": list(np.array(full) / np.array(bare)),
+              "frames_scored": summary["frames_scored"]}
     print("| path | frames/s (median of %d) |" % args.repeats)
     print("|---|---|")
     print(f"| bare predictor | {report['bare_predictor_fps']:.1f} |")
     print(f"| replay (read, pair, predict, project, score) | {report['replay_fps']:.1f} |")
-    print(f"replay / bare = {report['ratio']:.2f} (target >= 0.8)")
+    print(f"replay / bare = {report['ratio']:.2f}, median of the per-repeat ratios "
+          f"{', '.join(f'{r:.2f}' for r in report['ratios'])} (target >= 0.8)")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=2))

@@ -5,8 +5,11 @@ model or the geometry directly.
 """
 from __future__ import annotations
 
+import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import cv2
 import numpy as np
@@ -24,6 +27,27 @@ BACKENDS = ("torch", "onnxruntime")
 PREDICTION_MAPS = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")
 DEPTH_MAPS = ("depth", "depth_focal", "depth_vertical")
 MAX_IMAGE_PIXELS = 8192 * 8192
+
+
+#: GIL switch interval (s) for processes where inference runs beside other busy Python threads.
+RESPONSIVE_SWITCH_INTERVAL_S = 1e-4
+
+
+@contextmanager
+def responsive_gil(interval_s: float = RESPONSIVE_SWITCH_INTERVAL_S) -> Iterator[None]:
+    """Shorten the GIL switch interval while inside, then restore it.
+
+    predict() drops the GIL in onnxruntime and cv2 and needs it back after each call; with Python's
+    default 5 ms interval it waits that long behind any busy thread (a scorer, a publisher) every time.
+    Measured on the 2-core machine: a busy numpy thread beside predict() took it from 54 to 110 ms at the
+    default, to 56-68 ms at 0.5 ms and to 56 ms at 0.1 ms.
+    """
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(interval_s)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
 
 
 class InputError(ValueError):

@@ -31,20 +31,27 @@ class ScoreBoard:
         self._lock = threading.Lock()
 
     def score(self, pred: Prediction, gt: np.ndarray, mask: np.ndarray, rgb: np.ndarray | None = None) -> dict[str, dict]:
-        """Metrics per cue over ``mask`` (the same pixels for every cue); cues the model lacks are left out."""
-        metrics = {}
-        bins, sigmas = {}, {}
+        """Metrics per cue over ``mask`` (the same pixels for every cue); cues the model lacks are left out.
+
+        The masked pixels are gathered once and everything after works on them alone: LiDAR ground truth
+        covers a few percent of an image, and full-image float64 passes per cue cost more than the network.
+        """
+        index = np.flatnonzero(mask)
+        g = gt.reshape(-1)[index].astype(np.float64)
+        metrics, bins, sigmas = {}, {}, {}
         for cue, attr in CUES.items():
-            depth = getattr(pred, attr)
-            if np.isfinite(depth).any():
-                metrics[cue] = compute_metrics(depth, gt, mask, min_depth=self.min_depth_m,
-                                               max_depth=self.max_depth_m).as_dict()
-                p = np.clip(np.nan_to_num(depth[mask], nan=self.max_depth_m), self.min_depth_m, self.max_depth_m)
-                bins[cue] = np.stack([gt[mask], p], 1)
+            full = getattr(pred, attr)
+            if not np.isfinite(full).any():
+                continue
+            depth = full.reshape(-1)[index]
+            metrics[cue] = compute_metrics(depth, g, min_depth=self.min_depth_m, max_depth=self.max_depth_m).as_dict()
+            p = np.clip(np.nan_to_num(depth, nan=self.max_depth_m), self.min_depth_m, self.max_depth_m)
+            bins[cue] = np.stack([g, p], 1)
         for cue in ("focal", "vertical"):
-            depth, sigma = getattr(pred, f"depth_{cue}"), getattr(pred, f"sigma_{cue}")
-            ok = mask & np.isfinite(depth) & np.isfinite(sigma)
-            sigmas[cue] = np.stack([sigma[ok], np.abs(depth[ok] - gt[ok])], 1)
+            depth = getattr(pred, f"depth_{cue}").reshape(-1)[index]
+            sigma = getattr(pred, f"sigma_{cue}").reshape(-1)[index]
+            ok = np.isfinite(depth) & np.isfinite(sigma)
+            sigmas[cue] = np.stack([sigma[ok], np.abs(depth[ok] - g[ok])], 1)
         with self._lock:
             for cue, data in bins.items():
                 self._bins[cue].append(data)

@@ -30,7 +30,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from gvdepth_core import geometry
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
-from gvdepth_core.predictor import SUPPORTED_ENCODINGS, InputError, Prediction, Predictor
+from gvdepth_core.predictor import SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, responsive_gil
 from gvdepth_core.preview import colorize_depth
 
 from .conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info, image_to_array,
@@ -373,7 +373,8 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        with responsive_gil():  # the worker, the publisher and this thread share one GIL
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -21,7 +21,7 @@ import numpy as np
 from gvdepth_core.geometry import sparse_depth, transform_points
 from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
 from gvdepth_core.scoring import CUES, ScoreBoard, format_report
-from gvdepth_core.predictor import InputError, Prediction, Predictor
+from gvdepth_core.predictor import InputError, Prediction, Predictor, responsive_gil
 
 from ..odometry import PitchHistory
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
@@ -127,7 +127,7 @@ class Replay:
                 except InputError as err:
                     self.read_errors.append(f"{item.topic} at {item.timestamp_ns}: {err}")
                     continue
-                xyz = np.stack([cloud["x"], cloud["y"], cloud["z"]], 1).astype(np.float64)
+                xyz = np.stack([cloud["x"], cloud["y"], cloud["z"]], 1)  # float32 clouds stay float32
                 scans.append(Scan(stamp_to_ns(item.message.header.stamp), item.message.header.frame_id,
                                   xyz[np.isfinite(xyz).all(1)]))
         if reader.error:
@@ -137,9 +137,14 @@ class Replay:
 
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
+        with responsive_gil():  # prediction here and scoring on the second thread share one GIL
+            return self._run(progress, write_bag, preview_frames)
+
+    def _run(self, progress, write_bag, preview_frames) -> "Replay":
         opts = self.options
         self.board.preview_frames = preview_frames
         self._scorer, self._pending = ThreadPoolExecutor(max_workers=1), []
+        self._scans, self._tree = [], StaticTfTree()
         try:
             reader = BagReader(self.paths)
         except Exception as err:
@@ -151,8 +156,10 @@ class Replay:
             tf_topic = "/tf_static" if "/tf_static" in reader.topics else None
             if opts.odom_topic and opts.odom_topic not in reader.topics:
                 raise ReplayError(f"--odom-topic {opts.odom_topic} is not in the bag; topics: {', '.join(sorted(reader.topics))}")
-            scans, tree = self._scans_and_tf(reader, lidar_topic, tf_topic, opts.odom_topic)
-            reader.error = ""
+            if opts.odom_topic:  # predictions need the pitch, so odometry (with LiDAR and TF) is read first
+                self._read_context(lidar_topic, tf_topic, opts.odom_topic)
+            else:  # the scoring thread reads LiDAR and TF while the first frames are predicted
+                self._pending.append(self._scorer.submit(self._read_context, lidar_topic, tf_topic, None))
             sync = StampSync(slop_ns=int(opts.sync_slop_s * 1e9), wait_ns=int(1e18), max_images=1000)
             writer = BagWriter(write_bag, "mcap") if write_bag else None
             try:
@@ -168,11 +175,11 @@ class Replay:
                     else:
                         pairs = sync.add_image(stamp, item.message)
                     for pair in pairs:
-                        self._frame(pair, scans, tree, writer)
+                        self._frame(pair, lidar_topic is not None, writer)
                         if progress:
                             progress(len(self.frames))
                 for pair in sync.flush():
-                    self._frame(pair, scans, tree, writer)
+                    self._frame(pair, lidar_topic is not None, writer)
                 for future in self._pending:
                     future.result()
             finally:
@@ -184,8 +191,16 @@ class Replay:
         self.frames.sort(key=lambda f: f.stamp_ns)
         return self
 
+    def _read_context(self, lidar_topic: str | None, tf_topic: str | None, odom_topic: str | None) -> None:
+        """LiDAR scans, static TF and odometry, from a reader of its own (it may run on the scoring thread)."""
+        try:
+            with BagReader(self.paths) as reader:
+                self._scans, self._tree = self._scans_and_tf(reader, lidar_topic, tf_topic, odom_topic)
+        except Exception as err:  # the frames are still predicted; each says why it was not scored
+            self.read_errors.append(f"reading LiDAR/TF: {type(err).__name__}: {err}")
+
     # ---- one frame -------------------------------------------------------------------------------------
-    def _frame(self, pair, scans: list[Scan], tree: StaticTfTree, writer: BagWriter | None) -> None:
+    def _frame(self, pair, has_lidar: bool, writer: BagWriter | None) -> None:
         opts = self.options
         result = FrameResult(pair.stamp_ns, "skipped")
         self.frames.append(result)
@@ -207,16 +222,17 @@ class Replay:
             return
         if writer is not None:
             self._write_outputs(writer, pair, array, encoding, pred)
-        if not scans:
+        if not has_lidar:
             result.reason = "no LiDAR scan in the bag"
             return
         # LiDAR projection and scoring run on the other core while the next frame is predicted
-        self._pending.append(self._scorer.submit(self._score, result, pair, scans, tree, camera, pred, array,
-                                                 encoding))
+        self._pending.append(self._scorer.submit(self._score, result, pair, camera, pred, array, encoding))
 
-    def _score(self, result: FrameResult, pair, scans: list[Scan], tree: StaticTfTree, camera, pred: Prediction,
-               array: np.ndarray, encoding: str) -> None:
-        opts = self.options
+    def _score(self, result: FrameResult, pair, camera, pred: Prediction, array: np.ndarray, encoding: str) -> None:
+        opts, scans, tree = self.options, self._scans, self._tree
+        if not scans:
+            result.reason = "no LiDAR scan in the bag"
+            return
         stamps = np.array([s.stamp_ns for s in scans])
         nearest = scans[int(np.argmin(np.abs(stamps - pair.stamp_ns)))]
         result.lidar_offset_ms = (nearest.stamp_ns - pair.stamp_ns) / 1e6
