@@ -377,6 +377,11 @@ def main(argv: list[str] | None = None) -> int:
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A signal shuts the context down while spin() builds its wait set: rcl reports the invalid context
+        # as an error. That is the shutdown we asked for; anything else is not.
+        if rclpy.ok():
+            raise
     finally:
         node.stop()
         executor.shutdown()
