@@ -400,7 +400,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except (OSError, ValueError, LookupError, RuntimeError) as err:
+        # a missing file, a folder of the wrong layout, a bad config or checkpoint: one line, not a traceback
+        # (bugs of ours, e.g. TypeError or AttributeError, still show theirs)
+        print(f"gvdepth {args.command}: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -68,7 +68,8 @@ def test_ddad_height_against_its_own_extrinsics():
 
 
 @pytest.mark.xfail(strict=True, reason="the road ahead tilts ~1° against the vehicle in these 3 frames: the plane over "
-                                       "0.5-20 m gives 1.54-1.56 m, the extrinsics 1.49 m (see the issue note)")
+                                       "0.5-20 m gives 1.53-1.54 m (pitch -1.6°), the extrinsics 1.48 m; over 0.5-10 m "
+                                       "it gives 1.50-1.51 m (pitch -0.8°). See the issue note")
 def test_ddad_height_within_5cm_of_its_extrinsics():
     data = DDADScene(require_shared(SHARED_DATA / "ddad_format" / "test_scene" / "scene_01"))
     expected, _ = ddad_extrinsic_height(data)

@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 import cv2
+import pytest
 
 from gvdepth_ros.cli import main
 
@@ -42,3 +43,11 @@ def test_demo_writes_a_preview(tmp_path, tiny_checkpoint):
     assert main(["demo", "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path), "--threads", "1"]) == 0
     preview = cv2.imread(str(tmp_path / "demo_preview.png"))
     assert preview is not None and preview.shape == (4 * 375, 1242, 3)
+
+
+@pytest.mark.parametrize("argv", [["calibrate", "ddad:/nonexistent/scene"], ["evaluate", "--checkpoint", "/nope.pt",
+                                                                          "--data", "synthetic:kitti:1"]])
+def test_user_errors_give_one_line_and_exit_2(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"gvdepth {argv[0]}: error: ") and "Traceback" not in err and err.count("\n") == 1
