@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,9 +61,14 @@ class TrainConfig:
         return cls.from_dict(yaml.safe_load(Path(path).read_text()) or {})
 
 
+#: Dataset readers outside the core, by config format name: the bag reader registers "bag" from gvdepth_ros
+#: (the core does not import ROS-side code).
+EXTRA_FORMATS: dict[str, Callable[..., DepthDataset]] = {}
+
+
 def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     """A dataset from a config entry: ``{format: synthetic, preset: kitti, count: 200, width: 320, seed: 0}``,
-    ``{format: kitti-object, path: ...}`` or ``{format: ddad, path: ...}``."""
+    ``{format: kitti-object, path: ...}``, ``{format: ddad, path: ...}`` or ``{format: bag, paths: ...}``."""
     spec = dict(spec)
     fmt = spec.pop("format")
     if fmt == "synthetic":
@@ -85,7 +91,10 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
         from .data.ddad import DDADScene
 
         return DDADScene(**spec)
-    raise ValueError(f"unknown data format {fmt!r}; formats: synthetic, kitti-object, kitti-raw, kitti-depth, folder, ddad")
+    if fmt in EXTRA_FORMATS:
+        return EXTRA_FORMATS[fmt](**spec)
+    known = ["synthetic", "kitti-object", "kitti-raw", "kitti-depth", "folder", "ddad", *EXTRA_FORMATS]
+    raise ValueError(f"unknown data format {fmt!r}; formats: {', '.join(known)}")
 
 
 class CachedSamples:
@@ -94,6 +103,11 @@ class CachedSamples:
     def __init__(self, datasets: list[DepthDataset]):
         self.index = [(d, i) for d in datasets for i in range(len(d))]
         self._cache: dict[int, Sample] = {}
+        start = 0
+        for dataset in datasets:  # a stream (a bag) is read once, in order, rather than up to each random index
+            if getattr(dataset, "sequential", False):
+                self._cache.update((start + i, sample) for i, sample in enumerate(dataset))
+            start += len(dataset)
 
     def __len__(self) -> int:
         return len(self.index)

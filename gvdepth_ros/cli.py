@@ -19,11 +19,19 @@ EXAMPLES = {
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
-DATA_FORMATS = ("kitti-object", "kitti-raw", "kitti-depth", "ddad", "folder", "synthetic")
+DATA_FORMATS = ("kitti-object", "kitti-raw", "kitti-depth", "ddad", "folder", "synthetic", "bag")
 
 
-def open_dataset(source: str):
-    """``FORMAT:PATH``, or a folder whose layout is recognised (KITTI object, DGP scene)."""
+def _is_bag(path: Path) -> bool:
+    return (path.is_file() and path.suffix in (".bag", ".mcap", ".db3")) or (path / "metadata.yaml").is_file()
+
+
+def open_dataset(source: str, params: dict | None = None):
+    """``FORMAT:PATH``, or a bag or a folder whose layout is recognised (KITTI object, DGP scene).
+
+    ``params`` (a node params file's values) give a bag's camera_height, camera_pitch and
+    use_projection_matrix; the datasets carry their own.
+    """
     from gvdepth_core.data.ddad import DDADScene
     from gvdepth_core.data.kitti import KittiObject, KittiRaw
 
@@ -37,6 +45,13 @@ def open_dataset(source: str):
 
         preset, _, count = path.partition(":")
         return SyntheticWorld(preset, int(count or 20), lidar=True, pitch_oscillation_deg=0.5)
+    if (sep and fmt == "bag") or _is_bag(Path(source)):
+        from gvdepth_ros.bags.frames import BagSamples
+
+        params = params or {}
+        return BagSamples(path if sep and fmt == "bag" else source, height_m=float(params.get("camera_height", 1.65)),
+                          pitch_rad=float(params.get("camera_pitch", 0.0)),
+                          use_projection=bool(params.get("use_projection_matrix", False)))
     if sep and fmt in readers:
         return readers[fmt](path)
     folder = Path(source)
@@ -236,6 +251,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             yield sample.name, sample.lidar_in_camera()
     result = calibrate(frames(), max_depth_m=args.max_depth)
     bar.close()
+    for name, reason in getattr(dataset, "skipped", ()):  # a bag's frames without CameraInfo, LiDAR or TF
+        print(f"  {name}: skipped ({reason})")
     report = result.to_json()
     print(f"camera height {result.height_m:.3f} m, pitch {result.pitch_rad:.5f} rad ({result.pitch_deg:.3f}°) "
           f"over {report['frames_used']} of {len(result.frames)} frames")
@@ -257,6 +274,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from gvdepth_core.train import TrainConfig, train
+    from gvdepth_ros.bags import frames
+
+    frames.register()  # configs may name bags
 
     result = train(TrainConfig.load(args.config), resume=args.resume)
     print(f"checkpoint: {result.checkpoint} (step {result.step}; last losses "
@@ -269,7 +289,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from gvdepth_core.predictor import Predictor
     from gvdepth_core.scoring import format_report
 
-    dataset = open_dataset(args.data)
+    dataset = open_dataset(args.data, _read_params(args.params))
     predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
                           inference_height=args.inference_height or None, max_depth_m=args.max_depth)
     bar, update = _progress(len(dataset), "frame")
@@ -359,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def dataset_command(name: str, help: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, epilog=f"example: {EXAMPLES[name]}")
-        p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder")
+        p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder or bag")
         return p
 
     p = dataset_command("calibrate", "camera height and pitch from LiDAR ground points")
@@ -381,7 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="score a checkpoint on a dataset", epilog=f"example: {EXAMPLES['evaluate']}")
     model_options(p)
-    p.add_argument("--data", required=True, help="FORMAT:PATH (kitti-object, ddad, synthetic:PRESET[:COUNT])")
+    p.add_argument("--data", required=True, help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}; synthetic:PRESET[:COUNT]) "
+                                                 "or a recognisable folder or bag")
+    p.add_argument("--params", help="node params YAML: camera_height and camera_pitch for a bag")
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
     p.add_argument("--inference-height", type=int, default=0, help="0 = native size")
     p.add_argument("--garg-crop", action="store_true")

@@ -24,17 +24,14 @@ from gvdepth_core.scoring import CUES, ScoreBoard, format_report
 from gvdepth_core.predictor import InputError, Prediction, Predictor, responsive_gil
 
 from ..odometry import PitchHistory
-from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
+from ..conversions import camera_for_image, camera_from_camera_info, image_to_array
 from ..sync import StampSync, stamp_to_ns
+from .frames import BagContext, BagError, pick_topic
 from .io import BagReader, BagWriter
-from .tf import StaticTfTree, TfError
+from .tf import TfError
 
-TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo",
-         "lidar": "sensor_msgs/msg/PointCloud2", "tf_static": "tf2_msgs/msg/TFMessage"}
-
-
-class ReplayError(RuntimeError):
-    """Nothing can be replayed (topics not found, unreadable bag); the message says why."""
+#: the name replay's callers know for a bag that cannot be used
+ReplayError = BagError
 
 
 @dataclass
@@ -75,27 +72,6 @@ class FrameResult:
         return out
 
 
-def pick_topic(topics: dict[str, str], kind: str, given: str | None, required: bool = True) -> str | None:
-    if given:
-        if given not in topics:
-            raise ReplayError(f"--{kind.replace('_', '-')}-topic {given} is not in the bag; topics: {', '.join(sorted(topics))}")
-        return given
-    matches = sorted(t for t, typ in topics.items() if typ.replace("/msg/", "/") == TYPES[kind].replace("/msg/", "/"))
-    if len(matches) == 1:
-        return matches[0]
-    if not matches and not required:
-        return None
-    raise ReplayError(f"{'no' if not matches else 'several'} {TYPES[kind]} topics ({', '.join(matches) or 'none'}): "
-                      f"name one with --{kind.replace('_', '-')}-topic")
-
-
-@dataclass
-class Scan:
-    stamp_ns: int
-    frame_id: str
-    xyz: np.ndarray
-
-
 class Replay:
     """Runs :meth:`run` over ``paths``; results in ``frames``, aggregate in :meth:`summary`."""
 
@@ -106,35 +82,6 @@ class Replay:
         self.board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m)
         self.odometry = PitchHistory()
 
-    # ---- reading ---------------------------------------------------------------------------------
-    def _scans_and_tf(self, reader: BagReader, lidar_topic: str | None, tf_topic: str | None, odom_topic: str | None):
-        scans: list[Scan] = []
-        tree = StaticTfTree()
-        wanted = [t for t in (lidar_topic, tf_topic, odom_topic) if t]
-        for item in reader.messages(wanted) if wanted else ():
-            if item.message is None:
-                self.read_errors.append(f"{item.topic}: {item.error}")
-            elif item.topic == tf_topic:
-                tree.add_message(item.message)
-            elif item.topic == odom_topic:
-                try:
-                    self.odometry.add(item.message)
-                except InputError as err:
-                    self.read_errors.append(f"{odom_topic} at {item.timestamp_ns}: {err}")
-            else:
-                try:
-                    cloud = pointcloud2_to_array(item.message)
-                except InputError as err:
-                    self.read_errors.append(f"{item.topic} at {item.timestamp_ns}: {err}")
-                    continue
-                xyz = np.stack([cloud["x"], cloud["y"], cloud["z"]], 1)  # float32 clouds stay float32
-                scans.append(Scan(stamp_to_ns(item.message.header.stamp), item.message.header.frame_id,
-                                  xyz[np.isfinite(xyz).all(1)]))
-        if reader.error:
-            self.read_errors.append(reader.error)
-        scans.sort(key=lambda s: s.stamp_ns)
-        return scans, tree
-
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
         with responsive_gil():  # prediction here and scoring on the second thread share one GIL
@@ -144,7 +91,7 @@ class Replay:
         opts = self.options
         self.board.preview_frames = preview_frames
         self._scorer, self._pending = ThreadPoolExecutor(max_workers=1), []
-        self._scans, self._tree = [], StaticTfTree()
+        self._context = BagContext()
         try:
             reader = BagReader(self.paths)
         except Exception as err:
@@ -195,7 +142,8 @@ class Replay:
         """LiDAR scans, static TF and odometry, from a reader of its own (it may run on the scoring thread)."""
         try:
             with BagReader(self.paths) as reader:
-                self._scans, self._tree = self._scans_and_tf(reader, lidar_topic, tf_topic, odom_topic)
+                self._context = BagContext.read(reader, lidar_topic, tf_topic, odom_topic, self.odometry)
+            self.read_errors.extend(self._context.errors)
         except Exception as err:  # the frames are still predicted; each says why it was not scored
             self.read_errors.append(f"reading LiDAR/TF: {type(err).__name__}: {err}")
 
@@ -229,19 +177,17 @@ class Replay:
         self._pending.append(self._scorer.submit(self._score, result, pair, camera, pred, array, encoding))
 
     def _score(self, result: FrameResult, pair, camera, pred: Prediction, array: np.ndarray, encoding: str) -> None:
-        opts, scans, tree = self.options, self._scans, self._tree
-        if not scans:
+        opts, context = self.options, self._context
+        nearest, result.lidar_offset_ms = context.nearest_scan(pair.stamp_ns)
+        if nearest is None:
             result.reason = "no LiDAR scan in the bag"
             return
-        stamps = np.array([s.stamp_ns for s in scans])
-        nearest = scans[int(np.argmin(np.abs(stamps - pair.stamp_ns)))]
-        result.lidar_offset_ms = (nearest.stamp_ns - pair.stamp_ns) / 1e6
         if abs(result.lidar_offset_ms) > opts.max_lidar_offset_s * 1e3:
             result.reason = f"nearest LiDAR scan is {result.lidar_offset_ms:.0f} ms away (max {opts.max_lidar_offset_s * 1e3:.0f})"
             return
         try:
             transform = opts.lidar_to_camera if opts.lidar_to_camera is not None else \
-                tree.lookup(pair.image.header.frame_id, nearest.frame_id)
+                context.tree.lookup(pair.image.header.frame_id, nearest.frame_id)
         except TfError as err:
             result.reason = f"LiDAR to camera: {err}; pass --lidar-to-camera"
             return

@@ -1,0 +1,186 @@
+"""What a bag frame is scored or calibrated against, shared by replay and the bag dataset.
+
+:class:`BagContext` holds a bag's LiDAR scans, static TF and odometry (read in one pass); :class:`BagSamples`
+turns a bag's Image/CameraInfo pairs and the scan nearest in time into dataset samples, so that
+``gvdepth calibrate``, ``evaluate``, ``convert`` and training read bags like any other dataset.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gvdepth_core.data.base import DepthDataset, Sample, lidar_sample
+from gvdepth_core.predictor import InputError
+
+from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
+from ..odometry import PitchHistory
+from ..sync import StampSync, stamp_to_ns
+from .io import BagReader
+from .tf import StaticTfTree, TfError
+
+TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo",
+         "lidar": "sensor_msgs/msg/PointCloud2", "tf_static": "tf2_msgs/msg/TFMessage"}
+
+
+class BagError(RuntimeError):
+    """A bag cannot be used (topics not found, unreadable); the message says why."""
+
+
+def pick_topic(topics: dict[str, str], kind: str, given: str | None, required: bool = True) -> str | None:
+    """The topic named ``given``, or the only one of the ``kind``'s type; a clear error otherwise."""
+    if given:
+        if given not in topics:
+            raise BagError(f"--{kind.replace('_', '-')}-topic {given} is not in the bag; topics: {', '.join(sorted(topics))}")
+        return given
+    matches = sorted(t for t, typ in topics.items() if typ.replace("/msg/", "/") == TYPES[kind].replace("/msg/", "/"))
+    if len(matches) == 1:
+        return matches[0]
+    if not matches and not required:
+        return None
+    raise BagError(f"{'no' if not matches else 'several'} {TYPES[kind]} topics ({', '.join(matches) or 'none'}): "
+                   f"name one with --{kind.replace('_', '-')}-topic")
+
+
+@dataclass
+class Scan:
+    stamp_ns: int
+    frame_id: str
+    xyz: np.ndarray
+
+
+@dataclass
+class BagContext:
+    """LiDAR scans (sorted by stamp), the static TF tree and the odometry of a bag, and what failed to read."""
+
+    scans: list[Scan] = field(default_factory=list)
+    tree: StaticTfTree = field(default_factory=StaticTfTree)
+    odometry: PitchHistory = field(default_factory=PitchHistory)
+    errors: list[str] = field(default_factory=list)
+
+    @classmethod
+    def read(cls, reader: BagReader, lidar_topic: str | None, tf_topic: str | None,
+             odom_topic: str | None = None, odometry: PitchHistory | None = None) -> "BagContext":
+        context = cls(odometry=odometry or PitchHistory())
+        wanted = [t for t in (lidar_topic, tf_topic, odom_topic) if t]
+        for item in reader.messages(wanted) if wanted else ():
+            if item.message is None:
+                context.errors.append(f"{item.topic}: {item.error}")
+            elif item.topic == tf_topic:
+                context.tree.add_message(item.message)
+            elif item.topic == odom_topic:
+                try:
+                    context.odometry.add(item.message)
+                except InputError as err:
+                    context.errors.append(f"{odom_topic} at {item.timestamp_ns}: {err}")
+            else:
+                try:
+                    cloud = pointcloud2_to_array(item.message)
+                except InputError as err:
+                    context.errors.append(f"{item.topic} at {item.timestamp_ns}: {err}")
+                    continue
+                xyz = np.stack([cloud["x"], cloud["y"], cloud["z"]], 1)  # float32 clouds stay float32
+                context.scans.append(Scan(stamp_to_ns(item.message.header.stamp), item.message.header.frame_id,
+                                          xyz[np.isfinite(xyz).all(1)]))
+        if reader.error:
+            context.errors.append(reader.error)
+        context.scans.sort(key=lambda s: s.stamp_ns)
+        return context
+
+    def nearest_scan(self, stamp_ns: int) -> tuple[Scan | None, float]:
+        """The scan nearest in time to ``stamp_ns`` and its offset in ms (None, NaN without scans)."""
+        if not self.scans:
+            return None, float("nan")
+        stamps = np.array([s.stamp_ns for s in self.scans])
+        scan = self.scans[int(np.argmin(np.abs(stamps - stamp_ns)))]
+        return scan, (scan.stamp_ns - stamp_ns) / 1e6
+
+
+class BagSamples(DepthDataset):
+    """The frames of a bag as samples: the image, a camera from its CameraInfo with the given h and θ, and
+    the LiDAR scan nearest in time (within ``max_lidar_offset_s``) as sparse depth.
+
+    Images are paired with CameraInfo by stamp, as in the node and replay. Frames without CameraInfo, a
+    scan in time, or a TF chain to the camera are left out and listed in ``skipped`` (name, reason). Made for
+    sequential reading (iteration streams the bag once); ``load(name)`` reads up to that frame.
+    """
+
+    format_name = "bag"
+    sequential = True  # training caches it in one pass
+
+    def __init__(self, paths: str | Path | Sequence[str | Path], *, height_m: float = 1.65, pitch_rad: float = 0.0,
+                 image_topic: str | None = None, camera_info_topic: str | None = None, lidar_topic: str | None = None,
+                 lidar_to_camera: np.ndarray | None = None, max_lidar_offset_s: float = 0.1,
+                 use_projection: bool = False):
+        self.paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
+        self.height_m, self.pitch_rad, self.use_projection = height_m, pitch_rad, use_projection
+        self.lidar_to_camera, self.max_lidar_offset_s = lidar_to_camera, max_lidar_offset_s
+        self.skipped: list[tuple[str, str]] = []
+        with BagReader(self.paths) as reader:
+            self.image_topic = pick_topic(reader.topics, "image", image_topic)
+            self.info_topic = pick_topic(reader.topics, "camera_info", camera_info_topic)
+            lidar = pick_topic(reader.topics, "lidar", lidar_topic)
+            self.context = BagContext.read(reader, lidar, "/tf_static" if "/tf_static" in reader.topics else None)
+        if not self.context.scans:
+            raise BagError(f"no readable {TYPES['lidar']} on {lidar}" + (f" ({self.context.errors[0]})"
+                                                                         if self.context.errors else ""))
+        self.names = [sample.name for sample in self._stream(record_skips=True)]
+
+    def _pairs(self) -> Iterator:
+        sync = StampSync(slop_ns=0, wait_ns=int(1e18), max_images=1000)
+        with BagReader(self.paths) as reader:
+            for item in reader.messages([self.image_topic, self.info_topic]):
+                if item.message is None:
+                    continue
+                stamp = stamp_to_ns(item.message.header.stamp)
+                yield from (sync.add_info(stamp, item.message) if item.topic == self.info_topic
+                            else sync.add_image(stamp, item.message))
+            yield from sync.flush()
+
+    def _stream(self, record_skips: bool = False) -> Iterator[Sample]:
+        for pair in self._pairs():
+            name = str(pair.stamp_ns)
+            try:
+                sample = self._sample(name, pair)
+            except (InputError, TfError) as err:
+                if record_skips:
+                    self.skipped.append((name, str(err)))
+                continue
+            yield sample
+
+    def _sample(self, name: str, pair) -> Sample:
+        if pair.info is None:
+            raise InputError(pair.reason)
+        image, encoding = image_to_array(pair.image)
+        if encoding != "rgb8":  # samples are RGB; the predictor's conversion is the one place that knows how
+            from gvdepth_core.predictor import image_to_rgb
+            image = (image_to_rgb(image, encoding) * 255.0 + 0.5).astype(np.uint8)
+        camera = camera_from_camera_info(pair.info, height_m=self.height_m, pitch_rad=self.pitch_rad,
+                                         use_projection=self.use_projection)
+        camera = camera_for_image(camera, image.shape[1], image.shape[0])
+        scan, offset_ms = self.context.nearest_scan(pair.stamp_ns)
+        if abs(offset_ms) > self.max_lidar_offset_s * 1e3:
+            raise InputError(f"nearest LiDAR scan is {offset_ms:.0f} ms away (max {self.max_lidar_offset_s * 1e3:.0f})")
+        transform = self.lidar_to_camera if self.lidar_to_camera is not None else \
+            self.context.tree.lookup(pair.image.header.frame_id, scan.frame_id)
+        return lidar_sample(name, image, camera, scan.xyz, transform, pair.stamp_ns,
+                            {"camera": pair.image.header.frame_id, "lidar": scan.frame_id})
+
+    def __iter__(self) -> Iterator[Sample]:
+        wanted = set(self.names)
+        return (s for s in self._stream() if s.name in wanted)
+
+    def load(self, name: str) -> Sample:
+        for sample in self._stream():
+            if sample.name == name:
+                return sample
+        raise KeyError(f"no frame {name} in {', '.join(map(str, self.paths))}")
+
+
+def register() -> None:
+    """Let training configs read bags: ``data: [{format: bag, paths: drive.mcap, height_m: 1.65}]``."""
+    from gvdepth_core.train import EXTRA_FORMATS
+
+    EXTRA_FORMATS["bag"] = BagSamples
