@@ -73,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-count", type=int, help="override the training frames per setup")
     parser.add_argument("--eval-count", type=int, help="override the evaluation frames per setup")
     parser.add_argument("--name", help="output file name (default cross_camera, or cross_camera_quick)")
+    parser.add_argument("--analyse", metavar="WORKDIR",
+                        help="analyse the fusion models a run left in WORKDIR (printed at its start) instead of training")
     args = parser.parse_args(argv)
     quick = args.quick
     # Every test setup runs at the top of the training height band (eval_height rows), as the paper's
@@ -86,11 +88,15 @@ def main(argv: list[str] | None = None) -> int:
             budget[key] = getattr(args, key)
     backbone = {"backbone": "tiny", "encoder_weights": None} if quick else \
         {"backbone": "tf_efficientnet_lite0", "encoder_weights": "imagenet"}
+    if args.analyse:
+        analyse(Path(args.analyse), budget, args.threads, Path(args.out))
+        return 0
     start = time.time()
     tests = {p: Cached(SyntheticWorld(p, budget["eval_count"], width=budget["width"], seed=1000, lidar=True))
              for p in PRESETS}
     runs, extra = [], {"resolution": [], "calibration_noise": []}
     work = Path(tempfile.mkdtemp(prefix="cross_camera_"))
+    print(f"checkpoints in {work} (for --analyse)", flush=True)
     for train_preset in args.train_presets.split(","):
         for rep in args.representations.split(","):
             cfg = TrainConfig.from_dict(dict(
@@ -122,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                     extra["calibration_noise"].append({"train": train_preset, "representation": rep, "sigma_h_m": sigma_h,
                                                        "sigma_pitch_deg": sigma_deg,
                                                        "abs_rel": summary["metrics"]["fused"]["abs_rel"]})
-    report = {"commit": commit(), "quick": quick, "budget": budget, "backbone": backbone,
+    report = {"commit": commit(), "quick": quick, "budget": budget, "backbone": backbone, "checkpoints": str(work),
               "wall_time_s": time.time() - start, "runs": runs, **extra}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,6 +137,66 @@ def main(argv: list[str] | None = None) -> int:
     (out / f"{name}.md").write_text(markdown(report))
     print(f"wrote {out / name}.md and .json in {report['wall_time_s'] / 60:.1f} min")
     return 0
+
+
+def analyse(work: Path, budget: dict, threads: int, out: Path) -> None:
+    """The paper's Fig. 6b question for each fusion model of a run: where each cue fails, and whether Σ knows.
+
+    Per training setup and test setup: A.Rel by depth bin for D, D_F and D_Y; how often the cue with the
+    lower Σ is the cue with the lower error (pixels where the cues differ by over 5%); and the rank
+    correlation between Σ and the actual error of each cue.
+    """
+    from gvdepth_core.metrics import valid_mask
+    from gvdepth_core.scoring import DEPTH_BINS_M
+
+    def ranks(x):
+        return np.argsort(np.argsort(x)).astype(np.float64)
+
+    rows = []
+    for ckpt in sorted(work.glob("*_fusion/last.pt")):
+        train_preset = ckpt.parent.name.split("_")[0]
+        predictor = Predictor(ckpt, threads=threads, inference_height=budget["eval_height"])
+        for test_preset in PRESETS:
+            data = SyntheticWorld(test_preset, budget["eval_count"], width=budget["width"], seed=1000, lidar=True)
+            g, d, f, y, sf, sy = ([] for _ in range(6))
+            for sample in data:
+                pred = predictor.predict(sample.image, sample.camera, "rgb8")
+                mask = valid_mask(sample.depth) & np.isfinite(pred.depth_focal) & np.isfinite(pred.depth_vertical)
+                for bucket, values in ((g, sample.depth), (d, pred.depth), (f, pred.depth_focal), (y, pred.depth_vertical),
+                                       (sf, pred.sigma_focal), (sy, pred.sigma_vertical)):
+                    bucket.append(values[mask])
+            g, d, f, y, sf, sy = (np.concatenate(b).astype(np.float64) for b in (g, d, f, y, sf, sy))
+            ef, ey = np.abs(f - g), np.abs(y - g)
+            differ = np.abs(ef - ey) > 0.05 * g
+            bins = []
+            for lo, hi in zip(DEPTH_BINS_M[:-1], DEPTH_BINS_M[1:]):
+                sel = (g >= lo) & (g < hi)
+                bins.append({"bin_m": [lo, hi], "pixels": int(sel.sum()),
+                             **{cue: float(np.mean(np.abs(v[sel] - g[sel]) / g[sel])) if sel.any() else math.nan
+                                for cue, v in (("fused", d), ("focal", f), ("vertical", y))}})
+            rows.append({"train": train_preset, "test": test_preset, "bins": bins,
+                         "sigma_picks_better_cue": float(np.mean((sf < sy)[differ] == (ef < ey)[differ])),
+                         "focal_better_share": float(np.mean((ef < ey)[differ])),
+                         "sigma_error_rank_corr_focal": float(np.corrcoef(ranks(sf), ranks(ef))[0, 1]),
+                         "sigma_error_rank_corr_vertical": float(np.corrcoef(ranks(sy), ranks(ey))[0, 1])})
+            print(f"{train_preset:>6} -> {test_preset:<13} Σ picks the better cue {rows[-1]['sigma_picks_better_cue']:.2f}",
+                  flush=True)
+    lines = ["# Cross-camera analysis: where each cue fails, and whether Σ knows", "",
+             f"Fusion models of the run in `{work}`, {budget['eval_count']} frames per setup at {budget['eval_height']} "
+             "rows. A.Rel per depth bin for D / D_F / D_Y. 'Σ picks' = share of pixels (where the two cues' errors "
+             "differ by over 5% of the depth) on which the cue with the lower Σ has the lower error; 'D_F better' = "
+             "share of those pixels where the focal cue is the better one. ρ = rank correlation of Σ with |error|.", "",
+             "| train → test | " + " | ".join(f"{lo:g}-{hi:g} m" for lo, hi in zip(DEPTH_BINS_M[:-1], DEPTH_BINS_M[1:]))
+             + " | Σ picks | D_F better | ρ_F | ρ_Y |", "|---|" + "---|" * (len(DEPTH_BINS_M) + 3)]
+    for r in rows:
+        cells = [f"{b['fused']:.2f} / {b['focal']:.2f} / {b['vertical']:.2f}" if b["pixels"] else "" for b in r["bins"]]
+        lines.append(f"| {r['train']} → {r['test']} | " + " | ".join(cells) + f" | {r['sigma_picks_better_cue']:.2f} | "
+                     f"{r['focal_better_share']:.2f} | {r['sigma_error_rank_corr_focal']:.2f} | "
+                     f"{r['sigma_error_rank_corr_vertical']:.2f} |")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "cross_camera_analysis.json").write_text(json.dumps({"commit": commit(), "work": str(work), "rows": rows}, indent=2))
+    (out / "cross_camera_analysis.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'cross_camera_analysis.md'}")
 
 
 def markdown(report: dict) -> str:

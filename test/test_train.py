@@ -134,3 +134,10 @@ def test_cross_camera_benchmark_quick_mode_writes_its_table(tmp_path):
     assert {r["representation"] for r in report["runs"]} == set(REPRESENTATIONS)
     assert all({"train", "test", "representation", "abs_rel", "rmse", "a1"} <= set(r) for r in report["runs"])
     assert "| ddad |" in (tmp_path / "cross_camera_quick.md").read_text()
+    analysis = subprocess.run([sys.executable, str(repo / "bench" / "cross_camera.py"), "--quick", "--threads", "1",
+                               "--analyse", report["checkpoints"], "--out", str(tmp_path)],
+                              capture_output=True, text=True, timeout=600)
+    assert analysis.returncode == 0, analysis.stderr[-3000:]
+    rows = json.loads((tmp_path / "cross_camera_analysis.json").read_text())["rows"]
+    assert {r["test"] for r in rows} == {"kitti", "ddad", "waymo", "argoverse", "drivingstereo"}
+    assert all(0.0 <= r["sigma_picks_better_cue"] <= 1.0 for r in rows)
