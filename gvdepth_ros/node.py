@@ -187,6 +187,7 @@ class DepthNode(Node):
         self._dispatch(pairs)
 
     def _on_odometry(self, msg: Odometry) -> None:
+        self.stats.odometry_received()
         try:
             self._odometry.add(msg)
         except InputError as err:

@@ -14,6 +14,7 @@ class FrameStats:
         self._lock = threading.Lock()
         self.frames_in = 0
         self.frames_out = 0
+        self.odometry_in = 0
         self.dropped: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()  # inputs other than frames: odometry, parameters
         self.last_error = ""
@@ -22,6 +23,10 @@ class FrameStats:
     def frame_in(self) -> None:
         with self._lock:
             self.frames_in += 1
+
+    def odometry_received(self) -> None:
+        with self._lock:
+            self.odometry_in += 1
 
     def frame_out(self, inference_ms: float) -> None:
         with self._lock:
@@ -49,6 +54,7 @@ class FrameStats:
                 "frames_out": self.frames_out,
                 "frames_dropped": sum(self.dropped.values()),
                 "frames_pending": self.frames_in - self.frames_out - sum(self.dropped.values()),
+                "odometry_in": self.odometry_in,
                 "inference_ms_p50": f"{np.percentile(times, 50):.1f}" if times is not None else "n/a",
                 "inference_ms_p90": f"{np.percentile(times, 90):.1f}" if times is not None else "n/a",
                 **{f"dropped.{k}": v for k, v in sorted(self.dropped.items())},

@@ -152,7 +152,7 @@ def test_odometry_pitch_moves_the_vertical_cue_and_stale_odometry_falls_back(ros
     t0 = 100 * SEC
     peer.odom_pub.publish(odometry_message(0.01, t0))  # the first message is the rest pitch
     peer.odom_pub.publish(odometry_message(0.01 + 0.03, t0 + SEC))  # nose up 0.03 rad
-    peer.wait_diagnostics(lambda d: True, what="diagnostics")  # odometry is processed in order before the image
+    peer.wait_diagnostics(lambda d: d.get("odometry_in") == "2", what="both odometry messages")
     moved = depth_of(send_and_wait(peer, image, camera, t0 + SEC, "depth_vertical"))
     want = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01 + 0.03).depth_vertical
     np.testing.assert_allclose(moved, want, rtol=1e-5, equal_nan=True)
@@ -169,7 +169,8 @@ def test_odometry_pitch_moves_the_vertical_cue_and_stale_odometry_falls_back(ros
     bad.pose.pose.orientation.y = math.nan
     peer.odom_pub.publish(bad)
     peer.odom_pub.publish(odometry_message(0.01 + 0.6, t0 + 4 * SEC))  # implausible: 0.6 rad from rest
-    peer.wait_diagnostics(lambda d: d.get("rejected.odometry") == "2", what="2 rejected odometry messages")
+    peer.wait_diagnostics(lambda d: d.get("rejected.odometry") == "2" and d.get("odometry_in") == "4",
+                          what="2 rejected odometry messages, all 4 counted in")
 
 
 def test_every_bad_input_is_counted_while_valid_frames_keep_flowing(ros, kitti_frame):
