@@ -107,10 +107,14 @@ def main(argv: list[str] | None = None) -> int:
         for r in range(args.repeats):
             bare = time_bare()
             latency = publish_phase(peer, image, camera, args.rate, args.duration, (1000 + 10000 * r) * SEC)
+            time.sleep(1.2)  # a /diagnostics of this phase: the node's own window of the last 200 frames
+            inside = peer.diagnostics()
             burst = publish_phase(peer, image, camera, args.burst_rate, args.burst_duration, (5000 + 10000 * r) * SEC)
             rounds.append({"bare_predictor_ms_p50": float(np.median(bare)),
                            "bare_predictor_ms_p90": float(np.percentile(bare, 90)),
                            "latency_phase": latency, "throughput_phase": burst,
+                           "node_inference_ms_p50": float(inside.get("inference_ms_p50", "nan")),
+                           "node_latency_ms_p50": float(inside.get("latency_ms_p50", "nan")),
                            "latency_over_bare": latency["latency_ms_p50"] / float(np.median(bare))})
         diagnostics = peer.diagnostics()
     finally:
@@ -128,14 +132,17 @@ def main(argv: list[str] | None = None) -> int:
               "throughput_output_hz": median_of("output_hz", "throughput_phase"),
               "node_diagnostics": diagnostics}
     print(f"{args.backend}, {args.threads} thread(s), 375x1242 -> {args.inference_height} rows, {args.repeats} rounds")
-    print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
-    print("|---|---|---|---|---|---|---|")
+    print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | in the node: predictor / paired->sent ms "
+          "| 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
+    print("|---|---|---|---|---|---|---|---|")
     for i, r in enumerate(rounds):
         lat, burst = r["latency_phase"], r["throughput_phase"]
         print(f"| {i + 1} | {r['bare_predictor_ms_p50']:.1f} | {lat['latency_ms_p50']:.1f} / {lat['latency_ms_p90']:.1f} | "
-              f"{r['latency_over_bare']:.2f} | {lat['output_hz']:.1f} | {burst['output_hz']:.1f} | {burst['latency_ms_p50']:.1f} |")
+              f"{r['latency_over_bare']:.2f} | {r['node_inference_ms_p50']:.1f} / {r['node_latency_ms_p50']:.1f} | "
+              f"{lat['output_hz']:.1f} | {burst['output_hz']:.1f} | {burst['latency_ms_p50']:.1f} |")
     print(f"| median | {report['bare_predictor_ms_p50']:.1f} | {report['latency_ms_p50']:.1f} | "
-          f"{report['latency_over_bare']:.2f} | | {report['throughput_output_hz']:.1f} | |")
+          f"{report['latency_over_bare']:.2f} | {median_of('node_inference_ms_p50'):.1f} / {median_of('node_latency_ms_p50'):.1f} "
+          f"| | {report['throughput_output_hz']:.1f} | |")
     print(f"node counted {diagnostics.get('frames_in')} in, {diagnostics.get('frames_out')} out, "
           f"{diagnostics.get('frames_dropped')} dropped ({', '.join(f'{k[8:]}: {v}' for k, v in diagnostics.items() if k.startswith('dropped.'))})")
     if args.json:

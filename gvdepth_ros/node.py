@@ -210,7 +210,7 @@ class DepthNode(Node):
                 elif len(self._queue) >= self._settings.queue_size:
                     self._queue.popleft()
                     self._drop("queue_full", f"queue_size={self._settings.queue_size} frames waiting: dropped the oldest")
-                self._queue.append((pair.image, pair.info))
+                self._queue.append((pair.image, pair.info, time.perf_counter()))
                 self._wake.notify()
 
     def _drop(self, reason: str, detail: str, log: bool = True) -> None:
@@ -238,9 +238,9 @@ class DepthNode(Node):
                     self._wake.wait()
                 if self._stopping:
                     return
-                image, info = self._queue.popleft()
+                image, info, ready = self._queue.popleft()
             try:
-                self._process(image, info)
+                self._process(image, info, ready)
             except FrameRejected as err:
                 self._drop(err.reason, str(err))
             except Exception as err:  # keep serving: an unexpected failure costs one frame, counted
@@ -252,7 +252,7 @@ class DepthNode(Node):
         pitch, source = self._odometry.pitch_at(stamp_ns, s.camera_pitch, s.odometry_timeout)
         return s.camera_height, pitch, source
 
-    def _process(self, msg: Image, info: CameraInfo) -> None:
+    def _process(self, msg: Image, info: CameraInfo, ready: float) -> None:
         with self._lock:
             s, predictor = self._settings, self._predictor
         if msg.encoding not in INPUT_ENCODINGS:
@@ -284,12 +284,14 @@ class DepthNode(Node):
         pred = predictor.predict(array, camera, encoding)
         if "depth" in wanted:  # first, so that latency is inference plus one message
             self._depth_pubs["depth"].publish(Image(header=msg.header, **array_to_image_fields(pred.depth, "32FC1")))
+        # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms
+        latency_ms = (time.perf_counter() - ready) * 1000.0
         self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
-                          want_preview))
+                          want_preview, latency_ms))
 
     def _publish_outputs(self) -> None:
         while (job := self._outbox.get()) is not None:
-            msg, pred, array, encoding, s, topics, want_points, want_preview = job
+            msg, pred, array, encoding, s, topics, want_points, want_preview, latency_ms = job
             try:
                 for topic in topics:
                     out = Image(header=msg.header, **array_to_image_fields(getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
@@ -302,7 +304,7 @@ class DepthNode(Node):
             except Exception as err:  # counted like any failed frame; the next one is published as usual
                 self._drop("publish_error", f"{type(err).__name__}: {err}")
                 continue
-            self.stats.frame_out(pred.inference_ms)
+            self.stats.frame_out(pred.inference_ms, latency_ms)
 
     @staticmethod
     def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> PointCloud2:

@@ -19,6 +19,7 @@ class FrameStats:
         self.rejected: Counter[str] = Counter()  # inputs other than frames: odometry, parameters
         self.last_error = ""
         self._times: deque[float] = deque(maxlen=window)
+        self._latencies: deque[float] = deque(maxlen=window)
 
     def frame_in(self) -> None:
         with self._lock:
@@ -28,10 +29,12 @@ class FrameStats:
         with self._lock:
             self.odometry_in += 1
 
-    def frame_out(self, inference_ms: float) -> None:
+    def frame_out(self, inference_ms: float, latency_ms: float = float("nan")) -> None:
+        """A published frame: its predictor time and the time from pairing to `depth` sent."""
         with self._lock:
             self.frames_out += 1
             self._times.append(inference_ms)
+            self._latencies.append(latency_ms)
 
     def drop(self, reason: str, detail: str = "") -> None:
         """A frame that will not be published; ``reason`` is a short key, ``detail`` the log line."""
@@ -49,6 +52,7 @@ class FrameStats:
         """Key/values for a DiagnosticStatus (strings, as diagnostic_msgs/KeyValue holds)."""
         with self._lock:
             times = np.array(self._times) if self._times else None
+            latencies = np.array(self._latencies) if self._latencies else None
             values = {
                 "frames_in": self.frames_in,
                 "frames_out": self.frames_out,
@@ -57,6 +61,8 @@ class FrameStats:
                 "odometry_in": self.odometry_in,
                 "inference_ms_p50": f"{np.percentile(times, 50):.1f}" if times is not None else "n/a",
                 "inference_ms_p90": f"{np.percentile(times, 90):.1f}" if times is not None else "n/a",
+                "latency_ms_p50": f"{np.percentile(latencies, 50):.1f}" if latencies is not None else "n/a",
+                "latency_ms_p90": f"{np.percentile(latencies, 90):.1f}" if latencies is not None else "n/a",
                 **{f"dropped.{k}": v for k, v in sorted(self.dropped.items())},
                 **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())},
                 "last_error": self.last_error,
