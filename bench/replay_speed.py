@@ -30,7 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint")
     parser.add_argument("--bag", help="default: a synthetic bag made for the run")
-    parser.add_argument("--frames", type=int, default=12)
+    parser.add_argument("--kitti", help="instead of --bag: a KITTI object folder, converted for the run")
+    parser.add_argument("--frames", type=int, default=12, help="frames of the made bag (KITTI: 12 real frames, "
+                                                                 "repeated with new stamps to reach it)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--backend", default="onnxruntime")
@@ -39,7 +41,20 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     tmp = Path(tempfile.mkdtemp())
     checkpoint = args.checkpoint or bundled_checkpoint() or save_checkpoint(tmp / "untrained.pt", build_model())
-    bag = Path(args.bag) if args.bag else write_sample_bag(tmp / "bag", frames=args.frames)
+    if args.bag:
+        bag = Path(args.bag)
+    elif args.kitti:  # long drives amortise opening the bag; repeat the 12 real frames under new stamps
+        from dataclasses import replace
+
+        from gvdepth_core.data.kitti import KittiObject
+        from gvdepth_ros.bags.convert import write_samples
+
+        real = list(KittiObject(args.kitti))
+        samples = (replace(real[i % len(real)], stamp_ns=(i + 1) * 100_000_000) for i in range(args.frames))
+        bag = tmp / "kitti"
+        write_samples(samples, bag, "mcap")
+    else:
+        bag = write_sample_bag(tmp / "bag", frames=args.frames)
     predictor = Predictor(checkpoint, backend=args.backend, threads=args.threads,
                           inference_height=args.inference_height or None)
 
@@ -64,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         summary = Replay([bag], predictor, ReplayOptions(pitch_rad=-0.0116, height_m=1.659)).run().summary()
         full.append(summary["frames_total"] / (time.perf_counter() - start))
-    report = {"frames": len(inputs), "repeats": args.repeats, "threads": args.threads, "backend": args.backend,
+    report = {"bag": str(args.bag or (f"kitti:{args.kitti}" if args.kitti else "synthetic")), "frames": len(inputs),
+              "repeats": args.repeats, "threads": args.threads, "backend": args.backend,
               "bare_predictor_fps": float(np.median(bare)), "replay_fps": float(np.median(full)),
               # each repeat times both paths back to back; the median of the per-repeat ratios is robust to
               # the slow phases this shared machine has
