@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.analyse:
         analyse(Path(args.analyse), budget, args.threads, Path(args.out))
         return 0
-    start = time.time()
+    start, started_at = time.time(), commit()  # the code this run executes (HEAD may move while it runs)
     tests = {p: Cached(SyntheticWorld(p, budget["eval_count"], width=budget["width"], seed=1000, lidar=True))
              for p in PRESETS}
     runs, extra = [], {"resolution": [], "calibration_noise": []}
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                     extra["calibration_noise"].append({"train": train_preset, "representation": rep, "sigma_h_m": sigma_h,
                                                        "sigma_pitch_deg": sigma_deg,
                                                        "abs_rel": summary["metrics"]["fused"]["abs_rel"]})
-    report = {"commit": commit(), "quick": quick, "budget": budget, "backbone": backbone, "checkpoints": str(work),
+    report = {"commit": started_at, "quick": quick, "budget": budget, "backbone": backbone, "checkpoints": str(work),
               "wall_time_s": time.time() - start, "runs": runs, **extra}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
