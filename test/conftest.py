@@ -16,6 +16,20 @@ torch.set_num_threads(1)
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 
+def smoke_config(folder: Path, data: str) -> Path:
+    """A 2-step training config for a tiny model on ``data`` (a YAML flow list); it trains into folder/run."""
+    config = folder / "smoke.yaml"
+    config.write_text(f"""model: {{backbone: tiny, encoder_weights: null}}
+data: {data}
+height_range: [32, 40]
+batch_size: 1
+accumulate: 1
+steps: 2
+out_dir: {folder / 'run'}
+""")
+    return config
+
+
 def require_shared(path: Path) -> Path:
     if not path.exists():
         pytest.skip(f"real-data test: {path} is absent (../shared/data is not beside this checkout)")

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import smoke_config
 from gvdepth_core.data.kitti import KittiObject
 from gvdepth_ros.bags.convert import write_samples
 from gvdepth_ros.bags.frames import BagError, BagSamples
@@ -58,14 +59,6 @@ def test_calibrate_and_evaluate_read_bags(converted, kitti_object, tiny_checkpoi
 
 def test_a_training_config_can_name_a_bag(converted, tmp_path):
     _, path = converted
-    config = tmp_path / "bag.yaml"
-    config.write_text(f"""model: {{backbone: tiny, encoder_weights: null}}
-data: [{{format: bag, paths: {path}, height_m: 1.65}}]
-height_range: [32, 40]
-batch_size: 1
-accumulate: 1
-steps: 2
-out_dir: {tmp_path / 'run'}
-""")
+    config = smoke_config(tmp_path, f"[{{format: bag, paths: {path}, height_m: 1.65}}]")
     assert main(["train", "--config", str(config)]) == 0
     assert (tmp_path / "run" / "last.pt").is_file()

@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 
+from conftest import smoke_config
 from gvdepth_core.data.synthetic import SyntheticWorld
 from gvdepth_core.evaluate import evaluate, write_evaluation
 from gvdepth_core.predictor import Predictor
@@ -39,15 +40,7 @@ def test_a_perfect_prediction_scores_perfectly(tiny_checkpoint):
 
 
 def test_cli_train_then_evaluate_on_kitti(tmp_path, kitti_object):
-    config = tmp_path / "smoke.yaml"
-    config.write_text(f"""model: {{backbone: tiny, encoder_weights: null}}
-data: [{{format: synthetic, preset: kitti, count: 2, width: 96}}]
-height_range: [32, 40]
-batch_size: 1
-accumulate: 1
-steps: 2
-out_dir: {tmp_path / 'run'}
-""")
+    config = smoke_config(tmp_path, "[{format: synthetic, preset: kitti, count: 2, width: 96}]")
     assert main(["train", "--config", str(config)]) == 0
     out = tmp_path / "eval.json"
     assert main(["evaluate", "--checkpoint", str(tmp_path / "run" / "last.pt"), "--data", f"kitti-object:{kitti_object}",
