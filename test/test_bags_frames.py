@@ -55,6 +55,8 @@ def test_calibrate_and_evaluate_read_bags(converted, kitti_object, tiny_checkpoi
     assert main(["evaluate", "--checkpoint", str(tiny_checkpoint), "--data", f"bag:{path}", "--params",
                  "params/kitti.yaml", "--inference-height", "64", "--json", str(tmp_path / "eval.json")]) == 0
     assert json.loads((tmp_path / "eval.json").read_text())["frames_scored"] == 3
+    assert main(["convert", str(path), str(tmp_path / "again")]) == 0  # a bag converts like any dataset
+    assert len(BagSamples(tmp_path / "again")) == 3
 
 
 def test_a_training_config_can_name_a_bag(converted, tmp_path):
