@@ -127,6 +127,18 @@ def image_to_rgb(image: np.ndarray, encoding: str) -> np.ndarray:
     return np.multiply(image, scale, dtype=np.float32)
 
 
+def image_to_rgb8(image: np.ndarray, encoding: str) -> np.ndarray:
+    """An H x W (x C) array in ``encoding`` -> uint8 RGB H x W x 3 (16-bit keeps its high byte), for
+    previews, coloured points and samples. Expects an array ``predict`` accepted (no size check here, so that
+    strided views of it work too)."""
+    if encoding == "rgb8":
+        return image
+    if encoding == "bgr8":
+        return image[..., ::-1]
+    mono = (image >> 8).astype(np.uint8) if image.dtype == np.uint16 else image
+    return np.repeat(mono.reshape(mono.shape[0], mono.shape[1], 1), 3, axis=2)
+
+
 class Predictor:
     """Runs a GVDepth model on single frames.
 

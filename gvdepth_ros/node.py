@@ -30,7 +30,8 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from gvdepth_core import geometry
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
-from gvdepth_core.predictor import SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, responsive_gil
+from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, image_to_rgb8,
+                                    responsive_gil)
 from gvdepth_core.preview import colorize_depth
 
 from .conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info, image_to_array,
@@ -319,12 +320,7 @@ class DepthNode(Node):
         for i, axis in enumerate("xyz"):
             points[axis] = np.where(valid, xyz[i], np.nan)
         if s.points_rgb:
-            rgb = array[::step, ::step]
-            if rgb.ndim == 2:
-                rgb = np.repeat((rgb >> 8 if rgb.dtype == np.uint16 else rgb)[..., None], 3, axis=2)
-            elif encoding == "bgr8":
-                rgb = rgb[..., ::-1]
-            rgb = rgb.astype(np.uint32)
+            rgb = image_to_rgb8(array[::step, ::step], encoding).astype(np.uint32)
             points["rgb"] = ((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]).view(np.float32)
         fields = pointcloud2_fields(points if s.points_organized else points[valid])
         fields["fields"] = [PointField(**f) for f in fields["fields"]]

@@ -105,3 +105,16 @@ def test_non_finite_non_positive_and_too_far_outputs_become_nan(tiny_checkpoint)
     nan = np.nan
     np.testing.assert_array_equal(pred.network_map("depth")[0], [nan, nan, nan, nan, nan, 5.0])
     np.testing.assert_array_equal(pred.network_map("sigma_vertical")[0], [nan, nan, nan, nan, 100.0, 5.0])
+
+
+def test_image_to_rgb8_for_every_encoding():
+    from gvdepth_core.predictor import image_to_rgb8
+
+    rgb = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    assert image_to_rgb8(rgb, "rgb8") is rgb
+    np.testing.assert_array_equal(image_to_rgb8(rgb[..., ::-1], "bgr8"), rgb)
+    mono16 = np.array([[0, 255], [256, 65535]], np.uint16)
+    out = image_to_rgb8(mono16, "mono16")
+    assert out.dtype == np.uint8 and out.shape == (2, 2, 3)
+    np.testing.assert_array_equal(out[..., 1], [[0, 0], [1, 255]])
+    np.testing.assert_array_equal(image_to_rgb8(np.array([[7, 9]], np.uint8), "mono8")[0, 1], [9, 9, 9])

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from gvdepth_core.data.base import DepthDataset, Sample, lidar_sample
-from gvdepth_core.predictor import InputError
+from gvdepth_core.predictor import InputError, image_to_rgb8
 
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
 from ..odometry import PitchHistory
@@ -155,9 +155,7 @@ class BagSamples(DepthDataset):
         if pair.info is None:
             raise InputError(pair.reason)
         image, encoding = image_to_array(pair.image)
-        if encoding != "rgb8":  # samples are RGB; the predictor's conversion is the one place that knows how
-            from gvdepth_core.predictor import image_to_rgb
-            image = (image_to_rgb(image, encoding) * 255.0 + 0.5).astype(np.uint8)
+        image = np.ascontiguousarray(image_to_rgb8(image, encoding))  # samples are RGB
         camera = camera_from_camera_info(pair.info, height_m=self.height_m, pitch_rad=self.pitch_rad,
                                          use_projection=self.use_projection)
         camera = camera_for_image(camera, image.shape[1], image.shape[0])

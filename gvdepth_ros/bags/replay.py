@@ -21,7 +21,7 @@ import numpy as np
 from gvdepth_core.geometry import sparse_depth, transform_points
 from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
 from gvdepth_core.scoring import CUES, ScoreBoard, format_report
-from gvdepth_core.predictor import InputError, Prediction, Predictor, responsive_gil
+from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_rgb8, responsive_gil
 
 from ..odometry import PitchHistory
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array
@@ -200,9 +200,7 @@ class Replay:
             result.reason = "no LiDAR point projects into the image"
             return
         result.status = "scored"
-        rgb = array if encoding == "rgb8" else (array[..., ::-1] if encoding == "bgr8" else np.repeat(
-            (array >> 8 if array.dtype == np.uint16 else array)[..., None].astype(np.uint8), 3, 2))
-        result.metrics = self.board.score(pred, gt, mask, rgb)
+        result.metrics = self.board.score(pred, gt, mask, image_to_rgb8(array, encoding))
 
     @staticmethod
     def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction) -> None:
