@@ -77,6 +77,14 @@ def array_to_image_fields(array: np.ndarray, encoding: str) -> dict[str, Any]:
             "step": array.shape[1] * channels * array.itemsize, "data": message_bytes(array)}
 
 
+def camera_info_fields(camera: Camera) -> dict[str, Any]:
+    """Camera -> the fields of a rectified, undistorted sensor_msgs/CameraInfo (without header); the
+    inverse of :func:`camera_from_camera_info`. Matrices are float64 arrays, as rosbags needs."""
+    return {"width": camera.width, "height": camera.height, "distortion_model": "plumb_bob", "d": np.zeros(5),
+            "k": camera.K.reshape(-1).astype(np.float64), "r": np.eye(3).reshape(-1),
+            "p": np.array([camera.fx, 0, camera.cx, 0, 0, camera.fy, camera.cy, 0, 0, 0, 1, 0], np.float64)}
+
+
 def camera_from_camera_info(msg: Any, *, height_m: float, pitch_rad: float, use_projection: bool = False) -> Camera:
     """sensor_msgs/CameraInfo -> Camera. ``use_projection`` reads P (rectified images) instead of K.
 

@@ -32,7 +32,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from gvdepth_core.geometry import Camera
 
-from .conversions import array_to_image_fields
+from .conversions import array_to_image_fields, camera_info_fields
 
 FASTDDS_PROFILE = Path(__file__).resolve().parents[1] / "params" / "fastdds.xml"
 OUTPUT_TOPICS = {"depth": Image, "depth_focal": Image, "depth_vertical": Image, "uncertainty_focal": Image,
@@ -75,10 +75,7 @@ def header_stamp_ns(serialized: bytes) -> int:
 
 
 def camera_info_message(camera: Camera, stamp_ns: int, frame_id: str = "camera_optical") -> CameraInfo:
-    msg = CameraInfo(width=camera.width, height=camera.height, distortion_model="plumb_bob", d=[0.0] * 5)
-    msg.k = [float(v) for v in camera.K.reshape(-1)]
-    msg.p = [camera.fx, 0.0, camera.cx, 0.0, 0.0, camera.fy, camera.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
-    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg = CameraInfo(**{k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in camera_info_fields(camera).items()})
     msg.header.stamp, msg.header.frame_id = stamp(stamp_ns), frame_id
     return msg
 

@@ -113,3 +113,15 @@ def test_pointcloud2_round_trip_through_an_rclpy_message():
     organized = np.full((2, 3), np.nan, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
     fields = pointcloud2_fields(organized)
     assert (fields["height"], fields["width"], fields["is_dense"]) == (2, 3, False)
+
+
+def test_camera_info_fields_round_trip_through_camera_from_camera_info():
+    from types import SimpleNamespace
+
+    from gvdepth_ros.conversions import camera_info_fields
+
+    camera = Camera(fx=721.5, fy=720.0, cx=609.6, cy=172.8, width=1242, height=375, height_m=1.65, pitch_rad=0.0)
+    msg = SimpleNamespace(**camera_info_fields(camera))
+    for use_projection in (False, True):
+        back = camera_from_camera_info(msg, height_m=1.65, pitch_rad=0.0, use_projection=use_projection)
+        assert (back.fx, back.fy, back.cx, back.cy, back.width, back.height) == (721.5, 720.0, 609.6, 172.8, 1242, 375)

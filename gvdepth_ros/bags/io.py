@@ -17,7 +17,7 @@ import numpy as np
 
 from gvdepth_core.geometry import Camera, quaternion_from_matrix
 
-from ..conversions import array_to_image_fields, pointcloud2_fields
+from ..conversions import array_to_image_fields, camera_info_fields, pointcloud2_fields
 
 #: rosbag2 storage formats `convert` and `--write-bag` can write, and rosbag1
 FORMATS = ("mcap", "sqlite3", "rosbag1")
@@ -206,15 +206,11 @@ class BagWriter:
 
     def camera_info(self, topic: str, camera: Camera, stamp_ns: int, frame_id: str) -> None:
         RoI = self._type("sensor_msgs/msg/RegionOfInterest")
-        k = camera.K.reshape(-1)
-        p = np.array([camera.fx, 0, camera.cx, 0, 0, camera.fy, camera.cy, 0, 0, 0, 1, 0], np.float64)
         names = {"k": "K", "r": "R", "p": "P", "d": "D"} if self.storage == "rosbag1" else {}
-        values = {"k": k, "r": np.eye(3).reshape(-1), "p": p, "d": np.zeros(5)}
         msg = self._type("sensor_msgs/msg/CameraInfo")(
-            header=self.header(stamp_ns, frame_id), height=camera.height, width=camera.width,
-            distortion_model="plumb_bob", binning_x=0, binning_y=0,
+            header=self.header(stamp_ns, frame_id), binning_x=0, binning_y=0,
             roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
-            **{names.get(key, key): value for key, value in values.items()})
+            **{names.get(key, key): value for key, value in camera_info_fields(camera).items()})
         self.write(topic, "sensor_msgs/msg/CameraInfo", msg, stamp_ns)
 
     def point_cloud(self, topic: str, points: np.ndarray, stamp_ns: int, frame_id: str) -> None:
