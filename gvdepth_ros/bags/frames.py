@@ -127,7 +127,15 @@ class BagSamples(DepthDataset):
         if not self.context.scans:
             raise BagError(f"no readable {TYPES['lidar']} on {lidar}" + (f" ({self.context.errors[0]})"
                                                                          if self.context.errors else ""))
-        self.names = [sample.name for sample in self._stream(record_skips=True)]
+        # index pass: pairing, camera, scan and TF checks, without converting images or projecting scans
+        self.names = []
+        for pair in self._pairs():
+            try:
+                self._parts(pair)
+            except (InputError, TfError) as err:
+                self.skipped.append((str(pair.stamp_ns), str(err)))
+                continue
+            self.names.append(str(pair.stamp_ns))
 
     def _pairs(self) -> Iterator:
         sync = StampSync(slop_ns=0, wait_ns=int(1e18), max_images=1000)
@@ -140,22 +148,12 @@ class BagSamples(DepthDataset):
                             else sync.add_image(stamp, item.message))
             yield from sync.flush()
 
-    def _stream(self, record_skips: bool = False) -> Iterator[Sample]:
-        for pair in self._pairs():
-            name = str(pair.stamp_ns)
-            try:
-                sample = self._sample(name, pair)
-            except (InputError, TfError) as err:
-                if record_skips:
-                    self.skipped.append((name, str(err)))
-                continue
-            yield sample
-
-    def _sample(self, name: str, pair) -> Sample:
+    def _parts(self, pair):
+        """(image array, encoding, camera, scan, LiDAR-to-camera) of a pair, or InputError/TfError saying why it
+        is no sample. The image array is a view of the message: cheap enough for the index pass."""
         if pair.info is None:
             raise InputError(pair.reason)
         image, encoding = image_to_array(pair.image)
-        image = np.ascontiguousarray(image_to_rgb8(image, encoding))  # samples are RGB
         camera = camera_from_camera_info(pair.info, height_m=self.height_m, pitch_rad=self.pitch_rad,
                                          use_projection=self.use_projection)
         camera = camera_for_image(camera, image.shape[1], image.shape[0])
@@ -164,12 +162,20 @@ class BagSamples(DepthDataset):
             raise InputError(f"nearest LiDAR scan is {offset_ms:.0f} ms away (max {self.max_lidar_offset_s * 1e3:.0f})")
         transform = self.lidar_to_camera if self.lidar_to_camera is not None else \
             self.context.tree.lookup(pair.image.header.frame_id, scan.frame_id)
-        return lidar_sample(name, image, camera, scan.xyz, transform, pair.stamp_ns,
-                            {"camera": pair.image.header.frame_id, "lidar": scan.frame_id})
+        return image, encoding, camera, scan, transform
+
+    def _stream(self) -> Iterator[Sample]:
+        wanted = set(self.names)
+        for pair in self._pairs():
+            name = str(pair.stamp_ns)
+            if name not in wanted:
+                continue
+            image, encoding, camera, scan, transform = self._parts(pair)
+            yield lidar_sample(name, np.ascontiguousarray(image_to_rgb8(image, encoding)), camera, scan.xyz, transform,
+                               pair.stamp_ns, {"camera": pair.image.header.frame_id, "lidar": scan.frame_id})
 
     def __iter__(self) -> Iterator[Sample]:
-        wanted = set(self.names)
-        return (s for s in self._stream() if s.name in wanted)
+        return self._stream()
 
     def load(self, name: str) -> Sample:
         for sample in self._stream():

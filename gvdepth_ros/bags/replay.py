@@ -1,8 +1,9 @@
 """`gvdepth replay`: run the predictor over recorded drives and score every cue against the LiDAR.
 
-Pass 1 reads the LiDAR scans and /tf_static; pass 2 pairs images with CameraInfo by stamp (the same
-:class:`StampSync` as the node), predicts, projects the scan nearest in time into the image and scores
-fused depth and each cue over the same pixels. Frames that cannot be scored are reported with the reason;
+The LiDAR scans, /tf_static and odometry are read first (on the scoring thread, beside the first predictions,
+unless odometry is needed for them); images are paired with CameraInfo by stamp (the same
+:class:`StampSync` as the node) and predicted; the scan nearest in time is projected into the image, and
+fused depth and each cue are scored over the same pixels. Frames that cannot be scored are reported with the reason;
 a bag that breaks off part-way keeps every frame read before the break.
 """
 from __future__ import annotations
