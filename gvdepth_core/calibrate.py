@@ -2,6 +2,9 @@
 
 Per frame: LiDAR points in the camera frame; candidates below the camera and nearer than ``max_depth_m``;
 a RANSAC plane whose normal is within ``max_tilt_deg`` of vertical; a least-squares refit on the inliers.
+The inlier band (``inlier_m``, 2 cm) is about a LiDAR's range noise: a wider band lets a road that bends
+within 20 m pull the plane into a compromise between its near and far parts (on the DDAD scene a 5 cm band
+gave 1.537 m and -1.6°, where the ground under the car and the camera's mounting give 1.486 m and -0.6°).
 The plane ``n·p + h = 0`` with the upward normal ``n = [n_x, -cos θ, sin θ]`` (see geometry.py) gives the
 height ``h`` and the pitch ``θ = atan2(n_z, -n_y)``: negative when the camera looks down, the same sign as the
 node's ``camera_pitch``. Roll (``atan2(n_x, -n_y)``) is reported, not used.
@@ -29,15 +32,23 @@ class PlaneFit:
     inliers: int
     candidates: int
     status: str = "ok"
+    #: Unit upward normal n of the plane n·p + height_m = 0 in the input frame (None when no plane was found).
+    normal: tuple[float, float, float] | None = None
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
 
+    def height_at(self, point: np.ndarray) -> float:
+        """Height of ``point`` (in the frame of the fitted points) above the plane."""
+        if self.normal is None:
+            raise ValueError(f"{self.name}: no plane ({self.status})")
+        return float(np.dot(self.normal, point) + self.height_m)
+
 
 def fit_ground_plane(points: np.ndarray, *, max_depth_m: float = 20.0, min_below_m: float = 0.3,
                      max_lateral_m: float = 10.0,
-                     inlier_m: float = 0.05, max_tilt_deg: float = 10.0, iterations: int = 300,
+                     inlier_m: float = 0.02, max_tilt_deg: float = 10.0, iterations: int = 300,
                      seed: int = 0, name: str = "") -> PlaneFit:
     """Fit the ground plane to camera-frame points [N, 3] (optical frame, y down)."""
     pts = np.asarray(points, dtype=np.float64)[:, :3]
@@ -75,7 +86,7 @@ def fit_ground_plane(points: np.ndarray, *, max_depth_m: float = 20.0, min_below
     height = float(-normal @ centroid)  # n·0 + h: the camera's height above the plane
     pitch = math.atan2(normal[2], -normal[1])
     roll = math.atan2(normal[0], -normal[1])
-    return PlaneFit(name, height, pitch, roll, len(inliers), len(cand))
+    return PlaneFit(name, height, pitch, roll, len(inliers), len(cand), normal=tuple(float(v) for v in normal))
 
 
 @dataclass

@@ -249,7 +249,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         for i, sample in enumerate(dataset):
             update(i + 1)
             yield sample.name, sample.lidar_in_camera()
-    result = calibrate(frames(), max_depth_m=args.max_depth)
+    result = calibrate(frames(), max_depth_m=args.max_depth, inlier_m=args.inlier)
     bar.close()
     for name, reason in getattr(dataset, "skipped", ()):  # a bag's frames without CameraInfo, LiDAR or TF
         print(f"  {name}: skipped ({reason})")
@@ -384,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = dataset_command("calibrate", "camera height and pitch from LiDAR ground points")
     p.add_argument("--max-depth", type=float, default=20.0, help="ground candidates nearer than this (m)")
+    p.add_argument("--inlier", type=float, default=0.02,
+                   help="RANSAC inlier band (m), about the LiDAR's range noise")
     p.add_argument("--json", help="write the result (height_m, pitch_rad, pitch_deg, per_frame) here")
     p.add_argument("--histogram", help="PNG histogram of per-frame height and pitch")
     p.add_argument("--write-params", help="node params YAML with camera_height and camera_pitch")

@@ -48,29 +48,46 @@ def test_kitti_height_within_2cm_of_the_documented_1_65m(kitti_object, tmp_path)
 
 
 def ddad_extrinsic_height(data):
-    """Camera height from the calibration file: camera z in the vehicle frame plus the ground's depth below the
-    vehicle origin (which is not on the ground), from a plane fit in the vehicle frame right under the car."""
+    """Camera height from the calibration file: the height of CAMERA_01's origin (its vehicle-frame extrinsics)
+    above the ground right under the car, a plane fitted in the vehicle frame. Returns that and the height of
+    the vehicle frame's origin above the same plane (it is not on the ground)."""
     sample = data[0]
     poses = data.extrinsics(data._frames[sample.name][2])
     vehicle = transform_points(poses["LIDAR"], sample.lidar)
     near = (vehicle[:, 0] > -3) & (vehicle[:, 0] < 8) & (np.abs(vehicle[:, 1]) < 4) & (vehicle[:, 2] < 0.5)
-    as_optical = np.stack([-vehicle[near, 1], -vehicle[near, 2], vehicle[near, 0] + 3.5], 1)  # a view from behind
-    origin_above_ground = fit_ground_plane(as_optical, min_below_m=-1.0, max_depth_m=12.0).height_m
-    return poses["CAMERA_01"][2, 3] + origin_above_ground, origin_above_ground
+
+    def behind(p):  # vehicle (x fwd, y left, z up) -> the optical frame of a viewer 3.5 m behind the origin
+        return np.stack([-p[..., 1], -p[..., 2], p[..., 0] + 3.5], -1)
+
+    plane = fit_ground_plane(behind(vehicle[near]), min_below_m=-1.0, max_depth_m=12.0)
+    assert plane.ok, plane.status
+    return plane.height_at(behind(poses["CAMERA_01"][:3, 3])), plane.height_at(behind(np.zeros(3)))
+
+
+def test_plane_fit_height_at_a_point():
+    fit = fit_ground_plane(synthetic_scan(1.5, math.radians(-2.0)), min_below_m=0.1)
+    assert fit.height_at(np.zeros(3)) == pytest.approx(fit.height_m)
+    s, c = math.sin(math.radians(-2.0)), math.cos(math.radians(-2.0))
+    # 10 m along the optical axis of a camera pitched down by 2°: 10 sin 2° nearer the ground
+    assert fit.height_at(np.array([0.0, 0.0, 10.0])) == pytest.approx(1.5 + 10 * s, abs=0.01)
+    assert fit.height_at(np.array([0.0, 1.5 * c, 1.5 * -s])) == pytest.approx(0.0, abs=0.01)  # the foot below the camera
 
 
 def test_ddad_height_against_its_own_extrinsics():
     data = DDADScene(require_shared(SHARED_DATA / "ddad_format" / "test_scene" / "scene_01"))
     expected, origin_above_ground = ddad_extrinsic_height(data)
     assert 0.08 < origin_above_ground < 0.2, "the vehicle frame's origin sits about 0.13 m above the ground"
-    result = calibrate((s.name, s.lidar_in_camera()) for s in data)
-    assert result.height_m == pytest.approx(expected, abs=0.08)
+    assert expected == pytest.approx(1.486, abs=0.01)
 
 
-@pytest.mark.xfail(strict=True, reason="the road ahead tilts ~1° against the vehicle in these 3 frames: the plane over "
-                                       "0.5-20 m gives 1.53-1.54 m (pitch -1.6°), the extrinsics 1.48 m; over 0.5-10 m "
-                                       "it gives 1.50-1.51 m (pitch -0.8°). See the issue note")
 def test_ddad_height_within_5cm_of_its_extrinsics():
     data = DDADScene(require_shared(SHARED_DATA / "ddad_format" / "test_scene" / "scene_01"))
     expected, _ = ddad_extrinsic_height(data)
-    assert calibrate((s.name, s.lidar_in_camera()) for s in data).height_m == pytest.approx(expected, abs=0.05)
+    result = calibrate((s.name, s.lidar_in_camera()) for s in data)
+    assert sum(f.ok for f in result.frames) == 3
+    assert result.height_m == pytest.approx(expected, abs=0.05)
+    # the pitch agrees with the camera's mounting pitch against the vehicle frame (-0.64°), which is level
+    # with the ground under the car
+    camera_to_vehicle = data.extrinsics(data._frames[data.names[0]][2])["CAMERA_01"]
+    mounting = math.degrees(math.asin((camera_to_vehicle[:3, :3] @ [0, 0, 1])[2]))  # optical axis vs level
+    assert result.pitch_deg == pytest.approx(mounting, abs=0.3)
