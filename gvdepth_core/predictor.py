@@ -50,6 +50,22 @@ def responsive_gil(interval_s: float = RESPONSIVE_SWITCH_INTERVAL_S) -> Iterator
         sys.setswitchinterval(previous)
 
 
+def limit_blas_threads(threads: int = 1) -> None:
+    """Cap numpy's BLAS thread pool (process-wide).
+
+    OpenBLAS starts a thread per core for any large matmul, including the [N, 3] @ [3, 3] of a LiDAR
+    transform or a back-projection; beside an inference thread those threads spin for the same cores.
+    Measured on the 2-core machine during replay: a 125k-point transform took 32 ms (16 ms of it CPU) with
+    the default pool and 1.9 ms with one thread. Inference has its own pools (``threads``), so numpy's
+    small products gain nothing from more.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # a ROS install without python3-threadpoolctl: keep numpy's default
+        return
+    threadpool_limits(limits=int(threads), user_api="blas")
+
+
 class InputError(ValueError):
     """An image or camera the predictor cannot work with; the message says why."""
 
@@ -165,6 +181,7 @@ class Predictor:
         self.threads = threads
         if threads is not None:
             torch.set_num_threads(int(threads))
+            limit_blas_threads(1)
         self.model.to(device)
         self._session = self._make_session() if backend == "onnxruntime" else None
 

@@ -118,3 +118,16 @@ def test_image_to_rgb8_for_every_encoding():
     assert out.dtype == np.uint8 and out.shape == (2, 2, 3)
     np.testing.assert_array_equal(out[..., 1], [[0, 0], [1, 255]])
     np.testing.assert_array_equal(image_to_rgb8(np.array([[7, 9]], np.uint8), "mono8")[0, 1], [9, 9, 9])
+
+
+def test_a_predictor_caps_numpys_blas_pool_at_one_thread(tiny_checkpoint):
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+
+    def blas_threads():
+        return [pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"]
+
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):  # restores the pools afterwards
+        if not blas_threads() or max(blas_threads()) < 2:
+            pytest.skip("numpy's BLAS has no thread pool of 2 here")
+        Predictor(tiny_checkpoint, threads=1)
+        assert blas_threads() and max(blas_threads()) == 1
