@@ -4,6 +4,9 @@
 Publishes a 375x1242 frame (inference at 192 rows) from this process to the node in a subprocess, with every
 output subscribed (points included), and measures end-to-end latency (publish -> `depth` received), output
 rate and drops. The bare Predictor is timed in this process in the same run, with the node idle.
+A last phase replaces the node with an echo process (this script with --echo-domain), which answers each
+image with a prebuilt depth-sized 32FC1 image at once: the DDS round trip of the two messages, a floor under
+the node's end-to-end latency that no node code can remove.
 
     python bench/node_latency.py --json out/node_latency.json [--rate 10 --duration 30] [--threads 1] [--repeats 3]
 """
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -22,7 +26,7 @@ from gvdepth_core.checkpoint import bundled_checkpoint, save_checkpoint
 from gvdepth_core.demo import kitti_like_camera, make_demo_frame
 from gvdepth_core.model import build_model
 from gvdepth_core.predictor import Predictor
-from gvdepth_ros.harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id
+from gvdepth_ros.harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id, ros_environment
 from gvdepth_ros.harness import stamp as harness_stamp
 
 SEC = 1_000_000_000
@@ -56,6 +60,52 @@ def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duratio
             "latency_ms_p90": float(np.percentile(latencies, 90)) if latencies else float("nan")}
 
 
+def run_echo(domain_id: int) -> int:
+    """Stand in for the node: subscribe to `image` as the node does (decoded, reliable) and answer each with
+    a 32FC1 `depth` of the same size, header copied, with no work in between."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    rclpy.init(domain_id=domain_id)
+    node = rclpy.create_node("gvdepth_node")
+    reliable = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+    reply = image_message(np.zeros((375, 1242), np.float32), "32FC1", 0)
+    publisher = node.create_publisher(Image, "depth", reliable)
+
+    def answer(msg: Image) -> None:
+        if (reply.height, reply.width) != (msg.height, msg.width):
+            reply.height, reply.width, reply.step = msg.height, msg.width, msg.width * 4
+            reply.data = bytes(msg.height * msg.width * 4)
+        reply.header = msg.header
+        publisher.publish(reply)
+
+    node.create_subscription(Image, "image", answer, reliable)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    return 0
+
+
+def transport_floor(image: np.ndarray, camera, rate_hz: float, duration_s: float) -> dict:
+    """The echo phase: publish -> `depth` received with an echo process in the node's place."""
+    domain = next_domain_id()
+    echo = subprocess.Popen([sys.executable, __file__, "--echo-domain", str(domain)], env=ros_environment(domain))
+    peer = Peer(domain, count_only=("depth",))
+    try:
+        peer.wait_for(lambda: peer.image_pub.get_subscription_count() > 0
+                      and peer.subscriptions["depth"].get_publisher_count() > 0, 60, "the echo process to connect")
+        time.sleep(1.0)
+        publish_phase(peer, image, camera, 5.0, 1.0, 1 * SEC)  # warm-up
+        return publish_phase(peer, image, camera, rate_hz, duration_s, 100 * SEC)
+    finally:
+        peer.close()
+        echo.terminate()
+        echo.wait(10)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", help="default: the bundled model, else the default (untrained) architecture")
@@ -67,8 +117,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--burst-rate", type=float, default=30.0, help="publish rate of the throughput phase (Hz)")
     parser.add_argument("--burst-duration", type=float, default=10.0)
     parser.add_argument("--repeats", type=int, default=3, help="rounds of bare predictor + both phases")
+    parser.add_argument("--echo-duration", type=float, default=10.0, help="length of the echo phase (s)")
+    parser.add_argument("--echo-domain", type=int, help=argparse.SUPPRESS)  # internal: run as the echo process
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
+    if args.echo_domain is not None:
+        return run_echo(args.echo_domain)
 
     checkpoint = args.checkpoint or bundled_checkpoint()
     if checkpoint is None:
@@ -120,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         peer.close()
         node.stop()
+    floor = transport_floor(image, camera, args.rate, args.echo_duration)
 
     def median_of(key, phase=None):
         return float(np.median([(r[phase] if phase else r)[key] for r in rounds]))
@@ -130,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
               "latency_ms_p50": median_of("latency_ms_p50", "latency_phase"),
               "latency_over_bare": median_of("latency_over_bare"),
               "throughput_output_hz": median_of("output_hz", "throughput_phase"),
+              "transport_floor": floor,
+              # the best e2e / bare any node could reach here: bare predictor plus the echo's round trip
+              "latency_over_bare_floor": (median_of("bare_predictor_ms_p50") + floor["latency_ms_p50"])
+                                         / median_of("bare_predictor_ms_p50"),
               "node_diagnostics": diagnostics}
     print(f"{args.backend}, {args.threads} thread(s), 375x1242 -> {args.inference_height} rows, {args.repeats} rounds")
     print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | in the node: predictor / paired->sent ms "
@@ -143,6 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| median | {report['bare_predictor_ms_p50']:.1f} | {report['latency_ms_p50']:.1f} | "
           f"{report['latency_over_bare']:.2f} | {median_of('node_inference_ms_p50'):.1f} / {median_of('node_latency_ms_p50'):.1f} "
           f"| | {report['throughput_output_hz']:.1f} | |")
+    print(f"echo in the node's place (DDS round trip of the image and a depth-sized reply, no work): "
+          f"p50 {floor['latency_ms_p50']:.1f} ms, p90 {floor['latency_ms_p90']:.1f} ms; so e2e / bare >= "
+          f"{report['latency_over_bare_floor']:.2f} for any node here")
     print(f"node counted {diagnostics.get('frames_in')} in, {diagnostics.get('frames_out')} out, "
           f"{diagnostics.get('frames_dropped')} dropped ({', '.join(f'{k[8:]}: {v}' for k, v in diagnostics.items() if k.startswith('dropped.'))})")
     if args.json:
