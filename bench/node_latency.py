@@ -111,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", help="default: the bundled model, else the default (untrained) architecture")
     parser.add_argument("--backend", default="onnxruntime", choices=("onnxruntime", "torch"))
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=2, help="the node's inference_workers")
     parser.add_argument("--inference-height", type=int, default=192)
     parser.add_argument("--rate", type=float, default=10.0, help="publish rate of the latency phase (Hz)")
     parser.add_argument("--duration", type=float, default=30.0, help="length of the latency phase (s)")
@@ -146,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
 
     domain = next_domain_id()
     node = NodeProcess(domain, checkpoint=str(checkpoint), backend=args.backend, threads=args.threads,
+                       inference_workers=args.workers,
                        inference_height=args.inference_height, qos_reliability="reliable", queue_policy="latest",
                        points_stride=2)
     # every output is subscribed; all arrive undecoded and are only counted and stamped, so that the
@@ -179,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     def median_of(key, phase=None):
         return float(np.median([(r[phase] if phase else r)[key] for r in rounds]))
 
-    report = {"backend": args.backend, "threads": args.threads, "inference_height": args.inference_height,
+    report = {"backend": args.backend, "threads": args.threads, "inference_workers": args.workers, "inference_height": args.inference_height,
               "repeats": args.repeats, "rounds": rounds,
               "bare_predictor_ms_p50": median_of("bare_predictor_ms_p50"),
               "latency_ms_p50": median_of("latency_ms_p50", "latency_phase"),
@@ -190,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
               "latency_over_bare_floor": (median_of("bare_predictor_ms_p50") + floor["latency_ms_p50"])
                                          / median_of("bare_predictor_ms_p50"),
               "node_diagnostics": diagnostics}
-    print(f"{args.backend}, {args.threads} thread(s), 375x1242 -> {args.inference_height} rows, {args.repeats} rounds")
+    print(f"{args.backend}, {args.workers} worker(s) of {args.threads} thread(s), 375x1242 -> {args.inference_height} rows, {args.repeats} rounds")
     print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | in the node: predictor / paired->sent ms "
           "| 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
     print("|---|---|---|---|---|---|---|---|")

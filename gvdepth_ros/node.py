@@ -2,9 +2,10 @@
 
 A thin rclpy layer over :class:`gvdepth_core.predictor.Predictor`: message conversions come from
 :mod:`gvdepth_ros.conversions`, pairing from :mod:`gvdepth_ros.sync`, parameters from
-:mod:`gvdepth_ros.settings`. Subscription callbacks only pair and enqueue; one worker thread runs
-inference and publishes, so DDS callbacks never block. Every incoming frame is either published or
-counted as dropped with a reason on /diagnostics.
+:mod:`gvdepth_ros.settings`. Subscription callbacks only pair and enqueue; worker threads
+(``inference_workers``) run inference and publish `depth`, in arrival order (:mod:`gvdepth_ros.ordering`),
+and a publisher thread sends the other outputs, so DDS callbacks never block. Every incoming frame is
+either published or counted as dropped with a reason on /diagnostics.
 """
 from __future__ import annotations
 
@@ -37,6 +38,7 @@ from gvdepth_core.preview import colorize_depth
 from .conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info, image_to_array,
                           pointcloud2_fields)
 from .odometry import PitchHistory
+from .ordering import InOrder
 from .settings import PARAMETERS, SPECS, NodeSettings, validate
 from .stats import FrameStats
 from .sync import StampSync, stamp_to_ns
@@ -111,16 +113,22 @@ class DepthNode(Node):
         self.add_pre_set_parameters_callback(self._count_bad_parameters)
         self.add_on_set_parameters_callback(self._on_parameters)
 
-        # Two stages: the worker runs inference and publishes `depth` at once; the publisher resamples and
-        # publishes the other outputs while the worker already runs the next frame. The one-slot hand-off
-        # makes the worker wait rather than drop when the publisher falls behind.
+        # Two stages: workers run inference and publish `depth` at once; the publisher resamples and
+        # publishes the other outputs while the workers already run the next frames. The one-slot hand-off
+        # makes a worker wait rather than drop when the publisher falls behind. With several workers,
+        # frames overlap on the cores the publisher and DDS leave idle (one thread each scales better
+        # than intra-op threads for these small convolutions; see README), and leave in arrival order.
+        self._order = InOrder()
         self._outbox: queue.Queue = queue.Queue(maxsize=1)
-        self._worker = threading.Thread(target=self._work, name="gvdepth-inference", daemon=True)
+        self._workers = [threading.Thread(target=self._work, name=f"gvdepth-inference-{i}", daemon=True)
+                         for i in range(s.inference_workers)]
         self._publisher = threading.Thread(target=self._publish_outputs, name="gvdepth-publisher", daemon=True)
-        self._worker.start()
+        for worker in self._workers:
+            worker.start()
         self._publisher.start()
         self.get_logger().info(
-            f"ready: {s.backend} on {s.device}, {s.threads} thread(s), inference height {s.inference_height or 'native'}, "
+            f"ready: {s.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
+            f"inference height {s.inference_height or 'native'}, "
             f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
 
     # ---- parameters -----------------------------------------------------------------------------
@@ -232,7 +240,7 @@ class DepthNode(Node):
 
     # ---- the worker -----------------------------------------------------------------------------
     def _work(self) -> None:
-        torch.set_num_threads(self._settings.threads)
+        torch.set_num_threads(self._settings.threads)  # process-wide; every worker sets the same
         while True:
             with self._wake:
                 while not self._queue and not self._stopping:
@@ -240,12 +248,15 @@ class DepthNode(Node):
                 if self._stopping:
                     return
                 image, info, ready = self._queue.popleft()
+                ticket = self._order.ticket()  # under the queue's lock: tickets follow arrival order
             try:
-                self._process(image, info, ready)
+                self._process(image, info, ready, ticket)
             except FrameRejected as err:
                 self._drop(err.reason, str(err))
             except Exception as err:  # keep serving: an unexpected failure costs one frame, counted
                 self._drop("inference_error", f"{type(err).__name__}: {err}")
+            finally:
+                self._order.done(ticket)  # a frame without output must not hold back the later ones
 
     def _camera_pose(self, s: NodeSettings, stamp_ns: int) -> tuple[float, float, str]:
         if not s.use_odometry_pitch:
@@ -253,7 +264,7 @@ class DepthNode(Node):
         pitch, source = self._odometry.pitch_at(stamp_ns, s.camera_pitch, s.odometry_timeout)
         return s.camera_height, pitch, source
 
-    def _process(self, msg: Image, info: CameraInfo, ready: float) -> None:
+    def _process(self, msg: Image, info: CameraInfo, ready: float, ticket: int) -> None:
         with self._lock:
             s, predictor = self._settings, self._predictor
         if msg.encoding not in INPUT_ENCODINGS:
@@ -283,12 +294,14 @@ class DepthNode(Node):
         if not (wanted or want_points or want_preview):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
-        if "depth" in wanted:  # first, so that latency is inference plus one message
-            self._depth_pubs["depth"].publish(Image(header=msg.header, **array_to_image_fields(pred.depth, "32FC1")))
-        # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms
-        latency_ms = (time.perf_counter() - ready) * 1000.0
-        self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
-                          want_preview, latency_ms))
+        depth = array_to_image_fields(pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
+        with self._order.turn(ticket):
+            if depth is not None:  # first, so that latency is inference plus one message
+                self._depth_pubs["depth"].publish(Image(header=msg.header, **depth))
+            # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms
+            latency_ms = (time.perf_counter() - ready) * 1000.0
+            self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
+                              want_preview, latency_ms))
 
     def _publish_outputs(self) -> None:
         while (job := self._outbox.get()) is not None:
@@ -352,7 +365,8 @@ class DepthNode(Node):
         with self._wake:
             self._stopping = True
             self._wake.notify_all()
-        self._worker.join(timeout=10.0)
+        for worker in self._workers:
+            worker.join(timeout=10.0)
         with contextlib.suppress(queue.Full):  # the publisher drains what the worker handed over, then ends
             self._outbox.put(None, timeout=10.0)
         self._publisher.join(timeout=10.0)

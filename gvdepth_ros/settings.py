@@ -33,6 +33,8 @@ PARAMETERS: tuple[Spec, ...] = (
          choices=("onnxruntime", "torch"), rebuilds_predictor=True),
     Spec("device", "cpu", "inference device", choices=("cpu", "cuda"), rebuilds_predictor=True),
     Spec("threads", 1, "intra-op threads for inference", 1, 64, rebuilds_predictor=True),
+    Spec("inference_workers", 2, "frames predicted at once, each on its own thread with `threads` intra-op "
+         "threads; outputs still leave in arrival order", 1, 16, read_only=True),
     Spec("inference_height", 192, "network input height in pixels (width keeps the aspect ratio); 0 = native size",
          0, 4096, rebuilds_predictor=True),
     Spec("camera_height", 1.65, "camera height above the ground plane (m)", 0.05, 20.0),

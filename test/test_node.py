@@ -277,3 +277,25 @@ def test_sigterm_mid_inference_shuts_down_cleanly(ros, kitti_frame):
     peer.wait_diagnostics(lambda d: int(d["frames_in"]) >= 2, what="frames in flight")
     assert node.stop(signal.SIGTERM) == 0, node.output()
     assert "Traceback" not in node.output(), node.output()
+
+
+def test_with_several_workers_outputs_leave_in_arrival_order(ros, kitti_frame):
+    # alternate a full-size and a small frame at native inference size: without the ordering, the small
+    # frame's worker would finish and publish before the large frame's
+    image, camera = kitti_frame
+    small = cv2.resize(image, (310, 94), interpolation=cv2.INTER_AREA)
+    small_camera = camera.resize(310, 94)
+    node, peer = ros(inference_height=0, inference_workers=2, queue_policy="all")
+    stamps = [(100 + i) * SEC for i in range(8)]
+    for i, stamp_ns in enumerate(stamps):
+        frame, cam = (image, camera) if i % 2 == 0 else (small, small_camera)
+        peer.send(image_message(frame, "bgr8", stamp_ns), camera_info_message(cam, stamp_ns))
+    try:
+        peer.wait_for(lambda: len(peer.received["depth"]) >= 8 and len(peer.received["points"]) >= 8, 60,
+                      "8 depth maps and point clouds")
+    except TimeoutError as err:
+        raise AssertionError(f"{err}; diagnostics: {peer.diagnostics()}\n{node.output()[-3000:]}") from err
+    for topic in ("depth", "points", "uncertainty_vertical"):
+        got = [m.header.stamp.sec * SEC + m.header.stamp.nanosec for m in peer.received[topic]]
+        assert got == stamps, f"{topic} left out of order: {got}"
+    assert [m.width for m in peer.received["depth"]] == [1242, 310] * 4
