@@ -120,7 +120,8 @@ class DepthNode(Node):
         # than intra-op threads for these small convolutions; see README), and leave in arrival order.
         self._order = InOrder()
         self._outbox: queue.Queue = queue.Queue(maxsize=1)
-        self._workers = [threading.Thread(target=self._work, name=f"gvdepth-inference-{i}", daemon=True)
+        self._idle: list[int] = []  # idle workers, most recent last (guarded by _wake)
+        self._workers = [threading.Thread(target=self._work, args=(i,), name=f"gvdepth-inference-{i}", daemon=True)
                          for i in range(s.inference_workers)]
         self._publisher = threading.Thread(target=self._publish_outputs, name="gvdepth-publisher", daemon=True)
         for worker in self._workers:
@@ -220,7 +221,7 @@ class DepthNode(Node):
                     self._queue.popleft()
                     self._drop("queue_full", f"queue_size={self._settings.queue_size} frames waiting: dropped the oldest")
                 self._queue.append((pair.image, pair.info, time.perf_counter()))
-                self._wake.notify()
+                self._wake.notify_all()  # the waiting workers pick which of them takes it
 
     def _drop(self, reason: str, detail: str, log: bool = True) -> None:
         self.stats.drop(reason, detail)
@@ -239,16 +240,22 @@ class DepthNode(Node):
         self.get_logger().warning(f"frame dropped ({reason}): {detail}{more}")
 
     # ---- the worker -----------------------------------------------------------------------------
-    def _work(self) -> None:
+    def _work(self, index: int) -> None:
         torch.set_num_threads(self._settings.threads)  # process-wide; every worker sets the same
         while True:
             with self._wake:
-                while not self._queue and not self._stopping:
+                # The most recently idle worker takes the next frame: below full load one thread does all the
+                # work, as with a single worker, and the others join only when frames overlap.
+                self._idle.append(index)
+                while not self._stopping and not (self._queue and self._idle[-1] == index):
                     self._wake.wait()
+                self._idle.remove(index)
                 if self._stopping:
                     return
                 image, info, ready = self._queue.popleft()
                 ticket = self._order.ticket()  # under the queue's lock: tickets follow arrival order
+                if self._queue:
+                    self._wake.notify_all()  # more frames wait (queue_policy all): the next idle worker
             try:
                 self._process(image, info, ready, ticket)
             except FrameRejected as err:
