@@ -161,10 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         # Rounds interleave the bare predictor (node idle) with the node phases, so that each ratio is
         # measured side by side; the summary is the median over rounds (this machine is shared and noisy).
         for r in range(args.repeats):
-            bare = time_bare()
+            before = time_bare()
             latency = publish_phase(peer, image, camera, args.rate, args.duration, (1000 + 10000 * r) * SEC)
             time.sleep(1.2)  # a /diagnostics of this phase: the node's own window of the last 200 frames
             inside = peer.diagnostics()
+            # timed on both sides of the latency phase: this machine's speed drifts by 20-30% within minutes
+            bare = before + time_bare()
             burst = publish_phase(peer, image, camera, args.burst_rate, args.burst_duration, (5000 + 10000 * r) * SEC)
             rounds.append({"bare_predictor_ms_p50": float(np.median(bare)),
                            "bare_predictor_ms_p90": float(np.percentile(bare, 90)),
