@@ -95,9 +95,7 @@ def transport_floor(image: np.ndarray, camera, rate_hz: float, duration_s: float
     echo = subprocess.Popen([sys.executable, __file__, "--echo-domain", str(domain)], env=ros_environment(domain))
     peer = Peer(domain, count_only=("depth",))
     try:
-        peer.wait_for(lambda: peer.image_pub.get_subscription_count() > 0
-                      and peer.subscriptions["depth"].get_publisher_count() > 0, 60, "the echo process to connect")
-        time.sleep(1.0)
+        peer.wait_connected(60, topics=("depth",), camera_info=False, parameters=False)
         publish_phase(peer, image, camera, 5.0, 1.0, 1 * SEC)  # warm-up
         return publish_phase(peer, image, camera, rate_hz, duration_s, 100 * SEC)
     finally:

@@ -189,12 +189,13 @@ class Peer:
                 self._cond.wait(min(left, 0.1))
 
     def wait_connected(self, timeout: float = 60.0, topics: tuple[str, ...] = tuple(OUTPUT_TOPICS),
-                       odometry: bool = False) -> None:
-        """Wait until the node subscribes to our inputs and publishes the outputs we listen to."""
-        pubs = [self.image_pub, self.info_pub] + ([self.odom_pub] if odometry else [])
+                       odometry: bool = False, camera_info: bool = True, parameters: bool = True) -> None:
+        """Wait until the node subscribes to our inputs and publishes the outputs we listen to (and serves
+        parameters: a stand-in that does not is waited for with ``parameters=False``)."""
+        pubs = [self.image_pub] + ([self.info_pub] if camera_info else []) + ([self.odom_pub] if odometry else [])
         self.wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs)
                       and all(self.subscriptions[t].get_publisher_count() > 0 for t in topics)
-                      and self.param_client.service_is_ready(), timeout, "the node to connect")
+                      and (not parameters or self.param_client.service_is_ready()), timeout, "the node to connect")
         # Matching is seen from our side only; the node's readers may match our writers a little later, and
         # a volatile reader discards what came before. Give discovery (0.1 s announcements) time to settle.
         time.sleep(1.0)

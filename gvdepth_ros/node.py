@@ -241,7 +241,7 @@ class DepthNode(Node):
 
     # ---- the worker -----------------------------------------------------------------------------
     def _work(self, index: int) -> None:
-        torch.set_num_threads(self._settings.threads)  # process-wide; every worker sets the same
+        # (intra-op threads are the Predictor's: it sets them when it is built or rebuilt)
         while True:
             with self._wake:
                 # The most recently idle worker takes the next frame: below full load one thread does all the
