@@ -5,7 +5,7 @@ Publishes a 375x1242 frame (inference at 192 rows) from this process to the node
 output subscribed (points included), and measures end-to-end latency (publish -> `depth` received), output
 rate and drops. The bare Predictor is timed in this process in the same run, with the node idle.
 A last phase replaces the node with an echo process (this script with --echo-domain), which answers each
-image with a prebuilt depth-sized 32FC1 image at once: the DDS round trip of the two messages, a floor under
+image with a depth-sized 32FC1 image of zeros at once, serialized as the node serializes depth: the DDS round trip of the two messages, a floor under
 the node's end-to-end latency that no node code can remove.
 
     python bench/node_latency.py --json out/node_latency.json [--rate 10 --duration 30] [--threads 1] [--repeats 3]
@@ -26,6 +26,8 @@ from gvdepth_core.checkpoint import bundled_checkpoint, save_checkpoint
 from gvdepth_core.demo import kitti_like_camera, make_demo_frame
 from gvdepth_core.model import build_model
 from gvdepth_core.predictor import Predictor
+from gvdepth_ros.cdr import serialize_image
+from gvdepth_ros.conversions import array_to_image_fields
 from gvdepth_ros.harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id, ros_environment
 from gvdepth_ros.harness import stamp as harness_stamp
 
@@ -71,15 +73,15 @@ def run_echo(domain_id: int) -> int:
     rclpy.init(domain_id=domain_id)
     node = rclpy.create_node("gvdepth_node")
     reliable = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
-    reply = image_message(np.zeros((375, 1242), np.float32), "32FC1", 0)
+    depth = np.zeros((375, 1242), np.float32)
     publisher = node.create_publisher(Image, "depth", reliable)
 
     def answer(msg: Image) -> None:
-        if (reply.height, reply.width) != (msg.height, msg.width):
-            reply.height, reply.width, reply.step = msg.height, msg.width, msg.width * 4
-            reply.data = bytes(msg.height * msg.width * 4)
-        reply.header = msg.header
-        publisher.publish(reply)
+        nonlocal depth
+        if depth.shape != (msg.height, msg.width):
+            depth = np.zeros((msg.height, msg.width), np.float32)
+        # serialized per message, as the node sends depth
+        publisher.publish(serialize_image(msg.header, array_to_image_fields(depth, "32FC1", copy=False)))
 
     node.create_subscription(Image, "image", answer, reliable)
     try:

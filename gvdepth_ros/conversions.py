@@ -65,8 +65,14 @@ def message_bytes(array: np.ndarray) -> array_module.array:
     return data
 
 
-def array_to_image_fields(array: np.ndarray, encoding: str) -> dict[str, Any]:
-    """H x W [x C] array -> the fields of a sensor_msgs/Image (without header), data as :func:`message_bytes`."""
+def _message_data(array: np.ndarray, copy: bool) -> Any:
+    # copy=False: a view for :mod:`gvdepth_ros.cdr`, which copies it once into the serialized message
+    return message_bytes(array) if copy else memoryview(array).cast("B")
+
+
+def array_to_image_fields(array: np.ndarray, encoding: str, *, copy: bool = True) -> dict[str, Any]:
+    """H x W [x C] array -> the fields of a sensor_msgs/Image (without header), data as :func:`message_bytes`,
+    or with ``copy=False`` a memoryview of the (little-endian, contiguous) pixels, valid while they live."""
     if encoding not in ENCODINGS:
         raise ValueError(f"cannot write encoding {encoding!r}")
     dtype, channels = ENCODINGS[encoding]
@@ -74,7 +80,7 @@ def array_to_image_fields(array: np.ndarray, encoding: str) -> dict[str, Any]:
     if array.ndim != (3 if channels > 1 else 2) or (channels > 1 and array.shape[2] != channels):
         raise ValueError(f"{encoding} needs shape H x W{' x %d' % channels if channels > 1 else ''}, got {array.shape}")
     return {"height": array.shape[0], "width": array.shape[1], "encoding": encoding, "is_bigendian": 0,
-            "step": array.shape[1] * channels * array.itemsize, "data": message_bytes(array)}
+            "step": array.shape[1] * channels * array.itemsize, "data": _message_data(array, copy)}
 
 
 def camera_info_fields(camera: Camera) -> dict[str, Any]:
@@ -138,12 +144,12 @@ def pitch_from_quaternion(x: float, y: float, z: float, w: float) -> float:
     return math.asin(sin_pitch)
 
 
-def pointcloud2_fields(points: np.ndarray) -> dict[str, Any]:
+def pointcloud2_fields(points: np.ndarray, *, copy: bool = True) -> dict[str, Any]:
     """A numpy structured array of float32 (and uint32 ``rgb``) fields -> sensor_msgs/PointCloud2 fields.
 
     ``points`` is 1-D (unorganized, height 1) or 2-D (organized, H x W). Returns height, width, fields
     (as dicts of name/offset/datatype/count for the caller's PointField class), is_bigendian,
-    point_step, row_step, data (:func:`message_bytes`) and is_dense.
+    point_step, row_step, data (:func:`message_bytes`, or a memoryview with ``copy=False``) and is_dense.
     """
     datatypes = {np.dtype(np.float32): 7, np.dtype(np.float64): 8, np.dtype(np.uint32): 6, np.dtype(np.uint8): 2}
     if points.dtype.names is None:
@@ -160,7 +166,7 @@ def pointcloud2_fields(points: np.ndarray) -> dict[str, Any]:
     has_nan = any(np.isnan(data[name]).any() for name in ("x", "y", "z") if name in data.dtype.names)
     return {"height": height, "width": width, "fields": fields, "is_bigendian": False,
             "point_step": points.dtype.itemsize, "row_step": points.dtype.itemsize * width,
-            "data": message_bytes(data), "is_dense": not has_nan}
+            "data": _message_data(data, copy), "is_dense": not has_nan}
 
 
 def pointcloud2_to_array(msg: Any) -> np.ndarray:

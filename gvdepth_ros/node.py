@@ -27,7 +27,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from gvdepth_core import geometry
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
@@ -35,6 +35,7 @@ from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction,
                                     responsive_gil)
 from gvdepth_core.preview import colorize_depth
 
+from .cdr import serialize_image, serialize_pointcloud2
 from .conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info, image_to_array,
                           pointcloud2_fields)
 from .odometry import PitchHistory
@@ -301,10 +302,10 @@ class DepthNode(Node):
         if not (wanted or want_points or want_preview):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
-        depth = array_to_image_fields(pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
+        depth = self._image_bytes(msg, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
         with self._order.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
-                self._depth_pubs["depth"].publish(Image(header=msg.header, **depth))
+                self._depth_pubs["depth"].publish(depth)
             # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms
             latency_ms = (time.perf_counter() - ready) * 1000.0
             self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
@@ -315,20 +316,24 @@ class DepthNode(Node):
             msg, pred, array, encoding, s, topics, want_points, want_preview, latency_ms = job
             try:
                 for topic in topics:
-                    out = Image(header=msg.header, **array_to_image_fields(getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
-                    self._depth_pubs[topic].publish(out)
+                    self._depth_pubs[topic].publish(self._image_bytes(msg, getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
                 if want_points:
                     self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s))
                 if want_preview:
                     preview = colorize_depth(pred.depth, max_depth=s.max_depth)
-                    self._preview_pub.publish(Image(header=msg.header, **array_to_image_fields(preview, "bgr8")))
+                    self._preview_pub.publish(self._image_bytes(msg, preview, "bgr8"))
             except Exception as err:  # counted like any failed frame; the next one is published as usual
                 self._drop("publish_error", f"{type(err).__name__}: {err}")
                 continue
             self.stats.frame_out(pred.inference_ms, latency_ms)
 
     @staticmethod
-    def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> PointCloud2:
+    def _image_bytes(msg: Image, array: np.ndarray, encoding: str) -> bytes:
+        # serialized here in one copy of the pixels; a message object would cost rclpy two (see cdr)
+        return serialize_image(msg.header, array_to_image_fields(array, encoding, copy=False))
+
+    @staticmethod
+    def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> bytes:
         step = s.points_stride
         depth = pred.depth[::step, ::step]
         camera = pred.camera.subsample(step)
@@ -342,9 +347,8 @@ class DepthNode(Node):
         if s.points_rgb:
             rgb = image_to_rgb8(array[::step, ::step], encoding).astype(np.uint32)
             points["rgb"] = ((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]).view(np.float32)
-        fields = pointcloud2_fields(points if s.points_organized else points[valid])
-        fields["fields"] = [PointField(**f) for f in fields["fields"]]
-        return PointCloud2(header=msg.header, **fields)
+        return serialize_pointcloud2(msg.header, pointcloud2_fields(points if s.points_organized else points[valid],
+                                                                    copy=False))
 
     # ---- diagnostics and shutdown ----------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
