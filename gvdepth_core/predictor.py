@@ -228,14 +228,15 @@ class Predictor:
             image = cv2.resize(np.ascontiguousarray(image), (net_camera.width, net_camera.height),
                                interpolation=cv2.INTER_AREA)
         raw = self.run_network(image_to_rgb(image, encoding), net_camera)
-        maps = {}
-        for name in PREDICTION_MAPS:
-            low = np.array(raw[name], dtype=np.float32)  # our own copy, masked in place
-            upper = self.max_depth_m if name in DEPTH_MAPS else np.finfo(np.float32).max  # finite
-            with np.errstate(invalid="ignore"):
-                # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling;
-                # NaN fails both comparisons
-                np.putmask(low, ~((low > 0) & (low <= upper)), np.float32(np.nan))
-            maps[name] = low
+        # All maps in one array (our own copy, masked in place): a handful of numpy calls rather than a few
+        # per map. Each call drops and retakes the GIL, and in the node a publisher thread holds the GIL
+        # through each ~1 ms DDS write; predict() then waits at every retake.
+        maps = np.stack([raw[name] for name in PREDICTION_MAPS]).astype(np.float32, copy=False)
+        upper = np.array([self.max_depth_m if name in DEPTH_MAPS else np.finfo(np.float32).max  # finite
+                          for name in PREDICTION_MAPS], np.float32)[:, None, None]
+        with np.errstate(invalid="ignore"):
+            # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling;
+            # NaN fails both comparisons
+            np.putmask(maps, ~((maps > 0) & (maps <= upper)), np.float32(np.nan))
         elapsed_ms = (time.perf_counter() - start) * 1000.0
-        return Prediction(maps, camera, net_camera, elapsed_ms)
+        return Prediction(dict(zip(PREDICTION_MAPS, maps)), camera, net_camera, elapsed_ms)
