@@ -5,6 +5,7 @@ model or the geometry directly.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from contextlib import contextmanager
@@ -17,7 +18,7 @@ import torch
 
 from .checkpoint import load_checkpoint
 from .geometry import Camera
-from .model import OUTPUT_NAMES, GVDepthModel
+from .model import GVDepthModel
 
 #: Image encodings :meth:`Predictor.predict` accepts (sensor_msgs/Image names). 16-bit mono is scaled
 #: by 1/65535; cameras that put 12 bits in a 16-bit container should be rescaled by the caller.
@@ -155,6 +156,31 @@ def image_to_rgb8(image: np.ndarray, encoding: str) -> np.ndarray:
     return np.repeat(mono.reshape(mono.shape[0], mono.shape[1], 1), 3, axis=2)
 
 
+class PredictionGraph(torch.nn.Module):
+    """What a Predictor runs: the model's :data:`PREDICTION_MAPS` as one [B, 5, H, W] output, NaN where a
+    value is not in (0, upper]: ``max_depth_m`` for depths, the float32 maximum for Σ (non-finite fails
+    both comparisons).
+
+    Masking in the graph (onnxruntime or torch) leaves predict() one array and no per-map numpy work. In the
+    node every numpy call retakes the GIL, which the publisher thread holds through each ~1 ms DDS write:
+    with a thread holding the GIL in 0.7 ms slices, predict() took 37% longer with masking in numpy per
+    map, 25% with one stacked array. The canonical maps are not outputs, so onnxruntime skips their
+    upsampling.
+    """
+
+    def __init__(self, model: GVDepthModel, max_depth_m: float):
+        super().__init__()
+        self.model = model
+        upper = [max_depth_m if name in DEPTH_MAPS else float(np.finfo(np.float32).max) for name in PREDICTION_MAPS]
+        self.register_buffer("upper", torch.tensor(upper, dtype=torch.float32).view(1, -1, 1, 1), persistent=False)
+
+    def forward(self, image: torch.Tensor, camera: torch.Tensor) -> torch.Tensor:
+        out = self.model(image, camera)
+        maps = torch.cat([out[name] for name in PREDICTION_MAPS], dim=1)
+        # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling to the input
+        return maps.masked_fill(~((maps > 0) & (maps <= self.upper)), math.nan)
+
+
 class Predictor:
     """Runs a GVDepth model on single frames.
 
@@ -183,19 +209,20 @@ class Predictor:
             torch.set_num_threads(int(threads))
             limit_blas_threads(1)
         self.model.to(device)
+        self._graph = PredictionGraph(self.model, self.max_depth_m).to(device).eval()
         self._session = self._make_session() if backend == "onnxruntime" else None
 
     def _make_session(self):
         import onnxruntime as ort
 
-        from .export import export_onnx
+        from .export import export_graph
 
         options = ort.SessionOptions()
         if self.threads is not None:
             options.intra_op_num_threads = int(self.threads)
             options.inter_op_num_threads = 1
         providers = ["CUDAExecutionProvider", "CPUExecutionProvider"] if self.device == "cuda" else ["CPUExecutionProvider"]
-        return ort.InferenceSession(export_onnx(self.model.cpu()), options, providers=providers)
+        return ort.InferenceSession(export_graph(self._graph.cpu(), ("maps",)), options, providers=providers)
 
     # ---------------------------------------------------------------------------------------------
     def inference_camera(self, camera: Camera) -> Camera:
@@ -205,16 +232,15 @@ class Predictor:
         width = max(1, round(camera.width * self.inference_height / camera.height))
         return camera.resize(width, self.inference_height)
 
-    def run_network(self, rgb: np.ndarray, camera: Camera) -> dict[str, np.ndarray]:
-        """Raw network maps (H x W float32) for an RGB float image already at the camera's size."""
+    def run_network(self, rgb: np.ndarray, camera: Camera) -> np.ndarray:
+        """:class:`PredictionGraph`'s maps (5 x H x W float32, masked) for an RGB float image already at the
+        camera's size."""
         image = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None])
         cam = camera.tensor()[None]
         if self._session is not None:
-            outs = self._session.run(None, {"image": image, "camera": cam.numpy()})
-            return {name: out[0, 0] for name, out in zip(OUTPUT_NAMES, outs)}
+            return self._session.run(None, {"image": image, "camera": cam.numpy()})[0][0]
         with torch.inference_mode():
-            outs = self.model(torch.from_numpy(image).to(self.device), cam.to(self.device))
-        return {name: outs[name][0, 0].float().cpu().numpy() for name in OUTPUT_NAMES}
+            return self._graph(torch.from_numpy(image).to(self.device), cam.to(self.device))[0].float().cpu().numpy()
 
     def predict(self, image: np.ndarray, camera: Camera, encoding: str = "rgb8") -> Prediction:
         """Depth and per-cue uncertainties for one image (see :data:`SUPPORTED_ENCODINGS`)."""
@@ -227,16 +253,6 @@ class Predictor:
             # resize the integer image: a quarter of the pixels to convert to float afterwards
             image = cv2.resize(np.ascontiguousarray(image), (net_camera.width, net_camera.height),
                                interpolation=cv2.INTER_AREA)
-        raw = self.run_network(image_to_rgb(image, encoding), net_camera)
-        # All maps in one array (our own copy, masked in place): a handful of numpy calls rather than a few
-        # per map. Each call drops and retakes the GIL, and in the node a publisher thread holds the GIL
-        # through each ~1 ms DDS write; predict() then waits at every retake.
-        maps = np.stack([raw[name] for name in PREDICTION_MAPS]).astype(np.float32, copy=False)
-        upper = np.array([self.max_depth_m if name in DEPTH_MAPS else np.finfo(np.float32).max  # finite
-                          for name in PREDICTION_MAPS], np.float32)[:, None, None]
-        with np.errstate(invalid="ignore"):
-            # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling;
-            # NaN fails both comparisons
-            np.putmask(maps, ~((maps > 0) & (maps <= upper)), np.float32(np.nan))
+        maps = self.run_network(image_to_rgb(image, encoding), net_camera)
         elapsed_ms = (time.perf_counter() - start) * 1000.0
         return Prediction(dict(zip(PREDICTION_MAPS, maps)), camera, net_camera, elapsed_ms)

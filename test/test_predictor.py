@@ -92,19 +92,25 @@ def test_full_resolution_maps_are_resampled_only_when_read(tiny_checkpoint):
     assert (pred.depth == 1).all()
 
 
-def test_non_finite_non_positive_and_too_far_outputs_become_nan(tiny_checkpoint):
-    values = np.array([[np.inf, -1.0, 0.0, np.nan, 100.0, 5.0]] * 2, np.float32)
+@pytest.mark.parametrize("backend", ["torch", "onnxruntime"])
+def test_non_finite_non_positive_and_too_far_outputs_become_nan(backend):
+    import torch
 
-    class Crafted(Predictor):
-        def run_network(self, rgb, camera):
-            return {name: values.copy() for name in ("depth", "depth_focal", "depth_vertical", "sigma_focal",
-                                                      "sigma_vertical", "canonical_focal", "canonical_vertical")}
+    values = torch.tensor([[np.inf, -1.0, 0.0, np.nan, 100.0, 5.0]] * 2)
+
+    class Crafted(torch.nn.Module):  # a model whose every map is ``values``, whatever the input
+        def forward(self, image, camera):
+            tie = 1.0 + 0.0 * (image.mean() + camera.sum())  # keeps both inputs in the exported graph
+            return {name: (values * tie).expand(image.shape[0], 1, 2, 6) for name in
+                    ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")}
 
     camera = Camera(fx=10.0, fy=10.0, cx=3.0, cy=0.5, width=6, height=2, height_m=1.6, pitch_rad=0.0)
-    pred = Crafted(tiny_checkpoint, max_depth_m=80.0).predict(np.zeros((2, 6, 3), np.uint8), camera)
+    pred = Predictor(Crafted(), backend=backend, max_depth_m=80.0).predict(np.zeros((2, 6, 3), np.uint8), camera)
     nan = np.nan
-    np.testing.assert_array_equal(pred.network_map("depth")[0], [nan, nan, nan, nan, nan, 5.0])
-    np.testing.assert_array_equal(pred.network_map("sigma_vertical")[0], [nan, nan, nan, nan, 100.0, 5.0])
+    for name in ("depth", "depth_focal", "depth_vertical"):
+        np.testing.assert_array_equal(pred.network_map(name)[0], [nan, nan, nan, nan, nan, 5.0])
+    for name in ("sigma_focal", "sigma_vertical"):  # Σ has no max_depth
+        np.testing.assert_array_equal(pred.network_map(name)[0], [nan, nan, nan, nan, 100.0, 5.0])
 
 
 def test_image_to_rgb8_for_every_encoding():
