@@ -4,9 +4,10 @@
 Publishes a 375x1242 frame (inference at 192 rows) from this process to the node in a subprocess, with every
 output subscribed (points included), and measures end-to-end latency (publish -> `depth` received), output
 rate and drops. The bare Predictor is timed in this process in the same run, with the node idle.
-A last phase replaces the node with an echo process (this script with --echo-domain), which answers each
-image with a depth-sized 32FC1 image of zeros at once, serialized as the node serializes depth: the DDS round trip of the two messages, a floor under
-the node's end-to-end latency that no node code can remove.
+Each round ends with an echo phase: an echo process (this script with --echo-domain, in a domain of its own)
+stands in for the node and answers each image with a depth-sized 32FC1 image of zeros at once, serialized
+as the node serializes depth. That is the DDS round trip of the two messages, a floor under the node's
+end-to-end latency that no node code can remove; e2e minus echo is what the node itself adds.
 
     python bench/node_latency.py --json out/node_latency.json [--rate 10 --duration 30] [--threads 1] [--repeats 3]
 """
@@ -91,19 +92,27 @@ def run_echo(domain_id: int) -> int:
     return 0
 
 
-def transport_floor(image: np.ndarray, camera, rate_hz: float, duration_s: float) -> dict:
-    """The echo phase: publish -> `depth` received with an echo process in the node's place."""
-    domain = next_domain_id()
-    echo = subprocess.Popen([sys.executable, __file__, "--echo-domain", str(domain)], env=ros_environment(domain))
-    peer = Peer(domain, count_only=("depth",))
-    try:
-        peer.wait_connected(60, topics=("depth",), camera_info=False, parameters=False)
-        publish_phase(peer, image, camera, 5.0, 1.0, 1 * SEC)  # warm-up
-        return publish_phase(peer, image, camera, rate_hz, duration_s, 100 * SEC)
-    finally:
-        peer.close()
-        echo.terminate()
-        echo.wait(10)
+class Echo:
+    """The echo stand-in in a subprocess and its peer here, kept for the whole run (idle between phases)."""
+
+    def __init__(self) -> None:
+        domain = next_domain_id()
+        self.process = subprocess.Popen([sys.executable, __file__, "--echo-domain", str(domain)],
+                                        env=ros_environment(domain))
+        self.peer = Peer(domain, count_only=("depth",))
+
+    def start(self, image: np.ndarray, camera) -> None:
+        self.peer.wait_connected(60, topics=("depth",), camera_info=False, parameters=False)
+        publish_phase(self.peer, image, camera, 5.0, 1.0, 1 * SEC)  # warm-up
+
+    def phase(self, image: np.ndarray, camera, rate_hz: float, duration_s: float, base_ns: int) -> dict:
+        """publish -> `depth` received with the echo in the node's place."""
+        return publish_phase(self.peer, image, camera, rate_hz, duration_s, base_ns)
+
+    def close(self) -> None:
+        self.peer.close()
+        self.process.terminate()
+        self.process.wait(10)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--burst-rate", type=float, default=30.0, help="publish rate of the throughput phase (Hz)")
     parser.add_argument("--burst-duration", type=float, default=10.0)
     parser.add_argument("--repeats", type=int, default=3, help="rounds of bare predictor + both phases")
-    parser.add_argument("--echo-duration", type=float, default=10.0, help="length of the echo phase (s)")
+    parser.add_argument("--echo-duration", type=float, default=10.0, help="length of each round's echo phase (s)")
     parser.add_argument("--echo-domain", type=int, help=argparse.SUPPRESS)  # internal: run as the echo process
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
@@ -154,9 +163,11 @@ def main(argv: list[str] | None = None) -> int:
     # subscriber's own decoding and storage do not take the CPU the node runs on
     peer = Peer(domain, count_only=("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
                                     "points", "depth_preview"))
+    echo = Echo()
     rounds = []
     try:
         peer.wait_connected(timeout=120)
+        echo.start(image, camera)
         publish_phase(peer, image, camera, 5.0, 2.0, 1 * SEC)  # warm-up
         # Rounds interleave the bare predictor (node idle) with the node phases, so that each ratio is
         # measured side by side; the summary is the median over rounds (this machine is shared and noisy).
@@ -168,17 +179,23 @@ def main(argv: list[str] | None = None) -> int:
             # timed on both sides of the latency phase: this machine's speed drifts by 20-30% within minutes
             bare = before + time_bare()
             burst = publish_phase(peer, image, camera, args.burst_rate, args.burst_duration, (5000 + 10000 * r) * SEC)
-            rounds.append({"bare_predictor_ms_p50": float(np.median(bare)),
+            floor = echo.phase(image, camera, args.rate, args.echo_duration, (100 + 10000 * r) * SEC)
+            bare_ms = float(np.median(bare))
+            rounds.append({"bare_predictor_ms_p50": bare_ms,
                            "bare_predictor_ms_p90": float(np.percentile(bare, 90)),
-                           "latency_phase": latency, "throughput_phase": burst,
+                           "latency_phase": latency, "throughput_phase": burst, "echo_phase": floor,
                            "node_inference_ms_p50": float(inside.get("inference_ms_p50", "nan")),
                            "node_latency_ms_p50": float(inside.get("latency_ms_p50", "nan")),
-                           "latency_over_bare": latency["latency_ms_p50"] / float(np.median(bare))})
+                           "latency_over_bare": latency["latency_ms_p50"] / bare_ms,
+                           # the best e2e / bare any node could reach in this round: bare plus the echo's round trip
+                           "floor_over_bare": (bare_ms + floor["latency_ms_p50"]) / bare_ms,
+                           # what the node adds beyond the transport, as a share of the bare predictor
+                           "node_share": (latency["latency_ms_p50"] - floor["latency_ms_p50"] - bare_ms) / bare_ms})
         diagnostics = peer.diagnostics()
     finally:
+        echo.close()
         peer.close()
         node.stop()
-    floor = transport_floor(image, camera, args.rate, args.echo_duration)
 
     def median_of(key, phase=None):
         return float(np.median([(r[phase] if phase else r)[key] for r in rounds]))
@@ -189,26 +206,26 @@ def main(argv: list[str] | None = None) -> int:
               "latency_ms_p50": median_of("latency_ms_p50", "latency_phase"),
               "latency_over_bare": median_of("latency_over_bare"),
               "throughput_output_hz": median_of("output_hz", "throughput_phase"),
-              "transport_floor": floor,
-              # the best e2e / bare any node could reach here: bare predictor plus the echo's round trip
-              "latency_over_bare_floor": (median_of("bare_predictor_ms_p50") + floor["latency_ms_p50"])
-                                         / median_of("bare_predictor_ms_p50"),
+              "echo_ms_p50": median_of("latency_ms_p50", "echo_phase"),
+              "floor_over_bare": median_of("floor_over_bare"),
+              "node_share": median_of("node_share"),
               "node_diagnostics": diagnostics}
     print(f"{args.backend}, {args.workers} worker(s) of {args.threads} thread(s), 375x1242 -> {args.inference_height} rows, {args.repeats} rounds")
-    print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | in the node: predictor / paired->sent ms "
-          "| 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | echo p50 ms | (bare + echo) / bare "
+          "| node share | in the node: predictor / paired->sent ms | 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for i, r in enumerate(rounds):
-        lat, burst = r["latency_phase"], r["throughput_phase"]
+        lat, burst, echoed = r["latency_phase"], r["throughput_phase"], r["echo_phase"]
         print(f"| {i + 1} | {r['bare_predictor_ms_p50']:.1f} | {lat['latency_ms_p50']:.1f} / {lat['latency_ms_p90']:.1f} | "
-              f"{r['latency_over_bare']:.2f} | {r['node_inference_ms_p50']:.1f} / {r['node_latency_ms_p50']:.1f} | "
+              f"{r['latency_over_bare']:.2f} | {echoed['latency_ms_p50']:.1f} | {r['floor_over_bare']:.2f} | "
+              f"{r['node_share']:+.1%} | {r['node_inference_ms_p50']:.1f} / {r['node_latency_ms_p50']:.1f} | "
               f"{lat['output_hz']:.1f} | {burst['output_hz']:.1f} | {burst['latency_ms_p50']:.1f} |")
     print(f"| median | {report['bare_predictor_ms_p50']:.1f} | {report['latency_ms_p50']:.1f} | "
-          f"{report['latency_over_bare']:.2f} | {median_of('node_inference_ms_p50'):.1f} / {median_of('node_latency_ms_p50'):.1f} "
+          f"{report['latency_over_bare']:.2f} | {report['echo_ms_p50']:.1f} | {report['floor_over_bare']:.2f} | "
+          f"{report['node_share']:+.1%} | {median_of('node_inference_ms_p50'):.1f} / {median_of('node_latency_ms_p50'):.1f} "
           f"| | {report['throughput_output_hz']:.1f} | |")
-    print(f"echo in the node's place (DDS round trip of the image and a depth-sized reply, no work): "
-          f"p50 {floor['latency_ms_p50']:.1f} ms, p90 {floor['latency_ms_p90']:.1f} ms; so e2e / bare >= "
-          f"{report['latency_over_bare_floor']:.2f} for any node here")
+    print("echo: an echo process in the node's place (DDS round trip of the image and a depth-sized reply, no work); "
+          "node share: (e2e - echo - bare) / bare")
     print(f"node counted {diagnostics.get('frames_in')} in, {diagnostics.get('frames_out')} out, "
           f"{diagnostics.get('frames_dropped')} dropped ({', '.join(f'{k[8:]}: {v}' for k, v in diagnostics.items() if k.startswith('dropped.'))})")
     if args.json:
