@@ -3,7 +3,8 @@
 
 Publishes a 375x1242 frame (inference at 192 rows) from this process to the node in a subprocess, with every
 output subscribed (points included), and measures end-to-end latency (publish -> `depth` received), output
-rate and drops. The bare Predictor is timed in this process in the same run, with the node idle.
+rate and drops. The bare Predictor is timed in this process in the same run, with the node idle: back to
+back, and at the latency phase's rate (idle between frames, as the node is; it runs a few % slower so).
 Each round ends with an echo phase: an echo process (this script with --echo-domain, in a domain of its own)
 stands in for the node and answers each image with a depth-sized 32FC1 image of zeros at once, serialized
 as the node serializes depth. That is the DDS round trip of the two messages, a floor under the node's
@@ -146,9 +147,14 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(3):
         predictor.predict(image, camera, "bgr8")
 
-    def time_bare() -> list[float]:
+    def time_bare(rate_hz: float | None = None, frames: int = 30) -> list[float]:
+        """Back to back, or one frame per 1 / rate_hz as in the latency phase (idle in between)."""
         times = []
-        for _ in range(30):
+        next_start = time.perf_counter()
+        for _ in range(frames):
+            if rate_hz:
+                next_start += 1.0 / rate_hz
+                time.sleep(max(0.0, next_start - time.perf_counter()))
             start = time.perf_counter()
             predictor.predict(image, camera, "bgr8").depth  # the depth map at the input resolution, as published
             times.append((time.perf_counter() - start) * 1000)
@@ -172,17 +178,20 @@ def main(argv: list[str] | None = None) -> int:
         # Rounds interleave the bare predictor (node idle) with the node phases, so that each ratio is
         # measured side by side; the summary is the median over rounds (this machine is shared and noisy).
         for r in range(args.repeats):
-            before = time_bare()
+            before, before_paced = time_bare(), time_bare(args.rate)
             latency = publish_phase(peer, image, camera, args.rate, args.duration, (1000 + 10000 * r) * SEC)
             time.sleep(1.2)  # a /diagnostics of this phase: the node's own window of the last 200 frames
             inside = peer.diagnostics()
             # timed on both sides of the latency phase: this machine's speed drifts by 20-30% within minutes
-            bare = before + time_bare()
+            bare, paced = before + time_bare(), before_paced + time_bare(args.rate)
             burst = publish_phase(peer, image, camera, args.burst_rate, args.burst_duration, (5000 + 10000 * r) * SEC)
             floor = echo.phase(image, camera, args.rate, args.echo_duration, (100 + 10000 * r) * SEC)
-            bare_ms = float(np.median(bare))
+            bare_ms, paced_ms = float(np.median(bare)), float(np.median(paced))
             rounds.append({"bare_predictor_ms_p50": bare_ms,
                            "bare_predictor_ms_p90": float(np.percentile(bare, 90)),
+                           # the same predictor at the latency phase's rate, idle between frames as the node is
+                           "bare_at_rate_ms_p50": paced_ms,
+                           "latency_over_bare_at_rate": latency["latency_ms_p50"] / paced_ms,
                            "latency_phase": latency, "throughput_phase": burst, "echo_phase": floor,
                            "node_inference_ms_p50": float(inside.get("inference_ms_p50", "nan")),
                            "node_latency_ms_p50": float(inside.get("latency_ms_p50", "nan")),
@@ -205,27 +214,32 @@ def main(argv: list[str] | None = None) -> int:
               "bare_predictor_ms_p50": median_of("bare_predictor_ms_p50"),
               "latency_ms_p50": median_of("latency_ms_p50", "latency_phase"),
               "latency_over_bare": median_of("latency_over_bare"),
+              "bare_at_rate_ms_p50": median_of("bare_at_rate_ms_p50"),
+              "latency_over_bare_at_rate": median_of("latency_over_bare_at_rate"),
               "throughput_output_hz": median_of("output_hz", "throughput_phase"),
               "echo_ms_p50": median_of("latency_ms_p50", "echo_phase"),
               "floor_over_bare": median_of("floor_over_bare"),
               "node_share": median_of("node_share"),
               "node_diagnostics": diagnostics}
     print(f"{args.backend}, {args.workers} worker(s) of {args.threads} thread(s), 375x1242 -> {args.inference_height} rows, {args.repeats} rounds")
-    print("| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | echo p50 ms | (bare + echo) / bare "
-          "| node share | in the node: predictor / paired->sent ms | 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| round | bare p50 ms | 10 Hz: e2e p50 / p90 ms | e2e / bare | echo p50 ms | (bare + echo) / bare "
+          f"| node share | bare at {args.rate:g} Hz p50 ms | e2e / bare at {args.rate:g} Hz "
+          "| in the node: predictor / paired->sent ms | 10 Hz: out Hz | 30 Hz: out Hz | 30 Hz: e2e p50 ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for i, r in enumerate(rounds):
         lat, burst, echoed = r["latency_phase"], r["throughput_phase"], r["echo_phase"]
         print(f"| {i + 1} | {r['bare_predictor_ms_p50']:.1f} | {lat['latency_ms_p50']:.1f} / {lat['latency_ms_p90']:.1f} | "
               f"{r['latency_over_bare']:.2f} | {echoed['latency_ms_p50']:.1f} | {r['floor_over_bare']:.2f} | "
-              f"{r['node_share']:+.1%} | {r['node_inference_ms_p50']:.1f} / {r['node_latency_ms_p50']:.1f} | "
+              f"{r['node_share']:+.1%} | {r['bare_at_rate_ms_p50']:.1f} | {r['latency_over_bare_at_rate']:.2f} | "
+              f"{r['node_inference_ms_p50']:.1f} / {r['node_latency_ms_p50']:.1f} | "
               f"{lat['output_hz']:.1f} | {burst['output_hz']:.1f} | {burst['latency_ms_p50']:.1f} |")
     print(f"| median | {report['bare_predictor_ms_p50']:.1f} | {report['latency_ms_p50']:.1f} | "
           f"{report['latency_over_bare']:.2f} | {report['echo_ms_p50']:.1f} | {report['floor_over_bare']:.2f} | "
-          f"{report['node_share']:+.1%} | {median_of('node_inference_ms_p50'):.1f} / {median_of('node_latency_ms_p50'):.1f} "
+          f"{report['node_share']:+.1%} | {report['bare_at_rate_ms_p50']:.1f} | {report['latency_over_bare_at_rate']:.2f} | "
+          f"{median_of('node_inference_ms_p50'):.1f} / {median_of('node_latency_ms_p50'):.1f} "
           f"| | {report['throughput_output_hz']:.1f} | |")
     print("echo: an echo process in the node's place (DDS round trip of the image and a depth-sized reply, no work); "
-          "node share: (e2e - echo - bare) / bare")
+          "node share: (e2e - echo - bare) / bare; bare at a rate: one frame per period, idle in between, as in the node")
     print(f"node counted {diagnostics.get('frames_in')} in, {diagnostics.get('frames_out')} out, "
           f"{diagnostics.get('frames_dropped')} dropped ({', '.join(f'{k[8:]}: {v}' for k, v in diagnostics.items() if k.startswith('dropped.'))})")
     if args.json:

@@ -139,7 +139,8 @@ class Peer:
                 os.environ[key] = env[key]
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("gvdepth_test_peer", context=self.context)
+        # one name per domain: two peers in one process (the benchmark's node and echo) must not share a logger
+        self.node = rclpy.create_node(f"gvdepth_test_peer_{domain_id}", context=self.context)
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.image_pub = self.node.create_publisher(Image, "image", reliable)
         self.info_pub = self.node.create_publisher(CameraInfo, "camera_info", reliable)
