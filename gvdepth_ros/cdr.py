@@ -65,34 +65,39 @@ class CdrWriter:
         return b"".join(self._parts)
 
 
-def serialize_image(header: Any, fields: dict[str, Any]) -> bytes:
-    """sensor_msgs/Image bytes from a header and :func:`~gvdepth_ros.conversions.array_to_image_fields`."""
+#: Message layouts after the header, as (kind, field) in wire order; a sequence of structs names its layout.
+IMAGE = (("uint32", "height"), ("uint32", "width"), ("string", "encoding"), ("uint8", "is_bigendian"),
+         ("uint32", "step"), ("octets", "data"))
+POINT_FIELD = (("string", "name"), ("uint32", "offset"), ("uint8", "datatype"), ("uint32", "count"))
+POINT_CLOUD2 = (("uint32", "height"), ("uint32", "width"), ("sequence", "fields", POINT_FIELD),
+                ("uint8", "is_bigendian"), ("uint32", "point_step"), ("uint32", "row_step"), ("octets", "data"),
+                ("uint8", "is_dense"))
+
+
+def serialize(header: Any, fields: dict[str, Any], layout: tuple) -> bytes:
+    """A message whose first field is a std_msgs/Header, then ``fields`` as ``layout`` orders them."""
     out = CdrWriter()
     out.header(header)
-    out.uint32(fields["height"])
-    out.uint32(fields["width"])
-    out.string(fields["encoding"])
-    out.uint8(fields["is_bigendian"])
-    out.uint32(fields["step"])
-    out.octets(fields["data"])
+    _write(out, fields, layout)
     return out.tobytes()
+
+
+def _write(out: CdrWriter, values: dict[str, Any], layout: tuple) -> None:
+    for kind, name, *inner in layout:
+        if kind == "sequence":
+            out.uint32(len(values[name]))
+            for item in values[name]:
+                _write(out, item, inner[0])
+        else:
+            getattr(out, kind)(values[name])
+
+
+def serialize_image(header: Any, fields: dict[str, Any]) -> bytes:
+    """sensor_msgs/Image bytes from a header and :func:`~gvdepth_ros.conversions.array_to_image_fields`."""
+    return serialize(header, fields, IMAGE)
 
 
 def serialize_pointcloud2(header: Any, fields: dict[str, Any]) -> bytes:
-    """sensor_msgs/PointCloud2 bytes from a header and :func:`~gvdepth_ros.conversions.pointcloud2_fields`."""
-    out = CdrWriter()
-    out.header(header)
-    out.uint32(fields["height"])
-    out.uint32(fields["width"])
-    out.uint32(len(fields["fields"]))
-    for field in fields["fields"]:  # sensor_msgs/PointField
-        out.string(field["name"])
-        out.uint32(field["offset"])
-        out.uint8(field["datatype"])
-        out.uint32(field["count"])
-    out.uint8(fields["is_bigendian"])
-    out.uint32(fields["point_step"])
-    out.uint32(fields["row_step"])
-    out.octets(fields["data"])
-    out.uint8(fields["is_dense"])
-    return out.tobytes()
+    """sensor_msgs/PointCloud2 bytes from a header and :func:`~gvdepth_ros.conversions.pointcloud2_fields`
+    (its PointFields as dicts)."""
+    return serialize(header, fields, POINT_CLOUD2)
