@@ -1,7 +1,8 @@
 """gvdepth_node: live fused depth, per-cue depth and uncertainty, and a point cloud from Image + CameraInfo.
 
 A thin rclpy layer over :class:`gvdepth_core.predictor.Predictor`: message conversions come from
-:mod:`gvdepth_ros.conversions`, pairing from :mod:`gvdepth_ros.sync`, parameters from
+:mod:`gvdepth_ros.conversions` (outputs are published as bytes from :mod:`gvdepth_ros.cdr`), pairing from
+:mod:`gvdepth_ros.sync`, parameters from
 :mod:`gvdepth_ros.settings`. Subscription callbacks only pair and enqueue; worker threads
 (``inference_workers``) run inference and publish `depth`, in arrival order (:mod:`gvdepth_ros.ordering`),
 and a publisher thread sends the other outputs, so DDS callbacks never block. Every incoming frame is
