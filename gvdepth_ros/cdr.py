@@ -1,9 +1,10 @@
 """sensor_msgs/Image and PointCloud2 serialized to CDR bytes, for ``Publisher.publish(bytes)``.
 
 rclpy publishes a message object by converting it to a C struct (one copy of the pixels) and serializing
-that (a second copy). Bytes built here take one copy of the pixels, and rclpy hands them to the middleware
-as they are: 1.2 ms instead of 1.8 ms for a 375 x 1242 32FC1 image, on the critical path of every depth
-frame and five times more per frame for the other outputs.
+that (a second copy). Bytes built here take one copy of the pixels, and rclpy passes them on without
+converting or serializing them again: 1.2 ms instead of 1.8 ms per publish of a 375 x 1242 32FC1 image
+(measured with a subscriber in another process), on the critical path of every depth frame and five times
+more per frame for the other outputs.
 
 The format is what ROS 2's DDS middlewares put on the wire: a 4-byte encapsulation header (CDR, little
 endian), then the fields in order, each primitive aligned to its size counted from after that header.
