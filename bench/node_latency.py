@@ -28,8 +28,7 @@ from gvdepth_core.checkpoint import bundled_checkpoint, save_checkpoint
 from gvdepth_core.demo import kitti_like_camera, make_demo_frame
 from gvdepth_core.model import build_model
 from gvdepth_core.predictor import Predictor
-from gvdepth_ros.cdr import serialize_image
-from gvdepth_ros.conversions import array_to_image_fields
+from gvdepth_ros.cdr import image_bytes
 from gvdepth_ros.harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id, ros_environment
 from gvdepth_ros.harness import stamp as harness_stamp
 
@@ -83,7 +82,7 @@ def run_echo(domain_id: int) -> int:
         if depth.shape != (msg.height, msg.width):
             depth = np.zeros((msg.height, msg.width), np.float32)
         # serialized per message, as the node sends depth
-        publisher.publish(serialize_image(msg.header, array_to_image_fields(depth, "32FC1", copy=False)))
+        publisher.publish(image_bytes(msg.header, depth, "32FC1"))
 
     node.create_subscription(Image, "image", answer, reliable)
     try:

@@ -15,6 +15,10 @@ from __future__ import annotations
 import struct
 from typing import Any
 
+import numpy as np
+
+from .conversions import array_to_image_fields
+
 #: Encapsulation header: plain CDR, little endian (the second byte), no options.
 CDR_LE = b"\x00\x01\x00\x00"
 
@@ -96,6 +100,11 @@ def _write(out: CdrWriter, values: dict[str, Any], layout: tuple) -> None:
 def serialize_image(header: Any, fields: dict[str, Any]) -> bytes:
     """sensor_msgs/Image bytes from a header and :func:`~gvdepth_ros.conversions.array_to_image_fields`."""
     return serialize(header, fields, IMAGE)
+
+
+def image_bytes(header: Any, array: np.ndarray, encoding: str) -> bytes:
+    """sensor_msgs/Image bytes of an H x W [x C] array, its pixels copied once: how the node publishes images."""
+    return serialize_image(header, array_to_image_fields(array, encoding, copy=False))
 
 
 def serialize_pointcloud2(header: Any, fields: dict[str, Any]) -> bytes:

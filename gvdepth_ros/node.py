@@ -36,8 +36,8 @@ from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction,
                                     responsive_gil)
 from gvdepth_core.preview import colorize_depth
 
-from .cdr import serialize_image, serialize_pointcloud2
-from .conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info, image_to_array,
+from .cdr import image_bytes, serialize_pointcloud2
+from .conversions import (camera_for_image, camera_from_camera_info, image_to_array,
                           pointcloud2_fields)
 from .odometry import PitchHistory
 from .ordering import InOrder
@@ -303,7 +303,7 @@ class DepthNode(Node):
         if not (wanted or want_points or want_preview):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
-        depth = self._image_bytes(msg, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
+        depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
         with self._order.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
                 self._depth_pubs["depth"].publish(depth)
@@ -317,21 +317,16 @@ class DepthNode(Node):
             msg, pred, array, encoding, s, topics, want_points, want_preview, latency_ms = job
             try:
                 for topic in topics:
-                    self._depth_pubs[topic].publish(self._image_bytes(msg, getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
+                    self._depth_pubs[topic].publish(image_bytes(msg.header, getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
                 if want_points:
                     self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s))
                 if want_preview:
                     preview = colorize_depth(pred.depth, max_depth=s.max_depth)
-                    self._preview_pub.publish(self._image_bytes(msg, preview, "bgr8"))
+                    self._preview_pub.publish(image_bytes(msg.header, preview, "bgr8"))
             except Exception as err:  # counted like any failed frame; the next one is published as usual
                 self._drop("publish_error", f"{type(err).__name__}: {err}")
                 continue
             self.stats.frame_out(pred.inference_ms, latency_ms)
-
-    @staticmethod
-    def _image_bytes(msg: Image, array: np.ndarray, encoding: str) -> bytes:
-        # serialized here in one copy of the pixels; a message object would cost rclpy two (see cdr)
-        return serialize_image(msg.header, array_to_image_fields(array, encoding, copy=False))
 
     @staticmethod
     def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> bytes:

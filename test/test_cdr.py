@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from gvdepth_ros.cdr import CdrWriter, serialize_image, serialize_pointcloud2
+from gvdepth_ros.cdr import CdrWriter, image_bytes, serialize_image, serialize_pointcloud2
 from gvdepth_ros.conversions import array_to_image_fields, image_to_array, pointcloud2_fields, pointcloud2_to_array
 
 serialization = pytest.importorskip("rclpy.serialization", reason="rclpy wheels not installed")
@@ -28,6 +28,7 @@ def rosbags_decode(data: bytes, typename: str):
 def test_image_bytes_decode_as_the_message_rclpy_would_send(frame_id, encoding, shape, dtype):
     array = (np.random.default_rng(1).random(shape) * 250).astype(dtype)
     data = serialize_image(header(frame_id), array_to_image_fields(array, encoding, copy=False))
+    assert image_bytes(header(frame_id), array, encoding) == data  # the node's shorthand
     expected = sensor_msgs.Image(header=header(frame_id), **array_to_image_fields(array, encoding))
     # rclpy's own bytes for the same message may differ in padding only: compare the decoded messages
     assert serialization.deserialize_message(data, sensor_msgs.Image) == expected
