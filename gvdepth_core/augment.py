@@ -1,7 +1,8 @@
-"""Random crop and resize with exact intrinsics: one camera setup looks like many (method.md, Training)."""
+"""Training augmentation: random crop and resize with exact intrinsics, so that one camera setup looks like many
+(method.md, Training); left-right flips that mirror c_x; photometric changes that leave the geometry alone."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -17,6 +18,7 @@ class View:
 
     image: np.ndarray  # float32 RGB in [0, 1], H x W x 3
     depth: np.ndarray  # float32, NaN where there is no GT
+    sky: np.ndarray | None  # bool, where the sample knows there is no surface
     camera: Camera
     left: int
     top: int
@@ -33,12 +35,14 @@ class View:
 
 def random_view(sample: Sample, size: tuple[int, int], crop_range: tuple[float, float],
                 rng: np.random.Generator) -> View:
-    """A random crop (a fraction of the image in ``crop_range``, the output's aspect ratio) resized to ``size``
-    (height, width). Depth is resized with nearest neighbours, so sparse GT stays sparse and exact."""
+    """A random crop (a fraction of the image's height in ``crop_range``, the output's aspect ratio, narrower
+    where the image is) resized to ``size`` (height, width). Depth and sky are resized with nearest neighbours,
+    so sparse GT stays sparse and exact."""
     out_h, out_w = size
     H, W = sample.image.shape[:2]
     fraction = rng.uniform(*crop_range)
-    crop_h = max(2, min(H, round(H * fraction)))
+    # an image narrower than the output's aspect gets a lower crop, so pixels stay square
+    crop_h = max(2, min(H, round(H * fraction), round(W * out_h / out_w)))
     crop_w = max(2, min(W, round(crop_h * out_w / out_h)))
     top, left = int(rng.integers(0, H - crop_h + 1)), int(rng.integers(0, W - crop_w + 1))
     image = sample.image[top:top + crop_h, left:left + crop_w]
@@ -46,7 +50,72 @@ def random_view(sample: Sample, size: tuple[int, int], crop_range: tuple[float, 
     camera = sample.camera.crop(left, top, crop_w, crop_h).resize(out_w, out_h)
     rgb = cv2.resize(image, (out_w, out_h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
     gt = cv2.resize(depth, (out_w, out_h), interpolation=cv2.INTER_NEAREST)
-    return View(rgb, gt, camera, left, top, out_w / crop_w, out_h / crop_h)
+    sky = None
+    if sample.sky is not None:
+        sky = cv2.resize(sample.sky[top:top + crop_h, left:left + crop_w].astype(np.uint8), (out_w, out_h),
+                         interpolation=cv2.INTER_NEAREST).astype(bool)
+    return View(rgb, gt, sky, camera, left, top, out_w / crop_w, out_h / crop_h)
+
+
+def mirrored(sample: Sample) -> Sample:
+    """The sample flipped left-right, with c_x mirrored exactly (LiDAR scans are dropped: they would need the
+    flip too, and training does not use them)."""
+    flip = (lambda a: None if a is None else np.ascontiguousarray(a[:, ::-1]))
+    return replace(sample, image=flip(sample.image), depth=flip(sample.depth), sky=flip(sample.sky),
+                   camera=sample.camera.mirrored(), lidar=None, lidar_to_camera=None)
+
+
+@dataclass
+class PhotometricConfig:
+    """Photometric augmentation, applied to each view on its own (the consistency loss then asks for the same
+    depth under both). Ranges are ± around no change; probabilities per view."""
+
+    probability: float = 0.8
+    brightness: float = 0.25
+    contrast: float = 0.25
+    saturation: float = 0.3
+    gamma: float = 0.25
+    blur_probability: float = 0.2
+    blur_sigma_px: float = 1.2
+    noise_std: float = 0.02
+    jpeg_probability: float = 0.3
+    jpeg_quality: tuple[int, int] = (30, 90)
+
+    def __post_init__(self) -> None:
+        for name in ("probability", "blur_probability", "jpeg_probability"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"photometric {name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("brightness", "contrast", "saturation", "gamma"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"photometric {name} must be in [0, 1), got {getattr(self, name)}")
+        lo, hi = (int(q) for q in self.jpeg_quality)
+        if not 1 <= lo <= hi <= 100:
+            raise ValueError(f"photometric jpeg_quality must be 1 <= lo <= hi <= 100, got {self.jpeg_quality}")
+        self.jpeg_quality = (lo, hi)
+
+
+def photometric(rgb: np.ndarray, cfg: PhotometricConfig, rng: np.random.Generator) -> np.ndarray:
+    """float32 RGB in [0, 1] -> the same image with random brightness, contrast, saturation, gamma, blur, noise
+    and JPEG artefacts (each drawn on its own), clipped to [0, 1]."""
+    if rng.random() >= cfg.probability:
+        return rgb
+    out = rgb * rng.uniform(1 - cfg.brightness, 1 + cfg.brightness)
+    mean = out.mean()
+    out = (out - mean) * rng.uniform(1 - cfg.contrast, 1 + cfg.contrast) + mean
+    grey = out.mean(axis=2, keepdims=True)
+    out = (out - grey) * rng.uniform(1 - cfg.saturation, 1 + cfg.saturation) + grey
+    out = np.clip(out, 0.0, 1.0) ** rng.uniform(1 - cfg.gamma, 1 + cfg.gamma)
+    if rng.random() < cfg.blur_probability:
+        out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.3, cfg.blur_sigma_px))
+    if cfg.noise_std > 0:
+        out = out + rng.normal(0.0, rng.uniform(0, cfg.noise_std), out.shape)
+    out = np.clip(out, 0.0, 1.0).astype(np.float32)
+    if rng.random() < cfg.jpeg_probability:
+        quality = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+        ok, data = cv2.imencode(".jpg", (out * 255 + 0.5).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if ok:
+            out = cv2.imdecode(data, cv2.IMREAD_UNCHANGED).astype(np.float32) / 255.0
+    return out
 
 
 def consistency_grid(view_1: View, view_2: View) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,6 +1,7 @@
 """Self-describing checkpoints: the model config and format version travel inside the file."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,15 +18,61 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing, not ours, of another format version, or of another architecture."""
 
 
+@dataclass(frozen=True)
+class ResolutionBand:
+    """The input heights (rows) a model was trained on and the height it is best run at."""
+
+    train_heights: tuple[int, int]
+    inference_height: int
+    #: "checkpoint" when the file records the band, else where the fallback came from
+    source: str = "checkpoint"
+
+    def __post_init__(self) -> None:
+        lo, hi = (int(h) for h in self.train_heights)
+        if not 32 <= lo <= hi:
+            raise ValueError(f"training heights {self.train_heights} must be increasing and >= 32")
+        object.__setattr__(self, "train_heights", (lo, hi))
+        object.__setattr__(self, "inference_height", int(self.inference_height))
+
+    def contains(self, height: int) -> bool:
+        return self.train_heights[0] <= height <= self.train_heights[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"train_heights": list(self.train_heights), "inference_height": self.inference_height}
+
+
+#: Stated fallback for checkpoints that predate the band: the demo model's training band, 64-96 rows, run at 96.
+LEGACY_BAND = (64, 96)
+
+
+def resolution_band(data: dict[str, Any]) -> ResolutionBand:
+    """The band a checkpoint records; for an older file, its training config's ``height_range`` (run at its top),
+    else :data:`LEGACY_BAND`."""
+    band = data.get("resolution")
+    if band:
+        return ResolutionBand(tuple(band["train_heights"]), band["inference_height"])
+    heights = (data.get("extra") or {}).get("train_config", {}).get("height_range")
+    if heights:
+        return ResolutionBand(tuple(heights), int(heights[1]), "train_config.height_range")
+    return ResolutionBand(LEGACY_BAND, LEGACY_BAND[1], "legacy default")
+
+
+#: Model-config values of checkpoints written before the field existed (the config's default has changed since).
+_LEGACY_CONFIG = {"vertical_row": "absolute"}
+
+
 def save_checkpoint(path: str | Path, model: GVDepthModel, *, half: bool = False,
-                    extra: dict[str, Any] | None = None) -> Path:
-    """Write ``model`` with its config. ``half`` stores float weights as fp16 (for the bundled model);
-    ``extra`` holds training state (optimizer, step, ...) and metadata."""
+                    extra: dict[str, Any] | None = None, resolution: ResolutionBand | None = None) -> Path:
+    """Write ``model`` with its config and resolution band (``resolution``, else the model's own).
+    ``half`` stores float weights as fp16 (for the bundled model); ``extra`` holds training state (optimizer,
+    step, ...) and metadata."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    band = resolution or getattr(model, "resolution", None)
     torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, "gvdepth_version": __version__,
-                "config": model.config.to_dict(), "state_dict": state, "extra": extra or {}}, path)
+                "config": model.config.to_dict(), "state_dict": state, "extra": extra or {},
+                **({"resolution": band.to_dict()} if band else {})}, path)
     return path
 
 
@@ -54,7 +101,7 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
     """
     data = read_checkpoint(path)
     try:
-        config = ModelConfig.from_dict({**data["config"], "encoder_weights": None})
+        config = ModelConfig.from_dict(checkpoint_model_config(data))
     except (TypeError, ValueError) as err:
         raise CheckpointError(f"{path}: invalid model config: {err}") from err
     for key, value in (expect or {}).items():
@@ -66,7 +113,13 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
         model.load_state_dict(state, strict=True)
     except RuntimeError as err:  # missing, unexpected or mis-shaped weights
         raise CheckpointError(f"{path}: weights do not match the architecture in its config: {err}") from err
+    model.resolution = resolution_band(data)
     return model.eval()
+
+
+def checkpoint_model_config(data: dict[str, Any]) -> dict[str, Any]:
+    """The model section of a read checkpoint, with the values older files imply and no encoder download."""
+    return {**_LEGACY_CONFIG, **data["config"], "encoder_weights": None}
 
 
 #: Where the bundled demo model lives once it has been trained (see the training issue).

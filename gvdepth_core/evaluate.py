@@ -28,7 +28,7 @@ def evaluate(predictor: Predictor, dataset: DepthDataset, *, garg_crop: bool = F
     scored = [f for f in per_frame if f["status"] == "scored"]
     summary = {"frames_total": len(per_frame), "frames_scored": len(scored),
                "metrics": board.mean_metrics([{c: f[c] for c in CUES if f[c]} for f in scored]),
-               "depth_bins": board.depth_bins(), "per_frame": per_frame}
+               "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "per_frame": per_frame}
     return summary, board
 
 

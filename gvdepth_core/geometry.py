@@ -111,6 +111,10 @@ class Camera:
         return replace(self, fx=self.fx / step, fy=self.fy / step, cx=self.cx / step, cy=self.cy / step,
                        width=-(-self.width // step), height=-(-self.height // step))
 
+    def mirrored(self) -> "Camera":
+        """Camera of the image flipped left-right (``image[:, ::-1]``): pixel u' = W - 1 - u, so c_x' = W - 1 - c_x."""
+        return replace(self, cx=self.width - 1 - self.cx)
+
     def with_pose(self, height_m: float | None = None, pitch_rad: float | None = None) -> "Camera":
         return replace(self,
                        height_m=self.height_m if height_m is None else float(height_m),
@@ -218,6 +222,17 @@ def vct_bounds(cam: Tensor, far_ratio: float, near_ratio: float) -> tuple[Tensor
     if not (0 < near_ratio < far_ratio):
         raise ValueError(f"VCT bounds need 0 < near_ratio < far_ratio, got {near_ratio}, {far_ratio}")
     return row_for_ground_ratio(far_ratio, cam), row_for_ground_ratio(near_ratio, cam)
+
+
+def row_below(v: Tensor, offset: Tensor, cam: Tensor, far_ratio: float, near_ratio: float) -> Tensor:
+    """C_Y from a non-negative offset below each pixel's own row: the row whose ground ratio h/d is the
+    pixel's own (at least the far bound's) plus ``offset``, at most the near bound's.
+
+    ``offset`` is in normalised rows along the ground (Δ(h/d) = Δv cos θ / f_y), so it means the same on every
+    camera; offset 0 on a pixel below the far row gives exactly its ground depth through :func:`vct`.
+    """
+    own = inverse_ground_ratio(v, cam).clamp(1.0 / far_ratio, 1.0 / near_ratio)
+    return row_for_ground_ratio(1.0 / (own + offset).clamp_max(1.0 / near_ratio), cam)
 
 
 # ---- the two canonical transforms ----------------------------------------------------------------

@@ -29,6 +29,23 @@ def uncertainty_l1_loss(outputs: dict[str, Tensor], gt: Tensor, mask: Tensor) ->
     return total
 
 
+def sky_loss(outputs: dict[str, Tensor], sky: Tensor, sky_depth_m: float) -> Tensor:
+    """A hinge toward ``sky_depth_m`` (beyond the published range) on sky pixels: ``max(0, log d_sky - log D)``
+    for the fused depth and each cue, averaged. Depth already beyond it costs nothing, so the sky is published
+    as NaN and adds no points, whatever depth beyond the range the network settles on."""
+    total, count = sky.new_zeros((), dtype=torch.float32), 0
+    if not sky.any():
+        return total
+    target = torch.log(torch.tensor(float(sky_depth_m)))
+    for name in ("depth", "depth_focal", "depth_vertical"):
+        depth = outputs[name][sky]
+        ok = torch.isfinite(depth)
+        if ok.any():
+            total = total + F.relu(target - torch.log(depth[ok].clamp_min(1e-3))).mean()
+            count += 1
+    return total / max(count, 1)
+
+
 def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, valid: Tensor) -> Tensor:
     """``|T2 ∘ T1⁻¹ ∘ D_1 - sg(D_2)|`` over the overlap: D_1 resampled at view 2's pixels (``grid_1_in_2``,
     normalised coordinates of view 2's pixels in view 1, as grid_sample takes them), against a detached D_2."""
@@ -40,10 +57,13 @@ def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, vali
 
 
 def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Tensor, mask: Tensor,
-               grid: Tensor | None, overlap: Tensor | None, weights: dict[str, float]) -> tuple[Tensor, dict[str, float]]:
+               grid: Tensor | None, overlap: Tensor | None, weights: dict[str, float],
+               sky: Tensor | None = None, sky_depth_m: float = 100.0) -> tuple[Tensor, dict[str, float]]:
     """The weighted sum and its parts (as floats for logging)."""
     parts = {"silog": silog_loss(out_1["depth"], gt, mask),
              "unc": uncertainty_l1_loss(out_1, gt, mask)}
+    if sky is not None and weights.get("sky", 0.0) > 0:
+        parts["sky"] = sky_loss(out_1, sky, sky_depth_m)
     if out_2 is not None and grid is not None and overlap is not None:
         parts["con"] = consistency_loss(out_1["depth"], out_2["depth"], grid, overlap)
     loss = sum(weights.get(name, 0.0) * value for name, value in parts.items())

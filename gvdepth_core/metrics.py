@@ -80,3 +80,68 @@ def compute_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = 
         a3=float(np.mean(ratio < 1.25 ** 3)),
         count=n,
     )
+
+
+#: Fractions of pixels removed along a sparsification curve (0 to 0.99, as in Poggi et al.).
+SPARSIFICATION_FRACTIONS = np.round(np.arange(0.0, 1.0, 0.01), 2)
+SPARSIFICATION_METRICS = ("abs_rel", "rmse")
+
+
+def _remaining_error(order: np.ndarray, per_pixel: np.ndarray, metric: str, fractions: np.ndarray) -> np.ndarray:
+    """The metric over the pixels left after removing each fraction, worst first along ``order`` (most
+    uncertain first): the pixels ``order[k:]`` remain."""
+    n = len(per_pixel)
+    tail = np.cumsum(per_pixel[order][::-1])[::-1]  # tail[k] = sum over order[k:]
+    k = np.minimum((fractions * n).astype(np.int64), n - 1)
+    mean = tail[k] / (n - k)
+    return np.sqrt(mean) if metric == "rmse" else mean
+
+
+def sparsification(pred: np.ndarray, gt: np.ndarray, uncertainty: np.ndarray, metric: str = "abs_rel",
+                   fractions: np.ndarray = SPARSIFICATION_FRACTIONS) -> dict[str, object]:
+    """Sparsification curve of ``uncertainty`` for ``metric`` (Poggi et al., CVPR 2020).
+
+    Pixels are removed most uncertain first; ``curve[i]`` is the metric over what remains after removing
+    ``fractions[i]``. The oracle removes by the true error instead. AUSE is the area between the curve and the
+    oracle (0 = the uncertainty orders pixels as well as the error itself); AURG the area between the
+    random-removal line (the metric over all pixels, flat in expectation) and the curve (> 0 = better than
+    chance). Areas are trapezoids over ``fractions``, normalised to a unit-wide axis. Pixels with a
+    non-finite value in any input are left out.
+    """
+    if metric not in SPARSIFICATION_METRICS:
+        raise ValueError(f"metric must be one of {SPARSIFICATION_METRICS}, got {metric!r}")
+    pred, gt, uncertainty = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (pred, gt, uncertainty))
+    if not pred.shape == gt.shape == uncertainty.shape:
+        raise ValueError(f"pred {pred.shape}, gt {gt.shape} and uncertainty {uncertainty.shape} differ in size")
+    ok = np.isfinite(pred) & np.isfinite(gt) & np.isfinite(uncertainty) & (gt > 0)
+    pred, gt, uncertainty = pred[ok], gt[ok], uncertainty[ok]
+    if len(gt) < 2:
+        nan = float("nan")
+        return {"metric": metric, "pixels": int(len(gt)), "ause": nan, "aurg": nan,
+                "fractions": fractions.tolist(), "curve": [], "oracle": [], "random": nan}
+    per_pixel = np.abs(pred - gt) / gt if metric == "abs_rel" else (pred - gt) ** 2
+    curve = _remaining_error(np.argsort(-uncertainty, kind="stable"), per_pixel, metric, fractions)
+    oracle = _remaining_error(np.argsort(-per_pixel, kind="stable"), per_pixel, metric, fractions)
+    random = float(np.sqrt(per_pixel.mean()) if metric == "rmse" else per_pixel.mean())
+    width = float(fractions[-1] - fractions[0]) or 1.0
+    area = (lambda y: float(np.trapezoid(y, fractions)) / width)
+    return {"metric": metric, "pixels": int(len(gt)), "ause": area(curve - oracle), "aurg": random - area(curve),
+            "fractions": fractions.tolist(), "curve": curve.tolist(), "oracle": oracle.tolist(), "random": random}
+
+
+def gate_table(pred: np.ndarray, gt: np.ndarray, relative_uncertainty: np.ndarray,
+               thresholds: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.3, 0.5)) -> list[dict[str, float]]:
+    """What gating by relative uncertainty σ/D keeps and removes: per threshold, the share of pixels kept and
+    A.Rel over the kept and the removed pixels (against A.Rel over all)."""
+    pred, gt, rel = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (pred, gt, relative_uncertainty))
+    ok = np.isfinite(pred) & np.isfinite(gt) & np.isfinite(rel) & (gt > 0)
+    err = np.abs(pred[ok] - gt[ok]) / gt[ok]
+    rel = rel[ok]
+    rows = []
+    for t in thresholds:
+        keep = rel <= t
+        rows.append({"max_relative_uncertainty": float(t), "kept": float(keep.mean()) if len(err) else float("nan"),
+                     "abs_rel_kept": float(err[keep].mean()) if keep.any() else float("nan"),
+                     "abs_rel_removed": float(err[~keep].mean()) if (~keep).any() else float("nan"),
+                     "abs_rel_all": float(err.mean()) if len(err) else float("nan")})
+    return rows

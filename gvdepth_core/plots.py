@@ -56,6 +56,20 @@ def plot_sigma_vs_error(pairs: dict[str, np.ndarray], path: str | Path) -> Path:
                  title="uncertainty vs error")
 
 
+def plot_sparsification(uncertainty: dict[str, dict], path: str | Path) -> Path:
+    """A.Rel sparsification curves per cue (solid) against their oracles (dotted); ``uncertainty`` as
+    :meth:`ScoreBoard.uncertainty` gives it."""
+    plt, fig, ax = _figure()
+    for cue, u in uncertainty.items():
+        c = u["curves"]["abs_rel"]
+        if not c["curve"]:
+            continue
+        line, = ax.plot(c["fractions"], c["curve"], label=f"{cue} (AUSE {u['ause_abs_rel']:.3f}, AURG {u['aurg_abs_rel']:.3f})")
+        ax.plot(c["fractions"], c["oracle"], ":", color=line.get_color())
+    return _save(plt, fig, ax, Path(path), xlabel="fraction of pixels removed (most uncertain first)",
+                 ylabel="A.Rel of the rest", title="sparsification (dotted: oracle)")
+
+
 def preview_strip(rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], path: str | Path, tile_width: int = 480) -> Path:
     """One row per frame: image | predicted depth | ground truth | |error| (0-5 m); (RGB, depth, GT) per row."""
     out = []

@@ -5,6 +5,7 @@ model or the geometry directly.
 """
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import time
@@ -28,6 +29,22 @@ BACKENDS = ("torch", "onnxruntime")
 PREDICTION_MAPS = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")
 DEPTH_MAPS = ("depth", "depth_focal", "depth_vertical")
 MAX_IMAGE_PIXELS = 8192 * 8192
+#: ``inference_height`` value meaning "the height the checkpoint recommends" (its resolution band's)
+MODEL_HEIGHT = "model"
+
+_log = logging.getLogger("gvdepth.predictor")
+
+
+def inference_height_setting(value: int | None | str) -> int | None | str:
+    """A user's inference height as the Predictor takes it: None or -1 (or "model") = the model's own, 0 = native
+    size, else rows (at least 32)."""
+    if value is None or value == MODEL_HEIGHT or value == -1:
+        return MODEL_HEIGHT
+    if value == 0:
+        return None
+    if int(value) < 32:
+        raise ValueError(f"inference_height must be at least 32 rows (0 = native, -1 = the model's), got {value}")
+    return int(value)
 
 
 #: GIL switch interval (s) for processes where inference runs beside other busy Python threads.
@@ -76,6 +93,15 @@ def _map_accessors(name: str):
     return (lambda self: self.map(name)), (lambda self, value: self._full.__setitem__(name, value))
 
 
+def fused_sigma(sigma_focal: np.ndarray, sigma_vertical: np.ndarray) -> np.ndarray:
+    """Σ of the fused depth, ``Σ_F Σ_Y / (Σ_F + Σ_Y)``: the fusion's own weighting (each cue weighted by the
+    other's Σ) read as combining two independent estimates, so it lies below either cue's. Where one cue is
+    missing (NaN: a single-cue model), the other's Σ."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        both = sigma_focal * sigma_vertical / (sigma_focal + sigma_vertical)
+    return np.where(np.isnan(sigma_focal), sigma_vertical, np.where(np.isnan(sigma_vertical), sigma_focal, both))
+
+
 class Prediction:
     """float32 H x W maps at the input resolution; depth in metres, NaN where invalid. Σ in metres.
 
@@ -108,6 +134,16 @@ class Prediction:
     def network_map(self, name: str) -> np.ndarray:
         """One of :data:`PREDICTION_MAPS` at the network's resolution (``network_camera``)."""
         return self._low[name]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Σ of the fused depth (m), from the cues' Σ by :func:`fused_sigma`."""
+        return fused_sigma(self.sigma_focal, self.sigma_vertical)
+
+    @property
+    def relative_uncertainty(self) -> np.ndarray:
+        """σ/D of the fused depth: the value the uncertainty gates compare (NaN where there is no depth)."""
+        return self.sigma / self.depth
 
     depth = property(*_map_accessors("depth"))
     depth_focal = property(*_map_accessors("depth_focal"))
@@ -187,22 +223,31 @@ class Predictor:
     ``model``: a :class:`GVDepthModel` or a checkpoint path. ``backend``: ``torch`` or ``onnxruntime``
     (the model is exported once at start-up, with the camera as a graph input). ``inference_height``:
     resize the image to this height (width keeps the aspect ratio), with the intrinsics mapped exactly,
-    and resample the outputs back; None runs at the native size. ``threads`` sets the intra-op threads.
+    and resample the outputs back; :data:`MODEL_HEIGHT` (the default) uses the height the checkpoint's
+    resolution band recommends (native size for a model without one); None runs at the native size.
+    A height outside the band the model was trained on works, but is said once: a log warning and
+    :attr:`out_of_band`. ``threads`` sets the intra-op threads.
     """
 
     def __init__(self, model: GVDepthModel | str | Path, *, backend: str = "torch", device: str = "cpu",
-                 threads: int | None = 1, inference_height: int | None = None, max_depth_m: float = 80.0):
+                 threads: int | None = 1, inference_height: int | None | str = MODEL_HEIGHT, max_depth_m: float = 80.0):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if device not in ("cpu", "cuda"):
             raise ValueError(f"device must be cpu or cuda, got {device!r}")
         if device == "cuda" and not torch.cuda.is_available():
             raise RuntimeError("device=cuda was asked for, but torch sees no CUDA device")
-        if inference_height is not None and inference_height < 32:
+        if inference_height != MODEL_HEIGHT and inference_height is not None and int(inference_height) < 32:
             raise ValueError(f"inference_height must be at least 32, got {inference_height}")
         self.model = load_checkpoint(model) if isinstance(model, (str, Path)) else model.eval()
         self.backend, self.device = backend, device
-        self.inference_height = inference_height
+        #: the model's resolution band (None for a model that records none)
+        self.band = getattr(self.model, "resolution", None)
+        if inference_height == MODEL_HEIGHT:
+            inference_height = self.band.inference_height if self.band is not None else None
+        self.inference_height = None if inference_height is None else int(inference_height)
+        #: set (once) when the network first runs at a height outside the model's training band
+        self.out_of_band: str | None = None
         self.max_depth_m = float(max_depth_m)
         self.threads = threads
         if threads is not None:
@@ -228,9 +273,15 @@ class Predictor:
     def inference_camera(self, camera: Camera) -> Camera:
         """The camera of the image the network actually sees."""
         if self.inference_height is None or self.inference_height == camera.height:
-            return camera
-        width = max(1, round(camera.width * self.inference_height / camera.height))
-        return camera.resize(width, self.inference_height)
+            net = camera
+        else:
+            net = camera.resize(max(1, round(camera.width * self.inference_height / camera.height)), self.inference_height)
+        if self.out_of_band is None and self.band is not None and not self.band.contains(net.height):
+            lo, hi = self.band.train_heights
+            self.out_of_band = (f"inference at {net.height} rows is outside the model's training band {lo}-{hi} rows "
+                                f"(it recommends {self.band.inference_height}); expect larger errors")
+            _log.warning(self.out_of_band)
+        return net
 
     def run_network(self, rgb: np.ndarray, camera: Camera) -> np.ndarray:
         """:class:`PredictionGraph`'s maps (5 x H x W float32, masked) for an RGB float image already at the

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import METRIC_NAMES, compute_metrics
+from .metrics import METRIC_NAMES, compute_metrics, gate_table, sparsification
 from .predictor import Prediction
 
 CUES = {"fused": "depth", "focal": "depth_focal", "vertical": "depth_vertical"}
@@ -27,6 +27,8 @@ class ScoreBoard:
         self.min_depth_m, self.max_depth_m, self.preview_frames = min_depth_m, max_depth_m, preview_frames
         self._bins: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
         self._sigma: dict[str, list[np.ndarray]] = {"focal": [], "vertical": []}
+        # (GT, prediction, Σ) per scored pixel and cue, for sparsification curves and the σ/D gate
+        self._uncertainty: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
         self.previews: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._lock = threading.Lock()
 
@@ -38,7 +40,7 @@ class ScoreBoard:
         """
         index = np.flatnonzero(mask)
         g = gt.reshape(-1)[index].astype(np.float64)
-        metrics, bins, sigmas = {}, {}, {}
+        metrics, bins, sigmas, triples = {}, {}, {}, {}
         for cue, attr in CUES.items():
             full = getattr(pred, attr)
             if not np.isfinite(full).any():
@@ -52,7 +54,15 @@ class ScoreBoard:
             sigma = getattr(pred, f"sigma_{cue}").reshape(-1)[index]
             ok = np.isfinite(depth) & np.isfinite(sigma)
             sigmas[cue] = np.stack([sigma[ok], np.abs(depth[ok] - g[ok])], 1)
+        for cue, attr in CUES.items():
+            depth = getattr(pred, attr).reshape(-1)[index]
+            sigma = (pred.sigma if cue == "fused" else getattr(pred, f"sigma_{cue}")).reshape(-1)[index]
+            ok = np.isfinite(depth) & np.isfinite(sigma)
+            if ok.any():
+                triples[cue] = np.stack([g[ok], depth[ok], sigma[ok]], 1).astype(np.float32)
         with self._lock:
+            for cue, data in triples.items():
+                self._uncertainty[cue].append(data)
             for cue, data in bins.items():
                 self._bins[cue].append(data)
             for cue, data in sigmas.items():
@@ -67,6 +77,21 @@ class ScoreBoard:
         for cue in CUES:
             rows = [m[cue] for m in per_frame if cue in m]
             out[cue] = {n: float(np.mean([r[n] for r in rows])) if rows else math.nan for n in METRIC_NAMES}
+        return out
+
+    def uncertainty(self) -> dict[str, dict[str, Any]]:
+        """Per cue (fused Σ and each cue's own), over all scored pixels pooled: the A.Rel and RMS sparsification
+        curves with AUSE/AURG, and the σ/D gate table (:func:`~gvdepth_core.metrics.gate_table`)."""
+        out = {}
+        for cue, chunks in self._uncertainty.items():
+            if not chunks:
+                continue
+            data = np.concatenate(chunks).astype(np.float64)
+            g, p, s = data[:, 0], data[:, 1], data[:, 2]
+            curves = {m: sparsification(p, g, s, m) for m in ("abs_rel", "rmse")}
+            out[cue] = {"ause_abs_rel": curves["abs_rel"]["ause"], "aurg_abs_rel": curves["abs_rel"]["aurg"],
+                        "ause_rmse": curves["rmse"]["ause"], "aurg_rmse": curves["rmse"]["aurg"],
+                        "curves": curves, "gate": gate_table(p, g, s / p) if cue == "fused" else []}
         return out
 
     def depth_bins(self) -> dict[str, list[dict[str, Any]]]:
@@ -96,6 +121,11 @@ class ScoreBoard:
             written["sigma_vs_error"] = plot_sigma_vs_error(sigmas, out / "sigma_vs_error.png")
         if self.previews:
             written["preview"] = preview_strip(self.previews, out / "preview.png")
+        uncertainty = self.uncertainty()
+        if uncertainty:
+            from .plots import plot_sparsification
+
+            written["sparsification"] = plot_sparsification(uncertainty, out / "sparsification.png")
         return written
 
 
@@ -109,6 +139,17 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
     for cue, bins in summary.get("depth_bins", {}).items():
         lines += ["", f"Depth bins, {cue}:", "", "| bin (m) | pixels | A.Rel | RMS |", "|---|---|---|---|"]
         lines += [f"| {b['bin_m'][0]:g}-{b['bin_m'][1]:g} | {b['count']} | {b['abs_rel']:.3f} | {b['rmse']:.2f} |" for b in bins]
+    if summary.get("uncertainty"):
+        lines += ["", "Uncertainty (sparsification over all scored pixels; AURG > 0: better than chance):", "",
+                  "| cue | AUSE A.Rel | AURG A.Rel | AUSE RMS | AURG RMS |", "|---|---|---|---|---|"]
+        lines += [f"| {cue} | {u['ause_abs_rel']:.4f} | {u['aurg_abs_rel']:.4f} | {u['ause_rmse']:.3f} | {u['aurg_rmse']:.3f} |"
+                  for cue, u in summary["uncertainty"].items()]
+        gate = summary["uncertainty"].get("fused", {}).get("gate")
+        if gate:
+            lines += ["", "Gating fused depth by σ/D:", "", "| max σ/D | kept | A.Rel kept | A.Rel removed | A.Rel all |",
+                      "|---|---|---|---|---|"]
+            lines += [f"| {r['max_relative_uncertainty']:g} | {r['kept']:.1%} | {r['abs_rel_kept']:.3f} | "
+                      f"{r['abs_rel_removed']:.3f} | {r['abs_rel_all']:.3f} |" for r in gate]
     if summary.get("skipped_reasons"):
         lines += ["", "Skipped frames:", ""] + [f"- {n} × {reason}" for reason, n in summary["skipped_reasons"].items()]
     if summary.get("read_errors"):

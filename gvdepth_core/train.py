@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -17,20 +18,42 @@ import numpy as np
 import torch
 import yaml
 
-from .augment import consistency_grid, random_view
-from .checkpoint import read_checkpoint, save_checkpoint
+from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view
+from .checkpoint import ResolutionBand, checkpoint_model_config, read_checkpoint, save_checkpoint
 from .config import from_section
-from .data.base import DepthDataset, Sample
+from .data.base import DepthDataset, FrameRange, Sample
 from .losses import total_loss
 from .model import GVDepthModel, ModelConfig
 
 
 @dataclass
 class TrainConfig:
+    """A training run. Each ``data`` entry names a reader (``format``) and its arguments, plus two keys of
+    its own: ``weight`` (sampling weight: each micro-batch sample comes from a dataset with probability
+    weight / sum of weights; default 1) and ``frames: [first, last]`` (inclusive indices in time order, so
+    that validation frames can come later than every training frame)."""
+
     model: dict[str, Any] = field(default_factory=dict)
     data: list[dict[str, Any]] = field(default_factory=lambda: [{"format": "synthetic", "preset": "kitti", "count": 200}])
+    #: output heights of the training views (rows), drawn uniformly per micro-batch; recorded in the checkpoint
     height_range: tuple[int, int] = (96, 160)
+    #: the height the checkpoint recommends for inference; None: 192 clamped into height_range
+    inference_height: int | None = None
+    #: crop heights as a fraction of the image (the crop is resized to the view's height, intrinsics exact)
     crop_range: tuple[float, float] = (0.6, 1.0)
+    #: at most this many pixels per micro-batch (fewer samples at large heights, at least one); None: batch_size
+    pixels_per_batch: int | None = None
+    #: left-right flips (c_x mirrored) with probability 0.5 per sample
+    flip: bool = False
+    #: photometric augmentation (:class:`PhotometricConfig` fields), None for none
+    photometric: dict[str, Any] | None = None
+    #: weights only (a new optimizer and schedule) from this checkpoint; its model config, with the keys the
+    #: ``model`` section names overriding it
+    init: str | None = None
+    #: the encoder's learning rate as a multiple of ``lr`` (a pretrained encoder often wants less)
+    encoder_lr_scale: float = 1.0
+    #: the sky loss pushes depth at sky pixels beyond this (m); keep it above the published max_depth
+    sky_depth_m: float = 100.0
     batch_size: int = 4
     accumulate: int = 2
     steps: int = 1000
@@ -52,9 +75,28 @@ class TrainConfig:
         for spec in cfg.data:
             if "format" not in spec:
                 raise ValueError(f"training config: data entry {spec} has no 'format'")
+        for spec in cfg.data:
+            if float(spec.get("weight", 1.0)) <= 0:
+                raise ValueError(f"training config: data entry {spec} needs a positive 'weight'")
         if cfg.height_range[0] < 32 or cfg.height_range[0] > cfg.height_range[1]:
             raise ValueError(f"height_range {cfg.height_range} must be increasing and >= 32")
+        lo, hi = cfg.crop_range
+        if not 0 < lo <= hi <= 1:
+            raise ValueError(f"crop_range {cfg.crop_range} must satisfy 0 < lo <= hi <= 1")
+        if cfg.encoder_lr_scale < 0:
+            raise ValueError(f"encoder_lr_scale must be >= 0, got {cfg.encoder_lr_scale}")
+        if cfg.photometric is not None:
+            from_section(PhotometricConfig, cfg.photometric, "photometric")
+        cfg.band()  # validates inference_height
         return cfg
+
+    def band(self) -> ResolutionBand:
+        """The resolution band this run trains and what its checkpoints record."""
+        lo, hi = (int(h) for h in self.height_range)
+        preferred = self.inference_height if self.inference_height is not None else min(max(192, lo), hi)
+        if preferred < 32:
+            raise ValueError(f"inference_height must be >= 32, got {preferred}")
+        return ResolutionBand((lo, hi), preferred)
 
     @classmethod
     def load(cls, path: str | Path) -> "TrainConfig":
@@ -70,6 +112,12 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     """A dataset from a config entry: ``{format: synthetic, preset: kitti, count: 200, width: 320, seed: 0}``,
     ``{format: kitti-object, path: ...}``, ``{format: ddad, path: ...}`` or ``{format: bag, paths: ...}``."""
     spec = dict(spec)
+    spec.pop("weight", None)  # the sampler's, not the reader's
+    frames = spec.pop("frames", None)
+    if frames is not None:
+        if len(frames) != 2:
+            raise ValueError(f"'frames' must be [first, last], got {frames}")
+        return FrameRange(build_dataset(spec), int(frames[0]), int(frames[1]))
     fmt = spec.pop("format")
     if fmt == "synthetic":
         from .data.synthetic import SyntheticWorld
@@ -98,10 +146,20 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
 
 
 class CachedSamples:
-    """Samples of several datasets, loaded (rendered) once and kept: synthetic frames take ~0.1-1 s each."""
+    """Samples of several datasets, loaded (rendered) once and kept: synthetic frames take ~0.1-1 s each.
 
-    def __init__(self, datasets: list[DepthDataset]):
+    ``weights`` (one per dataset) set how often :meth:`draw` picks each dataset; None draws uniformly over all
+    samples."""
+
+    def __init__(self, datasets: list[DepthDataset], weights: list[float] | None = None):
         self.index = [(d, i) for d in datasets for i in range(len(d))]
+        if weights is not None and len(weights) != len(datasets):
+            raise ValueError(f"{len(weights)} weights for {len(datasets)} datasets")
+        sizes = np.array([len(d) for d in datasets], dtype=np.int64)
+        self._starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self._sizes = sizes
+        w = np.asarray(weights if weights is not None else sizes, dtype=np.float64) * (sizes > 0)
+        self._p = w / w.sum()
         self._cache: dict[int, Sample] = {}
         start = 0
         for dataset in datasets:  # a stream (a bag) is read once, in order, rather than up to each random index
@@ -111,6 +169,11 @@ class CachedSamples:
 
     def __len__(self) -> int:
         return len(self.index)
+
+    def draw(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """``count`` sample indices: a dataset by weight, then a frame of it uniformly."""
+        which = rng.choice(len(self._p), size=count, p=self._p)
+        return self._starts[which] + (rng.random(count) * self._sizes[which]).astype(np.int64)
 
     def __getitem__(self, i: int) -> Sample:
         if i not in self._cache:
@@ -124,13 +187,22 @@ def cosine_lr(step: int, total: int, start: float, end: float) -> float:
 
 
 def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator):
-    aspect = samples[0].image.shape[1] / samples[0].image.shape[0]
+    """One micro-batch: views of one random size, the aspect ratio of its first sample's image."""
     height = int(rng.integers(cfg.height_range[0], cfg.height_range[1] + 1))
-    size = (height, max(32, round(height * aspect)))
+    indices = samples.draw(rng, cfg.batch_size)
+    first_image = samples[int(indices[0])].image
+    size = (height, max(32, round(height * first_image.shape[1] / first_image.shape[0])))
+    if cfg.pixels_per_batch:
+        indices = indices[:max(1, min(cfg.batch_size, cfg.pixels_per_batch // (size[0] * size[1])))]
+    colour = PhotometricConfig(**cfg.photometric) if cfg.photometric is not None else None
     firsts, seconds, grids, overlaps = [], [], [], []
-    for index in rng.integers(0, len(samples), cfg.batch_size):
+    for index in indices:
         sample = samples[int(index)]
+        if cfg.flip and rng.random() < 0.5:
+            sample = mirrored(sample)
         first, second = random_view(sample, size, cfg.crop_range, rng), random_view(sample, size, cfg.crop_range, rng)
+        if colour is not None:
+            first.image, second.image = photometric(first.image, colour, rng), photometric(second.image, colour, rng)
         grid, overlap = consistency_grid(first, second)
         firsts.append(first)
         seconds.append(second)
@@ -142,7 +214,8 @@ def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator):
         cams = torch.stack([v.camera.tensor() for v in views])
         return images, cams
     gt = torch.from_numpy(np.stack([v.depth for v in firsts]))[:, None]
-    return stack(firsts), stack(seconds), gt, torch.cat(grids), torch.cat(overlaps)
+    sky = torch.from_numpy(np.stack([v.sky if v.sky is not None else np.zeros(v.depth.shape, bool) for v in firsts]))[:, None]
+    return stack(firsts), stack(seconds), gt, torch.cat(grids), torch.cat(overlaps), sky
 
 
 @dataclass
@@ -165,12 +238,20 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         rank = dist.get_rank()
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
-    model = GVDepthModel(ModelConfig.from_dict(cfg.model))
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    init = read_checkpoint(cfg.init) if cfg.init and not resume else None
+    model = GVDepthModel(ModelConfig.from_dict({**checkpoint_model_config(init), **cfg.model} if init else cfg.model))
+    model.resolution = cfg.band()
+    if init is not None:
+        _load_weights(model, init, cfg.init)
+    encoder = [p for p in model.encoder.parameters()]
+    encoder_ids = {id(p) for p in encoder}
+    groups = [{"params": encoder, "lr_scale": cfg.encoder_lr_scale},
+              {"params": [p for p in model.parameters() if id(p) not in encoder_ids], "lr_scale": 1.0}]
+    optimizer = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
     step = 0
     if resume:
         data = read_checkpoint(resume)
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()})
+        _load_weights(model, data, resume)
         optimizer.load_state_dict(data["extra"]["optimizer"])
         step = int(data["extra"]["step"])
     net = model
@@ -179,7 +260,8 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
 
         net = DistributedDataParallel(model)
     rng = np.random.default_rng([cfg.seed, rank, step])  # each rank sees other samples; resume continues fresh
-    samples = CachedSamples([build_dataset(spec) for spec in cfg.data])
+    samples = CachedSamples([build_dataset(spec) for spec in cfg.data],
+                            [float(spec.get("weight", 1.0)) for spec in cfg.data])
     out = Path(cfg.out_dir)
     bar = None
     if progress and rank == 0:
@@ -188,19 +270,20 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
     model.train()
     path = out / "last.pt"
+    started = time.monotonic()
     logged: dict[str, float] = {}
     while step < cfg.steps:
         for group in optimizer.param_groups:
-            group["lr"] = cosine_lr(step, cfg.steps, cfg.lr, cfg.lr_end)
+            group["lr"] = group["lr_scale"] * cosine_lr(step, cfg.steps, cfg.lr, cfg.lr_end)
         optimizer.zero_grad(set_to_none=True)
         logged: dict[str, float] = {}
         for _ in range(cfg.accumulate):
-            (img_1, cam_1), (img_2, cam_2), gt, grid, overlap = _batch(samples, cfg, rng)
+            (img_1, cam_1), (img_2, cam_2), gt, grid, overlap, sky = _batch(samples, cfg, rng)
             out_1 = net(img_1, cam_1)
             with torch.no_grad():
                 out_2 = model(img_2, cam_2)  # the stop-gradient view (no DDP sync needed)
             mask = torch.isfinite(gt) & (gt > 1e-3) & (gt < 80.0)
-            loss, parts = total_loss(out_1, out_2, gt, mask, grid, overlap, cfg.loss_weights)
+            loss, parts = total_loss(out_1, out_2, gt, mask, grid, overlap, cfg.loss_weights, sky, cfg.sky_depth_m)
             (loss / cfg.accumulate).backward()
             for k, v in parts.items():
                 logged[k] = logged.get(k, 0.0) + v / cfg.accumulate
@@ -211,6 +294,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             bar.set_postfix({k: f"{v:.3f}" for k, v in logged.items()})
         if rank == 0 and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
             save_checkpoint(path, model, extra={"step": step, "optimizer": optimizer.state_dict(),
+                                                "training_wall_time_s": time.monotonic() - started,
                                                 "train_config": _plain(asdict(cfg))})
     if bar is not None:
         bar.close()
@@ -224,6 +308,14 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         dist.barrier()
         dist.destroy_process_group()
     return TrainResult(path, model, step, logged)
+
+
+def _load_weights(model: GVDepthModel, data: dict[str, Any], path: str | Path) -> None:
+    state = {k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as err:
+        raise ValueError(f"{path}: its weights do not fit the configured model: {err}") from err
 
 
 def _plain(value: Any) -> Any:

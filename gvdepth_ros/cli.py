@@ -138,8 +138,14 @@ def _model_from_args(args: argparse.Namespace):
 def cmd_bench_model(args: argparse.Namespace) -> int:
     from gvdepth_core.benchmark import format_table, run_model_benchmark
 
-    resolutions = [tuple(int(v) for v in r.split("x")) for r in args.resolutions.split(",")]
-    report = run_model_benchmark(_model_from_args(args), resolutions=resolutions,
+    model = _model_from_args(args)
+    if args.resolutions:
+        resolutions = [tuple(int(v) for v in r.split("x")) for r in args.resolutions.split(",")]
+    else:  # the model's recommended height first (at KITTI's aspect ratio), then a low and a high one
+        band = getattr(model, "resolution", None)
+        preferred = band.inference_height if band is not None else 192
+        resolutions = list(dict.fromkeys([(preferred, round(preferred * 1242 / 375)), (96, 320), (384, 1280)]))
+    report = run_model_benchmark(model, resolutions=resolutions,
                                  backends=args.backends.split(","), runs=args.runs, threads=args.threads,
                                  progress=lambda msg: print(f"  timing {msg}", file=sys.stderr))
     print(format_table(report))
@@ -154,13 +160,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import cv2
 
     from gvdepth_core.demo import kitti_like_camera, make_demo_frame
-    from gvdepth_core.predictor import Predictor
+    from gvdepth_core.predictor import Predictor, inference_height_setting
     from gvdepth_core.preview import colorize_depth, side_by_side
 
     camera = kitti_like_camera()
     frame = make_demo_frame(camera)
     predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
-                          inference_height=args.inference_height)
+                          inference_height=inference_height_setting(args.inference_height))
     pred = predictor.predict(frame, camera, "rgb8")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -205,7 +211,7 @@ def _lidar_to_camera(value: str | None):
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from gvdepth_core.predictor import Predictor
+    from gvdepth_core.predictor import Predictor, inference_height_setting
     from gvdepth_core.scoring import format_report
     from gvdepth_ros.bags.replay import Replay, ReplayError, ReplayOptions
 
@@ -217,7 +223,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                             use_projection=bool(params.get("use_projection_matrix", False)),
                             garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth)
     predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
-                          inference_height=args.inference_height or None, max_depth_m=args.max_depth)
+                          inference_height=inference_height_setting(args.inference_height), max_depth_m=args.max_depth)
     bar, update = _progress(None, "frame")
     try:
         replay = Replay(args.bags, predictor, options).run(progress=update, write_bag=args.write_bag)
@@ -278,7 +284,16 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     frames.register()  # configs may name bags
 
-    result = train(TrainConfig.load(args.config), resume=args.resume)
+    cfg = TrainConfig.load(args.config)
+    if args.init:
+        if args.resume:
+            raise SystemExit("--init starts a new schedule from a checkpoint's weights; --resume continues one: pick one")
+        cfg.init = args.init
+    if args.steps:
+        cfg.steps = args.steps
+    if args.out_dir:
+        cfg.out_dir = args.out_dir
+    result = train(cfg, resume=args.resume)
     print(f"checkpoint: {result.checkpoint} (step {result.step}; last losses "
           + ", ".join(f"{k} {v:.3f}" for k, v in result.last_losses.items()) + ")")
     return 0
@@ -286,12 +301,12 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from gvdepth_core.evaluate import evaluate, write_evaluation
-    from gvdepth_core.predictor import Predictor
+    from gvdepth_core.predictor import Predictor, inference_height_setting
     from gvdepth_core.scoring import format_report
 
     dataset = open_dataset(args.data, _read_params(args.params))
     predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
-                          inference_height=args.inference_height or None, max_depth_m=args.max_depth)
+                          inference_height=inference_height_setting(args.inference_height), max_depth_m=args.max_depth)
     bar, update = _progress(len(dataset), "frame")
     summary, board = evaluate(predictor, dataset, garg_crop=args.garg_crop, max_depth_m=args.max_depth, progress=update)
     bar.close()
@@ -337,10 +352,15 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--backbone", default="tf_efficientnet_lite0", help="backbone of the untrained model (default: %(default)s)")
         p.add_argument("--threads", type=int, default=2, help="intra-op threads (default: %(default)s)")
 
+    def height_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--inference-height", type=int, default=-1,
+                       help="network input rows: -1 = the model's recommended height (default), 0 = native size")
+
     p = sub.add_parser("bench-model", help="model speed: eager / TorchScript / compile / onnxruntime",
                        epilog=f"example: {EXAMPLES['bench-model']}")
     model_options(p)
-    p.add_argument("--resolutions", default="96x320,192x640,384x1280", help="HxW list (default: %(default)s)")
+    p.add_argument("--resolutions", help="HxW list (default: the model's recommended height at KITTI's aspect "
+                                         "ratio, 96x320, 384x1280)")
     p.add_argument("--backends", default="eager,torchscript,onnxruntime",
                    help="comma list of eager, torchscript, compile, onnxruntime (default: %(default)s)")
     p.add_argument("--runs", type=int, default=10, help="timed runs per case (default: %(default)s)")
@@ -351,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog=f"example: {EXAMPLES['demo']}")
     model_options(p)
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
-    p.add_argument("--inference-height", type=int, default=192)
+    height_option(p)
     p.add_argument("--out", default="out/demo", help="output folder (default: %(default)s)")
     p.set_defaults(func=cmd_demo)
 
@@ -368,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-height", type=float, default=1.65)
     p.add_argument("--camera-pitch", type=float, default=0.0)
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
-    p.add_argument("--inference-height", type=int, default=192)
+    height_option(p)
     p.add_argument("--garg-crop", action="store_true")
     p.add_argument("--min-depth", type=float, default=1e-3)
     p.add_argument("--max-depth", type=float, default=80.0)
@@ -399,6 +419,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a model from a YAML config", epilog=f"example: {EXAMPLES['train']}")
     p.add_argument("--config", required=True, help="training config YAML (see configs/)")
     p.add_argument("--resume", help="continue from this checkpoint (weights, optimizer and step)")
+    p.add_argument("--init", help="fine-tune: weights only from this checkpoint, a new optimizer and schedule "
+                                  "(the config's model section overrides the checkpoint's where it names a key)")
+    p.add_argument("--steps", type=int, help="override the config's steps")
+    p.add_argument("--out-dir", help="override the config's out_dir")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="score a checkpoint on a dataset", epilog=f"example: {EXAMPLES['evaluate']}")
@@ -407,7 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                  "or a recognisable folder or bag")
     p.add_argument("--params", help="node params YAML: camera_height and camera_pitch for a bag")
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
-    p.add_argument("--inference-height", type=int, default=0, help="0 = native size")
+    height_option(p)
     p.add_argument("--garg-crop", action="store_true")
     p.add_argument("--max-depth", type=float, default=80.0)
     p.add_argument("--json", help="write metrics.json here")

@@ -33,7 +33,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from gvdepth_core import geometry
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
 from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, image_to_rgb8,
-                                    responsive_gil)
+                                    inference_height_setting, responsive_gil)
 from gvdepth_core.preview import colorize_depth
 
 from .cdr import image_bytes, serialize_pointcloud2
@@ -63,7 +63,7 @@ def build_predictor(settings: NodeSettings) -> Predictor:
     if not checkpoint:
         raise CheckpointError("no checkpoint given and no bundled model is installed; set the 'checkpoint' parameter")
     return Predictor(checkpoint, backend=settings.backend, device=settings.device, threads=settings.threads,
-                     inference_height=settings.inference_height or None, max_depth_m=settings.max_depth)
+                     inference_height=inference_height_setting(settings.inference_height), max_depth_m=settings.max_depth)
 
 
 def _descriptor(spec) -> ParameterDescriptor:
@@ -131,7 +131,8 @@ class DepthNode(Node):
         self._publisher.start()
         self.get_logger().info(
             f"ready: {s.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
-            f"inference height {s.inference_height or 'native'}, "
+            f"inference height {self._predictor.inference_height or 'native'}"
+            f"{' (the model’s)' if s.inference_height == -1 else ''}, "
             f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
 
     # ---- parameters -----------------------------------------------------------------------------
@@ -356,12 +357,20 @@ class DepthNode(Node):
         s = self._settings
         values.update(camera_height=f"{height_m:.4f}", camera_pitch=f"{pitch_rad:.6f}", pose_source=source,
                       backend=s.backend, queue_policy=s.queue_policy)
+        predictor = self._predictor
+        values["inference_height"] = str(predictor.inference_height or "native")
+        if predictor.band is not None:
+            values["model_band"] = "{}-{}".format(*predictor.band.train_heights)
+        values["resolution_warning"] = predictor.out_of_band or ""
         dropped = int(values["frames_dropped"]) - int(values.get("dropped.no_subscribers", 0))
         level = DiagnosticStatus.OK
         message = f"{values['frames_out']} of {values['frames_in']} frames published"
         if dropped or source != "parameter" and source != "odometry":
             level = DiagnosticStatus.WARN
             message += f", {dropped} dropped" + (f", pitch from {source}" if source not in ("parameter", "odometry") else "")
+        if predictor.out_of_band:
+            level = DiagnosticStatus.WARN
+            message += ", inference height outside the model's training band"
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: depth", message=message,
                                   hardware_id=s.device, values=[KeyValue(key=k, value=v) for k, v in values.items()])
         array = DiagnosticArray(status=[status])

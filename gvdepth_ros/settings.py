@@ -35,8 +35,9 @@ PARAMETERS: tuple[Spec, ...] = (
     Spec("threads", 1, "intra-op threads for inference", 1, 64, rebuilds_predictor=True),
     Spec("inference_workers", 2, "frames predicted at once, each on its own thread with `threads` intra-op "
          "threads; outputs still leave in arrival order", 1, 16, read_only=True),
-    Spec("inference_height", 192, "network input height in pixels (width keeps the aspect ratio); 0 = native size",
-         0, 4096, rebuilds_predictor=True),
+    Spec("inference_height", -1, "network input height in pixels (width keeps the aspect ratio); -1 = the model's "
+         "recommended height (its checkpoint's resolution band), 0 = native size; at least 32 otherwise",
+         -1, 4096, rebuilds_predictor=True),
     Spec("camera_height", 1.65, "camera height above the ground plane (m)", 0.05, 20.0),
     Spec("camera_pitch", 0.0, "camera pitch (rad), negative looks down", -0.5, 0.5),
     Spec("use_projection_matrix", False, "read intrinsics from CameraInfo.p (rectified images) instead of .k"),
@@ -96,6 +97,8 @@ def validate(name: str, value: Any) -> str | None:
         return f"{name} must be finite, got {value}"
     if spec.low is not None and not (spec.low <= value <= spec.high):
         return f"{name}={value} is outside [{spec.low}, {spec.high}]"
+    if name == "inference_height" and 0 < value < 32:
+        return f"inference_height={value}: use -1 (the model's), 0 (native) or at least 32 rows"
     if spec.choices and value not in spec.choices:
         return f"{name} must be one of {', '.join(spec.choices)}, got {value!r}"
     return None

@@ -104,14 +104,59 @@ def test_default_model_is_sized_for_a_cpu():
     assert 3.0e9 < counter.get_total_flops() < 4.5e9
 
 
-def test_the_vertical_head_starts_at_the_depth_prior_for_any_camera():
+def test_the_absolute_vertical_head_starts_at_the_depth_prior_for_any_camera():
     """With its head's weights zeroed, D_Y is the prior depth (20 m at the reference height) everywhere: the
     canonical cue starts where the direct heads do, whatever the camera."""
     for height_m, fy in ((1.65, 300.0), (2.2, 800.0)):
         torch.manual_seed(0)
-        model = build_model(backbone="tiny", encoder_weights=None, representation="vertical").eval()
+        model = build_model(backbone="tiny", encoder_weights=None, representation="vertical",
+                            vertical_row="absolute").eval()
         with torch.no_grad():
             model.vertical_branch.head.weight.zero_()
         cam = Camera(fy, fy, 160.0, 45.0, 333, 101, height_m, 0.0)
         depth = run(model, camera=cam)["depth_vertical"]
         torch.testing.assert_close(depth, torch.full_like(depth, 20.0 * height_m / 1.65), rtol=1e-4, atol=0)
+
+
+def _ground_and_above(cam: Camera, model) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    from gvdepth_core.geometry import ground_depth_map
+
+    depth = run(model, camera=cam)["depth_vertical"]
+    ground = ground_depth_map(cam.tensor()[None], cam.height, cam.width)
+    far = model.config.max_depth_m * cam.height_m / model.config.reference_height_m
+    below = torch.isfinite(ground) & (ground < far) & (ground > cam.height_m / model.config.near_ratio)
+    return depth, ground, below
+
+
+@pytest.mark.parametrize("height_m,fy,pitch", [(1.65, 300.0, 0.0), (2.2, 800.0, -0.03), (0.4, 150.0, 0.02)])
+def test_a_relative_vertical_row_of_zero_gives_the_analytic_ground_depth_on_any_camera(height_m, fy, pitch):
+    """The relative C_Y parameterisation: an offset of zero (a head output far below zero) makes a pixel its own
+    contact point, so D_Y is the ground-plane depth exactly at every output pixel below the far row, and the far
+    bound above it; a positive offset is nearer (a point above its contact row)."""
+    cam = Camera(fy, fy, 160.0, 45.0, 333, 101, height_m, pitch)
+    model = build_model(backbone="tiny", encoder_weights=None, representation="vertical").eval()
+    with torch.no_grad():
+        model.vertical_branch.head.weight.zero_()
+        model.vertical_branch.head.bias[0] = -40.0
+    depth, ground, below = _ground_and_above(cam, model)
+    assert below.sum() > 1000
+    torch.testing.assert_close(depth[below], ground[below], rtol=1e-5, atol=0)
+    far = model.config.max_depth_m * height_m / model.config.reference_height_m
+    # above the far row the contact point is the far row: the far bound (exactly so at zero pitch)
+    assert torch.allclose(depth[~below & ~(ground <= cam.height_m / model.config.near_ratio)], torch.tensor(far), rtol=1e-2)
+    with torch.no_grad():
+        model.vertical_branch.head.bias[0] = 0.0  # offset softplus(0) = 0.69 in h/d: nearer everywhere
+    nearer = run(model, camera=cam)["depth_vertical"]
+    assert (nearer[below] < ground[below]).all()
+
+
+def test_a_fresh_relative_vertical_head_starts_near_the_ground_plane():
+    """At initialisation (zeroed weights, the default bias) every ground pixel is within 10% of its analytic
+    depth: the vertical cue is right on the road from the first training step."""
+    cam = Camera(300.0, 300.0, 160.0, 45.0, 333, 101, 1.65, 0.0)
+    model = build_model(backbone="tiny", encoder_weights=None, representation="vertical").eval()
+    with torch.no_grad():
+        model.vertical_branch.head.weight.zero_()
+    depth, ground, below = _ground_and_above(cam, model)
+    ratio = depth[below] / ground[below]
+    assert ratio.max() <= 1.0 and ratio.min() > 0.9

@@ -14,7 +14,8 @@ class Sample:
     """One frame: RGB image, its camera (with h and θ), and metric depth (NaN where there is none).
 
     ``lidar`` (N x >=3, in ``lidar_frame``) and ``lidar_to_camera`` (4x4) are set for LiDAR datasets, so that
-    calibration and bag conversion can use the raw scan.
+    calibration and bag conversion can use the raw scan. ``sky`` (bool H x W) is set where a dataset knows
+    which pixels see no surface at all (the synthetic world); a LiDAR's missing returns are not sky.
     """
 
     name: str
@@ -25,6 +26,7 @@ class Sample:
     lidar: np.ndarray | None = None
     lidar_to_camera: np.ndarray | None = None
     frames: dict[str, str] = field(default_factory=lambda: {"camera": "camera_optical", "lidar": "lidar"})
+    sky: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -57,6 +59,33 @@ class DepthDataset(Sequence[Sample]):
 
     def load(self, name: str) -> Sample:
         raise NotImplementedError
+
+
+class FrameRange(DepthDataset):
+    """Frames ``first..last`` (inclusive indices in the dataset's time order) of another dataset, so that a
+    sequence splits by time: train on frames 0-59, validate on 60-76, never a random mix of neighbours."""
+
+    def __init__(self, dataset: DepthDataset, first: int, last: int):
+        if not 0 <= first <= last:
+            raise ValueError(f"frame range [{first}, {last}] must have 0 <= first <= last")
+        if last >= len(dataset):
+            raise ValueError(f"frame range [{first}, {last}] is beyond the dataset's {len(dataset)} frames")
+        self.dataset = dataset
+        self.format_name = dataset.format_name
+        self.names = list(dataset.names[first:last + 1])
+        self.sequential = getattr(dataset, "sequential", False)
+
+    def load(self, name: str) -> Sample:
+        return self.dataset.load(name)
+
+    def __iter__(self) -> Iterator[Sample]:
+        if not self.sequential:
+            yield from super().__iter__()
+            return
+        wanted = set(self.names)  # a stream (a bag) is read in order, keeping the range's frames
+        for sample in self.dataset:
+            if sample.name in wanted:
+                yield sample
 
 
 def lidar_sample(name: str, image: np.ndarray, camera: Camera, lidar: np.ndarray, lidar_to_camera: np.ndarray,

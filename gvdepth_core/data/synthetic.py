@@ -319,7 +319,7 @@ class SyntheticWorld(DepthDataset):
         rgb, depth = render(camera, boxes, style)
         stamp = (index + 1) * 100_000_000
         if not self.lidar:
-            return Sample(name, rgb, camera, depth, stamp)
+            return Sample(name, rgb, camera, depth, stamp, sky=~np.isfinite(depth))
         cols, rows = lidar_rows_cols(camera)
         d = cast(camera, boxes, cols.ravel(), rows.ravel(), style["ground"])[0]
         ok = np.isfinite(d) & (d < 120.0)

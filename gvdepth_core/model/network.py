@@ -29,6 +29,7 @@ from ..config import from_section
 from .encoders import build_encoder
 
 REPRESENTATIONS = ("baseline", "focal", "vertical", "fusion", "gedepth")
+VERTICAL_ROWS = ("relative", "absolute")
 
 #: Output maps, in the order ONNX graphs return them.
 OUTPUT_NAMES = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical",
@@ -39,6 +40,7 @@ _IMAGENET_STD = (0.229, 0.224, 0.225)
 # Direct depth and C_F heads regress log-depth around this many metres (canonical metres for C_F).
 _DEPTH_PRIOR_M = 20.0
 _LOG_SIGMA_RANGE = (-7.0, 2.0)
+_RELATIVE_ROW_INIT = -6.0
 
 
 @dataclass
@@ -63,6 +65,11 @@ class ModelConfig:
     max_depth_m: float = 80.0
     near_depth_m: float = 1.0
     reference_height_m: float = 1.65
+    #: How the vertical head parameterises C_Y. ``relative`` (the default): a non-negative offset below the
+    #: pixel's own row, in normalised rows (Δ = (v_G - v) cos θ / f_y, the change in h/d), so a pixel the
+    #: network takes for ground is its own contact point and gets the analytic ground depth on any camera.
+    #: ``absolute``: a sigmoid between the far and near ground rows (checkpoints before the field existed).
+    vertical_row: str = "relative"
 
     def __post_init__(self) -> None:
         self.decoder_channels = tuple(int(c) for c in self.decoder_channels)
@@ -73,6 +80,8 @@ class ModelConfig:
             raise ValueError(f"decoder_channels needs 4 widths (strides 16, 8, 4, 2), got {self.decoder_channels}")
         if len(self.unet_channels) != 4:
             raise ValueError(f"unet_channels needs 4 widths (strides 2, 4, 8, 16), got {self.unet_channels}")
+        if self.vertical_row not in VERTICAL_ROWS:
+            raise ValueError(f"vertical_row must be one of {VERTICAL_ROWS}, got {self.vertical_row!r}")
         if not 0 < self.near_depth_m < self.max_depth_m:
             raise ValueError("need 0 < near_depth_m < max_depth_m")
 
@@ -159,6 +168,8 @@ class GVDepthModel(nn.Module):
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
+        #: the checkpoint's :class:`~gvdepth_core.checkpoint.ResolutionBand` (set when loaded or trained)
+        self.resolution = None
         kwargs = {"width": config.tiny_width} if config.backbone == "tiny" else {}
         self.encoder = build_encoder(config.backbone, config.encoder_weights, **kwargs)
         if list(self.encoder.reductions) != [2, 4, 8, 16, 32]:
@@ -169,7 +180,12 @@ class GVDepthModel(nn.Module):
         rep = config.representation
         self.focal_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("baseline", "focal", "fusion") else None
         self.vertical_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("vertical", "fusion") else None
-        if self.vertical_branch is not None:
+        if self.vertical_branch is not None and config.vertical_row == "relative":
+            # Start every pixel as ground (Δ = softplus(-6) ≈ 0.0025): the analytic ground depth below the far
+            # row, the far bound above it, from the first step on any camera.
+            with torch.no_grad():
+                self.vertical_branch.head.bias[0] = _RELATIVE_ROW_INIT
+        elif self.vertical_branch is not None:
             # Start C_Y at the ground row of the depth prior, as the direct heads start at it: the sigmoid's
             # position between the far and near rows is affine in h/d, so this bias holds for every camera.
             prior = config.reference_height_m / _DEPTH_PRIOR_M
@@ -194,23 +210,27 @@ class GVDepthModel(nn.Module):
                   for f, s in zip(feats[-2::-1], (16.0, 8.0, 4.0, 2.0))] if cfg.ground_embedding else [None] * 4
         x = self.decoder(feats, embeds)
 
-        h2, w2 = x.shape[-2], x.shape[-1]
-        _, v = geometry.pixel_grid(h2, w2, 2.0, like=x)
-        nan = torch.full_like(x[:, :1], math.nan)
+        # The heads run at stride 2; their raw outputs are upsampled to the input size before the transforms, so
+        # that the geometry (the ground depth above all, nonlinear in the row) is exact at every output pixel.
+        _, v = geometry.pixel_grid(height, width, like=x)
+        nan = x.new_full((x.shape[0], 1, height, width), math.nan)
         out = dict.fromkeys(OUTPUT_NAMES, nan)
         if self.focal_branch is not None:
-            y = self.focal_branch(x)
+            y = _upsample(self.focal_branch(x), height, width)
             canonical = _DEPTH_PRIOR_M * torch.exp(y[:, :1].clamp(-6.0, 6.0))
             depth_f = canonical if cfg.representation == "baseline" else geometry.fct(canonical, camera, cfg.focal_canonical)
             out.update(depth_focal=depth_f, canonical_focal=canonical, sigma_focal=_sigma(depth_f, y[:, 1:2]))
         if self.vertical_branch is not None:
-            y = self.vertical_branch(x)
-            v_far, v_near = geometry.vct_bounds(camera, cfg.far_ratio, cfg.near_ratio)
-            row = v_far + (v_near - v_far) * torch.sigmoid(y[:, :1])
+            y = _upsample(self.vertical_branch(x), height, width)
+            if cfg.vertical_row == "relative":
+                row = geometry.row_below(v, F.softplus(y[:, :1].clamp(min=-30.0)), camera, cfg.far_ratio, cfg.near_ratio)
+            else:
+                v_far, v_near = geometry.vct_bounds(camera, cfg.far_ratio, cfg.near_ratio)
+                row = v_far + (v_near - v_far) * torch.sigmoid(y[:, :1])
             depth_y = geometry.vct(row, v, camera)
             out.update(depth_vertical=depth_y, canonical_vertical=row, sigma_vertical=_sigma(depth_y, y[:, 1:2]))
         if self.residual_branch is not None:
-            y = self.residual_branch(x)
+            y = _upsample(self.residual_branch(x), height, width)
             depth_ground = geometry.bounded_ground_depth(v, camera, cfg.near_ratio, cfg.far_ratio)
             depth_residual = _DEPTH_PRIOR_M * torch.exp(y[:, :1].clamp(-6.0, 6.0))
             attention = torch.sigmoid(y[:, 2:3])
@@ -226,7 +246,7 @@ class GVDepthModel(nn.Module):
         elif cfg.representation == "vertical":
             out["depth"] = out["depth_vertical"]
 
-        return {name: _upsample(out[name], height, width) for name in OUTPUT_NAMES}
+        return {name: out[name] for name in OUTPUT_NAMES}
 
 
 def _sigma(depth: Tensor, log_relative: Tensor) -> Tensor:

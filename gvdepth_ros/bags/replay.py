@@ -223,6 +223,7 @@ class Replay:
                 "frames_skipped": len(self.frames) - len(scored), "skipped_reasons": skipped,
                 "read_errors": list(dict.fromkeys(self.read_errors)),
                 "metrics": self.board.mean_metrics([f.metrics for f in scored]), "depth_bins": self.board.depth_bins(),
+                "uncertainty": self.board.uncertainty(),
                 "per_frame": [{"stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
                                "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
                                "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
