@@ -11,7 +11,7 @@ import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import cv2
 import numpy as np
@@ -145,6 +145,13 @@ class Prediction:
         """σ/D of the fused depth: the value the uncertainty gates compare (NaN where there is no depth)."""
         return self.sigma / self.depth
 
+    def gated_depth(self, max_relative_uncertainty: float) -> np.ndarray:
+        """The fused depth with NaN where σ/D exceeds ``max_relative_uncertainty`` (0 or less: ungated)."""
+        if max_relative_uncertainty <= 0:
+            return self.depth
+        with np.errstate(invalid="ignore"):
+            return np.where(self.relative_uncertainty <= max_relative_uncertainty, self.depth, np.float32(np.nan))
+
     depth = property(*_map_accessors("depth"))
     depth_focal = property(*_map_accessors("depth_focal"))
     depth_vertical = property(*_map_accessors("depth_vertical"))
@@ -226,11 +233,13 @@ class Predictor:
     and resample the outputs back; :data:`MODEL_HEIGHT` (the default) uses the height the checkpoint's
     resolution band recommends (native size for a model without one); None runs at the native size.
     A height outside the band the model was trained on works, but is said once: a log warning and
-    :attr:`out_of_band`. ``threads`` sets the intra-op threads.
+    :attr:`out_of_band` (``warn`` says it; the default is a ``logging`` warning). ``threads`` sets the
+    intra-op threads.
     """
 
     def __init__(self, model: GVDepthModel | str | Path, *, backend: str = "torch", device: str = "cpu",
-                 threads: int | None = 1, inference_height: int | None | str = MODEL_HEIGHT, max_depth_m: float = 80.0):
+                 threads: int | None = 1, inference_height: int | None | str = MODEL_HEIGHT, max_depth_m: float = 80.0,
+                 warn: Callable[[str], None] | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if device not in ("cpu", "cuda"):
@@ -248,6 +257,7 @@ class Predictor:
         self.inference_height = None if inference_height is None else int(inference_height)
         #: set (once) when the network first runs at a height outside the model's training band
         self.out_of_band: str | None = None
+        self._warn = warn or _log.warning
         self.max_depth_m = float(max_depth_m)
         self.threads = threads
         if threads is not None:
@@ -280,7 +290,7 @@ class Predictor:
             lo, hi = self.band.train_heights
             self.out_of_band = (f"inference at {net.height} rows is outside the model's training band {lo}-{hi} rows "
                                 f"(it recommends {self.band.inference_height}); expect larger errors")
-            _log.warning(self.out_of_band)
+            self._warn(self.out_of_band)
         return net
 
     def run_network(self, rgb: np.ndarray, camera: Camera) -> np.ndarray:

@@ -58,12 +58,13 @@ class FrameRejected(Exception):
         self.reason = reason
 
 
-def build_predictor(settings: NodeSettings) -> Predictor:
+def build_predictor(settings: NodeSettings, warn=None) -> Predictor:
     checkpoint = settings.checkpoint or bundled_checkpoint()
     if not checkpoint:
         raise CheckpointError("no checkpoint given and no bundled model is installed; set the 'checkpoint' parameter")
     return Predictor(checkpoint, backend=settings.backend, device=settings.device, threads=settings.threads,
-                     inference_height=inference_height_setting(settings.inference_height), max_depth_m=settings.max_depth)
+                     inference_height=inference_height_setting(settings.inference_height), max_depth_m=settings.max_depth,
+                     warn=warn)
 
 
 def _descriptor(spec) -> ParameterDescriptor:
@@ -88,7 +89,7 @@ class DepthNode(Node):
         if problems:
             raise ValueError("invalid parameters: " + "; ".join(problems))
         self._settings = NodeSettings(**{k: float(v) if SPECS[k].kind is float else v for k, v in values.items()})
-        self._predictor = build_predictor(self._settings)  # a bad checkpoint fails here, at start-up
+        self._predictor = build_predictor(self._settings, self.get_logger().warning)  # a bad checkpoint fails here, at start-up
         self._lock = threading.Lock()  # guards settings/predictor swaps, the sync and odometry state
         self._sync = self._make_sync(self._settings)
         self._odometry = self._make_odometry(self._settings)
@@ -171,7 +172,7 @@ class DepthNode(Node):
         predictor = self._predictor
         if new.predictor_key() != self._settings.predictor_key() or new.max_depth != self._settings.max_depth:
             try:
-                predictor = build_predictor(new)
+                predictor = build_predictor(new, self.get_logger().warning)
             except Exception as err:  # a missing checkpoint, a backend that cannot start, ...
                 reason = f"cannot build the predictor: {err}"
                 self.stats.reject("parameter", reason)
@@ -304,6 +305,8 @@ class DepthNode(Node):
         if not (wanted or want_points or want_preview):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
+        if s.depth_max_relative_uncertainty > 0:  # every output that shows the fused depth shows the gated one
+            pred.depth = pred.gated_depth(s.depth_max_relative_uncertainty)
         depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
         with self._order.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
@@ -337,6 +340,9 @@ class DepthNode(Node):
         xyz = geometry.backproject(torch.from_numpy(np.ascontiguousarray(depth))[None, None],
                                    camera.tensor()[None])[0].numpy()
         valid = np.isfinite(depth) & (depth <= s.points_max_range)
+        if s.points_max_relative_uncertainty > 0:
+            with np.errstate(invalid="ignore"):
+                valid &= pred.relative_uncertainty[::step, ::step] <= s.points_max_relative_uncertainty
         names = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + ([("rgb", "<f4")] if s.points_rgb else [])
         points = np.zeros(depth.shape, dtype=names)
         for i, axis in enumerate("xyz"):

@@ -52,6 +52,10 @@ PARAMETERS: tuple[Spec, ...] = (
     Spec("max_depth", 80.0, "depth beyond this (m) is published as NaN", 1.0, 1000.0),
     Spec("points_stride", 2, "publish every n-th pixel in each direction in 'points'", 1, 64),
     Spec("points_max_range", 80.0, "drop points farther than this (m) from 'points'", 0.1, 1000.0),
+    Spec("points_max_relative_uncertainty", 0.0, "drop points whose fused relative uncertainty σ/D exceeds this "
+         "(0 = keep all; see README for what each value keeps and removes)", 0.0, 100.0),
+    Spec("depth_max_relative_uncertainty", 0.0, "publish NaN in 'depth' where σ/D exceeds this (0 = publish all)",
+         0.0, 100.0),
     Spec("points_organized", False, "keep the strided image grid in 'points' (invalid points become NaN)"),
     Spec("points_rgb", False, "add an rgb field (packed float32, PCL convention) to 'points'"),
     Spec("sync_slop", 0.0, "largest image/CameraInfo stamp difference that still pairs (s); 0 = exact", 0.0, 1.0),

@@ -69,3 +69,44 @@ def test_the_bundled_model_loads_offline_and_runs(monkeypatch):
         out = model(torch.rand(1, 3, 96, 320), CAM)
     assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
     assert (BUNDLED_CHECKPOINT.parent / "MODEL_CARD.md").is_file()
+
+
+def test_a_checkpoint_records_its_resolution_band_and_older_files_get_the_stated_fallback(tmp_path, tiny_model):
+    from gvdepth_core.checkpoint import LEGACY_BAND, ResolutionBand, read_checkpoint
+
+    band = ResolutionBand((96, 384), 192)
+    loaded = load_checkpoint(save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=band))
+    assert loaded.resolution == band and loaded.resolution.source == "checkpoint"
+    assert loaded.resolution.contains(375) and not loaded.resolution.contains(400)
+
+    # a file from before the field: the band of its training config, else the legacy default
+    data = read_checkpoint(tmp_path / "banded.pt")
+    del data["resolution"]
+    data["extra"] = {"train_config": {"height_range": [64, 128]}}
+    torch.save(data, tmp_path / "old_with_config.pt")
+    old = load_checkpoint(tmp_path / "old_with_config.pt").resolution
+    assert (old.train_heights, old.inference_height, old.source) == ((64, 128), 128, "train_config.height_range")
+    data["extra"] = {}
+    torch.save(data, tmp_path / "old_bare.pt")
+    bare = load_checkpoint(tmp_path / "old_bare.pt").resolution
+    assert (bare.train_heights, bare.inference_height, bare.source) == (LEGACY_BAND, LEGACY_BAND[1], "legacy default")
+    with pytest.raises(ValueError, match="increasing"):
+        ResolutionBand((200, 100), 150)
+
+
+def test_a_checkpoint_from_before_relative_vertical_rows_keeps_its_absolute_parameterisation(tmp_path):
+    """Files written before ``vertical_row`` existed were trained with the absolute C_Y sigmoid: loading one
+    must give that model (same outputs), not reinterpret its head as relative offsets."""
+    from gvdepth_core.checkpoint import read_checkpoint
+
+    torch.manual_seed(0)
+    absolute = build_model(backbone="tiny", encoder_weights=None, vertical_row="absolute").eval()
+    data = read_checkpoint(save_checkpoint(tmp_path / "abs.pt", absolute))
+    del data["config"]["vertical_row"]
+    torch.save(data, tmp_path / "old.pt")
+    loaded = load_checkpoint(tmp_path / "old.pt")
+    assert loaded.config.vertical_row == "absolute"
+    x = torch.rand(1, 3, 64, 128)
+    with torch.no_grad():
+        assert torch.equal(loaded(x, CAM)["depth_vertical"], absolute(x, CAM)["depth_vertical"])
+    assert build_model(backbone="tiny", encoder_weights=None).config.vertical_row == "relative"

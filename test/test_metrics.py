@@ -44,3 +44,40 @@ def test_garg_crop_keeps_the_standard_window():
     assert (cols.min(), cols.max() + 1) == (44, 1197)
     gt = np.full((375, 1242), 10.0)
     assert compute_metrics(gt, gt, garg_crop=True).count == mask.sum()
+
+
+def test_sparsification_has_the_known_answer_on_a_constructed_case():
+    """Errors 0..1 spread evenly (A.Rel against GT 1): removing a fraction f of the worst leaves mean (1 - f)/2,
+    so the oracle's area over [0, 0.99] is 0.2525 and random removal stays at 0.5. An uncertainty that orders
+    pixels as the error does has AUSE 0 and AURG 0.2475; the reversed one AURG -0.2475; a constant error 0."""
+    from gvdepth_core.metrics import sparsification
+
+    gt = np.ones(10_000)
+    pred = 1.0 + np.linspace(0.0, 1.0, 10_000)
+    perfect = sparsification(pred, gt, np.linspace(0.0, 1.0, 10_000))
+    assert perfect["ause"] == pytest.approx(0.0, abs=1e-12)
+    assert perfect["aurg"] == pytest.approx(0.2475, abs=1e-3)
+    assert perfect["random"] == pytest.approx(0.5)
+    reversed_ = sparsification(pred, gt, -np.linspace(0.0, 1.0, 10_000))
+    assert reversed_["aurg"] == pytest.approx(-0.2475, abs=1e-3)
+    assert reversed_["ause"] == pytest.approx(0.2475 * 2, abs=2e-3)
+    flat = sparsification(np.full(100, 2.0), np.ones(100), np.random.default_rng(0).random(100))
+    assert flat["ause"] == pytest.approx(0.0) and flat["aurg"] == pytest.approx(0.0)
+    # RMS curves take the root of the remaining mean square
+    rms = sparsification(pred, gt, np.linspace(0.0, 1.0, 10_000), "rmse")
+    assert rms["curve"][0] == pytest.approx(np.sqrt(np.mean(np.linspace(0, 1, 10_000) ** 2)))
+    with np.errstate(invalid="ignore"):
+        assert sparsification([1.0, np.nan, 2.0], [1.0, 1.0, 1.0], [0.1, 0.2, np.nan])["pixels"] == 1
+    with pytest.raises(ValueError, match="metric"):
+        sparsification(pred, gt, gt, "a1")
+
+
+def test_gate_table_reports_the_share_kept_and_the_error_each_side():
+    from gvdepth_core.metrics import gate_table
+
+    gt = np.ones(4)
+    pred = np.array([1.1, 1.2, 2.0, 3.0])
+    [row] = gate_table(pred, gt, np.array([0.05, 0.1, 0.4, 0.6]), thresholds=(0.2,))
+    assert row["kept"] == 0.5
+    assert row["abs_rel_kept"] == pytest.approx(0.15) and row["abs_rel_removed"] == pytest.approx(1.5)
+    assert row["abs_rel_all"] == pytest.approx(0.825)

@@ -47,7 +47,7 @@ def ros(tiny_checkpoint):
     def start(params_file=None, **params):
         domain = next_domain_id()
         base = {k: v for k, v in BASE_PARAMS.items() if not (params_file and k in ("camera_height", "camera_pitch"))}
-        node = NodeProcess(domain, params_file, checkpoint=str(tiny_checkpoint), **{**base, **params})
+        node = NodeProcess(domain, params_file, **{"checkpoint": str(tiny_checkpoint), **base, **params})
         peer = Peer(domain)
         started.append((node, peer))
         try:
@@ -299,3 +299,49 @@ def test_with_several_workers_outputs_leave_in_arrival_order(ros, kitti_frame):
         got = [m.header.stamp.sec * SEC + m.header.stamp.nanosec for m in peer.received[topic]]
         assert got == stamps, f"{topic} left out of order: {got}"
     assert [m.width for m in peer.received["depth"]] == [1242, 310] * 4
+
+
+def test_uncertainty_gates_drop_points_and_depth_above_the_relative_threshold(ros, kitti_frame, tiny_checkpoint):
+    """points_max_relative_uncertainty keeps exactly the points whose fused σ/D is at most the threshold;
+    depth_max_relative_uncertainty (set at run time) puts NaN in 'depth' there, and 0 turns either gate off."""
+    image, camera = kitti_frame
+    reference = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01)
+    relative = reference.relative_uncertainty
+    threshold = float(np.nanmedian(relative))
+    node, peer = ros(points_max_relative_uncertainty=threshold)
+    cloud = pointcloud2_to_array(send_and_wait(peer, image, camera, 20 * SEC, "points"))
+    strided = relative[::4, ::4]
+    keep = np.isfinite(reference.depth[::4, ::4]) & (strided <= threshold) & (reference.depth[::4, ::4] <= 80.0)
+    assert 0.3 < len(cloud) / np.isfinite(strided).sum() < 0.7
+    assert abs(len(cloud) - int(keep.sum())) <= max(3, keep.sum() // 1000)  # float rounding at the threshold only
+    ungated_depth = depth_of(send_and_wait(peer, image, camera, 21 * SEC))
+    np.testing.assert_allclose(ungated_depth, reference.depth, rtol=1e-5, equal_nan=True)
+
+    [result] = peer.set_parameters(depth_max_relative_uncertainty=threshold)
+    assert result.successful, result.reason
+    gated = depth_of(send_and_wait(peer, image, camera, 22 * SEC))
+    kept = np.isfinite(gated)
+    assert 0.3 < kept.mean() / np.isfinite(ungated_depth).mean() < 0.7
+    np.testing.assert_allclose(gated[kept], ungated_depth[kept], rtol=1e-5)
+    assert (relative[~kept & np.isfinite(ungated_depth)] > threshold * 0.999).all()
+    [result] = peer.set_parameters(depth_max_relative_uncertainty=-0.5)
+    assert not result.successful
+
+
+def test_an_inference_height_outside_the_models_band_is_reported_once(ros, kitti_frame, tmp_path, tiny_model):
+    """A checkpoint records its band; a height outside it still runs, with a WARN on /diagnostics naming it."""
+    from gvdepth_core.checkpoint import ResolutionBand, save_checkpoint
+
+    image, camera = kitti_frame
+    banded = save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=ResolutionBand((64, 128), 96))
+    node, peer = ros(checkpoint=str(banded), inference_height=-1)
+    send_and_wait(peer, image, camera, 30 * SEC)
+    diag = peer.wait_diagnostics(lambda d: d["frames_out"] == "1", what="one frame")
+    assert diag["inference_height"] == "96" and diag["model_band"] == "64-128" and diag["resolution_warning"] == ""
+    [result] = peer.set_parameters(inference_height=192)
+    assert result.successful, result.reason
+    send_and_wait(peer, image, camera, 31 * SEC)
+    diag = peer.wait_diagnostics(lambda d: d["frames_out"] == "2" and d["resolution_warning"], what="the warning")
+    assert "192 rows is outside the model's training band 64-128" in diag["resolution_warning"]
+    assert diag["inference_height"] == "192"
+    assert node.output().count("outside the model's training band") == 1

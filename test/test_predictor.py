@@ -137,3 +137,46 @@ def test_a_predictor_caps_numpys_blas_pool_at_one_thread(tiny_checkpoint):
             pytest.skip("numpy's BLAS has no thread pool of 2 here")
         Predictor(tiny_checkpoint, threads=1)
         assert blas_threads() and max(blas_threads()) == 1
+
+
+def test_the_default_inference_height_is_the_models_and_a_height_outside_its_band_is_said_once(tmp_path, tiny_model):
+    from gvdepth_core.checkpoint import ResolutionBand, save_checkpoint
+    from gvdepth_core.predictor import inference_height_setting
+
+    path = save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=ResolutionBand((48, 96), 64))
+    said = []
+    default = Predictor(path, warn=said.append)
+    assert default.inference_height == 64
+    pred = default.predict(frame(), CAM)
+    assert pred.network_camera.height == 64 and pred.depth.shape == (100, 320)
+    assert default.out_of_band is None and said == []
+
+    native = Predictor(path, inference_height=None, warn=said.append)  # explicit native: 100 rows, outside
+    assert native.inference_height is None
+    native.predict(frame(), CAM)
+    native.predict(frame(1), CAM)
+    assert len(said) == 1 and "100 rows is outside the model's training band 48-96" in said[0]
+    assert native.out_of_band == said[0]
+
+    # the user-facing values: -1 / None = the model's, 0 = native, else rows (at least 32)
+    assert inference_height_setting(-1) == inference_height_setting(None) == "model"
+    assert inference_height_setting(0) is None and inference_height_setting(256) == 256
+    with pytest.raises(ValueError, match="at least 32"):
+        inference_height_setting(16)
+    # a model without a band (built, never trained) runs at native size by default
+    assert Predictor(tiny_model).inference_height is None
+
+
+def test_fused_sigma_lies_below_both_cues_and_gating_masks_by_relative_uncertainty(predictor):
+    from gvdepth_core.predictor import fused_sigma
+
+    np.testing.assert_allclose(fused_sigma(np.array([1.0, 2.0, np.nan]), np.array([1.0, 6.0, 3.0])), [0.5, 1.5, 3.0])
+    pred = predictor.predict(frame(), CAM)
+    valid = np.isfinite(pred.depth)
+    assert (pred.sigma[valid] <= np.minimum(pred.sigma_focal, pred.sigma_vertical)[valid] + 1e-6).all()
+    threshold = float(np.nanmedian(pred.relative_uncertainty))
+    gated = pred.gated_depth(threshold)
+    kept = np.isfinite(gated)
+    assert 0.4 < kept.sum() / valid.sum() < 0.6
+    assert (pred.relative_uncertainty[kept] <= threshold).all()
+    np.testing.assert_array_equal(pred.gated_depth(0.0), pred.depth)

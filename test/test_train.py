@@ -141,3 +141,119 @@ def test_cross_camera_benchmark_quick_mode_writes_its_table(tmp_path):
     rows = json.loads((tmp_path / "cross_camera_analysis.json").read_text())["rows"]
     assert {r["test"] for r in rows} == {"kitti", "ddad", "waymo", "argoverse", "drivingstereo"}
     assert all(0.0 <= r["sigma_picks_better_cue"] <= 1.0 for r in rows)
+
+
+def test_init_loads_weights_only_with_a_fresh_schedule_and_the_configs_model_keys_override(tmp_path):
+    """--init: the checkpoint's weights (and architecture), a new optimizer and step 0; a key the config's model
+    section names (here vertical_row) overrides the checkpoint's config."""
+    first = train(config(tmp_path / "a", steps=2, model={"backbone": "tiny", "encoder_weights": None,
+                                                          "vertical_row": "absolute"}), progress=False)
+    saved = read_checkpoint(first.checkpoint)
+    cfg = config(tmp_path / "b", steps=1, lr=0.0, lr_end=0.0, model={"vertical_row": "relative"},
+                 init=str(first.checkpoint))
+    tuned = train(cfg, progress=False)
+    assert tuned.step == 1 and tuned.model.config.vertical_row == "relative"
+    assert tuned.model.config.backbone == "tiny"
+    state = tuned.model.state_dict()
+    weights = [k for k, v in state.items() if v.is_floating_point() and "running" not in k]
+    assert weights and all(torch.equal(state[k], saved["state_dict"][k].float()) for k in weights), \
+        "lr 0 from the init checkpoint leaves its weights as they were"
+    assert read_checkpoint(tuned.checkpoint)["extra"]["optimizer"]["state"][0]["step"] == 1, "a fresh optimizer"
+    with pytest.raises(ValueError, match="do not fit"):
+        train(config(tmp_path / "c", init=str(first.checkpoint), model={"tiny_width": 16}), progress=False)
+
+
+def test_checkpoints_record_the_training_band_and_its_preferred_height(tmp_path):
+    result = train(config(tmp_path, steps=1, height_range=(32, 48)), progress=False)
+    band = read_checkpoint(result.checkpoint)["resolution"]
+    assert band == {"train_heights": [32, 48], "inference_height": 48}  # 192 clamped into the band
+    assert config(tmp_path, height_range=(96, 384)).band().inference_height == 192
+    assert config(tmp_path, height_range=(96, 384), inference_height=256).band().inference_height == 256
+
+
+def test_datasets_mix_by_weight_and_frame_ranges_split_by_time():
+    from gvdepth_core.train import CachedSamples, build_dataset
+
+    early = build_dataset({"format": "synthetic", "preset": "kitti", "count": 10, "width": 64, "frames": [0, 5]})
+    late = build_dataset({"format": "synthetic", "preset": "kitti", "count": 10, "width": 64, "frames": [7, 9],
+                          "weight": 3.0})
+    full = build_dataset({"format": "synthetic", "preset": "kitti", "count": 10, "width": 64})
+    assert early.names == full.names[:6] and late.names == full.names[7:]
+    assert not set(early.names) & set(late.names)
+    np.testing.assert_array_equal(late[0].image, full[7].image)  # a range keeps the frames themselves
+    samples = CachedSamples([early, late], [1.0, 3.0])
+    drawn = samples.draw(np.random.default_rng(0), 4000)
+    assert 0.72 < (drawn >= 6).mean() < 0.78  # weight 3 of 4
+    assert drawn.min() >= 0 and drawn.max() < 9 and len(np.unique(drawn[drawn < 6])) == 6
+    uniform = CachedSamples([early, late]).draw(np.random.default_rng(0), 4000)
+    assert 0.30 < (uniform >= 6).mean() < 0.37  # no weights: each sample alike (3 of 9)
+    with pytest.raises(ValueError, match="beyond the dataset"):
+        build_dataset({"format": "synthetic", "count": 10, "width": 64, "frames": [5, 10]})
+    with pytest.raises(ValueError, match="first <= last"):
+        build_dataset({"format": "synthetic", "count": 10, "width": 64, "frames": [5, 2]})
+    with pytest.raises(ValueError, match="positive 'weight'"):
+        TrainConfig.from_dict({"data": [{"format": "synthetic", "weight": 0}]})
+
+
+def test_a_flip_mirrors_c_x_so_every_point_projects_onto_its_mirrored_pixel():
+    from gvdepth_core.augment import mirrored
+
+    sample = SyntheticWorld("kitti", count=1, width=96).load("kitti_0_00000")
+    flipped = mirrored(sample)
+    assert flipped.camera.cx == pytest.approx(sample.camera.width - 1 - sample.camera.cx)
+    np.testing.assert_array_equal(flipped.image, sample.image[:, ::-1])
+    np.testing.assert_array_equal(flipped.sky, sample.sky[:, ::-1])
+    # a 3D point seen at column u in the original is seen at W-1-u once the world is mirrored (x -> -x)
+    v, u = np.nonzero(np.isfinite(sample.depth))
+    d = sample.depth[v, u]
+    cam = sample.camera
+    points = np.stack([(u - cam.cx) / cam.fx * d, (v - cam.cy) / cam.fy * d, d], 1)
+    points[:, 0] *= -1
+    u2, v2, z2 = project_points(points, flipped.camera)
+    np.testing.assert_allclose(u2, cam.width - 1 - u, atol=1e-6)
+    np.testing.assert_allclose(flipped.depth[v, np.rint(u2).astype(int)], z2, rtol=1e-6)
+
+
+def test_photometric_augmentation_changes_colour_only_and_validates_its_ranges():
+    from gvdepth_core.augment import PhotometricConfig, photometric
+
+    rgb = np.random.default_rng(0).random((40, 60, 3)).astype(np.float32)
+    cfg = PhotometricConfig(probability=1.0, blur_probability=1.0, jpeg_probability=1.0)
+    out = photometric(rgb, cfg, np.random.default_rng(1))
+    assert out.shape == rgb.shape and out.dtype == np.float32 and 0 <= out.min() and out.max() <= 1
+    assert np.abs(out - rgb).mean() > 0.01
+    assert photometric(rgb, PhotometricConfig(probability=0.0), np.random.default_rng(1)) is rgb
+    for bad in ({"probability": 1.5}, {"gamma": 1.0}, {"jpeg_quality": (90, 10)}):
+        with pytest.raises(ValueError):
+            PhotometricConfig(**bad)
+    with pytest.raises(ValueError, match="unknown photometric keys: hue"):
+        TrainConfig.from_dict({"photometric": {"hue": 0.1}})
+
+
+def test_the_sky_loss_pushes_sky_beyond_the_published_range_and_is_zero_there():
+    from gvdepth_core.losses import sky_loss
+
+    sky = torch.tensor([[True, True, False]]).reshape(1, 1, 1, 3)
+    near = torch.tensor([10.0, 50.0, 5.0]).reshape(1, 1, 1, 3).requires_grad_()
+    outputs = {name: near for name in ("depth", "depth_focal", "depth_vertical")}
+    loss = sky_loss(outputs, sky, 100.0)
+    assert float(loss) == pytest.approx(np.mean([np.log(100 / 10), np.log(100 / 50)]))
+    loss.backward()
+    assert (near.grad.reshape(-1)[:2] < 0).all() and near.grad.reshape(-1)[2] == 0  # farther on sky, nothing else
+    far = torch.tensor([150.0, 120.0, 5.0]).reshape(1, 1, 1, 3)
+    assert float(sky_loss({n: far for n in outputs}, sky, 100.0)) == 0.0
+    assert float(sky_loss(outputs, torch.zeros_like(sky), 100.0)) == 0.0
+
+
+def test_training_on_synthetic_sky_and_a_pixel_budget_runs(tmp_path):
+    """The sky term appears in the losses when weighted; a pixel budget shrinks the micro-batch at large sizes."""
+    from gvdepth_core.train import CachedSamples, _batch, build_dataset
+
+    result = train(config(tmp_path, steps=1, flip=True, photometric={}, encoder_lr_scale=0.5,
+                          loss_weights={"silog": 1.0, "unc": 0.5, "con": 0.1, "sky": 0.2}), progress=False)
+    assert "sky" in result.last_losses and math.isfinite(result.last_losses["sky"])
+    samples = CachedSamples([build_dataset(config(tmp_path).data[0])])
+    width = round(64 * samples[0].image.shape[1] / samples[0].image.shape[0])
+    cfg = config(tmp_path, batch_size=4, height_range=(64, 64), pixels_per_batch=int(64 * width * 2.5))
+    (images, _), _, gt, _, _, sky = _batch(samples, cfg, np.random.default_rng(0))
+    assert images.shape[0] == 2 and images.shape[2] == 64 and sky.shape == gt.shape and sky.any()
