@@ -3,7 +3,8 @@
 # 96-384 row band with crops down to 0.4 of the image. Validation: the drive's frames 60-76 (later in time, a
 # 0.5 s gap), kitti_depth_gt (other drives), DDAD scene_01 (another camera) and the synthetic presets.
 # Reproduce: gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml  (~65 min on the 2-core CPU)
-model: {vertical_row: relative}
+# max_depth_m 150: the far bound of C_Y lies beyond the published 80 m, so the vertical cue can put the sky out of range
+model: {vertical_row: relative, max_depth_m: 150.0}
 init: gvdepth_core/models/gvdepth_lite0_synthetic.pt
 data:
   - {format: kitti-raw, drive: ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_sfnd_sync, frames: [0, 54], weight: 3.0}

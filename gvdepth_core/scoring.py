@@ -155,3 +155,74 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
     if summary.get("read_errors"):
         lines += ["", "Read errors:", ""] + [f"- {e}" for e in summary["read_errors"][:20]]
     return "\n".join(lines) + "\n"
+
+
+def ground_pixels(depth: np.ndarray, camera, band_m: float = 0.15) -> np.ndarray:
+    """GT pixels whose 3D point lies within ``band_m`` of the camera's ground plane (its h and θ): the pixels
+    where the vertical cue should equal the analytic ground depth."""
+    import torch
+
+    from .geometry import backproject, height_above_ground
+
+    gt = torch.from_numpy(np.nan_to_num(depth, nan=0.0).astype(np.float32))[None, None]
+    cam = camera.tensor()[None]
+    height = height_above_ground(backproject(gt, cam), cam)[0].numpy()
+    return np.isfinite(depth) & (depth > 0) & (np.abs(height) <= band_m)
+
+
+class GroundCheck:
+    """Per frame, on real ground pixels (:func:`ground_pixels`): A.Rel of the vertical cue, of the fused depth, and
+    of the analytic ground-plane depth from h and θ alone (no network). Use as ``evaluate(on_frame=...)``."""
+
+    def __init__(self, band_m: float = 0.15, min_pixels: int = 50):
+        self.band_m, self.min_pixels = band_m, min_pixels
+        self.frames: list[dict[str, float]] = []
+
+    def __call__(self, sample, pred: Prediction, mask: np.ndarray) -> None:
+        import torch
+
+        from .geometry import ground_depth
+
+        ground = ground_pixels(sample.depth, sample.camera, self.band_m) & mask
+        if ground.sum() < self.min_pixels:
+            return
+        v = np.nonzero(ground)[0].astype(np.float32)
+        analytic = ground_depth(torch.from_numpy(v).reshape(1, 1, 1, -1), sample.camera.tensor()[None]).reshape(-1).numpy()
+        below = np.isfinite(analytic)  # a point on the plane is below the horizon, but a band 15 cm wide is not
+        ground[ground] = below
+        analytic, gt = analytic[below], sample.depth[ground]
+        row = {"name": sample.name, "pixels": int(ground.sum()),
+               "analytic": float(np.mean(np.abs(analytic - gt) / gt))}
+        for cue, attr in (("vertical", "depth_vertical"), ("fused", "depth")):
+            p = getattr(pred, attr)[ground]
+            row[cue] = float(np.mean(np.abs(np.nan_to_num(p, nan=80.0) - gt) / gt))
+        self.frames.append(row)
+
+    def summary(self) -> dict[str, Any]:
+        if not self.frames:
+            return {"frames": 0}
+        mean = {k: float(np.mean([f[k] for f in self.frames])) for k in ("analytic", "vertical", "fused")}
+        return {"frames": len(self.frames), "band_m": self.band_m, **mean,
+                "vertical_over_analytic": mean["vertical"] / mean["analytic"],
+                "analytic_range": [min(f["analytic"] for f in self.frames), max(f["analytic"] for f in self.frames)],
+                "per_frame": self.frames}
+
+
+class SkyCheck:
+    """Share of sky pixels (where the sample knows its sky) published with a depth, i.e. nearer than the
+    predictor's max_depth, for the fused depth and each cue. Use as ``evaluate(on_frame=...)``."""
+
+    def __init__(self):
+        self.sky = 0
+        self.published = dict.fromkeys(CUES, 0)
+
+    def __call__(self, sample, pred: Prediction, mask: np.ndarray) -> None:
+        if sample.sky is None or not sample.sky.any():
+            return
+        self.sky += int(sample.sky.sum())
+        for cue, attr in CUES.items():
+            self.published[cue] += int(np.isfinite(getattr(pred, attr)[sample.sky]).sum())
+
+    def summary(self) -> dict[str, Any]:
+        return {"sky_pixels": self.sky,
+                **{f"published_{cue}": (n / self.sky if self.sky else math.nan) for cue, n in self.published.items()}}

@@ -181,10 +181,7 @@ class GVDepthModel(nn.Module):
         self.focal_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("baseline", "focal", "fusion") else None
         self.vertical_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("vertical", "fusion") else None
         if self.vertical_branch is not None and config.vertical_row == "relative":
-            # Start every pixel as ground (Δ = softplus(-6) ≈ 0.0025): the analytic ground depth below the far
-            # row, the far bound above it, from the first step on any camera.
-            with torch.no_grad():
-                self.vertical_branch.head.bias[0] = _RELATIVE_ROW_INIT
+            self.reset_vertical_row()
         elif self.vertical_branch is not None:
             # Start C_Y at the ground row of the depth prior, as the direct heads start at it: the sigmoid's
             # position between the far and near rows is affine in h/d, so this bias holds for every camera.
@@ -195,6 +192,14 @@ class GVDepthModel(nn.Module):
         self.residual_branch = CueUNet(cue_in, config.unet_channels, 3) if rep == "gedepth" else None
         self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def reset_vertical_row(self) -> None:
+        """Start every pixel as ground (relative C_Y offset softplus(-6) ≈ 0.0025 in h/d): the analytic ground depth
+        below the far row and the far bound above it, from the first step on any camera. Also for weights of an
+        absolute-C_Y checkpoint, whose row channel means something else."""
+        with torch.no_grad():
+            self.vertical_branch.head.weight[0].zero_()
+            self.vertical_branch.head.bias[0] = _RELATIVE_ROW_INIT
 
     # ---------------------------------------------------------------------------------------------
     def forward(self, image: Tensor, camera: Tensor) -> dict[str, Tensor]:
