@@ -174,6 +174,28 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
     return out
 
 
+def previews(models: dict[str, Path], sets: list[ValidationSet], datasets: dict[str, DepthDataset], out: Path) -> Path:
+    """One real frame per real set: the image, then each model's fused depth at its default height (black: NaN,
+    i.e. beyond max_depth or no answer), for people to look at the sky, the road and the objects."""
+    import cv2
+
+    from gvdepth_core.preview import colorize_depth, side_by_side
+
+    predictors = {name: Predictor(path, threads=2, warn=lambda m: None) for name, path in models.items()}
+    tiles = []
+    for vset in (s for s in sets if s.real):
+        dataset = datasets[vset.name]
+        sample = dataset[len(dataset) // 2]
+        rows = [sample.image[..., ::-1].copy()]
+        for name, predictor in predictors.items():
+            rows.append(colorize_depth(predictor.predict(sample.image, sample.camera).depth))
+        for row, label in zip(rows, [f"{vset.name} {sample.name}"] + list(predictors)):
+            cv2.putText(row, label, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * row.shape[1] / 1242, (255, 255, 255), 2)
+        tiles.append(cv2.resize(side_by_side(*rows), (960, round(960 * sum(r.shape[0] / r.shape[1] for r in rows)))))
+    cv2.imwrite(str(out), np.concatenate(tiles, 0))
+    return out
+
+
 def markdown(report: dict[str, Any]) -> str:
     lines = [f"# Real-camera accuracy: `{report['checkpoint']}`", "",
              f"Made by `python bench/real_accuracy.py` at commit {report['commit']} ({report['date']}). Default height: "
@@ -206,6 +228,10 @@ def markdown(report: dict[str, Any]) -> str:
                   "| max σ/D | points kept | A.Rel kept | A.Rel removed | A.Rel all |", "|---|---|---|---|---|"]
         lines += [f"| {g['max_relative_uncertainty']:g} | {g['kept']:.1%} | {g['abs_rel_kept']:.3f} | {g['abs_rel_removed']:.3f} | "
                   f"{g['abs_rel_all']:.3f} |" for g in gate["rows"]]
+    if report.get("preview"):
+        lines += ["", "## Previews", "", f"![previews]({report['preview']}) — per real set, the image and then each "
+                  "model's fused depth at its default height (turbo on inverse depth, red near; black is NaN: beyond "
+                  "max_depth, e.g. the sky)."]
     if report.get("speed"):
         s = report["speed"]
         lines += ["", "## Speed", "", f"onnxruntime, 1 thread, 375×1242 input, medians of 15 alternating runs: default "
@@ -248,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
     speed_result = None if args.no_speed else speed(checkpoint, Path(args.baseline) if len(models) > 1 else None)
     gate_row = next((r for r in rows if r["set"] == "kitti_raw_later" and r["height"] == default_height), None)
     ablations = REPO / "docs" / "results" / "ablations.md"
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    preview = previews(models, sets, datasets, out.parent / f"{out.name}_preview.png")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
     report = {"checkpoint": str(checkpoint.relative_to(REPO) if checkpoint.is_relative_to(REPO) else checkpoint),
               "commit": commit, "date": time.strftime("%Y-%m-%d"), "default_height": int(default_height),
@@ -255,9 +284,8 @@ def main(argv: list[str] | None = None) -> int:
               "targets": targets(rows, default_height, speed_result), "speed": speed_result,
               "gate": {"set": "kitti_raw_later", "height": default_height, "rows": gate_row["gate"]} if gate_row else None,
               "ablations": ablations.read_text().split("\n", 2)[-1] if ablations.is_file() else "",
+              "preview": preview.name,
               "notes": Path(args.notes).read_text().strip().splitlines() if args.notes else []}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
     out.with_suffix(".md").write_text(markdown(report))
     print(markdown(report).split("## model")[0])

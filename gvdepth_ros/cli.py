@@ -26,6 +26,19 @@ def _is_bag(path: Path) -> bool:
     return (path.is_file() and path.suffix in (".bag", ".mcap", ".db3")) or (path / "metadata.yaml").is_file()
 
 
+def frame_range(dataset, frames: str | None):
+    """``--frames FIRST:LAST`` (inclusive, in time order) of a dataset, so that tools see the same split training does."""
+    if not frames:
+        return dataset
+    from gvdepth_core.data.base import FrameRange
+
+    first, sep, last = frames.partition(":")
+    try:
+        return FrameRange(dataset, int(first), int(last) if sep and last else len(dataset) - 1)
+    except ValueError as err:
+        raise SystemExit(f"gvdepth: --frames {frames}: {err}") from err
+
+
 def open_dataset(source: str, params: dict | None = None):
     """``FORMAT:PATH``, or a bag or a folder whose layout is recognised (KITTI object, DGP scene).
 
@@ -248,7 +261,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from gvdepth_core.calibrate import calibrate
 
-    dataset = open_dataset(args.source)
+    dataset = frame_range(open_dataset(args.source), args.frames)
     bar, update = _progress(len(dataset), "frame")
 
     def frames():
@@ -304,7 +317,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from gvdepth_core.predictor import Predictor, inference_height_setting
     from gvdepth_core.scoring import format_report
 
-    dataset = open_dataset(args.data, _read_params(args.params))
+    dataset = frame_range(open_dataset(args.data, _read_params(args.params)), args.frames)
     predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
                           inference_height=inference_height_setting(args.inference_height), max_depth_m=args.max_depth)
     bar, update = _progress(len(dataset), "frame")
@@ -329,7 +342,7 @@ def cmd_make_sample_bag(args: argparse.Namespace) -> int:
 def cmd_convert(args: argparse.Namespace) -> int:
     from gvdepth_ros.bags.convert import write_samples
 
-    dataset = open_dataset(args.source)
+    dataset = frame_range(open_dataset(args.source), args.frames)
     bar, update = _progress(len(dataset), "frame")
     count = write_samples(dataset, args.output, args.storage, progress=update,
                           pitch_change=getattr(dataset, "pitch_change", None))
@@ -351,6 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--checkpoint", help="GVDepth checkpoint (default: the bundled model, else an untrained one)")
         p.add_argument("--backbone", default="tf_efficientnet_lite0", help="backbone of the untrained model (default: %(default)s)")
         p.add_argument("--threads", type=int, default=2, help="intra-op threads (default: %(default)s)")
+
+    def frames_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--frames", metavar="FIRST:LAST", help="only frames FIRST..LAST (inclusive, in time order; "
+                                                             "LAST may be left out), e.g. the later part of a drive")
 
     def height_option(p: argparse.ArgumentParser) -> None:
         p.add_argument("--inference-height", type=int, default=-1,
@@ -400,6 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     def dataset_command(name: str, help: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, epilog=f"example: {EXAMPLES[name]}")
         p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder or bag")
+        frames_option(p)
         return p
 
     p = dataset_command("calibrate", "camera height and pitch from LiDAR ground points")
@@ -430,6 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}; synthetic:PRESET[:COUNT]) "
                                                  "or a recognisable folder or bag")
     p.add_argument("--params", help="node params YAML: camera_height and camera_pitch for a bag")
+    frames_option(p)
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
     height_option(p)
     p.add_argument("--garg-crop", action="store_true")

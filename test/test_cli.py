@@ -51,3 +51,32 @@ def test_user_errors_give_one_line_and_exit_2(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"gvdepth {argv[0]}: error: ") and "Traceback" not in err and err.count("\n") == 1
+
+
+def test_evaluate_takes_a_frame_range_and_reports_uncertainty(tmp_path, tiny_checkpoint):
+    import json
+
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--checkpoint", str(tiny_checkpoint), "--data", "synthetic:kitti:4", "--frames", "1:2",
+                 "--threads", "1", "--backend", "torch", "--inference-height", "48", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["frames_total"] == 2 and [f["name"] for f in metrics["per_frame"]] == ["kitti_0_00001", "kitti_0_00002"]
+    assert set(metrics["uncertainty"]) == {"fused", "focal", "vertical"}
+    assert all(len(u["curves"]["abs_rel"]["curve"]) == 100 for u in metrics["uncertainty"].values())
+    assert (out / "sparsification.png").is_file() and "AURG" in (out / "report.md").read_text()
+    with pytest.raises(SystemExit, match="beyond the dataset"):
+        main(["evaluate", "--checkpoint", str(tiny_checkpoint), "--data", "synthetic:kitti:4", "--frames", "2:9"])
+
+
+def test_train_init_fine_tunes_from_a_checkpoint(tmp_path, tiny_checkpoint, capsys):
+    from conftest import smoke_config
+
+    from gvdepth_core.checkpoint import read_checkpoint
+
+    config = smoke_config(tmp_path, '[{format: synthetic, preset: kitti, count: 2, width: 64}]')
+    assert main(["train", "--config", str(config), "--init", str(tiny_checkpoint), "--steps", "1",
+                 "--out-dir", str(tmp_path / "tuned")]) == 0
+    saved = read_checkpoint(tmp_path / "tuned" / "last.pt")
+    assert saved["extra"]["step"] == 1 and saved["extra"]["train_config"]["init"] == str(tiny_checkpoint)
+    with pytest.raises(SystemExit, match="pick one"):
+        main(["train", "--config", str(config), "--init", str(tiny_checkpoint), "--resume", str(tiny_checkpoint)])
