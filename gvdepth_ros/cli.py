@@ -15,7 +15,8 @@ EXAMPLES = {
     "replay": "gvdepth replay drive.mcap --checkpoint model.pt --params params/kitti.yaml --out out/replay",
     "calibrate": "gvdepth calibrate kitti-object:../shared/data/kitti_object --write-params params/mine.yaml",
     "convert": "gvdepth convert kitti-object:../shared/data/kitti_object out/kitti.mcap",
-    "train": "gvdepth train --config configs/smoke.yaml",
+    "train": "gvdepth train --config configs/smoke.yaml  |  gvdepth train --bag drive.mcap --params mine.yaml "
+             "--frames 0:400 --steps 300",
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
@@ -297,7 +298,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     frames.register()  # configs may name bags
 
-    cfg = TrainConfig.load(args.config)
+    if not args.config and not args.bag:
+        raise SystemExit("gvdepth train: give --config, or --bag (fine-tune the bundled model on your own bag)")
+    cfg = TrainConfig.load(args.config) if args.config else bundled_recipe()
+    if args.bag:
+        cfg = finetune_config(cfg, args.bag, _read_params(args.params), args.frames)
     if args.init:
         if args.resume:
             raise SystemExit("--init starts a new schedule from a checkpoint's weights; --resume continues one: pick one")
@@ -310,6 +315,39 @@ def cmd_train(args: argparse.Namespace) -> int:
     print(f"checkpoint: {result.checkpoint} (step {result.step}; last losses "
           + ", ".join(f"{k} {v:.3f}" for k, v in result.last_losses.items()) + ")")
     return 0
+
+
+def bundled_recipe():
+    """The training config embedded in the bundled model: what `gvdepth train --bag` starts from."""
+    from gvdepth_core.checkpoint import bundled_checkpoint, read_checkpoint
+    from gvdepth_core.train import TrainConfig
+
+    bundled = bundled_checkpoint()
+    recipe = read_checkpoint(bundled)["extra"].get("train_config") if bundled else None
+    if not recipe:
+        raise SystemExit("gvdepth train --bag: the bundled model carries no training config; give --config")
+    return TrainConfig.from_dict(recipe)
+
+
+def finetune_config(recipe, bags: list[str], params: dict, frames: str | None):
+    """A config that fine-tunes the bundled model on ``bags`` (camera height and pitch from a node params file, as
+    `gvdepth calibrate --write-params` writes it), keeping the recipe's synthetic frames (they teach the sky)
+    at the recipe's share."""
+    from dataclasses import replace
+
+    from gvdepth_core.checkpoint import bundled_checkpoint
+
+    spec = {"format": "bag", "paths": list(bags), "height_m": float(params.get("camera_height", 1.65)),
+            "pitch_rad": float(params.get("camera_pitch", 0.0)),
+            "use_projection": bool(params.get("use_projection_matrix", False))}
+    if frames:
+        first, _, last = frames.partition(":")
+        spec["frames"] = [int(first), int(last)]
+    real = sum(float(d.get("weight", 1.0)) for d in recipe.data if d["format"] != "synthetic")
+    synthetic = [d for d in recipe.data if d["format"] == "synthetic"]
+    bundled = bundled_checkpoint()
+    return replace(recipe, data=[{**spec, "weight": real or 1.0}] + synthetic, init=str(bundled) if bundled else None,
+                   model={}, out_dir="out/finetune")
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -435,7 +473,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("train", help="train a model from a YAML config", epilog=f"example: {EXAMPLES['train']}")
-    p.add_argument("--config", required=True, help="training config YAML (see configs/)")
+    p.add_argument("--config", help="training config YAML (see configs/)")
+    p.add_argument("--bag", nargs="+", help="fine-tune the bundled model on these bags (LiDAR as GT), with the "
+                                            "bundled recipe's settings (or --config's) and its synthetic mix")
+    p.add_argument("--params", help="with --bag: node params YAML (camera_height, camera_pitch), e.g. from calibrate")
+    p.add_argument("--frames", metavar="FIRST:LAST", help="with --bag: train on these frames only (keep later ones "
+                                                          "for replay)")
     p.add_argument("--resume", help="continue from this checkpoint (weights, optimizer and step)")
     p.add_argument("--init", help="fine-tune: weights only from this checkpoint, a new optimizer and schedule "
                                   "(the config's model section overrides the checkpoint's where it names a key)")

@@ -80,3 +80,27 @@ def test_train_init_fine_tunes_from_a_checkpoint(tmp_path, tiny_checkpoint, caps
     assert saved["extra"]["step"] == 1 and saved["extra"]["train_config"]["init"] == str(tiny_checkpoint)
     with pytest.raises(SystemExit, match="pick one"):
         main(["train", "--config", str(config), "--init", str(tiny_checkpoint), "--resume", str(tiny_checkpoint)])
+
+
+def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_checkpoint):
+    """`gvdepth train --bag B --params P --frames 0:5`: the bag's frames as real data (h/θ from the params file)
+    beside the recipe's synthetic frames at the recipe's share, initialised from a checkpoint."""
+    from conftest import REPO, smoke_config
+
+    from gvdepth_core.checkpoint import read_checkpoint
+    from gvdepth_core.train import TrainConfig
+    from gvdepth_ros.cli import finetune_config
+
+    config = smoke_config(tmp_path, '[{format: synthetic, preset: kitti, count: 2, width: 64, weight: 0.5}]')
+    params = tmp_path / "mine.yaml"
+    params.write_text("gvdepth_node:\n  ros__parameters:\n    camera_height: 1.7\n    camera_pitch: -0.01\n")
+    bag = str(REPO / "bags" / "sample_synthetic")
+    cfg = finetune_config(TrainConfig.load(config), [bag], {"camera_height": 1.7, "camera_pitch": -0.01}, "0:5")
+    real, synthetic = cfg.data
+    assert real == {"format": "bag", "paths": [bag], "height_m": 1.7, "pitch_rad": -0.01, "use_projection": False,
+                    "frames": [0, 5], "weight": 1.0}
+    assert synthetic["format"] == "synthetic" and synthetic["weight"] == 0.5
+    assert main(["train", "--config", str(config), "--bag", bag, "--params", str(params), "--frames", "0:5",
+                 "--init", str(tiny_checkpoint), "--steps", "1", "--out-dir", str(tmp_path / "tuned")]) == 0
+    saved = read_checkpoint(tmp_path / "tuned" / "last.pt")["extra"]["train_config"]
+    assert saved["data"][0]["format"] == "bag" and saved["data"][0]["height_m"] == 1.7
