@@ -19,7 +19,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 # The main job: replay the sample bag, score depth against its LiDAR, write the report, plots and an output bag.
 demo: venv
 	rm -rf out/demo
-	$(VENV)/bin/gvdepth replay bags/sample_synthetic --params params/kitti.yaml --odom-topic /odom --inference-height 96 \
+	$(VENV)/bin/gvdepth replay bags/sample_synthetic --params params/kitti.yaml --odom-topic /odom \
 		--out out/demo --write-bag out/demo/gvdepth_output
 	@echo "report: out/demo/report.md, plots: out/demo/*.png, output bag: out/demo/gvdepth_output"
 

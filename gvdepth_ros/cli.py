@@ -235,7 +235,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
                             height_m=float(params.get("camera_height", args.camera_height)),
                             pitch_rad=float(params.get("camera_pitch", args.camera_pitch)),
                             use_projection=bool(params.get("use_projection_matrix", False)),
-                            garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth)
+                            garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth,
+                            max_relative_uncertainty=args.max_relative_uncertainty)
     predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
                           inference_height=inference_height_setting(args.inference_height), max_depth_m=args.max_depth)
     bar, update = _progress(None, "frame")
@@ -450,6 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for report.md, metrics.json, frames.csv and plots")
     p.add_argument("--json", help="write metrics.json alone here")
     p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs")
+    p.add_argument("--max-relative-uncertainty", type=float, default=0.0,
+                   help="the output bag's /gvdepth/depth is NaN where fused σ/D exceeds this (0 = ungated; scoring "
+                        "stays ungated, and the report's gate table shows what each threshold keeps)")
     p.set_defaults(func=cmd_replay)
 
     def dataset_command(name: str, help: str) -> argparse.ArgumentParser:

@@ -198,3 +198,31 @@ def test_sample_bag_replays_with_per_frame_pitch_from_odometry(tmp_path, predict
     assert [f["gt_points"] for f in summary["per_frame"]] == [int((s.valid & (s.depth <= 80.0)).sum()) for s in world]
     without = Replay([path], predictor, ReplayOptions(pitch_rad=base)).run().summary()
     assert {f["pose_source"] for f in without["per_frame"]} == {"parameter"}
+
+
+def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_the_gate(tmp_path, predictor):
+    """--max-relative-uncertainty puts NaN in /gvdepth/depth where σ/D exceeds it (the cues stay whole); the
+    scores stay those of the ungated depth, and the summary carries the sparsification and gate tables."""
+    from gvdepth_ros.bags.sample import sample_world, write_sample_bag
+    from gvdepth_ros.conversions import image_to_array
+
+    path = write_sample_bag(tmp_path / "sample", frames=2, width=160)
+    plain = Replay([path], predictor).run(write_bag=tmp_path / "plain").summary()
+    first = sample_world(2, width=160)[0]
+    threshold = float(np.nanmedian(predictor.predict(first.image, first.camera).relative_uncertainty))
+    gated = Replay([path], predictor, ReplayOptions(max_relative_uncertainty=threshold)).run(write_bag=tmp_path / "gated")
+    assert gated.summary()["metrics"] == plain["metrics"]
+    assert {"ause_abs_rel", "aurg_abs_rel", "curves", "gate"} <= set(plain["uncertainty"]["fused"])
+
+    def maps(bag, topic):
+        from rosbags.highlevel import AnyReader
+
+        with AnyReader([bag]) as reader:
+            conns = [c for c in reader.connections if c.topic == topic]
+            return [image_to_array(reader.deserialize(raw, c.msgtype))[0] for c, _, raw in reader.messages(connections=conns)]
+    for ungated, cut in zip(maps(tmp_path / "plain", "/gvdepth/depth"), maps(tmp_path / "gated", "/gvdepth/depth")):
+        kept = np.isfinite(cut)
+        assert 0 < kept.sum() < np.isfinite(ungated).sum()
+        np.testing.assert_array_equal(cut[kept], ungated[kept])
+    for a, b in zip(maps(tmp_path / "plain", "/gvdepth/depth_vertical"), maps(tmp_path / "gated", "/gvdepth/depth_vertical")):
+        np.testing.assert_array_equal(a, b)

@@ -51,6 +51,10 @@ class ReplayOptions:
     min_depth_m: float = 1e-3
     max_depth_m: float = 80.0
     garg_crop: bool = False
+    #: the output bag's /gvdepth/depth is NaN where fused σ/D exceeds this (0: ungated), as the node's
+    #: depth_max_relative_uncertainty; scoring stays on the ungated depth, and the report's gate table says
+    #: what each threshold keeps and removes
+    max_relative_uncertainty: float = 0.0
 
 
 @dataclass
@@ -170,7 +174,7 @@ class Replay:
             result.reason = str(err)
             return
         if writer is not None:
-            self._write_outputs(writer, pair, array, encoding, pred)
+            self._write_outputs(writer, pair, array, encoding, pred, opts.max_relative_uncertainty)
         if not has_lidar:
             result.reason = "no LiDAR scan in the bag"
             return
@@ -204,11 +208,13 @@ class Replay:
         result.metrics = self.board.score(pred, gt, mask, image_to_rgb8(array, encoding))
 
     @staticmethod
-    def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction) -> None:
+    def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction,
+                       max_relative_uncertainty: float = 0.0) -> None:
         frame, stamp = pair.image.header.frame_id, pair.stamp_ns
         writer.image("/camera/image", array, encoding, stamp, frame)
         writer.camera_info("/camera/camera_info", pred.camera, stamp, frame)
-        for topic, attr in (("depth", "depth"), ("depth_focal", "depth_focal"), ("depth_vertical", "depth_vertical"),
+        writer.image("/gvdepth/depth", pred.gated_depth(max_relative_uncertainty), "32FC1", stamp, frame)
+        for topic, attr in (("depth_focal", "depth_focal"), ("depth_vertical", "depth_vertical"),
                             ("uncertainty_focal", "sigma_focal"), ("uncertainty_vertical", "sigma_vertical")):
             writer.image(f"/gvdepth/{topic}", getattr(pred, attr), "32FC1", stamp, frame)
 
