@@ -98,8 +98,8 @@ def write(results: dict, base: dict, args: argparse.Namespace) -> None:
              f"`python bench/ablations.py --steps {args.steps}` at commit {commit}: each variant fine-tunes "
              f"`{base.get('init')}` for {args.steps} steps with the recipe of `{BASE_CONFIG.relative_to(REPO)}` and one "
              f"choice changed (same seed), scored at {args.height} rows on frames no variant trained on. Fused A.Rel "
-             "(vertical A.Rel) per set; Δ is the mean change of fused A.Rel against `full` (negative: the choice helps "
-             "when removed, positive: removing it hurts, i.e. the choice buys that much).", "",
+             "(vertical A.Rel) per set; Δ is the variant's fused A.Rel minus `full`'s, averaged over the three sets: "
+             "positive means the recipe's choice is better by that much, negative that the variant is.", "",
              "| variant | what changes | " + " | ".join(SETS) + " | Δ vs full | ground: vertical / analytic (KITTI later) |",
              "|---|---|" + "---|" * len(SETS) + "---|---|"]
     for name, r in results.items():
