@@ -2,7 +2,7 @@
 # frames 0-54, the 12 kitti_object frames) mixed with two synthetic setups (which know their sky), over a
 # 96-384 row band with crops down to 0.4 of the image. Validation: the drive's frames 60-76 (later in time, a
 # 0.5 s gap), kitti_depth_gt (other drives), DDAD scene_01 (another camera) and the synthetic presets.
-# Reproduce: gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml  (~65 min on the 2-core CPU)
+# Reproduce: gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml  (~35 min on the 2-core CPU)
 # max_depth_m 150: the far bound of C_Y lies beyond the published 80 m, so the vertical cue can put the sky out of range
 model: {vertical_row: relative, max_depth_m: 150.0}
 init: gvdepth_core/models/gvdepth_lite0_synthetic.pt
@@ -21,10 +21,10 @@ encoder_lr_scale: 0.5
 sky_depth_m: 100.0
 batch_size: 4
 accumulate: 1
-steps: 2000
+steps: 1600
 lr: 2.0e-4
 lr_end: 1.0e-5
-loss_weights: {silog: 1.0, unc: 0.5, con: 0.1, sky: 0.2}
+loss_weights: {silog: 1.0, unc: 0.5, con: 0.1, sky: 0.5}
 checkpoint_every: 100
 threads: 2
 seed: 0

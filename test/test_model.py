@@ -145,7 +145,7 @@ def test_a_relative_vertical_row_of_zero_gives_the_analytic_ground_depth_on_any_
     # above the far row the contact point is the far row: the far bound (exactly so at zero pitch)
     assert torch.allclose(depth[~below & ~(ground <= cam.height_m / model.config.near_ratio)], torch.tensor(far), rtol=1e-2)
     with torch.no_grad():
-        model.vertical_branch.head.bias[0] = 0.0  # offset softplus(0) = 0.69 in h/d: nearer everywhere
+        model.vertical_branch.head.bias[0] = 0.0  # offset softplus(0)/20 = 0.035 in h/d: nearer everywhere
     nearer = run(model, camera=cam)["depth_vertical"]
     assert (nearer[below] < ground[below]).all()
 

@@ -161,7 +161,7 @@ def test_init_loads_weights_only_with_a_fresh_schedule_and_the_configs_model_key
         "lr 0 from the init checkpoint leaves its weights as they were"
     # switching from absolute to relative C_Y restarts the row channel as "every pixel is ground"
     assert float(state["vertical_branch.head.weight"][0].abs().max()) == 0.0
-    assert float(state["vertical_branch.head.bias"][0]) == pytest.approx(-6.0)
+    assert float(state["vertical_branch.head.bias"][0]) == pytest.approx(-0.3)
     torch.testing.assert_close(state["vertical_branch.head.weight"][1], saved["state_dict"]["vertical_branch.head.weight"][1].float())
     assert read_checkpoint(tuned.checkpoint)["extra"]["optimizer"]["state"][0]["step"] == 1, "a fresh optimizer"
     with pytest.raises(ValueError, match="do not fit"):

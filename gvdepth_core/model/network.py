@@ -40,7 +40,11 @@ _IMAGENET_STD = (0.229, 0.224, 0.225)
 # Direct depth and C_F heads regress log-depth around this many metres (canonical metres for C_F).
 _DEPTH_PRIOR_M = 20.0
 _LOG_SIGMA_RANGE = (-7.0, 2.0)
-_RELATIVE_ROW_INIT = -6.0
+# Δ = softplus(k·y)/k: the head moves Δ k times faster than softplus(y) would (Adam moves each weight by about
+# the learning rate per step, so a bias at -6 took ~1000 steps to move 0.1 with k = 1), while y < -0.3 is still
+# ground to within 1e-4 in h/d.
+_RELATIVE_ROW_SHARPNESS = 20.0
+_RELATIVE_ROW_INIT = -0.3
 
 
 @dataclass
@@ -194,7 +198,7 @@ class GVDepthModel(nn.Module):
         self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def reset_vertical_row(self) -> None:
-        """Start every pixel as ground (relative C_Y offset softplus(-6) ≈ 0.0025 in h/d): the analytic ground depth
+        """Start every pixel as ground (relative C_Y offset softplus(-6)/20 ≈ 1.2e-4 in h/d): the analytic ground depth
         below the far row and the far bound above it, from the first step on any camera. Also for weights of an
         absolute-C_Y checkpoint, whose row channel means something else."""
         with torch.no_grad():
@@ -228,7 +232,8 @@ class GVDepthModel(nn.Module):
         if self.vertical_branch is not None:
             y = _upsample(self.vertical_branch(x), height, width)
             if cfg.vertical_row == "relative":
-                row = geometry.row_below(v, F.softplus(y[:, :1].clamp(min=-30.0)), camera, cfg.far_ratio, cfg.near_ratio)
+                offset = F.softplus((_RELATIVE_ROW_SHARPNESS * y[:, :1]).clamp(min=-30.0)) / _RELATIVE_ROW_SHARPNESS
+                row = geometry.row_below(v, offset, camera, cfg.far_ratio, cfg.near_ratio)
             else:
                 v_far, v_near = geometry.vct_bounds(camera, cfg.far_ratio, cfg.near_ratio)
                 row = v_far + (v_near - v_far) * torch.sigmoid(y[:, :1])
