@@ -9,8 +9,8 @@ Per validation set and inference height: fused / focal / vertical A.Rel, RMS, δ
 sparsification, pooled pixels); on real ground pixels (GT within 15 cm of the camera's ground plane) the
 vertical cue against the analytic ground-plane depth from h and θ alone; on the synthetic presets the share of
 sky pixels published nearer than max_depth; the σ/D gate table; the speed of the default setting against the
-old default (192 rows); the ablations of docs/results/ablations.json (bench/ablations.py) when present; and the
-issue's targets, met or by how much not.
+old default (192 rows); and the issue's targets, met or by how much not. The ablations are
+bench/ablations.py's (docs/results/ablations.md).
 
 Validation sets (none of their frames is in the bundled model's training data):
 - kitti_raw_later: frames 60-76 of the shared 77-frame drive (training used frames 0-54: 0.5 s gap, later in time)
@@ -237,8 +237,8 @@ def markdown(report: dict[str, Any]) -> str:
         lines += ["", "## Speed", "", f"onnxruntime, 1 thread, 375×1242 input, medians of 15 alternating runs: default "
                   f"({s['default_height']} rows) {s['default_ms']:.1f} ms, old default (192 rows) {s['old_192_ms']:.1f} ms, "
                   f"ratio {s['ratio']:.2f}."]
-    if report.get("ablations"):
-        lines += ["", "## Ablations (bench/ablations.py)", "", report["ablations"]]
+    lines += ["", "## Ablations", "", "What each training choice bought: `docs/results/ablations.md` (`bench/ablations.py`, "
+              "short fine-tunes of this recipe with one choice changed, scored on the same real validation frames)."]
     if report.get("notes"):
         lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
     return "\n".join(lines) + "\n"
@@ -273,7 +273,6 @@ def main(argv: list[str] | None = None) -> int:
     rows = results[f"model {checkpoint.name}"]
     speed_result = None if args.no_speed else speed(checkpoint, Path(args.baseline) if len(models) > 1 else None)
     gate_row = next((r for r in rows if r["set"] == "kitti_raw_later" and r["height"] == default_height), None)
-    ablations = REPO / "docs" / "results" / "ablations.md"
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     preview = previews(models, sets, datasets, out.parent / f"{out.name}_preview.png")
@@ -283,7 +282,6 @@ def main(argv: list[str] | None = None) -> int:
               "sets": {s.name: s.describe for s in sets}, "models": results,
               "targets": targets(rows, default_height, speed_result), "speed": speed_result,
               "gate": {"set": "kitti_raw_later", "height": default_height, "rows": gate_row["gate"]} if gate_row else None,
-              "ablations": ablations.read_text().split("\n", 2)[-1] if ablations.is_file() else "",
               "preview": preview.name,
               "notes": Path(args.notes).read_text().strip().splitlines() if args.notes else []}
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))

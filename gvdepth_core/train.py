@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ import yaml
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view
 from .checkpoint import ResolutionBand, checkpoint_model_config, read_checkpoint, save_checkpoint
 from .config import from_section
+from .data import open_format
 from .data.base import DepthDataset, FrameRange, Sample
 from .losses import total_loss
 from .model import GVDepthModel, ModelConfig
@@ -103,11 +103,6 @@ class TrainConfig:
         return cls.from_dict(yaml.safe_load(Path(path).read_text()) or {})
 
 
-#: Dataset readers outside the core, by config format name: the bag reader registers "bag" from gvdepth_ros
-#: (the core does not import ROS-side code).
-EXTRA_FORMATS: dict[str, Callable[..., DepthDataset]] = {}
-
-
 def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     """A dataset from a config entry: ``{format: synthetic, preset: kitti, count: 200, width: 320, seed: 0}``,
     ``{format: kitti-object, path: ...}``, ``{format: ddad, path: ...}`` or ``{format: bag, paths: ...}``."""
@@ -118,31 +113,7 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
         if len(frames) != 2:
             raise ValueError(f"'frames' must be [first, last], got {frames}")
         return FrameRange(build_dataset(spec), int(frames[0]), int(frames[1]))
-    fmt = spec.pop("format")
-    if fmt == "synthetic":
-        from .data.synthetic import SyntheticWorld
-
-        return SyntheticWorld(**spec)
-    if fmt == "kitti-object":
-        from .data.kitti import KittiObject
-
-        return KittiObject(**spec)
-    if fmt == "kitti-raw":
-        from .data.kitti import KittiRaw
-
-        return KittiRaw(**spec)
-    if fmt in ("kitti-depth", "folder"):
-        from .data.folder import DepthFolder, KittiDepth
-
-        return (KittiDepth if fmt == "kitti-depth" else DepthFolder)(**spec)
-    if fmt == "ddad":
-        from .data.ddad import DDADScene
-
-        return DDADScene(**spec)
-    if fmt in EXTRA_FORMATS:
-        return EXTRA_FORMATS[fmt](**spec)
-    known = ["synthetic", "kitti-object", "kitti-raw", "kitti-depth", "folder", "ddad", *EXTRA_FORMATS]
-    raise ValueError(f"unknown data format {fmt!r}; formats: {', '.join(known)}")
+    return open_format(spec.pop("format"), **spec)
 
 
 class CachedSamples:

@@ -20,7 +20,11 @@ EXAMPLES = {
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
-DATA_FORMATS = ("kitti-object", "kitti-raw", "kitti-depth", "ddad", "folder", "synthetic", "bag")
+def data_format_names() -> list[str]:
+    """The registry's format names, with the bag reader that the CLI always registers."""
+    from gvdepth_core.data import dataset_formats
+
+    return [*dataset_formats(), *(["bag"] if "bag" not in dataset_formats() else [])]
 
 
 def _is_bag(path: Path) -> bool:
@@ -46,13 +50,11 @@ def open_dataset(source: str, params: dict | None = None):
     ``params`` (a node params file's values) give a bag's camera_height, camera_pitch and
     use_projection_matrix; the datasets carry their own.
     """
+    from gvdepth_core.data import dataset_formats
     from gvdepth_core.data.ddad import DDADScene
     from gvdepth_core.data.kitti import KittiObject, KittiRaw
 
-    from gvdepth_core.data.folder import DepthFolder, KittiDepth
-
-    readers = {"kitti-object": KittiObject, "kitti-raw": KittiRaw, "kitti-depth": KittiDepth, "ddad": DDADScene,
-               "folder": DepthFolder}
+    readers = {k: v for k, v in dataset_formats().items() if k not in ("synthetic", "bag")}
     fmt, sep, path = source.partition(":")
     if sep and fmt == "synthetic":  # synthetic:PRESET[:COUNT], with a LiDAR-like scan and /odom
         from gvdepth_core.data.synthetic import SyntheticWorld
@@ -79,7 +81,7 @@ def open_dataset(source: str, params: dict | None = None):
     if len(scenes) == 1:
         return DDADScene(scenes[0].parent)
     raise SystemExit(f"gvdepth: cannot tell the format of {source}; use FORMAT:PATH with FORMAT one of "
-                     f"{', '.join(DATA_FORMATS)}")
+                     f"{', '.join(data_format_names())}")
 
 
 def _read_params(path: str | None) -> dict:
@@ -458,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def dataset_command(name: str, help: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, epilog=f"example: {EXAMPLES[name]}")
-        p.add_argument("source", help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}) or a recognisable folder or bag")
+        p.add_argument("source", help=f"FORMAT:PATH ({', '.join(data_format_names())}) or a recognisable folder or bag")
         frames_option(p)
         return p
 
@@ -492,7 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="score a checkpoint on a dataset", epilog=f"example: {EXAMPLES['evaluate']}")
     model_options(p)
-    p.add_argument("--data", required=True, help=f"FORMAT:PATH ({', '.join(DATA_FORMATS)}; synthetic:PRESET[:COUNT]) "
+    p.add_argument("--data", required=True, help=f"FORMAT:PATH ({', '.join(data_format_names())}; synthetic:PRESET[:COUNT]) "
                                                  "or a recognisable folder or bag")
     p.add_argument("--params", help="node params YAML: camera_height and camera_pitch for a bag")
     frames_option(p)

@@ -111,3 +111,19 @@ def test_generic_folder_reader_round_trips_npy_and_png_depth(tmp_path):
     (tmp_path / "camera.yaml").write_text("fx: 500\n")
     with pytest.raises(ValueError, match="missing fy, cx, cy, height_m, pitch_rad"):
         DepthFolder(tmp_path)
+
+
+def test_one_registry_names_every_reader_for_configs_and_the_cli():
+    from gvdepth_core.data import dataset_formats, open_format
+    from gvdepth_core.train import build_dataset
+    from gvdepth_ros.bags import frames
+    from gvdepth_ros.cli import data_format_names
+
+    formats = dataset_formats()
+    assert {"synthetic", "kitti-object", "kitti-raw", "kitti-depth", "folder", "ddad"} <= set(formats)
+    assert all(cls.format_name == name for name, cls in formats.items())
+    frames.register()
+    assert dataset_formats()["bag"] is frames.BagSamples and data_format_names() == list(dataset_formats())
+    assert len(build_dataset({"format": "synthetic", "count": 2, "width": 64})) == 2
+    with pytest.raises(ValueError, match="unknown data format 'nope'; formats: synthetic, kitti-object"):
+        open_format("nope")

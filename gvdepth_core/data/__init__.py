@@ -1,1 +1,29 @@
-"""Dataset readers (see the training issue for the full set)."""
+"""Dataset readers, one class per format on :class:`~gvdepth_core.data.base.DepthDataset`, and the one registry
+of them that training configs (``format:``) and the CLI (``FORMAT:PATH``) both read."""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from .base import DepthDataset
+
+#: Readers registered from outside the core (the bag reader, from gvdepth_ros: the core does not import ROS code).
+EXTRA_FORMATS: dict[str, Callable[..., DepthDataset]] = {}
+
+
+def dataset_formats() -> dict[str, Callable[..., DepthDataset]]:
+    """Every reader by its format name (``format_name``); each takes its path as the first argument."""
+    from .ddad import DDADScene
+    from .folder import DepthFolder, KittiDepth
+    from .kitti import KittiObject, KittiRaw
+    from .synthetic import SyntheticWorld
+
+    readers = (SyntheticWorld, KittiObject, KittiRaw, KittiDepth, DepthFolder, DDADScene)
+    return {**{cls.format_name: cls for cls in readers}, **EXTRA_FORMATS}
+
+
+def open_format(fmt: str, *args, **kwargs) -> DepthDataset:
+    """``dataset_formats()[fmt](*args, **kwargs)``, naming the known formats when ``fmt`` is not one."""
+    formats = dataset_formats()
+    if fmt not in formats:
+        raise ValueError(f"unknown data format {fmt!r}; formats: {', '.join(formats)}")
+    return formats[fmt](*args, **kwargs)

@@ -186,6 +186,6 @@ class BagSamples(DepthDataset):
 
 def register() -> None:
     """Let training configs read bags: ``data: [{format: bag, paths: drive.mcap, height_m: 1.65}]``."""
-    from gvdepth_core.train import EXTRA_FORMATS
+    from gvdepth_core.data import EXTRA_FORMATS
 
     EXTRA_FORMATS["bag"] = BagSamples
