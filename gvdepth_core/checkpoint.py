@@ -122,8 +122,8 @@ def checkpoint_model_config(data: dict[str, Any]) -> dict[str, Any]:
     return {**_LEGACY_CONFIG, **data["config"], "encoder_weights": None}
 
 
-#: Where the bundled demo model lives once it has been trained (see the training issue).
-BUNDLED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "gvdepth_lite0_synthetic.pt"
+#: The bundled model (its card: models/MODEL_CARD.md); the older synthetic-only demo model beside it is its init.
+BUNDLED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "gvdepth_lite0_kitti.pt"
 
 
 def bundled_checkpoint() -> Path | None:
