@@ -130,7 +130,7 @@ def test_camera_height_at_run_time_scales_the_vertical_cue_and_bad_values_are_re
     assert result.successful, result.reason
     high = depth_of(send_and_wait(peer, image, camera, 11 * SEC, "depth_vertical"))
     both = np.isfinite(low) & np.isfinite(high)
-    assert both.mean() > 0.5
+    assert both.mean() > 0.3  # above the far row D_Y is the far bound, beyond max_depth at h 2.2: NaN
     np.testing.assert_allclose(high[both], low[both] * (2.2 / 1.65), rtol=1e-5)
 
     for bad in (math.nan, -1.0, 100.0):
