@@ -26,8 +26,8 @@ class ScoreBoard:
     def __init__(self, min_depth_m: float = 1e-3, max_depth_m: float = 80.0, preview_frames: int = 3):
         self.min_depth_m, self.max_depth_m, self.preview_frames = min_depth_m, max_depth_m, preview_frames
         self._bins: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
-        self._sigma: dict[str, list[np.ndarray]] = {"focal": [], "vertical": []}
-        # (GT, prediction, Σ) per scored pixel and cue, for sparsification curves and the σ/D gate
+        # (GT, prediction, Σ) per scored pixel and cue (fused Σ for the fused depth): the Σ-vs-error plot,
+        # sparsification curves and the σ/D gate all read it
         self._uncertainty: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
         self.previews: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._lock = threading.Lock()
@@ -40,7 +40,7 @@ class ScoreBoard:
         """
         index = np.flatnonzero(mask)
         g = gt.reshape(-1)[index].astype(np.float64)
-        metrics, bins, sigmas, triples = {}, {}, {}, {}
+        metrics, bins, triples = {}, {}, {}
         for cue, attr in CUES.items():
             full = getattr(pred, attr)
             if not np.isfinite(full).any():
@@ -49,13 +49,6 @@ class ScoreBoard:
             metrics[cue] = compute_metrics(depth, g, min_depth=self.min_depth_m, max_depth=self.max_depth_m).as_dict()
             p = np.clip(np.nan_to_num(depth, nan=self.max_depth_m), self.min_depth_m, self.max_depth_m)
             bins[cue] = np.stack([g, p], 1)
-        for cue in ("focal", "vertical"):
-            depth = getattr(pred, f"depth_{cue}").reshape(-1)[index]
-            sigma = getattr(pred, f"sigma_{cue}").reshape(-1)[index]
-            ok = np.isfinite(depth) & np.isfinite(sigma)
-            sigmas[cue] = np.stack([sigma[ok], np.abs(depth[ok] - g[ok])], 1)
-        for cue, attr in CUES.items():
-            depth = getattr(pred, attr).reshape(-1)[index]
             sigma = (pred.sigma if cue == "fused" else getattr(pred, f"sigma_{cue}")).reshape(-1)[index]
             ok = np.isfinite(depth) & np.isfinite(sigma)
             if ok.any():
@@ -65,8 +58,6 @@ class ScoreBoard:
                 self._uncertainty[cue].append(data)
             for cue, data in bins.items():
                 self._bins[cue].append(data)
-            for cue, data in sigmas.items():
-                self._sigma[cue].append(data)
             if rgb is not None and len(self.previews) < self.preview_frames:
                 self.previews.append((np.ascontiguousarray(rgb), pred.depth, gt))
         return metrics
@@ -86,8 +77,7 @@ class ScoreBoard:
         for cue, chunks in self._uncertainty.items():
             if not chunks:
                 continue
-            data = np.concatenate(chunks).astype(np.float64)
-            g, p, s = data[:, 0], data[:, 1], data[:, 2]
+            g, p, s = np.concatenate(chunks).astype(np.float64).T
             curves = {m: sparsification(p, g, s, m) for m in ("abs_rel", "rmse")}
             out[cue] = {"ause_abs_rel": curves["abs_rel"]["ause"], "aurg_abs_rel": curves["abs_rel"]["aurg"],
                         "ause_rmse": curves["rmse"]["ause"], "aurg_rmse": curves["rmse"]["aurg"],
@@ -116,7 +106,11 @@ class ScoreBoard:
         bins = {cue: np.concatenate(chunks) for cue, chunks in self._bins.items() if chunks}
         if bins:
             written["error_vs_depth"] = plot_error_vs_depth(bins, out / "error_vs_depth.png", self.max_depth_m)
-        sigmas = {cue: np.concatenate(chunks) for cue, chunks in self._sigma.items() if chunks}
+        sigmas = {}  # (Σ, |error|) per cue, for the calibration plot
+        for cue in ("focal", "vertical"):
+            if self._uncertainty[cue]:
+                g, p, s = np.concatenate(self._uncertainty[cue]).astype(np.float64).T
+                sigmas[cue] = np.stack([s, np.abs(p - g)], 1)
         if sigmas:
             written["sigma_vs_error"] = plot_sigma_vs_error(sigmas, out / "sigma_vs_error.png")
         if self.previews:
@@ -174,8 +168,8 @@ class GroundCheck:
     """Per frame, on real ground pixels (:func:`ground_pixels`): A.Rel of the vertical cue, of the fused depth, and
     of the analytic ground-plane depth from h and θ alone (no network). Use as ``evaluate(on_frame=...)``."""
 
-    def __init__(self, band_m: float = 0.15, min_pixels: int = 50):
-        self.band_m, self.min_pixels = band_m, min_pixels
+    def __init__(self, band_m: float = 0.15, min_pixels: int = 50, max_depth_m: float = 80.0):
+        self.band_m, self.min_pixels, self.max_depth_m = band_m, min_pixels, max_depth_m
         self.frames: list[dict[str, float]] = []
 
     def __call__(self, sample, pred: Prediction, mask: np.ndarray) -> None:
@@ -195,7 +189,8 @@ class GroundCheck:
                "analytic": float(np.mean(np.abs(analytic - gt) / gt))}
         for cue, attr in (("vertical", "depth_vertical"), ("fused", "depth")):
             p = getattr(pred, attr)[ground]
-            row[cue] = float(np.mean(np.abs(np.nan_to_num(p, nan=80.0) - gt) / gt))
+            # NaN (no answer) counts at the max depth, as compute_metrics counts it
+            row[cue] = float(np.mean(np.abs(np.nan_to_num(p, nan=self.max_depth_m) - gt) / gt))
         self.frames.append(row)
 
     def summary(self) -> dict[str, Any]:

@@ -111,8 +111,8 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     frames = spec.pop("frames", None)
     if frames is not None:
         if len(frames) != 2:
-            raise ValueError(f"'frames' must be [first, last], got {frames}")
-        return FrameRange(build_dataset(spec), int(frames[0]), int(frames[1]))
+            raise ValueError(f"'frames' must be [first, last] (last null: to the end), got {frames}")
+        return FrameRange(build_dataset(spec), int(frames[0]), None if frames[1] is None else int(frames[1]))
     return open_format(spec.pop("format"), **spec)
 
 

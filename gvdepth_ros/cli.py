@@ -35,11 +35,10 @@ def frame_range(dataset, frames: str | None):
     """``--frames FIRST:LAST`` (inclusive, in time order) of a dataset, so that tools see the same split training does."""
     if not frames:
         return dataset
-    from gvdepth_core.data.base import FrameRange
+    from gvdepth_core.data.base import FrameRange, parse_frame_range
 
-    first, sep, last = frames.partition(":")
     try:
-        return FrameRange(dataset, int(first), int(last) if sep and last else len(dataset) - 1)
+        return FrameRange(dataset, *parse_frame_range(frames))
     except ValueError as err:
         raise SystemExit(f"gvdepth: --frames {frames}: {err}") from err
 
@@ -339,13 +338,13 @@ def finetune_config(recipe, bags: list[str], params: dict, frames: str | None):
     from dataclasses import replace
 
     from gvdepth_core.checkpoint import bundled_checkpoint
+    from gvdepth_core.data.base import parse_frame_range
 
     spec = {"format": "bag", "paths": list(bags), "height_m": float(params.get("camera_height", 1.65)),
             "pitch_rad": float(params.get("camera_pitch", 0.0)),
             "use_projection": bool(params.get("use_projection_matrix", False))}
     if frames:
-        first, _, last = frames.partition(":")
-        spec["frames"] = [int(first), int(last)]
+        spec["frames"] = list(parse_frame_range(frames))
     real = sum(float(d.get("weight", 1.0)) for d in recipe.data if d["format"] != "synthetic")
     synthetic = [d for d in recipe.data if d["format"] == "synthetic"]
     bundled = bundled_checkpoint()

@@ -184,6 +184,8 @@ def test_datasets_mix_by_weight_and_frame_ranges_split_by_time():
                           "weight": 3.0})
     full = build_dataset({"format": "synthetic", "preset": "kitti", "count": 10, "width": 64})
     assert early.names == full.names[:6] and late.names == full.names[7:]
+    to_end = build_dataset({"format": "synthetic", "preset": "kitti", "count": 10, "width": 64, "frames": [7, None]})
+    assert to_end.names == late.names
     assert not set(early.names) & set(late.names)
     np.testing.assert_array_equal(late[0].image, full[7].image)  # a range keeps the frames themselves
     samples = CachedSamples([early, late], [1.0, 3.0])

@@ -62,10 +62,12 @@ class DepthDataset(Sequence[Sample]):
 
 
 class FrameRange(DepthDataset):
-    """Frames ``first..last`` (inclusive indices in the dataset's time order) of another dataset, so that a
-    sequence splits by time: train on frames 0-59, validate on 60-76, never a random mix of neighbours."""
+    """Frames ``first..last`` (inclusive indices in the dataset's time order; ``last`` None: to the end) of another
+    dataset, so that a sequence splits by time: train on frames 0-59, validate on 60-76, never a random mix of
+    neighbours."""
 
-    def __init__(self, dataset: DepthDataset, first: int, last: int):
+    def __init__(self, dataset: DepthDataset, first: int, last: int | None = None):
+        last = len(dataset) - 1 if last is None else last
         if not 0 <= first <= last:
             raise ValueError(f"frame range [{first}, {last}] must have 0 <= first <= last")
         if last >= len(dataset):
@@ -86,6 +88,15 @@ class FrameRange(DepthDataset):
         for sample in self.dataset:
             if sample.name in wanted:
                 yield sample
+
+
+def parse_frame_range(text: str) -> tuple[int, int | None]:
+    """``"FIRST:LAST"`` (or ``"FIRST:"``, to the end) -> (first, last) as :class:`FrameRange` takes them."""
+    first, sep, last = text.partition(":")
+    try:
+        return int(first), (int(last) if sep and last else None)
+    except ValueError:
+        raise ValueError(f"frame range {text!r} must be FIRST:LAST or FIRST: (whole numbers)") from None
 
 
 def lidar_sample(name: str, image: np.ndarray, camera: Camera, lidar: np.ndarray, lidar_to_camera: np.ndarray,
