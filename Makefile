@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench clean
+.PHONY: venv demo test test-all bench init-model clean
 
 venv: $(STAMP)
 
@@ -30,6 +30,12 @@ test: venv
 # Everything, including the colcon build and other slow checks.
 test-all: venv
 	$(PY) -m pytest $(PYTEST_ARGS) test
+
+# The bundled model's initialisation (the synthetic-only demo model), from git history: only the bundled model is
+# kept in the tree. Needed to retrain it (configs/gvdepth_lite0_kitti_real.yaml) and by bench/ablations.py.
+init-model:
+	mkdir -p out/init
+	git show 8529263:gvdepth_core/models/gvdepth_lite0_synthetic.pt > out/init/gvdepth_lite0_synthetic.pt
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json

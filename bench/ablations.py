@@ -67,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown variants {unknown}; known: {', '.join(VARIANTS)}")
     base = yaml.safe_load(BASE_CONFIG.read_text())
+    if not (REPO / base["init"]).is_file():
+        parser.error(f"the recipe's init {base['init']} is missing: run `make init-model` first")
     sets = [s for s in validation_sets(1) if s.name in SETS]
     datasets = {s.name: s.build() for s in sets}
     out_json = Path(args.out).with_suffix(".json")

@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
             "**A small CPU-trained model, not the paper's**: a few thousand real frames would do far better than the "
             "few dozen it saw.", "",
             f"- Recipe: `gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml` (embedded in the checkpoint), "
-            f"initialised from `{cfg.get('init')}`; {data['extra']['step']} steps, {minutes:.0f} min on the 2-core CPU "
+            f"initialised from `{cfg.get('init')}` (the synthetic-only demo model, docs/models/gvdepth_lite0_synthetic.md; "
+            f"`make init-model` restores it); {data['extra']['step']} steps, {minutes:.0f} min on the 2-core CPU "
             f"({cfg['threads']} threads), lr {cfg['lr']:g} → {cfg['lr_end']:g} (encoder ×{cfg['encoder_lr_scale']:g}), "
             f"at most {cfg['pixels_per_batch']} pixels per micro-batch of up to {cfg['batch_size']} samples.",
             f"- Resolution band: trained at {band['train_heights'][0]}-{band['train_heights'][1]} rows, crops "
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             "1e-3-80 m, no median scaling. The KITTI drive's training frames are 0-54; its validation frames 60-76.", ""]
     card += metric_table(rows) + ["", "## Targets of the real-camera issue", "", "| what | measured | target | met |",
                                   "|---|---|---|---|"] + targets
-    card += ["", "## Reproduce", "", "```bash", "gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml 2>&1 | tee out/train_kitti_real.log",
+    card += ["", "## Reproduce", "", "```bash", "make init-model", "gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml 2>&1 | tee out/train_kitti_real.log",
              "python bench/model_card.py out/train_kitti_real/last.pt --bundle gvdepth_core/models/gvdepth_lite0_kitti.pt",
              "python bench/real_accuracy.py     # then run model_card.py once more (without --bundle) for the card", "```", ""]
     Path(args.card).write_text("\n".join(card))

@@ -41,7 +41,8 @@ from gvdepth_core.scoring import GroundCheck, SkyCheck
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 DRIVE = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_sfnd_sync"
-OLD_DEMO_MODEL = REPO / "gvdepth_core" / "models" / "gvdepth_lite0_synthetic.pt"
+#: the synthetic-only demo model this one was fine-tuned from; `make init-model` restores it (else no baseline)
+OLD_DEMO_MODEL = REPO / "out" / "init" / "gvdepth_lite0_synthetic.pt"
 HEIGHTS = ("128", "192", "256", "native")
 
 

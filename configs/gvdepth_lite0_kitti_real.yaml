@@ -5,7 +5,8 @@
 # Reproduce: gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml  (~35 min on the 2-core CPU)
 # max_depth_m 150: the far bound of C_Y lies beyond the published 80 m, so the vertical cue can put the sky out of range
 model: {vertical_row: relative, max_depth_m: 150.0}
-init: gvdepth_core/models/gvdepth_lite0_synthetic.pt
+# the synthetic-only demo model (docs/models/gvdepth_lite0_synthetic.md); `make init-model` restores it from git history
+init: out/init/gvdepth_lite0_synthetic.pt
 data:
   - {format: kitti-raw, drive: ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_sfnd_sync, frames: [0, 54], weight: 3.0}
   - {format: kitti-object, root: ../shared/data/kitti_object, weight: 1.5}

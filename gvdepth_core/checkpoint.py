@@ -122,7 +122,7 @@ def checkpoint_model_config(data: dict[str, Any]) -> dict[str, Any]:
     return {**_LEGACY_CONFIG, **data["config"], "encoder_weights": None}
 
 
-#: The bundled model (its card: models/MODEL_CARD.md); the older synthetic-only demo model beside it is its init.
+#: The bundled model (its card: models/MODEL_CARD.md).
 BUNDLED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "gvdepth_lite0_kitti.pt"
 
 
