@@ -138,7 +138,11 @@ class Calibration:
 
 def calibrate(frames: Iterable[tuple[str, np.ndarray]], **fit_options: Any) -> Calibration:
     """Median height and pitch over (name, camera-frame points) frames."""
-    fits = [fit_ground_plane(points, name=name, **fit_options) for name, points in frames]
+    return calibration_from_fits([fit_ground_plane(points, name=name, **fit_options) for name, points in frames])
+
+
+def calibration_from_fits(fits: list[PlaneFit]) -> Calibration:
+    """Median height and pitch of the frames that gave a plane (one bag's, or a fleet's pooled)."""
     ok = [f for f in fits if f.ok]
     if not ok:
         reasons = "; ".join(f"{f.name}: {f.status}" for f in fits[:5])

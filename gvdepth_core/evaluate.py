@@ -14,6 +14,32 @@ from .predictor import Prediction, Predictor
 from .scoring import CUES, ScoreBoard, format_report
 
 
+def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, garg_crop: bool = False,
+                 on_frame: Callable[[Sample, Prediction, np.ndarray], None] | None = None) -> dict[str, Any]:
+    """Predict and score one sample: its ``per_frame`` entry. The one per-frame function of ``evaluate``, in
+    process or on a fleet's workers."""
+    pred = predictor.predict(sample.image, sample.camera, "rgb8")
+    mask = valid_mask(sample.depth, board.min_depth_m, board.max_depth_m, garg_crop)
+    if on_frame is not None:
+        on_frame(sample, pred, mask)
+    metrics = board.score(pred, sample.depth, mask, sample.image) if mask.any() else {}
+    return {"name": sample.name, "status": "scored" if metrics else "skipped",
+            "reason": "" if metrics else "no valid ground truth", "gt_points": int(mask.sum()),
+            **{cue: metrics.get(cue) for cue in CUES}}
+
+
+def evaluation_summary(per_frame: list[dict[str, Any]], board: ScoreBoard) -> dict[str, Any]:
+    """metrics.json of an evaluation: a mean over every scored frame, pixels pooled (one dataset or a fleet)."""
+    scored = [f for f in per_frame if f["status"] == "scored"]
+    skipped: dict[str, int] = {}
+    for f in per_frame:
+        if f["status"] != "scored":
+            skipped[f["reason"]] = skipped.get(f["reason"], 0) + 1
+    return {"frames_total": len(per_frame), "frames_scored": len(scored), "skipped_reasons": skipped,
+            "metrics": board.mean_metrics([{c: f[c] for c in CUES if f.get(c)} for f in scored]),
+            "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "per_frame": per_frame}
+
+
 def evaluate(predictor: Predictor, dataset: DepthDataset, *, garg_crop: bool = False, min_depth_m: float = 1e-3,
              max_depth_m: float = 80.0, progress: Callable[[int], None] | None = None,
              on_frame: Callable[[Sample, Prediction, np.ndarray], None] | None = None) -> tuple[dict[str, Any], ScoreBoard]:
@@ -22,21 +48,10 @@ def evaluate(predictor: Predictor, dataset: DepthDataset, *, garg_crop: bool = F
     board = ScoreBoard(min_depth_m, max_depth_m)
     per_frame = []
     for i, sample in enumerate(dataset):
-        pred = predictor.predict(sample.image, sample.camera, "rgb8")
-        mask = valid_mask(sample.depth, min_depth_m, max_depth_m, garg_crop)
-        if on_frame is not None:
-            on_frame(sample, pred, mask)
-        metrics = board.score(pred, sample.depth, mask, sample.image) if mask.any() else {}
-        per_frame.append({"name": sample.name, "status": "scored" if metrics else "skipped",
-                          "reason": "" if metrics else "no valid ground truth", "gt_points": int(mask.sum()),
-                          **{cue: metrics.get(cue) for cue in CUES}})
+        per_frame.append(score_sample(predictor, board, sample, garg_crop=garg_crop, on_frame=on_frame))
         if progress:
             progress(i + 1)
-    scored = [f for f in per_frame if f["status"] == "scored"]
-    summary = {"frames_total": len(per_frame), "frames_scored": len(scored),
-               "metrics": board.mean_metrics([{c: f[c] for c in CUES if f[c]} for f in scored]),
-               "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "per_frame": per_frame}
-    return summary, board
+    return evaluation_summary(per_frame, board), board
 
 
 def write_evaluation(summary: dict[str, Any], board: ScoreBoard, out_dir: str | Path, title: str) -> dict[str, Path]:

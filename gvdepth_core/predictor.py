@@ -10,6 +10,7 @@ import math
 import sys
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -317,3 +318,48 @@ class Predictor:
         maps = self.run_network(image_to_rgb(image, encoding), net_camera)
         elapsed_ms = (time.perf_counter() - start) * 1000.0
         return Prediction(dict(zip(PREDICTION_MAPS, maps)), camera, net_camera, elapsed_ms)
+
+
+@dataclass(frozen=True)
+class PredictorSpec:
+    """How to build a :class:`Predictor`, as plain values: what a fleet ships to each worker, which then loads
+    the model once. ``checkpoint`` None: the bundled model, else an untrained ``backbone`` (seeded, so that
+    every worker builds the same one)."""
+
+    checkpoint: str | None = None
+    backbone: str = "tf_efficientnet_lite0"
+    backend: str = "onnxruntime"
+    threads: int | None = 1
+    inference_height: int | None | str = MODEL_HEIGHT
+    max_depth_m: float = 80.0
+
+    def resolved_checkpoint(self) -> str | None:
+        from .checkpoint import bundled_checkpoint
+
+        found = self.checkpoint or bundled_checkpoint()
+        return str(found) if found else None
+
+    def load_model(self, warn: Callable[[str], None] | None = None) -> GVDepthModel:
+        checkpoint = self.resolved_checkpoint()
+        if checkpoint:
+            return load_checkpoint(checkpoint)
+        from .model import build_model
+
+        if warn:
+            warn(f"no checkpoint given and none bundled: using an untrained {self.backbone} model "
+                 f"(ImageNet encoder where available)")
+        torch.manual_seed(0)
+        return build_model(backbone=self.backbone,
+                           encoder_weights="imagenet" if self.backbone == "tf_efficientnet_lite0" else None)
+
+    def build(self) -> "Predictor":
+        return Predictor(self.load_model(), backend=self.backend, threads=self.threads,
+                         inference_height=self.inference_height, max_depth_m=self.max_depth_m)
+
+    def identity(self) -> dict:
+        """What changes the predictions (the checkpoint's bytes and the settings; not the thread count)."""
+        from .fleet import file_digest
+
+        checkpoint = self.resolved_checkpoint()
+        return {"model": file_digest([Path(checkpoint)]) if checkpoint else f"untrained {self.backbone} seed 0",
+                "backend": self.backend, "inference_height": self.inference_height, "max_depth_m": self.max_depth_m}

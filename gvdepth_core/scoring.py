@@ -62,6 +62,23 @@ class ScoreBoard:
                 self.previews.append((np.ascontiguousarray(rgb), pred.depth, gt))
         return metrics
 
+    def state(self) -> dict[str, Any]:
+        """The pooled pixels and previews as one array per cue (picklable): what a shard sends back."""
+        with self._lock:
+            return {"bins": {c: np.concatenate(v) for c, v in self._bins.items() if v},
+                    "uncertainty": {c: np.concatenate(v) for c, v in self._uncertainty.items() if v},
+                    "previews": list(self.previews)}
+
+    def add_state(self, state: dict[str, Any]) -> None:
+        """Pool another board's :meth:`state` after this one's pixels: boards added in frame order pool exactly
+        as one board that scored every frame (previews: the first ``preview_frames``)."""
+        with self._lock:
+            for cue, data in state["bins"].items():
+                self._bins[cue].append(data)
+            for cue, data in state["uncertainty"].items():
+                self._uncertainty[cue].append(data)
+            self.previews += state["previews"][: max(0, self.preview_frames - len(self.previews))]
+
     @staticmethod
     def mean_metrics(per_frame: list[dict[str, dict]]) -> dict[str, dict[str, float]]:
         out = {}
@@ -144,11 +161,42 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
                       "|---|---|---|---|---|"]
             lines += [f"| {r['max_relative_uncertainty']:g} | {r['kept']:.1%} | {r['abs_rel_kept']:.3f} | "
                       f"{r['abs_rel_removed']:.3f} | {r['abs_rel_all']:.3f} |" for r in gate]
+    if summary.get("sources"):
+        calibrated = any("height_m" in b for b in summary["sources"])
+        lines += ["", f"Per source ({len(summary['sources'])}; the tables above pool every frame of all of them):", "",
+                  "| source | frames | scored | skipped | fused A.Rel | focal A.Rel | vertical A.Rel |"
+                  + (" h (m) | θ (°) |" if calibrated else ""),
+                  "|---|---|---|---|---|---|---|" + ("---|---|" if calibrated else "")]
+        for b in summary["sources"]:
+            skipped = "; ".join(f"{n} × {r}" for r, n in b["skipped_reasons"].items()) or "0"
+            row = (f"| {b['source']} | {b['frames_total']} | {b['frames_scored']} | {skipped if not b['error'] else 'failed: ' + b['error']} | "
+                   + " | ".join(f"{b['abs_rel'].get(c, math.nan):.3f}" for c in CUES) + " |")
+            if calibrated:
+                row += f" {b.get('height_m', math.nan):.3f} | {math.degrees(b.get('pitch_rad', math.nan)):.2f} |"
+            lines.append(row)
     if summary.get("skipped_reasons"):
         lines += ["", "Skipped frames:", ""] + [f"- {n} × {reason}" for reason, n in summary["skipped_reasons"].items()]
     if summary.get("read_errors"):
         lines += ["", "Read errors:", ""] + [f"- {e}" for e in summary["read_errors"][:20]]
     return "\n".join(lines) + "\n"
+
+
+def source_table(per_frame: list[dict[str, Any]], sources: list[str], errors: dict[str, str]) -> list[dict[str, Any]]:
+    """Per source of a fleet: frames, scored, skipped by reason, and each cue's A.Rel (the mean over its scored
+    frames, as the pooled metrics are a mean over all scored frames); ``errors`` names sources that failed."""
+    out = []
+    for source in sources:
+        frames = [f for f in per_frame if f.get("bag") == source]
+        scored = [f for f in frames if f["status"] == "scored"]
+        skipped: dict[str, int] = {}
+        for f in frames:
+            if f["status"] != "scored":
+                skipped[f["reason"]] = skipped.get(f["reason"], 0) + 1
+        out.append({"source": source, "frames_total": len(frames), "frames_scored": len(scored),
+                    "skipped_reasons": skipped, "error": errors.get(source, ""),
+                    "abs_rel": {c: float(np.mean([f[c]["abs_rel"] for f in scored if f.get(c)]))
+                                for c in CUES if any(f.get(c) for f in scored)}})
+    return out
 
 
 def ground_pixels(depth: np.ndarray, camera, band_m: float = 0.15) -> np.ndarray:

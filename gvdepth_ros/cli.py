@@ -8,6 +8,8 @@ import platform
 import sys
 from pathlib import Path
 
+from .sources import data_format_names, frame_range, open_dataset
+
 EXAMPLES = {
     "info": "gvdepth info",
     "bench-model": "gvdepth bench-model --json out/bench_model.json",
@@ -19,69 +21,6 @@ EXAMPLES = {
              "--frames 0:400 --steps 300",
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
-
-def data_format_names() -> list[str]:
-    """The registry's format names, with the bag reader that the CLI always registers."""
-    from gvdepth_core.data import dataset_formats
-
-    return [*dataset_formats(), *(["bag"] if "bag" not in dataset_formats() else [])]
-
-
-def _is_bag(path: Path) -> bool:
-    return (path.is_file() and path.suffix in (".bag", ".mcap", ".db3")) or (path / "metadata.yaml").is_file()
-
-
-def frame_range(dataset, frames: str | None):
-    """``--frames FIRST:LAST`` (inclusive, in time order) of a dataset, so that tools see the same split training does."""
-    if not frames:
-        return dataset
-    from gvdepth_core.data.base import FrameRange, parse_frame_range
-
-    try:
-        return FrameRange(dataset, *parse_frame_range(frames))
-    except ValueError as err:
-        raise SystemExit(f"gvdepth: --frames {frames}: {err}") from err
-
-
-def open_dataset(source: str, params: dict | None = None):
-    """``FORMAT:PATH``, or a bag or a folder whose layout is recognised (KITTI object, DGP scene).
-
-    ``params`` (a node params file's values) give a bag's camera_height, camera_pitch and
-    use_projection_matrix; the datasets carry their own.
-    """
-    from gvdepth_core.data import dataset_formats
-    from gvdepth_core.data.ddad import DDADScene
-    from gvdepth_core.data.kitti import KittiObject, KittiRaw
-
-    readers = {k: v for k, v in dataset_formats().items() if k not in ("synthetic", "bag")}
-    fmt, sep, path = source.partition(":")
-    if sep and fmt == "synthetic":  # synthetic:PRESET[:COUNT], with a LiDAR-like scan and /odom
-        from gvdepth_core.data.synthetic import SyntheticWorld
-
-        preset, _, count = path.partition(":")
-        return SyntheticWorld(preset, int(count or 20), lidar=True, pitch_oscillation_deg=0.5)
-    if (sep and fmt == "bag") or _is_bag(Path(source)):
-        from gvdepth_ros.bags.frames import BagSamples
-
-        params = params or {}
-        return BagSamples(path if sep and fmt == "bag" else source, height_m=float(params.get("camera_height", 1.65)),
-                          pitch_rad=float(params.get("camera_pitch", 0.0)),
-                          use_projection=bool(params.get("use_projection_matrix", False)))
-    if sep and fmt in readers:
-        return readers[fmt](path)
-    folder = Path(source)
-    if (folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir():
-        return KittiObject(folder)
-    if (folder / "image_02" / "data").is_dir():
-        return KittiRaw(folder)
-    if list(folder.glob("scene_*.json")):
-        return DDADScene(folder)
-    scenes = sorted(folder.glob("*/scene_*.json")) + sorted(folder.glob("*/*/scene_*.json"))
-    if len(scenes) == 1:
-        return DDADScene(scenes[0].parent)
-    raise SystemExit(f"gvdepth: cannot tell the format of {source}; use FORMAT:PATH with FORMAT one of "
-                     f"{', '.join(data_format_names())}")
-
 
 def _read_params(path: str | None) -> dict:
     """camera_height / camera_pitch from a node params YAML."""
@@ -138,16 +77,10 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def _model_from_args(args: argparse.Namespace):
-    from gvdepth_core.checkpoint import bundled_checkpoint, load_checkpoint
-    from gvdepth_core.model import build_model
+    from gvdepth_core.predictor import PredictorSpec
 
-    checkpoint = args.checkpoint or bundled_checkpoint()
-    if checkpoint:
-        return load_checkpoint(checkpoint)
-    weights = "imagenet" if args.backbone == "tf_efficientnet_lite0" else None
-    print(f"note: no checkpoint given and none bundled: using an untrained {args.backbone} model "
-          f"(ImageNet encoder where available)", file=sys.stderr)
-    return build_model(backbone=args.backbone, encoder_weights=weights)
+    return PredictorSpec(checkpoint=args.checkpoint, backbone=args.backbone).load_model(
+        warn=lambda message: print(f"note: {message}", file=sys.stderr))
 
 
 def cmd_bench_model(args: argparse.Namespace) -> int:
@@ -161,7 +94,7 @@ def cmd_bench_model(args: argparse.Namespace) -> int:
         preferred = band.inference_height if band is not None else 192
         resolutions = list(dict.fromkeys([(preferred, round(preferred * 1242 / 375)), (96, 320), (384, 1280)]))
     report = run_model_benchmark(model, resolutions=resolutions,
-                                 backends=args.backends.split(","), runs=args.runs, threads=args.threads,
+                                 backends=args.backends.split(","), runs=args.runs, threads=args.threads or 2,
                                  progress=lambda msg: print(f"  timing {msg}", file=sys.stderr))
     print(format_table(report))
     if args.json:
@@ -180,7 +113,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     camera = kitti_like_camera()
     frame = make_demo_frame(camera)
-    predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
+    predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads or 2,
                           inference_height=inference_height_setting(args.inference_height))
     pred = predictor.predict(frame, camera, "rgb8")
     out = Path(args.out)
@@ -225,10 +158,80 @@ def _lidar_to_camera(value: str | None):
     return out
 
 
+def _predictor_spec(args: argparse.Namespace, threads: int | None = None):
+    from gvdepth_core.predictor import PredictorSpec, inference_height_setting
+
+    return PredictorSpec(checkpoint=args.checkpoint, backbone=args.backbone, backend=args.backend,
+                         threads=threads if threads is not None else args.threads,
+                         inference_height=inference_height_setting(args.inference_height),
+                         max_depth_m=args.max_depth)
+
+
+def _worker_threads(args: argparse.Namespace) -> int:
+    """--threads, else 2 in-process (the best single-process setting here) and the cores shared out on Ray."""
+    import os
+
+    if args.threads:
+        return args.threads
+    if args.workers == 1 and not args.ray_address:
+        return 2
+    return max(1, (os.cpu_count() or 1) // args.workers) if not args.ray_address else 1
+
+
+def _run_fleet(args: argparse.Namespace, job, sources: list[str], store_dir: str | None):
+    """Plan, run with one progress bar over the fleet's frames, and say which sources failed. Returns the
+    FleetRun (``interrupted`` after Ctrl-C, with the finished shards)."""
+    from tqdm import tqdm
+
+    from gvdepth_core.fleet import FleetInterrupted, ShardStore, plan_fleet, run_fleet
+
+    if args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    store = ShardStore(store_dir, job, resume=bool(args.resume)) if store_dir else None
+    plan = plan_fleet(job, sources, args.shard_frames)
+    bar = tqdm(total=sum(s.frames for s in plan[0]), unit="frame", dynamic_ncols=True, file=sys.stderr)
+
+    def progress(done: int, rates: dict[str, float]) -> None:
+        bar.update(done - bar.n)
+        if rates:
+            bar.set_postfix_str(", ".join(f"pid {w}: {r:.1f} f/s" for w, r in sorted(rates.items())), refresh=False)
+    try:
+        run = run_fleet(job, sources, workers=args.workers, ray_address=args.ray_address,
+                        threads_per_worker=_worker_threads(args), shard_frames=args.shard_frames, store=store,
+                        progress=progress, plan=plan)
+    except FleetInterrupted as stop:
+        run = stop.run
+    finally:
+        bar.close()
+    for source, why in run.failed_sources:
+        print(f"gvdepth {args.command}: {source}: {why}", file=sys.stderr)
+    for result in run.results:
+        if not result.ok:
+            print(f"gvdepth {args.command}: {result.shard.label}: {result.error}", file=sys.stderr)
+    if run.interrupted:
+        kept = sum(r.ok for r in run.results)
+        print(f"gvdepth {args.command}: interrupted; {kept} finished shard{'s' if kept != 1 else ''} "
+              + (f"kept in {store_dir}: rerun with --resume {store_dir}" if store_dir else "(give --out or --resume "
+                 "to keep them)") + "; the report below covers them only", file=sys.stderr)
+    return run
+
+
+def _exit_code(run, frames_scored: int) -> int:
+    """0: every source ran and frames were scored; 1: some failed or none was scored; 2: nothing ran; 130: Ctrl-C."""
+    if run.interrupted:
+        return 130
+    if not run.results:
+        return 2
+    failed = run.failed_sources or any(not r.ok for r in run.results)
+    return 0 if frames_scored and not failed else 1
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    from gvdepth_core.predictor import Predictor, inference_height_setting
     from gvdepth_core.scoring import format_report
-    from gvdepth_ros.bags.replay import Replay, ReplayError, ReplayOptions
+    from gvdepth_ros.bags.replay import ReplayOptions, write_replay_reports
+    from gvdepth_ros.fleet import ReplayJob, output_bag_paths
+
+    from .sources import expand_sources
 
     params = _read_params(args.params)
     options = ReplayOptions(image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
@@ -238,50 +241,51 @@ def cmd_replay(args: argparse.Namespace) -> int:
                             use_projection=bool(params.get("use_projection_matrix", False)),
                             garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth,
                             max_relative_uncertainty=args.max_relative_uncertainty)
-    predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
-                          inference_height=inference_height_setting(args.inference_height), max_depth_m=args.max_depth)
-    bar, update = _progress(None, "frame")
-    try:
-        replay = Replay(args.bags, predictor, options).run(progress=update, write_bag=args.write_bag)
-    except ReplayError as err:
-        bar.close()
-        print(f"gvdepth replay: {err}", file=sys.stderr)
-        return 2
-    bar.close()
-    summary = replay.summary()
+    sources = expand_sources(args.bags, bags_only=True)
+    outputs = output_bag_paths(sources, args.write_bag) if args.write_bag else {}
+    taken = [o for o in outputs.values() if Path(o).exists()]
+    if taken:
+        raise FileExistsError(f"--write-bag: {', '.join(taken)} exists; remove it or choose another output")
+    job = ReplayJob(_predictor_spec(args, _worker_threads(args)), options, outputs)
+    run = _run_fleet(args, job, sources, args.resume or (str(Path(args.out) / "shards") if args.out else None))
+    written = job.join_output_bags(run) if outputs and not run.interrupted else {}
+    summary, frames, board = job.merge(run)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     if args.out:
-        written = replay.write_reports(args.out)
-        print("\n".join(f"{k}: {v}" for k, v in written.items()))
+        print("\n".join(f"{k}: {v}" for k, v in write_replay_reports(summary, frames, board, args.out).items()))
     print(format_report(summary, "GVDepth replay report"))
-    if args.write_bag:
-        print(f"output bag: {args.write_bag}")
-    return 0 if summary["frames_scored"] else 1
+    for source, output in written.items():
+        print(f"output bag: {output}" + (f" (from {source})" if len(outputs) > 1 else ""))
+    print(run.summary_line())
+    return _exit_code(run, summary["frames_scored"])
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from gvdepth_core.calibrate import calibrate
+    from gvdepth_ros.fleet import CalibrateJob
 
-    dataset = frame_range(open_dataset(args.source), args.frames)
-    bar, update = _progress(len(dataset), "frame")
+    from .sources import expand_sources
 
-    def frames():
-        for i, sample in enumerate(dataset):
-            update(i + 1)
-            yield sample.name, sample.lidar_in_camera()
-    result = calibrate(frames(), max_depth_m=args.max_depth, inlier_m=args.inlier)
-    bar.close()
-    for name, reason in getattr(dataset, "skipped", ()):  # a bag's frames without CameraInfo, LiDAR or TF
-        print(f"  {name}: skipped ({reason})")
-    report = result.to_json()
+    job = CalibrateJob(frames=args.frames, max_depth_m=args.max_depth, inlier_m=args.inlier)
+    run = _run_fleet(args, job, expand_sources(args.source), args.resume)
+    if not run.results:
+        return 2
+    result, report = job.merge(run)
+    for skipped in report["skipped"]:  # a bag's frames without CameraInfo, LiDAR or TF
+        print(f"  {skipped['bag']} {skipped['name']}: skipped ({skipped['reason']})")
     print(f"camera height {result.height_m:.3f} m, pitch {result.pitch_rad:.5f} rad ({result.pitch_deg:.3f}°) "
           f"over {report['frames_used']} of {len(result.frames)} frames")
     print(f"pitch sign: {report['pitch_convention']}")
     for f in result.frames:
         print(f"  {f.name}: h {f.height_m:.3f} m, pitch {f.pitch_rad:.4f} rad, {f.inliers} inliers"
               + ("" if f.ok else f" ({f.status})"))
+    if len(report["sources"]) > 1:
+        import math
+
+        for row in report["sources"]:
+            print(f"  source {row['source']}: h {row['height_m']:.3f} m, pitch {math.degrees(row['pitch_rad']):.2f}° "
+                  f"over {row['frames_scored']} of {row['frames_total']} frames" + (f" (failed: {row['error']})" if row["error"] else ""))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=2))
@@ -291,7 +295,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         Path(args.write_params).parent.mkdir(parents=True, exist_ok=True)
         Path(args.write_params).write_text(result.params_yaml())
         print(f"params: {args.write_params}")
-    return 0
+    print(run.summary_line())
+    return 130 if run.interrupted else (0 if not (run.failed_sources or any(not r.ok for r in run.results)) else 1)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -353,23 +358,26 @@ def finetune_config(recipe, bags: list[str], params: dict, frames: str | None):
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from gvdepth_core.evaluate import evaluate, write_evaluation
-    from gvdepth_core.predictor import Predictor, inference_height_setting
+    from gvdepth_core.evaluate import write_evaluation
     from gvdepth_core.scoring import format_report
+    from gvdepth_ros.fleet import EvaluateJob
 
-    dataset = frame_range(open_dataset(args.data, _read_params(args.params)), args.frames)
-    predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads,
-                          inference_height=inference_height_setting(args.inference_height), max_depth_m=args.max_depth)
-    bar, update = _progress(len(dataset), "frame")
-    summary, board = evaluate(predictor, dataset, garg_crop=args.garg_crop, max_depth_m=args.max_depth, progress=update)
-    bar.close()
+    from .sources import expand_sources
+
+    sources = expand_sources(args.data)
+    job = EvaluateJob(params=_read_params(args.params), frames=args.frames,
+                      predictor=_predictor_spec(args, _worker_threads(args)), garg_crop=args.garg_crop)
+    run = _run_fleet(args, job, sources, args.resume or (str(Path(args.out) / "shards") if args.out else None))
+    summary, board = job.merge(run)
+    title = f"GVDepth on {sources[0]}" if len(sources) == 1 else f"GVDepth on {len(sources)} sources"
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
     if args.out:
-        print("\n".join(f"{k}: {v}" for k, v in write_evaluation(summary, board, args.out, f"GVDepth on {args.data}").items()))
-    print(format_report(summary, f"GVDepth on {args.data}"))
-    return 0 if summary["frames_scored"] else 1
+        print("\n".join(f"{k}: {v}" for k, v in write_evaluation(summary, board, args.out, title).items()))
+    print(format_report(summary, title))
+    print(run.summary_line())
+    return _exit_code(run, summary["frames_scored"])
 
 
 def cmd_make_sample_bag(args: argparse.Namespace) -> int:
@@ -403,7 +411,17 @@ def build_parser() -> argparse.ArgumentParser:
     def model_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--checkpoint", help="GVDepth checkpoint (default: the bundled model, else an untrained one)")
         p.add_argument("--backbone", default="tf_efficientnet_lite0", help="backbone of the untrained model (default: %(default)s)")
-        p.add_argument("--threads", type=int, default=2, help="intra-op threads (default: %(default)s)")
+        p.add_argument("--threads", type=int, help="intra-op threads per worker (default: 2; with --workers N on a "
+                                                   "local cluster, the cores shared out; on --ray-address, 1)")
+
+    def fleet_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--workers", type=int, default=1,
+                       help="workers (default 1: in this process, without Ray); N > 1 runs on a local Ray cluster")
+        p.add_argument("--ray-address", help="run on this Ray cluster (an address, or auto) instead of a local one")
+        p.add_argument("--shard-frames", type=int, default=64,
+                       help="split each source into shards of at most this many frames (default: %(default)s)")
+        p.add_argument("--resume", metavar="DIR", help="keep finished shards here and skip those already kept (keyed "
+                                                      "by the source's content, the model and the settings)")
 
     def frames_option(p: argparse.ArgumentParser) -> None:
         p.add_argument("--frames", metavar="FIRST:LAST", help="only frames FIRST..LAST (inclusive, in time order; "
@@ -435,7 +453,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("replay", help="run GVDepth over bags and score it against their LiDAR",
                        epilog=f"example: {EXAMPLES['replay']}")
     model_options(p)
-    p.add_argument("bags", nargs="+", help="rosbag1 .bag, rosbag2 folder (sqlite3 or MCAP), or bare .mcap files")
+    p.add_argument("bags", nargs="+", help="rosbag1 .bag, rosbag2 folder (sqlite3 or MCAP), bare .mcap files, "
+                                           "folders of bags, or globs; each bag is its own source")
+    fleet_options(p)
     p.add_argument("--image-topic")
     p.add_argument("--camera-info-topic")
     p.add_argument("--lidar-topic", help="sensor_msgs/PointCloud2 (auto-detected when the bag has one)")
@@ -449,21 +469,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--garg-crop", action="store_true")
     p.add_argument("--min-depth", type=float, default=1e-3)
     p.add_argument("--max-depth", type=float, default=80.0)
-    p.add_argument("--out", help="folder for report.md, metrics.json, frames.csv and plots")
+    p.add_argument("--out", help="folder for report.md, metrics.json, frames.csv, plots and shards/ (finished shards, "
+                                 "for --resume)")
     p.add_argument("--json", help="write metrics.json alone here")
-    p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs")
+    p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs (several bags: a folder "
+                                       "with one output bag per input bag)")
     p.add_argument("--max-relative-uncertainty", type=float, default=0.0,
                    help="the output bag's /gvdepth/depth is NaN where fused σ/D exceeds this (0 = ungated; scoring "
                         "stays ungated, and the report's gate table shows what each threshold keeps)")
     p.set_defaults(func=cmd_replay)
 
-    def dataset_command(name: str, help: str) -> argparse.ArgumentParser:
+    def dataset_command(name: str, help: str, many: bool = False) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help, epilog=f"example: {EXAMPLES[name]}")
-        p.add_argument("source", help=f"FORMAT:PATH ({', '.join(data_format_names())}) or a recognisable folder or bag")
+        p.add_argument("source", nargs="+" if many else None,
+                       help=f"FORMAT:PATH ({', '.join(data_format_names())}) or a recognisable folder or bag"
+                            + ("; several, folders of bags and globs too" if many else ""))
         frames_option(p)
+        if many:
+            fleet_options(p)
         return p
 
-    p = dataset_command("calibrate", "camera height and pitch from LiDAR ground points")
+    p = dataset_command("calibrate", "camera height and pitch from LiDAR ground points", many=True)
     p.add_argument("--max-depth", type=float, default=20.0, help="ground candidates nearer than this (m)")
     p.add_argument("--inlier", type=float, default=0.02,
                    help="RANSAC inlier band (m), about the LiDAR's range noise")
@@ -493,8 +519,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="score a checkpoint on a dataset", epilog=f"example: {EXAMPLES['evaluate']}")
     model_options(p)
-    p.add_argument("--data", required=True, help=f"FORMAT:PATH ({', '.join(data_format_names())}; synthetic:PRESET[:COUNT]) "
-                                                 "or a recognisable folder or bag")
+    p.add_argument("--data", required=True, nargs="+",
+                   help=f"FORMAT:PATH ({', '.join(data_format_names())}; synthetic:PRESET[:COUNT]), a recognisable "
+                        "folder or bag; several, folders of bags and globs too")
+    fleet_options(p)
     p.add_argument("--params", help="node params YAML: camera_height and camera_pitch for a bag")
     frames_option(p)
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))

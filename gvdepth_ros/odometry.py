@@ -24,7 +24,8 @@ def odometry_pitch(msg: Any) -> float:
 class PitchHistory:
     """Recent odometry pitch changes by stamp. Thread-safe (the node adds from a callback, reads in its worker)."""
 
-    def __init__(self, rest_pitch: float | None = None, max_change: float = 0.25, size: int = 200):
+    def __init__(self, rest_pitch: float | None = None, max_change: float = 0.25, size: int | None = 200):
+        """``size``: samples kept (the node keeps the recent ones; replay, None, every one of its stretch)."""
         self.rest_pitch, self.max_change = rest_pitch, max_change
         self._samples: deque[tuple[int, float]] = deque(maxlen=size)
         self._lock = threading.Lock()

@@ -16,13 +16,22 @@ from gvdepth_core.data.base import DepthDataset, Sample, lidar_sample
 from gvdepth_core.predictor import InputError, image_to_rgb8
 
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
-from ..odometry import PitchHistory
+from ..odometry import PitchHistory, odometry_pitch
 from ..sync import StampSync, stamp_to_ns
 from .io import BagReader
 from .tf import StaticTfTree, TfError
 
+#: a shard of a bag reads CameraInfo this far around its images, LiDAR and odometry this far beyond the
+#: offsets it accepts (receive time and header stamp differ by transport delays)
+SHARD_MARGIN_NS = 1_000_000_000
+
 TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo",
          "lidar": "sensor_msgs/msg/PointCloud2", "tf_static": "tf2_msgs/msg/TFMessage"}
+
+
+def widen(span: tuple[int, int], margin_ns: int) -> tuple[int, int]:
+    """A receive-time span [start, stop) widened by ``margin_ns`` each side, within int64 (sqlite's limit)."""
+    return max(0, span[0] - margin_ns), min(2 ** 63 - 1, span[1] + margin_ns)
 
 
 class BagError(RuntimeError):
@@ -62,10 +71,17 @@ class BagContext:
 
     @classmethod
     def read(cls, reader: BagReader, lidar_topic: str | None, tf_topic: str | None,
-             odom_topic: str | None = None, odometry: PitchHistory | None = None) -> "BagContext":
-        context = cls(odometry=odometry or PitchHistory())
-        wanted = [t for t in (lidar_topic, tf_topic, odom_topic) if t]
-        for item in reader.messages(wanted) if wanted else ():
+             odom_topic: str | None = None, odometry: PitchHistory | None = None,
+             window: tuple[int, int] | None = None) -> "BagContext":
+        """``window`` [start, stop) in receive ns: LiDAR and odometry of that stretch only (a shard of a long
+        bag); static TF and the odometry's rest pitch (its first valid message) still come from the whole bag."""
+        context = cls(odometry=odometry or PitchHistory(size=None))
+        if window is None:
+            wanted = [t for t in (lidar_topic, tf_topic, odom_topic) if t]
+            items = reader.messages(wanted) if wanted else iter(())
+        else:
+            items = context._windowed(reader, lidar_topic, tf_topic, odom_topic, window)
+        for item in items:
             if item.message is None:
                 context.errors.append(f"{item.topic}: {item.error}")
             elif item.topic == tf_topic:
@@ -89,6 +105,20 @@ class BagContext:
             context.errors.append(reader.error)
         context.scans.sort(key=lambda s: s.stamp_ns)
         return context
+
+    def _windowed(self, reader: BagReader, lidar_topic, tf_topic, odom_topic, window):
+        if tf_topic:
+            yield from reader.messages([tf_topic])
+        if odom_topic and self.odometry.rest_pitch is None:
+            for item in reader.messages([odom_topic]):
+                try:
+                    self.odometry.rest_pitch = odometry_pitch(item.message)
+                    break
+                except (InputError, AttributeError):  # the same first valid message a whole-bag read keeps
+                    continue
+        wanted = [t for t in (lidar_topic, odom_topic) if t]
+        if wanted:
+            yield from reader.messages(wanted, *window)
 
     def nearest_scan(self, stamp_ns: int) -> tuple[Scan | None, float]:
         """The scan nearest in time to ``stamp_ns`` and its offset in ms (None, NaN without scans)."""
@@ -114,8 +144,10 @@ class BagSamples(DepthDataset):
     def __init__(self, paths: str | Path | Sequence[str | Path], *, height_m: float = 1.65, pitch_rad: float = 0.0,
                  image_topic: str | None = None, camera_info_topic: str | None = None, lidar_topic: str | None = None,
                  lidar_to_camera: np.ndarray | None = None, max_lidar_offset_s: float = 0.1,
-                 use_projection: bool = False):
+                 use_projection: bool = False, span: tuple[int, int] | None = None):
         self.paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
+        #: [start, stop) receive ns: only the images received in it (a fleet's shard), as in Replay
+        self.span = span
         self.height_m, self.pitch_rad, self.use_projection = height_m, pitch_rad, use_projection
         self.lidar_to_camera, self.max_lidar_offset_s = lidar_to_camera, max_lidar_offset_s
         self.skipped: list[tuple[str, str]] = []
@@ -123,7 +155,9 @@ class BagSamples(DepthDataset):
             self.image_topic = pick_topic(reader.topics, "image", image_topic)
             self.info_topic = pick_topic(reader.topics, "camera_info", camera_info_topic)
             lidar = pick_topic(reader.topics, "lidar", lidar_topic)
-            self.context = BagContext.read(reader, lidar, "/tf_static" if "/tf_static" in reader.topics else None)
+            window = None if span is None else widen(span, SHARD_MARGIN_NS + int(max_lidar_offset_s * 1e9))
+            self.context = BagContext.read(reader, lidar, "/tf_static" if "/tf_static" in reader.topics else None,
+                                           window=window)
         if not self.context.scans:
             raise BagError(f"no readable {TYPES['lidar']} on {lidar}" + (f" ({self.context.errors[0]})"
                                                                          if self.context.errors else ""))
@@ -139,9 +173,11 @@ class BagSamples(DepthDataset):
 
     def _pairs(self) -> Iterator:
         sync = StampSync(slop_ns=0, wait_ns=int(1e18), max_images=1000)
+        window = (None, None) if self.span is None else widen(self.span, SHARD_MARGIN_NS)
         with BagReader(self.paths) as reader:
-            for item in reader.messages([self.image_topic, self.info_topic]):
-                if item.message is None:
+            for item in reader.messages([self.image_topic, self.info_topic], *window):
+                if item.message is None or (item.topic == self.image_topic and self.span is not None
+                                            and not self.span[0] <= item.timestamp_ns < self.span[1]):
                     continue
                 stamp = stamp_to_ns(item.message.header.stamp)
                 yield from (sync.add_info(stamp, item.message) if item.topic == self.info_topic

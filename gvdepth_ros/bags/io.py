@@ -81,14 +81,17 @@ class BagReader:
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
-    def messages(self, topics: Sequence[str] | None = None) -> Iterator[BagMessage]:
+    def messages(self, topics: Sequence[str] | None = None, start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[BagMessage]:
+        """Decoded messages of ``topics`` (all when None) whose receive time is in [start_ns, stop_ns)."""
         wanted = set(topics) if topics else None
         try:
             if self._bare:
-                yield from self._bare_messages(wanted)
+                yield from self._bare_messages(wanted, start_ns, stop_ns)
             else:
                 connections = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
-                for connection, timestamp, raw in self._reader.messages(connections=connections):
+                for connection, timestamp, raw in self._reader.messages(connections=connections, start=start_ns,
+                                                                        stop=stop_ns):
                     try:
                         message = self._reader.deserialize(raw, connection.msgtype)
                         yield BagMessage(connection.topic, connection.msgtype, timestamp, message)
@@ -98,21 +101,37 @@ class BagReader:
         except Exception as err:  # truncated or corrupt: keep what was read
             self.error = f"bag read stopped: {type(err).__name__}: {err}"
 
-    def _bare_messages(self, wanted: set[str] | None) -> Iterator[BagMessage]:
+    def receive_stamps(self, topic: str) -> list[int]:
+        """Receive times (ns) of ``topic``'s messages, without decoding them: what a fleet plans shards by."""
+        try:
+            if self._bare:
+                return [t for path in self._bare for kind, t in _stream_mcap(path, decode=False, topics={topic},
+                                                                               stamps=True) if kind == "stamp"]
+            connections = [c for c in self._reader.connections if c.topic == topic]
+            return [timestamp for _, timestamp, _ in self._reader.messages(connections=connections)]
+        except Exception as err:  # truncated: the stamps before the cut (the frames replay can read)
+            self.error = f"bag read stopped: {type(err).__name__}: {err}"
+            return []
+
+    def _bare_messages(self, wanted: set[str] | None, start_ns: int | None = None,
+                       stop_ns: int | None = None) -> Iterator[BagMessage]:
         for path in self._bare:
-            for kind, record in _stream_mcap(path, decode=True, topics=wanted):
+            for kind, record in _stream_mcap(path, decode=True, topics=wanted, start_ns=start_ns, stop_ns=stop_ns):
                 if kind == "message":
                     yield record
                 elif kind == "error":
                     self.error = f"{path.name}: {record}"
 
 
-def _stream_mcap(path: Path, decode: bool, topics: set[str] | None = None) -> Iterator[tuple[str, Any]]:
+def _stream_mcap(path: Path, decode: bool, topics: set[str] | None = None, start_ns: int | None = None,
+                 stop_ns: int | None = None, stamps: bool = False) -> Iterator[tuple[str, Any]]:
     """Records of an MCAP file read front to back, so that a file cut short still gives what precedes the cut.
 
-    Yields ("channel", (topic, schema name)), ("message", BagMessage) and finally ("error", text) if the file
-    ends early or is corrupt.
+    Yields ("channel", (topic, schema name)), ("message", BagMessage) for messages with a log time in
+    [start_ns, stop_ns) (``stamps``: ("stamp", log time) instead, undecoded) and finally ("error", text) if
+    the file ends early or is corrupt.
     """
+    lo, hi = start_ns if start_ns is not None else -1, stop_ns if stop_ns is not None else 2 ** 64
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
     from mcap_ros2.decoder import DecoderFactory
@@ -130,9 +149,12 @@ def _stream_mcap(path: Path, decode: bool, topics: set[str] | None = None) -> It
                     channels[record.id] = record
                     schema = schemas.get(record.schema_id)
                     yield "channel", (record.topic, schema.name if schema else "")
-                elif isinstance(record, Message) and decode:
+                elif isinstance(record, Message) and (decode or stamps):
                     channel = channels.get(record.channel_id)
-                    if channel is None or (topics and channel.topic not in topics):
+                    if channel is None or (topics and channel.topic not in topics) or not lo <= record.log_time < hi:
+                        continue
+                    if stamps:
+                        yield "stamp", record.log_time
                         continue
                     schema = schemas.get(channel.schema_id)
                     try:
@@ -197,6 +219,12 @@ class BagWriter:
             data = self.store.serialize_cdr(message, msgtype)
         self._writer.write(self._connections[topic], timestamp_ns, data)
 
+    def write_raw(self, topic: str, msgtype: str, data: bytes, timestamp_ns: int) -> None:
+        """A message already serialized for this writer's format (copied from another bag)."""
+        if topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self.store)
+        self._writer.write(self._connections[topic], timestamp_ns, data)
+
     # typed helpers
     def image(self, topic: str, array: np.ndarray, encoding: str, stamp_ns: int, frame_id: str) -> None:
         fields = array_to_image_fields(array, encoding)
@@ -257,3 +285,18 @@ class BagWriter:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def concatenate_bags(parts: Sequence[str | Path], output: str | Path) -> int:
+    """The messages of rosbag2 MCAP bags (as :class:`BagWriter` writes them: a fleet's parts of one output bag),
+    copied undecoded, in the order given, into one rosbag2 MCAP bag. Returns the message count."""
+    from rosbags.highlevel import AnyReader
+
+    count = 0
+    with BagWriter(output, "mcap") as writer:
+        for part in parts:
+            with AnyReader([Path(part)]) as reader:
+                for connection, timestamp, raw in reader.messages():
+                    writer.write_raw(connection.topic, connection.msgtype, raw, timestamp)
+                    count += 1
+    return count

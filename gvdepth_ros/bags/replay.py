@@ -27,7 +27,7 @@ from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_r
 from ..odometry import PitchHistory
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array
 from ..sync import StampSync, stamp_to_ns
-from .frames import BagContext, BagError, pick_topic
+from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
 from .io import BagReader, BagWriter
 from .tf import TfError
 
@@ -67,9 +67,10 @@ class FrameResult:
     pitch_rad: float = math.nan
     pose_source: str = "parameter"
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
+    bag: str = ""  # the source it came from: frames of two bags with the same stamps stay apart
 
     def row(self) -> dict[str, Any]:
-        out = {"stamp": self.stamp_ns, "status": self.status, "reason": self.reason, "gt_points": self.gt_points,
+        out = {"bag": self.bag, "stamp": self.stamp_ns, "status": self.status, "reason": self.reason, "gt_points": self.gt_points,
                "lidar_offset_ms": self.lidar_offset_ms, "pitch_rad": self.pitch_rad, "pose_source": self.pose_source}
         for cue in CUES:
             for name in METRIC_NAMES:
@@ -78,14 +79,20 @@ class FrameResult:
 
 
 class Replay:
-    """Runs :meth:`run` over ``paths``; results in ``frames``, aggregate in :meth:`summary`."""
+    """Runs :meth:`run` over ``paths`` (read as one recording); results in ``frames``, aggregate in :meth:`summary`.
 
-    def __init__(self, paths: Sequence[str | Path], predictor: Predictor, options: ReplayOptions | None = None):
+    ``span`` [start, stop) in receive ns: only the images received in it (a fleet's shard of a long bag), with
+    the CameraInfo, LiDAR and odometry around them. ``source`` names the bag in each frame's ``bag``.
+    """
+
+    def __init__(self, paths: Sequence[str | Path], predictor: Predictor, options: ReplayOptions | None = None,
+                 span: tuple[int, int] | None = None, source: str | None = None):
         self.paths, self.predictor, self.options = list(paths), predictor, options or ReplayOptions()
+        self.span, self.source = span, source if source is not None else ", ".join(map(str, self.paths))
         self.frames: list[FrameResult] = []
         self.read_errors: list[str] = []
         self.board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m)
-        self.odometry = PitchHistory()
+        self.odometry = PitchHistory(size=None)
 
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
@@ -114,12 +121,17 @@ class Replay:
                 self._pending.append(self._scorer.submit(self._read_context, lidar_topic, tf_topic, None))
             sync = StampSync(slop_ns=int(opts.sync_slop_s * 1e9), wait_ns=int(1e18), max_images=1000)
             writer = BagWriter(write_bag, "mcap") if write_bag else None
+            start, stop = self.span or (None, None)
+            window = (None, None) if self.span is None else widen(self.span, SHARD_MARGIN_NS)
             try:
-                for item in reader.messages([image_topic, info_topic]):
+                for item in reader.messages([image_topic, info_topic], *window):
+                    if item.topic == image_topic and self.span is not None and not start <= item.timestamp_ns < stop:
+                        continue  # another shard's image (its CameraInfo may still pair one of ours)
                     if item.message is None:
                         self.read_errors.append(f"{item.topic}: {item.error}")
                         if item.topic == image_topic:
-                            self.frames.append(FrameResult(item.timestamp_ns, "skipped", f"image: {item.error}"))
+                            self.frames.append(FrameResult(item.timestamp_ns, "skipped", f"image: {item.error}",
+                                                           bag=self.source))
                         continue
                     stamp = stamp_to_ns(item.message.header.stamp)
                     if item.topic == info_topic:
@@ -145,9 +157,13 @@ class Replay:
 
     def _read_context(self, lidar_topic: str | None, tf_topic: str | None, odom_topic: str | None) -> None:
         """LiDAR scans, static TF and odometry, from a reader of its own (it may run on the scoring thread)."""
+        opts, window = self.options, None
+        if self.span is not None:
+            margin = SHARD_MARGIN_NS + int(max(opts.max_lidar_offset_s, opts.odometry_timeout_s) * 1e9)
+            window = widen(self.span, margin)
         try:
             with BagReader(self.paths) as reader:
-                self._context = BagContext.read(reader, lidar_topic, tf_topic, odom_topic, self.odometry)
+                self._context = BagContext.read(reader, lidar_topic, tf_topic, odom_topic, self.odometry, window)
             self.read_errors.extend(self._context.errors)
         except Exception as err:  # the frames are still predicted; each says why it was not scored
             self.read_errors.append(f"reading LiDAR/TF: {type(err).__name__}: {err}")
@@ -155,7 +171,7 @@ class Replay:
     # ---- one frame -------------------------------------------------------------------------------------
     def _frame(self, pair, has_lidar: bool, writer: BagWriter | None) -> None:
         opts = self.options
-        result = FrameResult(pair.stamp_ns, "skipped")
+        result = FrameResult(pair.stamp_ns, "skipped", bag=self.source)
         self.frames.append(result)
         if pair.info is None:
             result.reason = pair.reason
@@ -185,7 +201,8 @@ class Replay:
         opts, context = self.options, self._context
         nearest, result.lidar_offset_ms = context.nearest_scan(pair.stamp_ns)
         if nearest is None:
-            result.reason = "no LiDAR scan in the bag"
+            result.reason = "no LiDAR scan in the bag" if self.span is None else \
+                f"no LiDAR scan within {SHARD_MARGIN_NS / 1e9 + opts.max_lidar_offset_s:g} s"
             return
         if abs(result.lidar_offset_ms) > opts.max_lidar_offset_s * 1e3:
             result.reason = f"nearest LiDAR scan is {result.lidar_offset_ms:.0f} ms away (max {opts.max_lidar_offset_s * 1e3:.0f})"
@@ -220,32 +237,43 @@ class Replay:
 
     # ---- results --------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        scored = [f for f in self.frames if f.status == "scored"]
-        skipped: dict[str, int] = {}
-        for f in self.frames:
-            if f.status != "scored":
-                skipped[f.reason] = skipped.get(f.reason, 0) + 1
-        return {"frames_total": len(self.frames), "frames_scored": len(scored),
-                "frames_skipped": len(self.frames) - len(scored), "skipped_reasons": skipped,
-                "read_errors": list(dict.fromkeys(self.read_errors)),
-                "metrics": self.board.mean_metrics([f.metrics for f in scored]), "depth_bins": self.board.depth_bins(),
-                "uncertainty": self.board.uncertainty(),
-                "per_frame": [{"stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
-                               "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
-                               "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
-                               **{cue: f.metrics.get(cue) for cue in CUES}} for f in self.frames]}
+        return replay_summary(self.frames, self.board, self.read_errors)
 
     def write_reports(self, out_dir: str | Path) -> dict[str, Path]:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        summary = self.summary()
-        paths = {"metrics": out / "metrics.json", "frames": out / "frames.csv", "report": out / "report.md"}
-        paths["metrics"].write_text(json.dumps(summary, indent=2, default=float))
-        with paths["frames"].open("w", newline="") as f:
-            rows = [fr.row() for fr in self.frames]
-            writer = csv.DictWriter(f, fieldnames=list(FrameResult(0, "").row()))
-            writer.writeheader()
-            writer.writerows(rows)
-        paths["report"].write_text(format_report(summary, "GVDepth replay report"))
-        paths.update(self.board.write_plots(out))
-        return paths
+        return write_replay_reports(self.summary(), self.frames, self.board, out_dir)
+
+
+def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors: Sequence[str]) -> dict[str, Any]:
+    """metrics.json of a replay: frames are pooled (a mean over every scored frame, pixels pooled), whichever
+    bags and shards they came from."""
+    scored = [f for f in frames if f.status == "scored"]
+    skipped: dict[str, int] = {}
+    for f in frames:
+        if f.status != "scored":
+            skipped[f.reason] = skipped.get(f.reason, 0) + 1
+    return {"frames_total": len(frames), "frames_scored": len(scored),
+            "frames_skipped": len(frames) - len(scored), "skipped_reasons": skipped,
+            "read_errors": list(dict.fromkeys(read_errors)),
+            "metrics": board.mean_metrics([f.metrics for f in scored]), "depth_bins": board.depth_bins(),
+            "uncertainty": board.uncertainty(),
+            "per_frame": [{"bag": f.bag, "stamp": f.stamp_ns, "status": f.status, "reason": f.reason,
+                           "gt_points": f.gt_points,
+                           "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
+                           "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
+                           **{cue: f.metrics.get(cue) for cue in CUES}} for f in frames]}
+
+
+def write_replay_reports(summary: dict[str, Any], frames: Sequence[FrameResult], board: ScoreBoard,
+                         out_dir: str | Path) -> dict[str, Path]:
+    """metrics.json, frames.csv, report.md and the plots of a replay (one bag or a fleet)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"metrics": out / "metrics.json", "frames": out / "frames.csv", "report": out / "report.md"}
+    paths["metrics"].write_text(json.dumps(summary, indent=2, default=float))
+    with paths["frames"].open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(FrameResult(0, "").row()))
+        writer.writeheader()
+        writer.writerows(fr.row() for fr in frames)
+    paths["report"].write_text(format_report(summary, "GVDepth replay report"))
+    paths.update(board.write_plots(out))
+    return paths

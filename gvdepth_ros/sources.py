@@ -1,0 +1,122 @@
+"""What the tools' source arguments name: bags, datasets (FORMAT:PATH or a recognised folder), folders of bags
+and globs. One place, so that replay, evaluate, calibrate, convert and training configs read sources alike."""
+from __future__ import annotations
+
+import glob
+from collections.abc import Iterable
+from pathlib import Path
+
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+def data_format_names() -> list[str]:
+    """The registry's format names, with the bag reader that the CLI always registers."""
+    from gvdepth_core.data import dataset_formats
+
+    return [*dataset_formats(), *(["bag"] if "bag" not in dataset_formats() else [])]
+
+
+def is_bag(path: Path) -> bool:
+    """A rosbag1 file, a bare MCAP, or a rosbag2 folder (or one of its storage files)."""
+    return (path.is_file() and path.suffix in BAG_SUFFIXES) or (path / "metadata.yaml").is_file()
+
+
+def _bags_under(folder: Path) -> list[Path]:
+    """Bags inside ``folder``, in name order; a rosbag2 folder is one bag (its storage files are not more)."""
+    if is_bag(folder):
+        return [folder]
+    found = []
+    for child in sorted(folder.iterdir()):
+        if child.is_dir():
+            found += _bags_under(child)
+        elif child.suffix in (".bag", ".mcap"):  # .db3 files only ever live in rosbag2 folders
+            found.append(child)
+    return found
+
+
+def _is_dataset_folder(folder: Path) -> bool:
+    return ((folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir()
+            or (folder / "image_02" / "data").is_dir() or bool(list(folder.glob("scene_*.json")))
+            or bool(list(folder.glob("*/scene_*.json"))))
+
+
+def expand_sources(items: Iterable[str], bags_only: bool = False) -> list[str]:
+    """Sources, in the order given: a glob becomes its matches (sorted), a folder that is neither a bag nor a
+    recognised dataset the bags inside it; FORMAT:PATH and anything else stay as given (and fail, with their
+    reason, when opened). Duplicates are dropped."""
+    out: list[str] = []
+    for item in items:
+        matches = sorted(glob.glob(item)) if any(c in item for c in "*?[") and not Path(item).exists() else [item]
+        if not matches:
+            raise FileNotFoundError(f"{item} matches no file")
+        for match in matches:
+            path = Path(match)
+            if path.is_dir() and not is_bag(path) and (bags_only or not _is_dataset_folder(path)):
+                bags = _bags_under(path)
+                if not bags:
+                    raise FileNotFoundError(f"{match} holds no bag" + ("" if bags_only else " and is no dataset folder"))
+                out += [str(b) for b in bags]
+            else:
+                out.append(match)
+    return list(dict.fromkeys(out))
+
+
+def bag_path(source: str) -> str | None:
+    """The bag a source names (``bag:PATH`` or a bag path), else None."""
+    fmt, sep, path = source.partition(":")
+    if sep and fmt == "bag":
+        return path
+    return source if is_bag(Path(source)) else None
+
+
+def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] | None = None):
+    """``FORMAT:PATH``, or a bag or a folder whose layout is recognised (KITTI object, KITTI raw, DGP scene).
+
+    ``params`` (a node params file's values) give a bag's camera_height, camera_pitch and
+    use_projection_matrix; the datasets carry their own. ``span``: a bag's receive-time shard.
+    """
+    from gvdepth_core.data import dataset_formats
+    from gvdepth_core.data.ddad import DDADScene
+    from gvdepth_core.data.kitti import KittiObject, KittiRaw
+
+    readers = {k: v for k, v in dataset_formats().items() if k not in ("synthetic", "bag")}
+    fmt, sep, path = source.partition(":")
+    if sep and fmt == "synthetic":  # synthetic:PRESET[:COUNT], with a LiDAR-like scan and /odom
+        from gvdepth_core.data.synthetic import SyntheticWorld
+
+        preset, _, count = path.partition(":")
+        return SyntheticWorld(preset, int(count or 20), lidar=True, pitch_oscillation_deg=0.5)
+    bag = bag_path(source)
+    if bag is not None:
+        from .bags.frames import BagSamples
+
+        params = params or {}
+        return BagSamples(bag, height_m=float(params.get("camera_height", 1.65)),
+                          pitch_rad=float(params.get("camera_pitch", 0.0)),
+                          use_projection=bool(params.get("use_projection_matrix", False)), span=span)
+    if sep and fmt in readers:
+        return readers[fmt](path)
+    folder = Path(source)
+    if (folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir():
+        return KittiObject(folder)
+    if (folder / "image_02" / "data").is_dir():
+        return KittiRaw(folder)
+    if list(folder.glob("scene_*.json")):
+        return DDADScene(folder)
+    scenes = sorted(folder.glob("*/scene_*.json")) + sorted(folder.glob("*/*/scene_*.json"))
+    if len(scenes) == 1:
+        return DDADScene(scenes[0].parent)
+    raise ValueError(f"cannot tell the format of {source}; use FORMAT:PATH with FORMAT one of "
+                     f"{', '.join(data_format_names())}")
+
+
+def frame_range(dataset, frames: str | None):
+    """``--frames FIRST:LAST`` (inclusive, in time order) of a dataset, so that tools see the same split training does."""
+    if not frames:
+        return dataset
+    from gvdepth_core.data.base import FrameRange, parse_frame_range
+
+    try:
+        return FrameRange(dataset, *parse_frame_range(frames))
+    except ValueError as err:
+        raise ValueError(f"--frames {frames}: {err}") from err
