@@ -17,6 +17,9 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-threadpoolctl</exec_depend>
+  <!-- Ray (ray==2.61.0 from pip, as requirements.txt and setup.py's extra "fleet"): only the fleet tools
+       (replay/evaluate/calibrate with workers or a cluster address) need it; set GVDEPTH_FLEET=1 for rosdep. -->
+  <exec_depend condition="$GVDEPTH_FLEET == 1">python3-ray-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

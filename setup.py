@@ -21,6 +21,8 @@ setup(
     # Python dependencies are pinned in requirements.txt (torch must come from the local CPU build);
     # in a ROS install, package.xml names the system ones.
     install_requires=["setuptools"],
+    # `--workers N` / `--ray-address` (the fleet tools); the same pin as requirements.txt
+    extras_require={"fleet": ["ray==2.61.0"]},
     zip_safe=False,
     entry_points={"console_scripts": [
         "gvdepth = gvdepth_ros.cli:main",

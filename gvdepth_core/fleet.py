@@ -115,14 +115,16 @@ def split_counts(count: int, shard_frames: int) -> list[tuple[int, int]]:
 
 def time_spans(stamps: Sequence[int], shard_frames: int) -> list[tuple[tuple[int, int], int]]:
     """Receive-stamp spans [start, stop) that split sorted ``stamps`` into near-equal shards, with their frame
-    counts. The first span starts at 0 and the last ends at :data:`END_OF_TIME`, so every stamp falls in one."""
-    ranges = split_counts(len(stamps), shard_frames)
-    spans = []
-    for i, (first, last) in enumerate(ranges):
-        start = 0 if i == 0 else int(stamps[first])
-        stop = END_OF_TIME if i == len(ranges) - 1 else int(stamps[ranges[i + 1][0]])
-        spans.append(((start, stop), last - first + 1))
-    return spans
+    counts. The first span starts at 0 and the last ends at :data:`END_OF_TIME`, so every stamp falls in one;
+    frames with equal stamps stay in one span."""
+    import bisect
+
+    stamps = sorted(int(t) for t in stamps)
+    cuts = sorted({stamps[first] for first, _ in split_counts(len(stamps), shard_frames)[1:]})
+    bounds = [0, *(c for c in cuts if c > 0), END_OF_TIME]
+    spans = [((lo, hi), bisect.bisect_left(stamps, hi) - bisect.bisect_left(stamps, lo))
+             for lo, hi in zip(bounds[:-1], bounds[1:])]
+    return [span for span in spans if span[1]] if stamps else []
 
 
 def index_shards(source: str, source_index: int, count: int, shard_frames: int) -> list[Shard]:
@@ -131,7 +133,7 @@ def index_shards(source: str, source_index: int, count: int, shard_frames: int) 
 
 
 def time_shards(source: str, source_index: int, stamps: Sequence[int], shard_frames: int) -> list[Shard]:
-    spans = time_spans(sorted(stamps), shard_frames)
+    spans = time_spans(stamps, shard_frames)
     return [Shard(source, i, len(spans), "time", span, n, source_index) for i, (span, n) in enumerate(spans)]
 
 
@@ -214,7 +216,8 @@ class FleetRun:
     failed_sources: list[tuple[str, str]] = field(default_factory=list)
     workers: int = 1
     backend: str = "in-process"
-    startup_s: float = 0.0  # Ray's own start-up: the cluster, and the actors until each holds its worker state
+    startup_s: float = 0.0  # Ray's own start-up: ray.init (cluster start or join) and the actor processes
+    worker_start_s: float = 0.0  # then until every worker holds its state (imports, the model, the ONNX session)
     wall_s: float = 0.0
     interrupted: bool = False
     store: str | None = None
@@ -228,7 +231,8 @@ class FleetRun:
         reused = sum(r.from_store for r in self.results)
         failed = sum(not r.ok for r in self.results) + len(self.failed_sources)
         line = (f"{self.frames} frames in {self.wall_s:.1f} s: {rate:.2f} frames/s on {self.workers} worker"
-                f"{'s' if self.workers != 1 else ''} ({self.backend}); Ray start-up {self.startup_s:.1f} s")
+                f"{'s' if self.workers != 1 else ''} ({self.backend}); Ray start-up {self.startup_s:.1f} s, "
+                f"workers ready {self.worker_start_s:.1f} s later")
         if reused:
             line += f"; {reused} shard{'s' if reused != 1 else ''} from {self.store}"
         if failed:
@@ -324,9 +328,12 @@ def run_fleet(job: FleetJob, sources: Sequence[str], *, workers: int = 1, ray_ad
 
     try:
         if todo and use_ray:
-            run.startup_s = _run_on_ray(job, todo, workers, ray_address, threads_per_worker, tracker, finish, on_workers)
+            run.startup_s, run.worker_start_s = _run_on_ray(job, todo, workers, ray_address, threads_per_worker,
+                                                            tracker, finish, on_workers)
         elif todo:
+            begin = time.perf_counter()
             state = job.start_worker()
+            run.worker_start_s = time.perf_counter() - begin
             if on_workers:
                 on_workers([os.getpid()])
             for shard in todo:
@@ -347,8 +354,9 @@ WORKER_RETRIES = 3
 
 def _run_on_ray(job: FleetJob, shards: list[Shard], workers: int, address: str | None, threads: int,
                 tracker: FleetProgress, finish: Callable[[ShardResult], None],
-                on_workers: Callable[[list[int]], None] | None) -> float:
-    """Shards on Ray actors, longest first, one in flight per actor. Returns Ray's start-up seconds."""
+                on_workers: Callable[[list[int]], None] | None) -> tuple[float, float]:
+    """Shards on Ray actors, longest first, one in flight per actor. Returns (Ray's start-up, then the workers'
+    start-up) in seconds."""
     import ray
 
     begin = time.perf_counter()
@@ -359,20 +367,17 @@ def _run_on_ray(job: FleetJob, shards: list[Shard], workers: int, address: str |
             options["address"] = address
         else:  # a local cluster with a slot for every worker's threads
             options["num_cpus"] = max(os.cpu_count() or 1, workers * threads)
-        # the workers import gvdepth from this checkout, as the driver does
-        options["runtime_env"] = {"env_vars": {"PYTHONPATH": os.pathsep.join(
-            p for p in (str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")) if p)}}
         ray.init(**options)
-    progress_actor = _ray_classes()[1].remote()
-    worker_cls = _ray_classes()[0].options(num_cpus=threads, max_restarts=WORKER_RETRIES,
-                                           max_task_retries=WORKER_RETRIES)
+    worker_cls, board_cls = _ray_classes()
+    progress_actor = board_cls.remote()
+    ray.get(progress_actor.read.remote())  # an actor process is up: Ray itself is ready
+    startup_s = time.perf_counter() - begin
+    worker_cls = worker_cls.options(num_cpus=threads, max_restarts=WORKER_RETRIES, max_task_retries=WORKER_RETRIES)
     actors = [worker_cls.remote(job, progress_actor) for _ in range(min(workers, len(shards)))]
     everyone = list(actors)  # replacements included, for the clean-up
     try:
         pids = ray.get([a.ready.remote() for a in actors])  # every actor holds its Predictor
-        startup_s = time.perf_counter() - begin
-        if on_workers:
-            on_workers(pids)
+        worker_start_s = time.perf_counter() - begin - startup_s
         queue = sorted(shards, key=lambda s: -s.frames)  # longest first: the tail is a short shard
         running: dict[Any, tuple[Any, Shard]] = {}
         idle = list(actors)
@@ -380,6 +385,9 @@ def _run_on_ray(job: FleetJob, shards: list[Shard], workers: int, address: str |
             while queue and idle:
                 actor, shard = idle.pop(), queue.pop(0)
                 running[actor.run.remote(shard)] = (actor, shard)
+            if on_workers:  # once, with every worker's first shard in flight
+                on_workers(pids)
+                on_workers = None
             done, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
             for shard, frames in ray.get(progress_actor.read.remote()).items():
                 tracker.shard_progress(shard, frames)
@@ -395,7 +403,7 @@ def _run_on_ray(job: FleetJob, shards: list[Shard], workers: int, address: str |
                     result = ShardResult(shard, error=f"{type(err).__name__}: {err}")
                 finish(result)
                 idle.append(actor)
-        return startup_s
+        return startup_s, worker_start_s
     finally:
         for actor in everyone + [progress_actor]:
             try:

@@ -52,3 +52,13 @@ def test_colcon_build_installs_scripts_package_xml_and_params(tmp_path):
     out = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True,
                          env={**env, "PYTHONPATH": str(site)})
     assert out.returncode == 0 and "bench-model" in out.stdout, out.stderr
+
+
+def test_ray_is_named_with_one_pin_in_requirements_setup_and_package_xml():
+    pins = re.findall(r"^ray==([\d.]+)$", (REPO / "requirements.txt").read_text(), re.MULTILINE)
+    assert len(pins) == 1
+    assert f'"fleet": ["ray=={pins[0]}"]' in (REPO / "setup.py").read_text()
+    root = ET.parse(REPO / "package.xml").getroot()
+    ray = [e for e in root.findall("exec_depend") if e.text == "python3-ray-pip"]
+    assert len(ray) == 1 and ray[0].get("condition") == "$GVDEPTH_FLEET == 1"
+    assert f"ray=={pins[0]}" in (REPO / "package.xml").read_text()  # its comment names the same pin
