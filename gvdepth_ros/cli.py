@@ -171,7 +171,7 @@ def _worker_threads(args: argparse.Namespace) -> int:
     """--threads, else 2 in-process (the best single-process setting here) and the cores shared out on Ray."""
     import os
 
-    if args.threads:
+    if getattr(args, "threads", None):  # calibrate runs no network
         return args.threads
     if args.workers == 1 and not args.ray_address:
         return 2

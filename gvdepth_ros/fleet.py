@@ -106,7 +106,8 @@ class ReplayJob(FleetJob):
         options = asdict(self.options)
         if options["lidar_to_camera"] is not None:
             options["lidar_to_camera"] = np.asarray(options["lidar_to_camera"]).tolist()
-        return {"predictor": self.predictor.identity(), "options": options, "write_bag": bool(self.output_bags)}
+        # --write-bag is not a setting: a stored shard without its output part is rerun (still_valid)
+        return {"predictor": self.predictor.identity(), "options": options}
 
     def still_valid(self, result: ShardResult) -> bool:
         part = self.part_path(result.shard)
