@@ -161,6 +161,8 @@ def _lidar_to_camera(value: str | None):
 def _predictor_spec(args: argparse.Namespace, threads: int | None = None):
     from gvdepth_core.predictor import PredictorSpec, inference_height_setting
 
+    if args.checkpoint and not Path(args.checkpoint).is_file():  # before the fleet starts, not in each worker
+        raise FileNotFoundError(f"checkpoint not found: {args.checkpoint}")
     return PredictorSpec(checkpoint=args.checkpoint, backbone=args.backbone, backend=args.backend,
                          threads=threads if threads is not None else args.threads,
                          inference_height=inference_height_setting(args.inference_height),
@@ -189,6 +191,8 @@ def _run_fleet(args: argparse.Namespace, job, sources: list[str], store_dir: str
         raise ValueError(f"--workers must be at least 1, got {args.workers}")
     store = ShardStore(store_dir, job, resume=bool(args.resume)) if store_dir else None
     plan = plan_fleet(job, sources, args.shard_frames)
+    if not plan[0]:  # nothing can run: the reasons are the error
+        raise ValueError("; ".join(f"{source}: {why}" for source, why in plan[1]))
     bar = tqdm(total=sum(s.frames for s in plan[0]), unit="frame", dynamic_ncols=True, file=sys.stderr)
 
     def progress(done: int, rates: dict[str, float]) -> None:

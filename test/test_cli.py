@@ -64,8 +64,11 @@ def test_evaluate_takes_a_frame_range_and_reports_uncertainty(tmp_path, tiny_che
     assert set(metrics["uncertainty"]) == {"fused", "focal", "vertical"}
     assert all(len(u["curves"]["abs_rel"]["curve"]) == 100 for u in metrics["uncertainty"].values())
     assert (out / "sparsification.png").is_file() and "AURG" in (out / "report.md").read_text()
-    with pytest.raises(SystemExit, match="beyond the dataset"):
-        main(["evaluate", "--checkpoint", str(tiny_checkpoint), "--data", "synthetic:kitti:4", "--frames", "2:9"])
+
+def test_evaluate_says_why_a_frame_range_does_not_fit(tiny_checkpoint, capsys):
+    assert main(["evaluate", "--checkpoint", str(tiny_checkpoint), "--data", "synthetic:kitti:4", "--frames", "2:9"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gvdepth evaluate: error: synthetic:kitti:4: ValueError: --frames 2:9:") and "beyond the dataset" in err
 
 
 def test_train_init_fine_tunes_from_a_checkpoint(tmp_path, tiny_checkpoint, capsys):
