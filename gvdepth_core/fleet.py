@@ -61,6 +61,7 @@ class ShardResult:
     error: str = ""
     frames: int = 0
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the worker process (all its threads) over the shard
     worker: str = ""  # host:pid that ran it
     peak_rss_mb: float = math.nan  # the worker process's peak resident memory when the shard ended
     from_store: bool = False
@@ -196,12 +197,12 @@ def peak_rss_mb() -> float:
 
 def run_one(job: FleetJob, state: Any, shard: Shard, progress: Callable[[int], None]) -> ShardResult:
     """A shard on this worker, with an exception in the job turned into a failed result (the rest goes on)."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         result = job.run_shard(state, shard, progress)
     except Exception as err:
         result = ShardResult(shard, error=f"{type(err).__name__}: {err}")
-    result.wall_s = time.perf_counter() - start
+    result.wall_s, result.cpu_s = time.perf_counter() - start, time.process_time() - cpu
     result.worker = f"{os.uname().nodename}:{os.getpid()}"
     result.peak_rss_mb = peak_rss_mb()
     return result

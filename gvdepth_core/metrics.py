@@ -145,3 +145,108 @@ def gate_table(pred: np.ndarray, gt: np.ndarray, relative_uncertainty: np.ndarra
                      "abs_rel_removed": float(err[~keep].mean()) if (~keep).any() else float("nan"),
                      "abs_rel_all": float(err.mean()) if len(err) else float("nan")})
     return rows
+
+
+# ---- pooled pixels in constant memory ---------------------------------------------------------------------
+#: fixed-point scale of pooled sums: integer sums are exact and associative, so a fleet's shards pooled in any
+#: grouping give the same numbers as one pass over every frame (float sums would differ in the last bits)
+FIXED_POINT_SCALE = 2 ** 20
+#: per-pixel values are capped here before the fixed-point conversion (far beyond any real depth error)
+FIXED_POINT_CAP = 1e7
+_HALF = 2 ** 26
+
+
+def fixed_point_sums(index: np.ndarray, values: np.ndarray, bins: int) -> np.ndarray:
+    """Per-bin sums of ``values`` (>= 0) as int64 fixed point, exactly (bincount of two 26-bit halves)."""
+    fixed = np.rint(np.minimum(np.asarray(values, np.float64), FIXED_POINT_CAP) * FIXED_POINT_SCALE)
+    if not len(fixed) or fixed.max() * len(fixed) < 2 ** 53:  # float64 sums of these integers are exact
+        return np.rint(np.bincount(index, fixed, bins)).astype(np.int64)
+    high, low = np.divmod(fixed.astype(np.int64), _HALF)
+    return (np.rint(np.bincount(index, high, bins)).astype(np.int64) * _HALF
+            + np.rint(np.bincount(index, low, bins)).astype(np.int64))
+
+
+class PixelHistogram:
+    """Pixels pooled by a positive key (Σ, or an error itself) into log-spaced bins, ``per_decade`` per decade
+    over 10^lo..10^hi (plus an under- and an overflow bin), with a count and exact sums of named per-pixel
+    values. Constant size however many pixels; :meth:`add` another histogram to pool it."""
+
+    def __init__(self, lo: int, hi: int, per_decade: int, sums: tuple[str, ...]):
+        self.lo, self.hi, self.per_decade = lo, hi, per_decade
+        self.bins = (hi - lo) * per_decade + 2
+        self.counts = np.zeros(self.bins, np.int64)
+        self.sums = {name: np.zeros(self.bins, np.int64) for name in sums}
+
+    def index(self, key: np.ndarray) -> np.ndarray:
+        """Bin of each finite key >= 0 (0 and anything below 10^lo: the underflow bin 0)."""
+        scaled = np.floor((np.log10(np.maximum(np.asarray(key, np.float64), 1e-300)) - self.lo) * self.per_decade)
+        return (np.clip(scaled, -1, self.bins - 2) + 1).astype(np.int64)
+
+    def centres(self) -> np.ndarray:
+        """Each bin's geometric centre (the under- and overflow bins: their edge)."""
+        exponents = self.lo + (np.arange(self.bins) - 0.5) / self.per_decade
+        return 10.0 ** np.clip(exponents, self.lo, self.hi)
+
+    def accumulate(self, key: np.ndarray, **values: np.ndarray) -> None:
+        """Pool pixels with finite ``key`` >= 0 and their ``values`` (>= 0, one array per sum)."""
+        index = self.index(key)
+        self.counts += np.bincount(index, minlength=self.bins).astype(np.int64)
+        for name, value in values.items():
+            self.sums[name] += fixed_point_sums(index, value, self.bins)
+
+    def add(self, other: "PixelHistogram") -> None:
+        self.counts += other.counts
+        for name in self.sums:
+            self.sums[name] += other.sums[name]
+
+    @property
+    def pixels(self) -> int:
+        return int(self.counts.sum())
+
+    def total(self, name: str) -> float:
+        return float(self.sums[name].sum()) / FIXED_POINT_SCALE
+
+    def remaining_mean(self, name: str, fractions: np.ndarray) -> np.ndarray:
+        """Mean of ``name`` over the pixels left after removing each fraction, largest key first (within the
+        bin where the cut falls, its pixels share the bin's mean): :func:`sparsification`'s curve, binned."""
+        counts = self.counts[::-1].astype(np.float64)
+        sums = self.sums[name][::-1].astype(np.float64) / FIXED_POINT_SCALE
+        n = counts.sum()
+        k = np.minimum(np.floor(fractions * n), n - 1)
+        through = np.cumsum(counts)
+        before = through - counts
+        j = np.searchsorted(through, k, side="left")
+        share = np.where(counts[j] > 0, (k - before[j]) / np.maximum(counts[j], 1), 0.0)
+        removed = (np.cumsum(sums) - sums)[j] + share * sums[j]
+        return (sums.sum() - removed) / (n - k)
+
+    def groups(self, count: int) -> list[np.ndarray]:
+        """Bin indices in ``count`` groups of about equal pixel count (by cumulative count), lowest key first."""
+        through = np.cumsum(self.counts)
+        if not through[-1]:
+            return []
+        group = np.minimum((through - self.counts / 2) * count // through[-1], count - 1)
+        return [np.flatnonzero((group == g) & (self.counts > 0)) for g in range(count)]
+
+
+def binned_sparsification(by_uncertainty: PixelHistogram, oracle: PixelHistogram, metric: str = "abs_rel",
+                          fractions: np.ndarray = SPARSIFICATION_FRACTIONS) -> dict[str, object]:
+    """:func:`sparsification` from pooled histograms: ``by_uncertainty`` keyed by Σ with the sums ``abs_rel``
+    and ``sq_err``, ``oracle`` keyed by the metric's per-pixel error (``abs_rel`` or ``sq_err``) with its sum.
+    Exact up to the order of pixels within one bin (Σ within 1.8% of each other at 128 bins per decade)."""
+    if metric not in SPARSIFICATION_METRICS:
+        raise ValueError(f"metric must be one of {SPARSIFICATION_METRICS}, got {metric!r}")
+    name = "abs_rel" if metric == "abs_rel" else "sq_err"
+    n = by_uncertainty.pixels
+    if n < 2:
+        nan = float("nan")
+        return {"metric": metric, "pixels": n, "ause": nan, "aurg": nan, "fractions": fractions.tolist(),
+                "curve": [], "oracle": [], "random": nan}
+    root = np.sqrt if metric == "rmse" else (lambda v: v)
+    curve = root(by_uncertainty.remaining_mean(name, fractions))
+    best = root(oracle.remaining_mean(name, fractions))
+    random = float(root(by_uncertainty.total(name) / n))
+    width = float(fractions[-1] - fractions[0]) or 1.0
+    area = (lambda y: float(np.trapezoid(y, fractions)) / width)
+    return {"metric": metric, "pixels": n, "ause": area(curve - best), "aurg": random - area(curve),
+            "fractions": fractions.tolist(), "curve": curve.tolist(), "oracle": best.tolist(), "random": random}

@@ -28,28 +28,22 @@ def _save(plt, fig, ax, path: Path, **labels: str) -> Path:
     return path
 
 
-def plot_error_vs_depth(pairs: dict[str, np.ndarray], path: str | Path, max_depth: float = 80.0) -> Path:
-    """A.Rel in 5 m depth bins per cue; ``pairs[cue]`` is [N, 2] of (GT depth, predicted depth)."""
+def plot_error_vs_depth(by_depth: dict[str, tuple[np.ndarray, np.ndarray]], path: str | Path,
+                        max_depth: float = 80.0) -> Path:
+    """A.Rel per 5 m of GT depth per cue; ``by_depth[cue]`` is (bin centres, A.Rel) for bins with enough pixels."""
     plt, fig, ax = _figure()
-    edges = np.linspace(0, max_depth, 17)
-    for cue, data in pairs.items():
-        centres, values = [], []
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
-            if sel.sum() > 20:
-                centres.append((lo + hi) / 2)
-                values.append(np.mean(np.abs(data[sel, 1] - data[sel, 0]) / data[sel, 0]))
+    for cue, (centres, values) in by_depth.items():
         ax.plot(centres, values, marker="o", label=cue)
+    ax.set_xlim(0, max_depth)
     return _save(plt, fig, ax, Path(path), xlabel="ground-truth depth (m)", ylabel="A.Rel", title="error vs depth")
 
 
-def plot_sigma_vs_error(pairs: dict[str, np.ndarray], path: str | Path) -> Path:
-    """Calibration of the uncertainties: mean |error| per decile of predicted Σ; ``pairs[cue]`` is (Σ, |error|)."""
+def plot_sigma_vs_error(deciles: dict[str, np.ndarray], path: str | Path) -> Path:
+    """Calibration of the uncertainties: mean |error| against mean predicted Σ per decile of Σ; ``deciles[cue]``
+    is [10, 2] of (mean Σ, mean |error|)."""
     plt, fig, ax = _figure()
-    for cue, data in pairs.items():
-        if len(data) > 50:
-            groups = np.array_split(data[np.argsort(data[:, 0])], 10)
-            ax.plot([g[:, 0].mean() for g in groups], [g[:, 1].mean() for g in groups], marker="o", label=cue)
+    for cue, data in deciles.items():
+        ax.plot(data[:, 0], data[:, 1], marker="o", label=cue)
     lim = ax.get_xlim()
     ax.plot(lim, lim, "k--", lw=1, label="calibrated")
     return _save(plt, fig, ax, Path(path), xlabel="predicted Σ (m)", ylabel="actual |error| (m)",

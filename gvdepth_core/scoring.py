@@ -2,7 +2,8 @@
 
 Replay (bags against LiDAR) and evaluation (datasets) both use :class:`ScoreBoard`, so their JSON, markdown
 and plots have one shape: ``metrics`` with ``fused``, ``focal`` and ``vertical`` (the mean over frames of each
-frame's metrics), ``depth_bins`` (pooled pixels), ``frames_total`` and ``frames_scored``.
+frame's metrics), ``depth_bins`` and ``uncertainty`` (every scored pixel pooled, in constant memory),
+``frames_total`` and ``frames_scored``.
 """
 from __future__ import annotations
 
@@ -13,22 +14,100 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import METRIC_NAMES, compute_metrics, gate_table, sparsification
+from .metrics import (FIXED_POINT_SCALE, METRIC_NAMES, PixelHistogram, binned_sparsification,
+                      compute_metrics, fixed_point_sums)
 from .predictor import Prediction
 
 CUES = {"fused": "depth", "focal": "depth_focal", "vertical": "depth_vertical"}
 DEPTH_BINS_M = (0.0, 10.0, 20.0, 40.0, 80.0)
+#: the error-vs-depth plot's bins; the report's DEPTH_BINS_M are sums of them
+FINE_DEPTH_BIN_M = 5.0
+#: σ/D thresholds of the gate table
+GATE_THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.5)
+#: log-spaced histograms (10^lo..10^hi, bins per decade) of Σ in metres and of per-pixel errors
+SIGMA_BINS = (-4, 5, 128)
+ERROR_BINS = (-9, 6, 128)
+
+
+class CuePool:
+    """One cue's scored pixels pooled in constant memory: per 5 m of GT depth (count, A.Rel and squared-error
+    sums), per Σ (for the sparsification curve and the Σ-vs-error plot), per error (the oracle) and per σ/D
+    threshold (the gate table). Integer sums: pools added in any grouping are identical."""
+
+    def __init__(self, max_depth_m: float):
+        self.depth_edges = np.arange(0.0, max(DEPTH_BINS_M[-1], max_depth_m) + FINE_DEPTH_BIN_M, FINE_DEPTH_BIN_M)
+        bins = len(self.depth_edges) - 1
+        self.depth = {name: np.zeros(bins, np.int64) for name in ("count", "abs_rel", "sq_err")}
+        self.by_sigma = PixelHistogram(*SIGMA_BINS, sums=("abs_rel", "sq_err", "abs_err"))
+        self.oracle = {"abs_rel": PixelHistogram(*ERROR_BINS, sums=("abs_rel",)),
+                       "rmse": PixelHistogram(*ERROR_BINS, sums=("sq_err",))}
+        self.gate = {name: np.zeros(len(GATE_THRESHOLDS), np.int64) for name in ("kept", "abs_rel_kept")}
+
+    def score(self, g: np.ndarray, depth: np.ndarray, sigma: np.ndarray, min_depth_m: float, max_depth_m: float,
+              gate: bool) -> None:
+        """``g``: GT (float64) of the scored pixels, ``depth`` and ``sigma`` this cue's values there."""
+        p = np.clip(np.nan_to_num(depth, nan=max_depth_m), min_depth_m, max_depth_m)  # NaN counts at the far bound
+        index = np.minimum((g // FINE_DEPTH_BIN_M).astype(np.int64), len(self.depth["count"]) - 1)
+        bins = len(self.depth["count"])
+        self.depth["count"] += np.bincount(index, minlength=bins).astype(np.int64)
+        self.depth["abs_rel"] += fixed_point_sums(index, np.abs(p - g) / g, bins)
+        self.depth["sq_err"] += fixed_point_sums(index, (p - g) ** 2, bins)
+        ok = np.isfinite(depth) & np.isfinite(sigma)
+        if not ok.any():
+            return
+        g, d, s = g[ok], depth[ok].astype(np.float64), sigma[ok].astype(np.float32).astype(np.float64)
+        abs_rel, sq_err = np.abs(d - g) / g, (d - g) ** 2
+        self.by_sigma.accumulate(s, abs_rel=abs_rel, sq_err=sq_err, abs_err=np.abs(d - g))
+        self.oracle["abs_rel"].accumulate(abs_rel, abs_rel=abs_rel)
+        self.oracle["rmse"].accumulate(sq_err, sq_err=sq_err)
+        if gate:
+            # a pixel is kept by every threshold from the first one >= its σ/D on
+            first = np.searchsorted(np.asarray(GATE_THRESHOLDS), s / d, side="left")
+            bins = len(GATE_THRESHOLDS) + 1
+            self.gate["kept"] += np.cumsum(np.bincount(first, minlength=bins))[:-1]
+            self.gate["abs_rel_kept"] += np.cumsum(fixed_point_sums(first, abs_rel, bins))[:-1]
+
+    def add(self, other: "CuePool") -> None:
+        for table, theirs in ((self.depth, other.depth), (self.gate, other.gate)):
+            for name in table:
+                table[name] += theirs[name]
+        self.by_sigma.add(other.by_sigma)
+        for metric in self.oracle:
+            self.oracle[metric].add(other.oracle[metric])
+
+    def depth_bins(self, edges: tuple[float, ...] = DEPTH_BINS_M) -> list[dict[str, Any]]:
+        out = []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (self.depth_edges[:-1] >= lo) & (self.depth_edges[1:] <= hi)
+            n = int(self.depth["count"][sel].sum())
+            mean = (lambda name: float(self.depth[name][sel].sum()) / FIXED_POINT_SCALE / n if n else math.nan)
+            rmse = mean("sq_err")
+            out.append({"bin_m": [lo, hi], "count": n, "abs_rel": mean("abs_rel"),
+                        "rmse": math.sqrt(rmse) if n else math.nan})
+        return out
+
+    def uncertainty(self, gate: bool) -> dict[str, Any]:
+        curves = {m: binned_sparsification(self.by_sigma, self.oracle[m], m) for m in ("abs_rel", "rmse")}
+        n, total = self.by_sigma.pixels, self.by_sigma.total("abs_rel")
+        rows = []
+        for i, t in enumerate(GATE_THRESHOLDS if gate and n else ()):
+            kept, kept_sum = int(self.gate["kept"][i]), float(self.gate["abs_rel_kept"][i]) / FIXED_POINT_SCALE
+            rows.append({"max_relative_uncertainty": t, "kept": kept / n,
+                         "abs_rel_kept": kept_sum / kept if kept else math.nan,
+                         "abs_rel_removed": (total - kept_sum) / (n - kept) if n > kept else math.nan,
+                         "abs_rel_all": total / n})
+        return {"pixels": n, "ause_abs_rel": curves["abs_rel"]["ause"], "aurg_abs_rel": curves["abs_rel"]["aurg"],
+                "ause_rmse": curves["rmse"]["ause"], "aurg_rmse": curves["rmse"]["aurg"], "curves": curves, "gate": rows}
 
 
 class ScoreBoard:
-    """Collects per-frame metrics, depth-binned errors, Σ/error pairs and a few preview frames. Thread-safe."""
+    """Per-frame metrics, and every scored pixel pooled per cue in constant memory (:class:`CuePool`) for the
+    depth bins, sparsification and gate tables; a few preview frames. Thread-safe. Boards of a fleet's shards
+    pool into one with :meth:`add_state`, identical to one board that scored every frame."""
 
     def __init__(self, min_depth_m: float = 1e-3, max_depth_m: float = 80.0, preview_frames: int = 3):
         self.min_depth_m, self.max_depth_m, self.preview_frames = min_depth_m, max_depth_m, preview_frames
-        self._bins: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
-        # (GT, prediction, Σ) per scored pixel and cue (fused Σ for the fused depth): the Σ-vs-error plot,
-        # sparsification curves and the σ/D gate all read it
-        self._uncertainty: dict[str, list[np.ndarray]] = {cue: [] for cue in CUES}
+        self.pools: dict[str, CuePool] = {}
         self.previews: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._lock = threading.Lock()
 
@@ -40,43 +119,38 @@ class ScoreBoard:
         """
         index = np.flatnonzero(mask)
         g = gt.reshape(-1)[index].astype(np.float64)
-        metrics, bins, triples = {}, {}, {}
+        metrics, pools = {}, {}
         for cue, attr in CUES.items():
             full = getattr(pred, attr)
             if not np.isfinite(full).any():
                 continue
             depth = full.reshape(-1)[index]
             metrics[cue] = compute_metrics(depth, g, min_depth=self.min_depth_m, max_depth=self.max_depth_m).as_dict()
-            p = np.clip(np.nan_to_num(depth, nan=self.max_depth_m), self.min_depth_m, self.max_depth_m)
-            bins[cue] = np.stack([g, p], 1)
             sigma = (pred.sigma if cue == "fused" else getattr(pred, f"sigma_{cue}")).reshape(-1)[index]
-            ok = np.isfinite(depth) & np.isfinite(sigma)
-            if ok.any():
-                triples[cue] = np.stack([g[ok], depth[ok], sigma[ok]], 1).astype(np.float32)
-        with self._lock:
-            for cue, data in triples.items():
-                self._uncertainty[cue].append(data)
-            for cue, data in bins.items():
-                self._bins[cue].append(data)
+            pools[cue] = CuePool(self.max_depth_m)
+            pools[cue].score(g, depth, sigma, self.min_depth_m, self.max_depth_m, gate=cue == "fused")
+        with self._lock:  # pooled under the lock only: the per-pixel work above runs in parallel
+            for cue, pool in pools.items():
+                self._pool(cue).add(pool)
             if rgb is not None and len(self.previews) < self.preview_frames:
                 self.previews.append((np.ascontiguousarray(rgb), pred.depth, gt))
         return metrics
 
+    def _pool(self, cue: str) -> CuePool:
+        if cue not in self.pools:
+            self.pools[cue] = CuePool(self.max_depth_m)
+        return self.pools[cue]
+
     def state(self) -> dict[str, Any]:
-        """The pooled pixels and previews as one array per cue (picklable): what a shard sends back."""
+        """The pools and previews (picklable, a few hundred kB however many frames): what a shard sends back."""
         with self._lock:
-            return {"bins": {c: np.concatenate(v) for c, v in self._bins.items() if v},
-                    "uncertainty": {c: np.concatenate(v) for c, v in self._uncertainty.items() if v},
-                    "previews": list(self.previews)}
+            return {"pools": dict(self.pools), "previews": list(self.previews)}
 
     def add_state(self, state: dict[str, Any]) -> None:
-        """Pool another board's :meth:`state` after this one's pixels: boards added in frame order pool exactly
-        as one board that scored every frame (previews: the first ``preview_frames``)."""
+        """Pool another board's :meth:`state` (previews: the first ``preview_frames``)."""
         with self._lock:
-            for cue, data in state["bins"].items():
-                self._bins[cue].append(data)
-            for cue, data in state["uncertainty"].items():
-                self._uncertainty[cue].append(data)
+            for cue, pool in state["pools"].items():
+                self._pool(cue).add(pool)
             self.previews += state["previews"][: max(0, self.preview_frames - len(self.previews))]
 
     @staticmethod
@@ -89,53 +163,44 @@ class ScoreBoard:
 
     def uncertainty(self) -> dict[str, dict[str, Any]]:
         """Per cue (fused Σ and each cue's own), over all scored pixels pooled: the A.Rel and RMS sparsification
-        curves with AUSE/AURG, and the σ/D gate table (:func:`~gvdepth_core.metrics.gate_table`)."""
-        out = {}
-        for cue, chunks in self._uncertainty.items():
-            if not chunks:
-                continue
-            g, p, s = np.concatenate(chunks).astype(np.float64).T
-            curves = {m: sparsification(p, g, s, m) for m in ("abs_rel", "rmse")}
-            out[cue] = {"ause_abs_rel": curves["abs_rel"]["ause"], "aurg_abs_rel": curves["abs_rel"]["aurg"],
-                        "ause_rmse": curves["rmse"]["ause"], "aurg_rmse": curves["rmse"]["aurg"],
-                        "curves": curves, "gate": gate_table(p, g, s / p) if cue == "fused" else []}
-        return out
+        curves with AUSE/AURG (:func:`~gvdepth_core.metrics.binned_sparsification`), and for the fused depth
+        the σ/D gate table (what each threshold keeps, and A.Rel kept, removed and over all)."""
+        return {cue: pool.uncertainty(gate=cue == "fused") for cue, pool in self._ordered() if pool.by_sigma.pixels}
 
     def depth_bins(self) -> dict[str, list[dict[str, Any]]]:
-        out = {}
-        for cue, chunks in self._bins.items():
-            if not chunks:
-                continue
-            data = np.concatenate(chunks)
-            out[cue] = []
-            for lo, hi in zip(DEPTH_BINS_M[:-1], DEPTH_BINS_M[1:]):
-                sel = (data[:, 0] >= lo) & (data[:, 0] < hi)
-                g, p = data[sel, 0], data[sel, 1]
-                out[cue].append({"bin_m": [lo, hi], "count": int(sel.sum()),
-                                 "abs_rel": float(np.mean(np.abs(p - g) / g)) if sel.any() else math.nan,
-                                 "rmse": float(np.sqrt(np.mean((p - g) ** 2))) if sel.any() else math.nan})
-        return out
+        return {cue: pool.depth_bins() for cue, pool in self._ordered()}
+
+    def _ordered(self) -> list[tuple[str, CuePool]]:
+        return [(cue, self.pools[cue]) for cue in CUES if cue in self.pools]
 
     def write_plots(self, out: Path) -> dict[str, Path]:
-        from .plots import plot_error_vs_depth, plot_sigma_vs_error, preview_strip
+        from .plots import plot_error_vs_depth, plot_sigma_vs_error, plot_sparsification, preview_strip
 
         written = {}
-        bins = {cue: np.concatenate(chunks) for cue, chunks in self._bins.items() if chunks}
-        if bins:
-            written["error_vs_depth"] = plot_error_vs_depth(bins, out / "error_vs_depth.png", self.max_depth_m)
-        sigmas = {}  # (Σ, |error|) per cue, for the calibration plot
-        for cue in ("focal", "vertical"):
-            if self._uncertainty[cue]:
-                g, p, s = np.concatenate(self._uncertainty[cue]).astype(np.float64).T
-                sigmas[cue] = np.stack([s, np.abs(p - g)], 1)
-        if sigmas:
-            written["sigma_vs_error"] = plot_sigma_vs_error(sigmas, out / "sigma_vs_error.png")
+        by_depth = {}
+        for cue, pool in self._ordered():
+            edges, counts = pool.depth_edges, pool.depth["count"]
+            enough = counts > 20
+            by_depth[cue] = (((edges[:-1] + edges[1:]) / 2)[enough],
+                             pool.depth["abs_rel"][enough] / FIXED_POINT_SCALE / counts[enough])
+        if by_depth:
+            written["error_vs_depth"] = plot_error_vs_depth(by_depth, out / "error_vs_depth.png", self.max_depth_m)
+        deciles = {}  # mean Σ and mean |error| per decile of Σ
+        for cue, pool in self._ordered():
+            hist = pool.by_sigma
+            if cue == "fused" or hist.pixels <= 50:
+                continue
+            groups = [g for g in hist.groups(10) if len(g)]
+            centres = hist.centres()  # Σ within 1.8% of its bin's centre
+            deciles[cue] = np.array([[(centres[g] * hist.counts[g]).sum() / hist.counts[g].sum(),
+                                      hist.sums["abs_err"][g].sum() / hist.counts[g].sum() / FIXED_POINT_SCALE]
+                                     for g in groups])
+        if deciles:
+            written["sigma_vs_error"] = plot_sigma_vs_error(deciles, out / "sigma_vs_error.png")
         if self.previews:
             written["preview"] = preview_strip(self.previews, out / "preview.png")
         uncertainty = self.uncertainty()
         if uncertainty:
-            from .plots import plot_sparsification
-
             written["sparsification"] = plot_sparsification(uncertainty, out / "sparsification.png")
         return written
 

@@ -65,6 +65,10 @@ def fleet_facts(run: FleetRun) -> dict[str, Any]:
             "shards_failed": sum(not r.ok for r in run.results), "shards_from_store": sum(r.from_store for r in run.results),
             "wall_s": run.wall_s, "ray_startup_s": run.startup_s, "worker_start_s": run.worker_start_s, "interrupted": run.interrupted,
             "frames_per_s": run.frames / run.wall_s if run.wall_s > 0 else None,
+            # what a shard costs here: the basis for sizing a real cluster
+            "shard_wall_s": [r.wall_s for r in run.results if r.ok and not r.from_store],
+            "shard_frames": [r.frames for r in run.results if r.ok and not r.from_store],
+            "shard_cpu_s": [r.cpu_s for r in run.results if r.ok and not r.from_store],
             "peak_rss_mb_per_worker": {w: max(r.peak_rss_mb for r in run.results if r.worker == w)
                                        for w in sorted({r.worker for r in run.results if r.worker and not r.from_store})}}
 

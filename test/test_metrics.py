@@ -81,3 +81,44 @@ def test_gate_table_reports_the_share_kept_and_the_error_each_side():
     assert row["kept"] == 0.5
     assert row["abs_rel_kept"] == pytest.approx(0.15) and row["abs_rel_removed"] == pytest.approx(1.5)
     assert row["abs_rel_all"] == pytest.approx(0.825)
+
+
+def test_binned_sparsification_matches_the_exact_curves():
+    from gvdepth_core.metrics import PixelHistogram, binned_sparsification, sparsification
+
+    rng = np.random.default_rng(5)
+    gt = rng.uniform(2, 70, 200_000)
+    sigma = rng.lognormal(0.0, 1.0, gt.size)
+    pred = gt + rng.normal(0, 1, gt.size) * sigma * 0.5  # errors that grow with sigma: a useful uncertainty
+    pred = np.clip(pred, 0.5, 80)
+    abs_rel, sq_err = np.abs(pred - gt) / gt, (pred - gt) ** 2
+    by_sigma = PixelHistogram(-4, 5, 128, ("abs_rel", "sq_err"))
+    by_sigma.accumulate(sigma, abs_rel=abs_rel, sq_err=sq_err)
+    for metric, name, error in (("abs_rel", "abs_rel", abs_rel), ("rmse", "sq_err", sq_err)):
+        oracle = PixelHistogram(-9, 6, 128, (name,))
+        oracle.accumulate(error, **{name: error})
+        binned, exact = binned_sparsification(by_sigma, oracle, metric), sparsification(pred, gt, sigma, metric)
+        assert binned["pixels"] == exact["pixels"]
+        assert binned["random"] == pytest.approx(exact["random"], rel=1e-6)
+        assert np.allclose(binned["curve"], exact["curve"], rtol=2e-2)  # worst at 99% removed: 2000 pixels left
+        assert np.allclose(binned["oracle"], exact["oracle"], rtol=2e-2)
+        assert binned["ause"] == pytest.approx(exact["ause"], rel=1e-3)
+        assert binned["aurg"] == pytest.approx(exact["aurg"], rel=1e-3)
+
+
+def test_pooled_histograms_are_identical_in_any_grouping():
+    from gvdepth_core.metrics import PixelHistogram
+
+    rng = np.random.default_rng(1)
+    key, value = rng.lognormal(0, 2, 30_000), rng.random(30_000) * 10
+    whole = PixelHistogram(-4, 5, 128, ("v",))
+    whole.accumulate(key, v=value)
+    parts = PixelHistogram(-4, 5, 128, ("v",))
+    for chunk in np.array_split(np.arange(key.size), 7):
+        piece = PixelHistogram(-4, 5, 128, ("v",))
+        piece.accumulate(key[chunk], v=value[chunk])
+        parts.add(piece)
+    assert np.array_equal(whole.counts, parts.counts) and np.array_equal(whole.sums["v"], parts.sums["v"])
+    assert whole.total("v") == pytest.approx(value.sum(), rel=1e-9)
+    assert whole.index(np.array([0.0, 1e-9]))[[0, 1]].tolist() == [0, 0]  # underflow bin
+    assert whole.index(np.array([1e9]))[0] == whole.bins - 1

@@ -165,3 +165,32 @@ def test_sources_expand_globs_and_folders_of_bags(fleet, tmp_path):
     with pytest.raises(FileNotFoundError, match="holds no bag"):
         expand_sources([str(tmp_path / "empty")], bags_only=True)
     assert set(CUES) == {"fused", "focal", "vertical"}
+
+
+def test_ctrl_c_stops_the_cli_cleanly_keeps_finished_shards_and_resume_reuses_them(fleet, tiny_checkpoint, tmp_path):
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    out = tmp_path / "report"
+    cmd = [sys.executable, "-m", "gvdepth_ros.cli", "replay", str(fleet), "--checkpoint", str(tiny_checkpoint),
+           "--inference-height", "96", "--shard-frames", "1", "--threads", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list((out / "shards").glob("*.pkl")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "interrupted;" in stderr and f"--resume {out / 'shards'}" in stderr and "Traceback" not in stderr
+    partial = json.loads((out / "metrics.json").read_text())
+    kept = len(list((out / "shards").glob("*.pkl")))
+    assert partial["fleet"]["interrupted"] and 1 <= kept < sum(LENGTHS.values())
+    assert partial["frames_total"] == kept  # one frame per shard: the report covers the finished shards only
+
+    done = subprocess.run(cmd + ["--resume", str(out / "shards")], cwd=repo, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    final = json.loads((out / "metrics.json").read_text())
+    assert final["fleet"]["shards_from_store"] == kept and final["frames_total"] == sum(LENGTHS.values())

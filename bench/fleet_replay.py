@@ -1,0 +1,178 @@
+#!/usr/bin/env python3
+"""Fleet replay: 1 worker in-process against 2 Ray workers (each with the same intra-op threads), side by side.
+
+Makes a fleet of synthetic bags of mixed lengths (the sample bag's world, cached under --cache), then per round,
+alternating the order, times the user's command end to end in a fresh process (`gvdepth replay FLEET --json
+...`: imports, Ray start-up, model load and ONNX export included):
+
+- ``in-process``: ``--workers 1 --threads T``
+- ``ray``: ``--workers 2 --threads T`` on a local cluster
+- ``in-process, 2 threads``: the best single-process setting on this 2-core machine, for reference
+
+The ratio is of medians over the rounds. Every configuration's per-frame results must equal the in-process
+run's (checked). Memory: each worker's peak resident memory on the fleet and on a fleet 4x longer (the same
+bags, each listed 4 times under other names). Prints a table and writes JSON and markdown.
+
+    python bench/fleet_replay.py --json docs/results/fleet_replay.json --md docs/results/fleet_replay.md
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+#: frames per bag: mixed, so that whole-bag scheduling alone would leave a worker idle; 1360 frames in all
+LENGTHS = (80, 240, 120, 200, 100, 240, 160, 220)
+
+
+def make_fleet(cache: Path, lengths: tuple[int, ...]) -> list[Path]:
+    """Bags of the first N frames of one rendered synthetic drive (the sample bag's world): rendering once
+    keeps making the fleet to a couple of minutes."""
+    from gvdepth_ros.bags.convert import write_samples
+    from gvdepth_ros.bags.sample import sample_world
+
+    bags = [cache / f"drive_{i:02d}_{n}f" for i, n in enumerate(lengths)]
+    missing = [(bag, n) for bag, n in zip(bags, lengths) if not (bag / "metadata.yaml").is_file()]
+    if missing:
+        from tqdm import tqdm
+
+        world = sample_world(max(n for _, n in missing))
+        samples = [world[i] for i in tqdm(range(len(world)), desc="rendering the synthetic drive", file=sys.stderr)]
+        for bag, n in missing:
+            shutil.rmtree(bag, ignore_errors=True)
+            write_samples(samples[:n], bag, "mcap", pitch_change=world.pitch_change)
+    return bags
+
+
+def longer_fleet(bags: list[Path], folder: Path, times: int) -> list[Path]:
+    """The same bags listed ``times`` times under other names (symlinks): a fleet that many times longer."""
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for k in range(times):
+        for bag in bags:
+            link = folder / f"copy{k}_{bag.name}"
+            if not link.exists():
+                link.symlink_to(bag.resolve(), target_is_directory=True)
+            out.append(link)
+    return out
+
+
+def replay(bags: list[Path], out: Path, workers: int, threads: int, extra: list[str]) -> dict:
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    # --json, not --out: the plots are the same work after either run and would only dilute the ratio
+    cmd = [sys.executable, "-m", "gvdepth_ros.cli", "replay", *map(str, bags), "--workers", str(workers),
+           "--threads", str(threads), "--json", str(out / "metrics.json"), *extra]
+    start = time.perf_counter()
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
+    metrics = json.loads((out / "metrics.json").read_text())
+    fleet = metrics["fleet"]
+    return {"wall_s": wall, "frames": metrics["frames_total"], "frames_per_s": metrics["frames_total"] / wall,
+            "ray_startup_s": fleet["ray_startup_s"], "worker_start_s": fleet["worker_start_s"],
+            "fleet_wall_s": fleet["wall_s"], "peak_rss_mb_per_worker": fleet["peak_rss_mb_per_worker"],
+            "shard_wall_s": fleet["shard_wall_s"], "shard_frames": fleet["shard_frames"],
+            "per_frame": json.dumps(metrics["per_frame"], sort_keys=True, default=float),
+            "final_line": done.stdout.strip().splitlines()[-1]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1, help="intra-op threads of every worker (default 1)")
+    parser.add_argument("--cache", default="out/bench_fleet", help="where the synthetic bags are kept")
+    parser.add_argument("--scale", type=float, default=1.0, help="multiply the bag lengths (a quick run: 0.25)")
+    parser.add_argument("--memory-times", type=int, default=4, help="the longer fleet for the memory check")
+    parser.add_argument("--json")
+    parser.add_argument("--md")
+    args = parser.parse_args(argv)
+    cache = Path(args.cache)
+    lengths = tuple(max(4, round(n * args.scale)) for n in LENGTHS)
+    bags = make_fleet(cache, lengths)
+    extra = ["--params", "params/kitti.yaml", "--odom-topic", "/odom"]
+    tmp = Path(tempfile.mkdtemp())
+    configs = {"in-process": (1, args.threads), "ray": (2, args.threads), "in-process, 2 threads": (1, 2)}
+    runs: dict[str, list[dict]] = {name: [] for name in configs}
+    for r in range(args.rounds):
+        order = list(configs) if r % 2 == 0 else [list(configs)[1], list(configs)[0], list(configs)[2]]
+        for name in order:
+            workers, threads = configs[name]
+            result = replay(bags, tmp / "run", workers, threads, extra)
+            runs[name].append(result)
+            print(f"round {r + 1} {name}: {result['frames_per_s']:.2f} frames/s ({result['wall_s']:.1f} s)", file=sys.stderr)
+    reference = runs["in-process"][0]["per_frame"]
+    identical = all(run["per_frame"] == reference for rs in runs.values() for run in rs)
+
+    def median(name: str, key: str) -> float:
+        return statistics.median(run[key] for run in runs[name])
+    rate = {name: median(name, "frames_per_s") for name in configs}
+    ratios = [ray["frames_per_s"] / one["frames_per_s"] for ray, one in zip(runs["ray"], runs["in-process"])]
+
+    longer = longer_fleet(bags, tmp / "x4", args.memory_times)
+    big = replay(longer, tmp / "run_x4", 2, args.threads, extra)
+    small_rss = max(max(run["peak_rss_mb_per_worker"].values()) for run in runs["ray"])
+    big_rss = max(big["peak_rss_mb_per_worker"].values())
+    shard_s = [s for run in runs["ray"] for s in run["shard_wall_s"]]
+    shard_f = [f for run in runs["ray"] for f in run["shard_frames"]]
+    per_shard = {"median_s": statistics.median(shard_s), "median_frames": statistics.median(shard_f),
+                 "s_per_frame": sum(shard_s) / sum(shard_f)}
+    report = {
+        "machine": f"{os.cpu_count()} cores", "bags": len(bags), "lengths": list(lengths), "frames": sum(lengths),
+        "threads_per_worker": args.threads, "rounds": args.rounds,
+        "frames_per_s": rate, "ratio_ray_2_over_in_process_1": statistics.median(ratios), "ratios": ratios,
+        "ratio_ray_2_over_in_process_2_threads": rate["ray"] / rate["in-process, 2 threads"],
+        "ray_startup_s": median("ray", "ray_startup_s"), "ray_worker_start_s": median("ray", "worker_start_s"),
+        "in_process_worker_start_s": median("in-process", "worker_start_s"),
+        "wall_s": {name: median(name, "wall_s") for name in configs}, "per_shard": per_shard,
+        "per_frame_identical": identical,
+        "memory": {"fleet_frames": sum(lengths), "peak_rss_mb": small_rss, "longer_fleet_frames": big["frames"],
+                   "longer_peak_rss_mb": big_rss, "ratio": big_rss / small_rss,
+                   "longer_frames_per_s": big["frames_per_s"]},
+        "final_line_example": runs["ray"][-1]["final_line"],
+    }
+    lines = [
+        "# Fleet replay: 2 Ray workers against 1 in-process worker",
+        "",
+        f"{len(bags)} synthetic bags ({', '.join(map(str, lengths))} frames; {sum(lengths)} in all, KITTI-like "
+        f"416x126 camera, LiDAR, /odom), bundled model at its default height, onnxruntime, {args.threads} intra-op "
+        f"thread per worker; `gvdepth replay` end to end in a fresh process (imports, Ray start-up, model load "
+        f"included), {args.rounds} rounds alternating the order, medians. Machine: {os.cpu_count()} cores.",
+        "",
+        "| configuration | frames/s | wall (s) |", "|---|---|---|",
+        *[f"| {name} ({configs[name][0]} worker{'s' if configs[name][0] > 1 else ''}, {configs[name][1]} thread"
+          f"{'s' if configs[name][1] > 1 else ''} each) | {rate[name]:.2f} | {report['wall_s'][name]:.1f} |" for name in configs],
+        "",
+        f"- Ray 2 workers / in-process 1 worker: **{report['ratio_ray_2_over_in_process_1']:.2f}x** (per round: "
+        + ", ".join(f"{x:.2f}" for x in ratios) + "; target ≥ 1.6x)",
+        f"- Ray 2 workers / in-process with 2 threads: {report['ratio_ray_2_over_in_process_2_threads']:.2f}x",
+        f"- Ray's own start-up: {report['ray_startup_s']:.1f} s; then the workers' start-up (imports, model, ONNX "
+        f"export, in parallel): {report['ray_worker_start_s']:.1f} s (in-process: {report['in_process_worker_start_s']:.1f} s)",
+        f"- Per shard: median {per_shard['median_s']:.1f} s for {per_shard['median_frames']:.0f} frames "
+        f"({per_shard['s_per_frame'] * 1e3:.0f} ms per frame on one worker with {args.threads} thread)",
+        f"- Per-frame results identical across all configurations and rounds: {identical}",
+        f"- Peak memory per worker: {small_rss:.0f} MB on {sum(lengths)} frames, {big_rss:.0f} MB on "
+        f"{big['frames']} frames ({report['memory']['ratio']:.2f}x; target within 10%)",
+        f"- Final line: `{report['final_line_example']}`",
+    ]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    for path, content in ((args.json, json.dumps(report, indent=2)), (args.md, text)):
+        if path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(content)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0 if identical else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
