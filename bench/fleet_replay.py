@@ -10,8 +10,8 @@ alternating the order, times the user's command end to end in a fresh process (`
 - ``in-process, 2 threads``: the best single-process setting on this 2-core machine, for reference
 
 The ratio is of medians over the rounds. Every configuration's per-frame results must equal the in-process
-run's (checked). Memory: each worker's peak resident memory on the fleet and on a fleet 4x longer (the same
-bags, each listed 4 times under other names). Prints a table and writes JSON and markdown.
+run's (checked). Memory: each Ray worker's peak resident memory on the fleet against a fleet 4x shorter (the first
+quarter of each bag). Prints a table and writes JSON and markdown.
 
     python bench/fleet_replay.py --json docs/results/fleet_replay.json --md docs/results/fleet_replay.md
 """
@@ -29,8 +29,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-#: frames per bag: mixed, so that whole-bag scheduling alone would leave a worker idle; 1360 frames in all
-LENGTHS = (80, 240, 120, 200, 100, 240, 160, 220)
+#: frames per bag (10 Hz: 16-48 s drives): mixed, so that whole-bag scheduling alone would leave a worker idle;
+#: 2720 frames in all
+LENGTHS = (160, 480, 240, 400, 200, 480, 320, 440)
 
 
 def make_fleet(cache: Path, lengths: tuple[int, ...]) -> list[Path]:
@@ -50,19 +51,6 @@ def make_fleet(cache: Path, lengths: tuple[int, ...]) -> list[Path]:
             shutil.rmtree(bag, ignore_errors=True)
             write_samples(samples[:n], bag, "mcap", pitch_change=world.pitch_change)
     return bags
-
-
-def longer_fleet(bags: list[Path], folder: Path, times: int) -> list[Path]:
-    """The same bags listed ``times`` times under other names (symlinks): a fleet that many times longer."""
-    folder.mkdir(parents=True, exist_ok=True)
-    out = []
-    for k in range(times):
-        for bag in bags:
-            link = folder / f"copy{k}_{bag.name}"
-            if not link.exists():
-                link.symlink_to(bag.resolve(), target_is_directory=True)
-            out.append(link)
-    return out
 
 
 def replay(bags: list[Path], out: Path, workers: int, threads: int, extra: list[str]) -> dict:
@@ -92,13 +80,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="intra-op threads of every worker (default 1)")
     parser.add_argument("--cache", default="out/bench_fleet", help="where the synthetic bags are kept")
     parser.add_argument("--scale", type=float, default=1.0, help="multiply the bag lengths (a quick run: 0.25)")
-    parser.add_argument("--memory-times", type=int, default=4, help="the longer fleet for the memory check")
+    parser.add_argument("--memory-times", type=int, default=4,
+                        help="memory check: the fleet against one this many times shorter (its bags' first frames)")
     parser.add_argument("--json")
     parser.add_argument("--md")
     args = parser.parse_args(argv)
     cache = Path(args.cache)
     lengths = tuple(max(4, round(n * args.scale)) for n in LENGTHS)
+    short_lengths = tuple(max(4, n // args.memory_times) for n in lengths)
     bags = make_fleet(cache, lengths)
+    short_bags = make_fleet(cache, short_lengths)
     extra = ["--params", "params/kitti.yaml", "--odom-topic", "/odom"]
     tmp = Path(tempfile.mkdtemp())
     configs = {"in-process": (1, args.threads), "ray": (2, args.threads), "in-process, 2 threads": (1, 2)}
@@ -118,10 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     rate = {name: median(name, "frames_per_s") for name in configs}
     ratios = [ray["frames_per_s"] / one["frames_per_s"] for ray, one in zip(runs["ray"], runs["in-process"])]
 
-    longer = longer_fleet(bags, tmp / "x4", args.memory_times)
-    big = replay(longer, tmp / "run_x4", 2, args.threads, extra)
-    small_rss = max(max(run["peak_rss_mb_per_worker"].values()) for run in runs["ray"])
-    big_rss = max(big["peak_rss_mb_per_worker"].values())
+    short = replay(short_bags, tmp / "run_short", 2, args.threads, extra)
+    small_rss = max(short["peak_rss_mb_per_worker"].values())
+    big_rss = max(max(run["peak_rss_mb_per_worker"].values()) for run in runs["ray"])
+    big = {"frames": sum(lengths)}
     shard_s = [s for run in runs["ray"] for s in run["shard_wall_s"]]
     shard_f = [f for run in runs["ray"] for f in run["shard_frames"]]
     per_shard = {"median_s": statistics.median(shard_s), "median_frames": statistics.median(shard_f),
@@ -135,9 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         "in_process_worker_start_s": median("in-process", "worker_start_s"),
         "wall_s": {name: median(name, "wall_s") for name in configs}, "per_shard": per_shard,
         "per_frame_identical": identical,
-        "memory": {"fleet_frames": sum(lengths), "peak_rss_mb": small_rss, "longer_fleet_frames": big["frames"],
-                   "longer_peak_rss_mb": big_rss, "ratio": big_rss / small_rss,
-                   "longer_frames_per_s": big["frames_per_s"]},
+        "memory": {"short_fleet_frames": short["frames"], "short_peak_rss_mb": small_rss,
+                   "fleet_frames": big["frames"], "peak_rss_mb": big_rss, "ratio": big_rss / small_rss,
+                   "in_process_peak_rss_mb": max(max(run["peak_rss_mb_per_worker"].values())
+                                                 for run in runs["in-process"])},
         "final_line_example": runs["ray"][-1]["final_line"],
     }
     lines = [
@@ -160,8 +152,9 @@ def main(argv: list[str] | None = None) -> int:
         f"- Per shard: median {per_shard['median_s']:.1f} s for {per_shard['median_frames']:.0f} frames "
         f"({per_shard['s_per_frame'] * 1e3:.0f} ms per frame on one worker with {args.threads} thread)",
         f"- Per-frame results identical across all configurations and rounds: {identical}",
-        f"- Peak memory per worker: {small_rss:.0f} MB on {sum(lengths)} frames, {big_rss:.0f} MB on "
-        f"{big['frames']} frames ({report['memory']['ratio']:.2f}x; target within 10%)",
+        f"- Peak memory per Ray worker: {small_rss:.0f} MB on a fleet of {short['frames']} frames, {big_rss:.0f} MB on "
+        f"the fleet of {big['frames']} ({report['memory']['ratio']:.2f}x; target within 10%); in-process: "
+        f"{report['memory']['in_process_peak_rss_mb']:.0f} MB",
         f"- Final line: `{report['final_line_example']}`",
     ]
     text = "\n".join(lines) + "\n"

@@ -14,7 +14,8 @@ EXAMPLES = {
     "info": "gvdepth info",
     "bench-model": "gvdepth bench-model --json out/bench_model.json",
     "demo": "gvdepth demo --out out/demo",
-    "replay": "gvdepth replay drive.mcap --checkpoint model.pt --params params/kitti.yaml --out out/replay",
+    "replay": "gvdepth replay drive.mcap --checkpoint model.pt --params params/kitti.yaml --out out/replay  |  "
+              "gvdepth replay drives/ --workers 2 --out out/fleet",
     "calibrate": "gvdepth calibrate kitti-object:../shared/data/kitti_object --write-params params/mine.yaml",
     "convert": "gvdepth convert kitti-object:../shared/data/kitti_object out/kitti.mcap",
     "train": "gvdepth train --config configs/smoke.yaml  |  gvdepth train --bag drive.mcap --params mine.yaml "

@@ -46,6 +46,13 @@ def _merge_boards(run: FleetRun, min_depth_m: float, max_depth_m: float) -> Scor
     return board
 
 
+def preview_frames(shard: Shard, frames: int = 3) -> int:
+    """Preview frames a shard keeps: the report shows the fleet's first ones, so only each source's first shard
+    keeps any (a preview is about 0.6 MB at 416x126, 5 MB at 1242x375: carried by every shard, they would
+    grow a worker's memory and the driver's with the fleet's length)."""
+    return frames if shard.index == 0 else 0
+
+
 def source_errors(run: FleetRun) -> dict[str, str]:
     """Per failed source, why: it could not be planned, or a shard failed (the first shard's reason)."""
     errors = dict(run.failed_sources)
@@ -102,7 +109,8 @@ class ReplayJob(FleetJob):
             part.parent.mkdir(parents=True, exist_ok=True)
         # a bag in one shard is read whole, exactly as a single-bag replay reads it
         replay = Replay([shard.source], state, self.options, span=shard.span if shard.count > 1 else None,
-                        source=shard.source).run(progress=progress, write_bag=part)
+                        source=shard.source).run(progress=progress, write_bag=part,
+                                                 preview_frames=preview_frames(shard))
         return ShardResult(shard, {"frames": replay.frames, "board": replay.board.state(),
                                    "read_errors": replay.read_errors}, frames=len(replay.frames))
 
@@ -198,7 +206,7 @@ class EvaluateJob(DatasetJob):
 
     def run_shard(self, state, shard: Shard, progress) -> ShardResult:
         dataset = self.dataset(shard)
-        board = ScoreBoard(self.min_depth_m, self.predictor.max_depth_m)
+        board = ScoreBoard(self.min_depth_m, self.predictor.max_depth_m, preview_frames=preview_frames(shard))
         per_frame = []
         for sample in dataset:
             per_frame.append({"bag": shard.source, **score_sample(state, board, sample, garg_crop=self.garg_crop)})

@@ -121,8 +121,12 @@ def test_cli_replays_a_folder_with_one_output_bag_per_input_and_resumes(fleet, t
     assert comparable(again["per_frame"]) == comparable(first["per_frame"])
     assert again["metrics"] == first["metrics"]
 
-    assert main(base + ["--resume", str(out / "shards"), "--max-depth", "60"]) == 0  # a changed setting reruns
-    assert json.loads((out / "metrics.json").read_text())["fleet"]["shards_from_store"] == 0
+    # a changed setting reruns every shard, here on a local cluster of 2 workers
+    assert main(base + ["--resume", str(out / "shards"), "--max-depth", "60", "--workers", "2"]) == 0
+    rerun = json.loads((out / "metrics.json").read_text())
+    assert rerun["fleet"]["shards_from_store"] == 0 and rerun["fleet"]["backend"] == "Ray, local cluster"
+    assert rerun["frames_scored"] == sum(LENGTHS.values())
+    assert "frames/s on 2 workers (Ray, local cluster); Ray start-up" in capsys.readouterr().out
 
 
 def test_sharded_evaluate_and_calibrate_equal_whole_bag_runs(spec, bags):
