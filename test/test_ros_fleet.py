@@ -181,10 +181,13 @@ def test_ctrl_c_stops_the_cli_cleanly_keeps_finished_shards_and_resume_reuses_th
     out = tmp_path / "report"
     cmd = [sys.executable, "-m", "gvdepth_ros.cli", "replay", str(fleet), "--checkpoint", str(tiny_checkpoint),
            "--inference-height", "96", "--shard-frames", "1", "--threads", "1", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a parent that ignores SIGINT (a background job, nohup) would pass that on: give the child Python's default
+    proc = subprocess.Popen(cmd, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not list((out / "shards").glob("*.pkl")) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
+    assert proc.poll() is None, "the fleet ended before a shard was kept: nothing to interrupt"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]
