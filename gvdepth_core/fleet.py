@@ -231,9 +231,13 @@ class FleetRun:
         rate = self.frames / self.wall_s if self.wall_s > 0 else math.nan
         reused = sum(r.from_store for r in self.results)
         failed = sum(not r.ok for r in self.results) + len(self.failed_sources)
-        line = (f"{self.frames} frames in {self.wall_s:.1f} s: {rate:.2f} frames/s on {self.workers} worker"
-                f"{'s' if self.workers != 1 else ''} ({self.backend}); Ray start-up {self.startup_s:.1f} s, "
-                f"workers ready {self.worker_start_s:.1f} s later")
+        line = f"{self.frames} frames in {self.wall_s:.1f} s: {rate:.2f} frames/s on {self.workers} worker" + \
+            ("s" if self.workers != 1 else "")
+        if self.backend == "in-process":
+            line += f" (in-process, no Ray); worker ready in {self.worker_start_s:.1f} s"
+        else:
+            line += (f" ({self.backend}); Ray start-up {self.startup_s:.1f} s, workers ready "
+                     f"{self.worker_start_s:.1f} s later")
         if reused:
             line += f"; {reused} shard{'s' if reused != 1 else ''} from {self.store}"
         if failed:

@@ -153,4 +153,4 @@ def test_the_in_process_path_never_imports_ray(tmp_path):
             "assert 'ray' not in sys.modules, 'ray was imported'; sys.exit(code)")
     result = subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert "on 1 worker (in-process)" in result.stdout
+    assert "on 1 worker (in-process, no Ray)" in result.stdout

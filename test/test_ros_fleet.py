@@ -113,7 +113,7 @@ def test_cli_replays_a_folder_with_one_output_bag_per_input_and_resumes(fleet, t
             stamps = [m.timestamp_ns for m in reader.messages(["/gvdepth/depth"])]
         assert len(stamps) == frames and stamps == sorted(stamps)
     assert "| source | frames |" in (out / "report.md").read_text()
-    assert "frames/s on 1 worker (in-process); Ray start-up" in capsys.readouterr().out
+    assert "frames/s on 1 worker (in-process, no Ray); worker ready in" in capsys.readouterr().out
 
     assert main(base + ["--resume", str(out / "shards")]) == 0
     again = json.loads((out / "metrics.json").read_text())
