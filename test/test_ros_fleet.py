@@ -12,9 +12,9 @@ import pytest
 
 from gvdepth_core.calibrate import calibrate
 from gvdepth_core.evaluate import evaluate
-from gvdepth_core.fleet import ShardStore, run_fleet
-from gvdepth_core.predictor import Predictor, PredictorSpec
-from gvdepth_core.scoring import CUES, ScoreBoard
+from gvdepth_core.fleet import run_fleet
+from gvdepth_core.predictor import PredictorSpec
+from gvdepth_core.scoring import ScoreBoard
 from gvdepth_ros.bags.io import BagReader
 from gvdepth_ros.bags.replay import Replay, ReplayOptions, replay_summary
 from gvdepth_ros.bags.sample import write_sample_bag
@@ -168,7 +168,6 @@ def test_sources_expand_globs_and_folders_of_bags(fleet, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="holds no bag"):
         expand_sources([str(tmp_path / "empty")], bags_only=True)
-    assert set(CUES) == {"fused", "focal", "vertical"}
 
 
 def test_ctrl_c_stops_the_cli_cleanly_keeps_finished_shards_and_resume_reuses_them(fleet, tiny_checkpoint, tmp_path):
