@@ -11,7 +11,7 @@ import numpy as np
 from .data.base import DepthDataset, Sample
 from .metrics import valid_mask
 from .predictor import Prediction, Predictor
-from .scoring import CUES, ScoreBoard, format_report
+from .scoring import CUES, ScoreBoard, format_report, skipped_reasons
 
 
 def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, garg_crop: bool = False,
@@ -31,11 +31,7 @@ def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, gar
 def evaluation_summary(per_frame: list[dict[str, Any]], board: ScoreBoard) -> dict[str, Any]:
     """metrics.json of an evaluation: a mean over every scored frame, pixels pooled (one dataset or a fleet)."""
     scored = [f for f in per_frame if f["status"] == "scored"]
-    skipped: dict[str, int] = {}
-    for f in per_frame:
-        if f["status"] != "scored":
-            skipped[f["reason"]] = skipped.get(f["reason"], 0) + 1
-    return {"frames_total": len(per_frame), "frames_scored": len(scored), "skipped_reasons": skipped,
+    return {"frames_total": len(per_frame), "frames_scored": len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "metrics": board.mean_metrics([{c: f[c] for c in CUES if f.get(c)} for f in scored]),
             "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "per_frame": per_frame}
 

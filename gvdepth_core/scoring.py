@@ -246,6 +246,15 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
     return "\n".join(lines) + "\n"
 
 
+def skipped_reasons(per_frame: list[dict[str, Any]]) -> dict[str, int]:
+    """How many ``per_frame`` entries were not scored, by reason (in order of first appearance)."""
+    out: dict[str, int] = {}
+    for f in per_frame:
+        if f["status"] != "scored":
+            out[f["reason"]] = out.get(f["reason"], 0) + 1
+    return out
+
+
 def source_table(per_frame: list[dict[str, Any]], sources: list[str], errors: dict[str, str]) -> list[dict[str, Any]]:
     """Per source of a fleet: frames, scored, skipped by reason, and each cue's A.Rel (the mean over its scored
     frames, as the pooled metrics are a mean over all scored frames); ``errors`` names sources that failed."""
@@ -253,12 +262,8 @@ def source_table(per_frame: list[dict[str, Any]], sources: list[str], errors: di
     for source in sources:
         frames = [f for f in per_frame if f.get("bag") == source]
         scored = [f for f in frames if f["status"] == "scored"]
-        skipped: dict[str, int] = {}
-        for f in frames:
-            if f["status"] != "scored":
-                skipped[f["reason"]] = skipped.get(f["reason"], 0) + 1
         out.append({"source": source, "frames_total": len(frames), "frames_scored": len(scored),
-                    "skipped_reasons": skipped, "error": errors.get(source, ""),
+                    "skipped_reasons": skipped_reasons(frames), "error": errors.get(source, ""),
                     "abs_rel": {c: float(np.mean([f[c]["abs_rel"] for f in scored if f.get(c)]))
                                 for c in CUES if any(f.get(c) for f in scored)}})
     return out

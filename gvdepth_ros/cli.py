@@ -221,6 +221,11 @@ def _run_fleet(args: argparse.Namespace, job, sources: list[str], store_dir: str
     return run
 
 
+def _store_dir(args: argparse.Namespace) -> str | None:
+    """Where finished shards are kept: --resume's folder, else <--out>/shards (for a later --resume)."""
+    return args.resume or (str(Path(args.out) / "shards") if getattr(args, "out", None) else None)
+
+
 def _exit_code(run, frames_scored: int) -> int:
     """0: every source ran and frames were scored; 1: some failed or none was scored; 2: nothing ran; 130: Ctrl-C."""
     if run.interrupted:
@@ -252,7 +257,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if taken:
         raise FileExistsError(f"--write-bag: {', '.join(taken)} exists; remove it or choose another output")
     job = ReplayJob(_predictor_spec(args, _worker_threads(args)), options, outputs)
-    run = _run_fleet(args, job, sources, args.resume or (str(Path(args.out) / "shards") if args.out else None))
+    run = _run_fleet(args, job, sources, _store_dir(args))
     written = job.join_output_bags(run) if outputs and not run.interrupted else {}
     summary, frames, board = job.merge(run)
     if args.json:
@@ -273,9 +278,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from .sources import expand_sources
 
     job = CalibrateJob(frames=args.frames, max_depth_m=args.max_depth, inlier_m=args.inlier)
-    run = _run_fleet(args, job, expand_sources(args.source), args.resume)
+    run = _run_fleet(args, job, expand_sources(args.source), _store_dir(args))
     if not run.results:
-        return 2
+        return _exit_code(run, 0)
     result, report = job.merge(run)
     for skipped in report["skipped"]:  # a bag's frames without CameraInfo, LiDAR or TF
         print(f"  {skipped['bag']} {skipped['name']}: skipped ({skipped['reason']})")
@@ -301,7 +306,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         Path(args.write_params).write_text(result.params_yaml())
         print(f"params: {args.write_params}")
     print(run.summary_line())
-    return 130 if run.interrupted else (0 if not (run.failed_sources or any(not r.ok for r in run.results)) else 1)
+    return _exit_code(run, report["frames_used"])
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -372,7 +377,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     sources = expand_sources(args.data)
     job = EvaluateJob(params=_read_params(args.params), frames=args.frames,
                       predictor=_predictor_spec(args, _worker_threads(args)), garg_crop=args.garg_crop)
-    run = _run_fleet(args, job, sources, args.resume or (str(Path(args.out) / "shards") if args.out else None))
+    run = _run_fleet(args, job, sources, _store_dir(args))
     summary, board = job.merge(run)
     title = f"GVDepth on {sources[0]}" if len(sources) == 1 else f"GVDepth on {len(sources)} sources"
     if args.json:

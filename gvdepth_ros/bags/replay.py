@@ -21,7 +21,7 @@ import numpy as np
 
 from gvdepth_core.geometry import sparse_depth, transform_points
 from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
-from gvdepth_core.scoring import CUES, ScoreBoard, format_report
+from gvdepth_core.scoring import CUES, ScoreBoard, format_report, skipped_reasons
 from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_rgb8, responsive_gil
 
 from ..odometry import PitchHistory
@@ -247,20 +247,15 @@ def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors
     """metrics.json of a replay: frames are pooled (a mean over every scored frame, pixels pooled), whichever
     bags and shards they came from."""
     scored = [f for f in frames if f.status == "scored"]
-    skipped: dict[str, int] = {}
-    for f in frames:
-        if f.status != "scored":
-            skipped[f.reason] = skipped.get(f.reason, 0) + 1
+    per_frame = [{"bag": f.bag, "stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
+                  "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
+                  "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
+                  **{cue: f.metrics.get(cue) for cue in CUES}} for f in frames]
     return {"frames_total": len(frames), "frames_scored": len(scored),
-            "frames_skipped": len(frames) - len(scored), "skipped_reasons": skipped,
+            "frames_skipped": len(frames) - len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "read_errors": list(dict.fromkeys(read_errors)),
             "metrics": board.mean_metrics([f.metrics for f in scored]), "depth_bins": board.depth_bins(),
-            "uncertainty": board.uncertainty(),
-            "per_frame": [{"bag": f.bag, "stamp": f.stamp_ns, "status": f.status, "reason": f.reason,
-                           "gt_points": f.gt_points,
-                           "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
-                           "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
-                           **{cue: f.metrics.get(cue) for cue in CUES}} for f in frames]}
+            "uncertainty": board.uncertainty(), "per_frame": per_frame}
 
 
 def write_replay_reports(summary: dict[str, Any], frames: Sequence[FrameResult], board: ScoreBoard,
