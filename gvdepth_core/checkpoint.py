@@ -70,9 +70,11 @@ def save_checkpoint(path: str | Path, model: GVDepthModel, *, half: bool = False
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
     band = resolution or getattr(model, "resolution", None)
+    prior = model.layout_prior
     torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, "gvdepth_version": __version__,
                 "config": model.config.to_dict(), "state_dict": state, "extra": extra or {},
-                **({"resolution": band.to_dict()} if band else {})}, path)
+                **({"resolution": band.to_dict()} if band else {}),
+                **({"layout_prior": prior.to_dict()} if prior is not None else {})}, path)
     return path
 
 
@@ -114,7 +116,20 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
     except RuntimeError as err:  # missing, unexpected or mis-shaped weights
         raise CheckpointError(f"{path}: weights do not match the architecture in its config: {err}") from err
     model.resolution = resolution_band(data)
+    model.layout_prior = checkpoint_layout_prior(data, path)
     return model.eval()
+
+
+def checkpoint_layout_prior(data: dict[str, Any], path: str | Path = "checkpoint"):
+    """The read checkpoint's :class:`~gvdepth_core.layout_prior.LayoutPrior`, None where it records none."""
+    if not data.get("layout_prior"):
+        return None
+    from .layout_prior import LayoutPrior
+
+    try:
+        return LayoutPrior.from_dict(data["layout_prior"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(f"{path}: invalid layout prior: {err}") from err
 
 
 def checkpoint_model_config(data: dict[str, Any]) -> dict[str, Any]:

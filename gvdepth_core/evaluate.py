@@ -22,7 +22,8 @@ def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, gar
     mask = valid_mask(sample.depth, board.min_depth_m, board.max_depth_m, garg_crop)
     if on_frame is not None:
         on_frame(sample, pred, mask)
-    metrics = board.score(pred, sample.depth, mask, sample.image) if mask.any() else {}
+    metrics = board.score(pred, sample.depth, mask, sample.image, sample.camera,
+                          predictor.layout_prior) if mask.any() else {}
     return {"name": sample.name, "status": "scored" if metrics else "skipped",
             "reason": "" if metrics else "no valid ground truth", "gt_points": int(mask.sum()),
             **{cue: metrics.get(cue) for cue in CUES}}
@@ -33,7 +34,8 @@ def evaluation_summary(per_frame: list[dict[str, Any]], board: ScoreBoard) -> di
     scored = [f for f in per_frame if f["status"] == "scored"]
     return {"frames_total": len(per_frame), "frames_scored": len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "metrics": board.mean_metrics([{c: f[c] for c in CUES if f.get(c)} for f in scored]),
-            "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "per_frame": per_frame}
+            "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "regions": board.region_table(),
+            "per_frame": per_frame}
 
 
 def evaluate(predictor: Predictor, dataset: DepthDataset, *, garg_crop: bool = False, min_depth_m: float = 1e-3,

@@ -297,6 +297,12 @@ def height_above_ground(points: Tensor, cam: Tensor) -> Tensor:
     return -torch.cos(pitch) * points[:, 1] + torch.sin(pitch) * points[:, 2] + h
 
 
+def height_map(depth: Tensor, cam: Tensor) -> Tensor:
+    """Height above the ground plane of every pixel's 3D point, [B, 1, H, W] from depth [B, 1, H, W] (NaN stays
+    NaN): the split of GT pixels into ground and obstacles that scoring and the obstacle loss share."""
+    return height_above_ground(backproject(depth, cam), cam).unsqueeze(1)
+
+
 def project_to_ground(points: Tensor, cam: Tensor) -> Tensor:
     """Drop camera-frame points [B, 3, ...] vertically onto the ground plane."""
     _, _, _, _, _, pitch = _unpack(cam)

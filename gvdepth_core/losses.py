@@ -1,4 +1,7 @@
-"""Training losses: L = L_SIlog + 0.5 L_unc + 0.1 L_con (method.md, Training)."""
+"""Training losses: L = L_SIlog + 0.5 L_unc + 0.1 L_con (method.md, Training), plus an optional sky hinge and an
+obstacle term: SIlog and uncertainty L1 again over the GT pixels that stand above the ground plane. Those are a
+few percent of a LiDAR frame's pixels, so in the image-wide terms the ground outvotes them; the obstacle term
+gives them a say of their own."""
 from __future__ import annotations
 
 import torch
@@ -58,10 +61,16 @@ def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, vali
 
 def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Tensor, mask: Tensor,
                grid: Tensor | None, overlap: Tensor | None, weights: dict[str, float],
-               sky: Tensor | None = None, sky_depth_m: float = 100.0) -> tuple[Tensor, dict[str, float]]:
-    """The weighted sum and its parts (as floats for logging)."""
+               sky: Tensor | None = None, sky_depth_m: float = 100.0,
+               obstacles: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
+    """The weighted sum and its parts (as floats for logging). ``obstacles``: the GT pixels standing above the
+    ground plane (:func:`~gvdepth_core.geometry.height_map`), for the ``obstacle`` weight."""
     parts = {"silog": silog_loss(out_1["depth"], gt, mask),
              "unc": uncertainty_l1_loss(out_1, gt, mask)}
+    if obstacles is not None and weights.get("obstacle", 0.0) > 0:
+        on = mask & obstacles
+        parts["obstacle"] = silog_loss(out_1["depth"], gt, on) + uncertainty_l1_loss(out_1, gt, on) if on.any() \
+            else out_1["depth"].sum() * 0.0
     if sky is not None and weights.get("sky", 0.0) > 0:
         parts["sky"] = sky_loss(out_1, sky, sky_depth_m)
     if out_2 is not None and grid is not None and overlap is not None:

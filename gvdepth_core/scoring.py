@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -100,19 +101,107 @@ class CuePool:
                 "ause_rmse": curves["rmse"]["ause"], "aurg_rmse": curves["rmse"]["aurg"], "curves": curves, "gate": rows}
 
 
+REGIONS = ("ground", "obstacles", "near_obstacles")
+#: what the region table scores: the network's cues, the analytic ground depth from h/θ, the layout prior
+REGION_CUES = (*CUES, "analytic", "prior")
+
+
+@dataclass(frozen=True)
+class RegionSplit:
+    """Which GT pixels are ground and which are obstacles, from each frame's own h and θ: ground within
+    ``ground_band_m`` of the plane; obstacles at least ``obstacle_height_m`` above it and nearer than
+    ``obstacle_max_depth_m``; near obstacles nearer than ``near_depth_m``."""
+
+    ground_band_m: float = 0.15
+    obstacle_height_m: float = 0.3
+    obstacle_max_depth_m: float = 40.0
+    near_depth_m: float = 20.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.ground_band_m < self.obstacle_height_m:
+            raise ValueError(f"need 0 < ground_band_m < obstacle_height_m, got {self.ground_band_m}, {self.obstacle_height_m}")
+        if not 0 < self.near_depth_m <= self.obstacle_max_depth_m:
+            raise ValueError(f"need 0 < near_depth_m <= obstacle_max_depth_m, got {self.near_depth_m}, {self.obstacle_max_depth_m}")
+
+    def split(self, heights: np.ndarray, gt: np.ndarray) -> dict[str, np.ndarray]:
+        """Region masks over pixels with heights above the plane ``heights`` (m) and GT depth ``gt`` (m)."""
+        obstacles = (heights >= self.obstacle_height_m) & (gt < self.obstacle_max_depth_m)
+        return {"ground": np.abs(heights) <= self.ground_band_m, "obstacles": obstacles,
+                "near_obstacles": obstacles & (gt < self.near_depth_m)}
+
+
+def pixel_heights(index: np.ndarray, gt: np.ndarray, camera) -> np.ndarray:
+    """Height above the ground plane (m) of the GT points at flat pixel indices ``index`` of an image of
+    ``camera``'s size (``gt``: their depths)."""
+    import torch
+
+    from .geometry import height_above_ground
+
+    v, u = np.divmod(index, camera.width)
+    cam = camera.tensor(torch.float64)
+    points = torch.from_numpy(np.stack([(u - camera.cx) / camera.fx * gt, (v - camera.cy) / camera.fy * gt, gt])[None])
+    return height_above_ground(points, cam[None]).numpy()[0]
+
+
+class RegionPool:
+    """Per region and per :data:`REGION_CUES` entry: pixel count, A.Rel and squared-error sums and the δ1 count,
+    pooled over every scored pixel (integer sums, so any grouping of frames gives identical numbers)."""
+
+    def __init__(self, split: RegionSplit):
+        self.split = split
+        self.sums = {(r, c): np.zeros(4, np.int64) for r in REGIONS for c in REGION_CUES}
+
+    def score(self, g: np.ndarray, values: dict[str, np.ndarray], heights: np.ndarray,
+              min_depth_m: float, max_depth_m: float) -> None:
+        for region, sel in self.split.split(heights, g).items():
+            if not sel.any():
+                continue
+            gr = g[sel]
+            for cue, depth in values.items():
+                p = np.clip(np.nan_to_num(depth[sel], nan=max_depth_m), min_depth_m, max_depth_m)
+                index = np.zeros(len(gr), np.int64)
+                self.sums[(region, cue)] += np.array([
+                    len(gr), fixed_point_sums(index, np.abs(p - gr) / gr, 1)[0],
+                    fixed_point_sums(index, (p - gr) ** 2, 1)[0],
+                    int((np.maximum(gr / p, p / gr) < 1.25).sum())], np.int64)
+
+    def add(self, other: "RegionPool") -> None:
+        for key, value in other.sums.items():
+            self.sums[key] += value
+
+    def summary(self) -> dict[str, Any]:
+        table = {}
+        for region in REGIONS:
+            row = {}
+            for cue in REGION_CUES:
+                n, abs_rel, sq_err, a1 = (int(x) for x in self.sums[(region, cue)])
+                if n:
+                    row[cue] = {"pixels": n, "abs_rel": abs_rel / FIXED_POINT_SCALE / n,
+                                "rmse": math.sqrt(sq_err / FIXED_POINT_SCALE / n), "a1": a1 / n}
+            table[region] = row
+        return {"split": asdict(self.split), "pooled": "pixels", **table}
+
+
 class ScoreBoard:
     """Per-frame metrics, and every scored pixel pooled per cue in constant memory (:class:`CuePool`) for the
     depth bins, sparsification and gate tables; a few preview frames. Thread-safe. Boards of a fleet's shards
     pool into one with :meth:`add_state`, identical to one board that scored every frame."""
 
-    def __init__(self, min_depth_m: float = 1e-3, max_depth_m: float = 80.0, preview_frames: int = 3):
+    def __init__(self, min_depth_m: float = 1e-3, max_depth_m: float = 80.0, preview_frames: int = 3,
+                 split: RegionSplit | None = None):
         self.min_depth_m, self.max_depth_m, self.preview_frames = min_depth_m, max_depth_m, preview_frames
         self.pools: dict[str, CuePool] = {}
+        #: ground / obstacle pixels pooled per cue, for frames scored with their camera
+        self.regions = RegionPool(split or RegionSplit())
         self.previews: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._lock = threading.Lock()
 
-    def score(self, pred: Prediction, gt: np.ndarray, mask: np.ndarray, rgb: np.ndarray | None = None) -> dict[str, dict]:
+    def score(self, pred: Prediction, gt: np.ndarray, mask: np.ndarray, rgb: np.ndarray | None = None,
+              camera=None, prior=None) -> dict[str, dict]:
         """Metrics per cue over ``mask`` (the same pixels for every cue); cues the model lacks are left out.
+        With the frame's ``camera`` (h and θ) the pixels are also pooled by region (:class:`RegionSplit`), with
+        the analytic ground depth and the :class:`~gvdepth_core.layout_prior.LayoutPrior` ``prior`` beside the
+        cues.
 
         The masked pixels are gathered once and everything after works on them alone: LiDAR ground truth
         covers a few percent of an image, and full-image float64 passes per cue cost more than the network.
@@ -129,12 +218,38 @@ class ScoreBoard:
             sigma = (pred.sigma if cue == "fused" else getattr(pred, f"sigma_{cue}")).reshape(-1)[index]
             pools[cue] = CuePool(self.max_depth_m)
             pools[cue].score(g, depth, sigma, self.min_depth_m, self.max_depth_m, gate=cue == "fused")
+        regions = None
+        if camera is not None and len(index):
+            regions = RegionPool(self.regions.split)
+            regions.score(g, self._region_values(pred, index, camera, prior), pixel_heights(index, g, camera),
+                          self.min_depth_m, self.max_depth_m)
         with self._lock:  # pooled under the lock only: the per-pixel work above runs in parallel
             for cue, pool in pools.items():
                 self._pool(cue).add(pool)
+            if regions is not None:
+                self.regions.add(regions)
             if rgb is not None and len(self.previews) < self.preview_frames:
                 self.previews.append((np.ascontiguousarray(rgb), pred.depth, gt))
         return metrics
+
+    @staticmethod
+    def _region_values(pred: Prediction, index: np.ndarray, camera, prior) -> dict[str, np.ndarray]:
+        import torch
+
+        from .geometry import ground_depth
+
+        values = {cue: getattr(pred, attr).reshape(-1)[index] for cue, attr in CUES.items()
+                  if np.isfinite(getattr(pred, attr)).any()}
+        v = (index // camera.width).astype(np.float64)
+        analytic = ground_depth(torch.from_numpy(v), camera.tensor(torch.float64)[None]).numpy().reshape(-1)
+        values["analytic"] = np.where(np.isfinite(analytic), analytic, np.nan)
+        if prior is not None:
+            values["prior"] = prior.depth(v, camera)
+        return values
+
+    def region_table(self) -> dict[str, Any]:
+        """Ground / obstacles / near obstacles per cue (empty until frames were scored with a camera)."""
+        return self.regions.summary()
 
     def _pool(self, cue: str) -> CuePool:
         if cue not in self.pools:
@@ -144,13 +259,15 @@ class ScoreBoard:
     def state(self) -> dict[str, Any]:
         """The pools and previews (picklable, a few hundred kB however many frames): what a shard sends back."""
         with self._lock:
-            return {"pools": dict(self.pools), "previews": list(self.previews)}
+            return {"pools": dict(self.pools), "previews": list(self.previews), "regions": self.regions}
 
     def add_state(self, state: dict[str, Any]) -> None:
         """Pool another board's :meth:`state` (previews: the first ``preview_frames``)."""
         with self._lock:
             for cue, pool in state["pools"].items():
                 self._pool(cue).add(pool)
+            if "regions" in state:
+                self.regions.add(state["regions"])
             self.previews += state["previews"][: max(0, self.preview_frames - len(self.previews))]
 
     @staticmethod
@@ -226,6 +343,22 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
                       "|---|---|---|---|---|"]
             lines += [f"| {r['max_relative_uncertainty']:g} | {r['kept']:.1%} | {r['abs_rel_kept']:.3f} | "
                       f"{r['abs_rel_removed']:.3f} | {r['abs_rel_all']:.3f} |" for r in gate]
+    regions = summary.get("regions") or {}
+    if any(regions.get(r) for r in REGIONS):
+        split = regions["split"]
+        lines += ["", f"By region (pixels pooled; ground: within {split['ground_band_m']:g} m of the h/θ plane; obstacles: "
+                  f"≥ {split['obstacle_height_m']:g} m above it, nearer than {split['obstacle_max_depth_m']:g} m; near: "
+                  f"nearer than {split['near_depth_m']:g} m; analytic: the h/θ ground depth; prior: the layout prior):", "",
+                  "| region | pixels | " + " | ".join(f"{c} A.Rel / RMS / δ1" for c in REGION_CUES) + " |",
+                  "|---|---|" + "---|" * len(REGION_CUES)]
+        for region in REGIONS:
+            row = regions.get(region) or {}
+            if not row:
+                continue
+            pixels = next(iter(row.values()))["pixels"]
+            cells = [f"{row[c]['abs_rel']:.3f} / {row[c]['rmse']:.2f} / {row[c]['a1']:.3f}" if c in row else "-"
+                     for c in REGION_CUES]
+            lines.append(f"| {region} | {pixels} | " + " | ".join(cells) + " |")
     if summary.get("sources"):
         calibrated = any("height_m" in b for b in summary["sources"])
         lines += ["", f"Per source ({len(summary['sources'])}; the tables above pool every frame of all of them):", "",

@@ -11,14 +11,17 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
 import yaml
 
+from . import geometry
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view
-from .checkpoint import ResolutionBand, checkpoint_model_config, read_checkpoint, save_checkpoint
+from .checkpoint import (ResolutionBand, checkpoint_layout_prior, checkpoint_model_config, read_checkpoint,
+                         save_checkpoint)
 from .config import from_section
 from .data import open_format
 from .data.base import DepthDataset, FrameRange, Sample
@@ -61,6 +64,10 @@ class TrainConfig:
     lr_end: float = 1e-5
     weight_decay: float = 0.01
     loss_weights: dict[str, float] = field(default_factory=lambda: {"silog": 1.0, "unc": 0.5, "con": 0.1})
+    #: GT pixels at least this high above the ground plane (m) count as obstacles for the ``obstacle`` loss weight
+    obstacle_height_m: float = 0.3
+    #: label the sky of real LiDAR frames (:func:`~gvdepth_core.sky.no_return_sky`) for the sky loss
+    real_sky: bool = False
     seed: int = 0
     threads: int = 1
     checkpoint_every: int = 200
@@ -122,7 +129,9 @@ class CachedSamples:
     ``weights`` (one per dataset) set how often :meth:`draw` picks each dataset; None draws uniformly over all
     samples."""
 
-    def __init__(self, datasets: list[DepthDataset], weights: list[float] | None = None):
+    def __init__(self, datasets: list[DepthDataset], weights: list[float] | None = None,
+                 prepare: Callable[[Sample], Sample] | None = None):
+        self.prepare = prepare or (lambda sample: sample)
         self.index = [(d, i) for d in datasets for i in range(len(d))]
         if weights is not None and len(weights) != len(datasets):
             raise ValueError(f"{len(weights)} weights for {len(datasets)} datasets")
@@ -135,7 +144,7 @@ class CachedSamples:
         start = 0
         for dataset in datasets:  # a stream (a bag) is read once, in order, rather than up to each random index
             if getattr(dataset, "sequential", False):
-                self._cache.update((start + i, sample) for i, sample in enumerate(dataset))
+                self._cache.update((start + i, self.prepare(sample)) for i, sample in enumerate(dataset))
             start += len(dataset)
 
     def __len__(self) -> int:
@@ -149,8 +158,19 @@ class CachedSamples:
     def __getitem__(self, i: int) -> Sample:
         if i not in self._cache:
             dataset, j = self.index[i]
-            self._cache[i] = dataset[j]
+            self._cache[i] = self.prepare(dataset[j])
         return self._cache[i]
+
+
+def label_real_sky(sample: Sample) -> Sample:
+    """A real LiDAR frame (no sky of its own) with its sky labelled from colour and missing returns."""
+    if sample.sky is not None or sample.lidar is None:
+        return sample
+    from dataclasses import replace
+
+    from .sky import no_return_sky
+
+    return replace(sample, sky=no_return_sky(sample.image, sample.depth, sample.camera))
 
 
 def cosine_lr(step: int, total: int, start: float, end: float) -> float:
@@ -225,6 +245,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     if resume:
         data = read_checkpoint(resume)
         _load_weights(model, data, resume)
+        model.layout_prior = checkpoint_layout_prior(data, resume)
         optimizer.load_state_dict(data["extra"]["optimizer"])
         step = int(data["extra"]["step"])
     net = model
@@ -232,9 +253,12 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         from torch.nn.parallel import DistributedDataParallel
 
         net = DistributedDataParallel(model)
+    if rank == 0 and not resume:
+        model.layout_prior = _layout_prior(cfg)
     rng = np.random.default_rng([cfg.seed, rank, step])  # each rank sees other samples; resume continues fresh
     samples = CachedSamples([build_dataset(spec) for spec in cfg.data],
-                            [float(spec.get("weight", 1.0)) for spec in cfg.data])
+                            [float(spec.get("weight", 1.0)) for spec in cfg.data],
+                            label_real_sky if cfg.real_sky else None)
     out = Path(cfg.out_dir)
     bar = None
     if progress and rank == 0:
@@ -256,7 +280,9 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             with torch.no_grad():
                 out_2 = model(img_2, cam_2)  # the stop-gradient view (no DDP sync needed)
             mask = torch.isfinite(gt) & (gt > 1e-3) & (gt < 80.0)
-            loss, parts = total_loss(out_1, out_2, gt, mask, grid, overlap, cfg.loss_weights, sky, cfg.sky_depth_m)
+            obstacles = geometry.height_map(gt, cam_1) >= cfg.obstacle_height_m
+            loss, parts = total_loss(out_1, out_2, gt, mask, grid, overlap, cfg.loss_weights, sky, cfg.sky_depth_m,
+                                     obstacles)
             (loss / cfg.accumulate).backward()
             for k, v in parts.items():
                 logged[k] = logged.get(k, 0.0) + v / cfg.accumulate
@@ -281,6 +307,14 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         dist.barrier()
         dist.destroy_process_group()
     return TrainResult(path, model, step, logged)
+
+
+def _layout_prior(cfg: TrainConfig):
+    """The layout prior of the run's recorded frames (the baseline its checkpoints are scored against), None
+    for a run on synthetic frames alone."""
+    from .layout_prior import fit_from_training_config, real_training_data
+
+    return fit_from_training_config(asdict(cfg)) if real_training_data(asdict(cfg)) else None
 
 
 def _load_weights(model: GVDepthModel, data: dict[str, Any], path: str | Path) -> None:

@@ -35,6 +35,8 @@ def test_every_representation_gives_positive_depth_at_an_odd_input_size(represen
 def test_fusion_weights_each_cue_by_the_other_cues_uncertainty():
     torch.manual_seed(0)
     model = build_model(backbone="tiny", encoder_weights=None).eval()
+    with torch.no_grad():  # off the ground (a fresh head calls every pixel ground: see the test of that rule)
+        model.vertical_branch.head.bias[0] = 1.0
     out = run(model)
     sf, sy = out["sigma_focal"], out["sigma_vertical"]
     # the fusion happens at H/2 before upsampling, so compare at the low-resolution grid through the same formula
@@ -160,3 +162,32 @@ def test_a_fresh_relative_vertical_head_starts_near_the_ground_plane():
     depth, ground, below = _ground_and_above(cam, model)
     ratio = depth[below] / ground[below]
     assert ratio.max() <= 1.0 and ratio.min() > 0.9
+
+
+def test_fusion_takes_the_vertical_cue_where_it_calls_the_pixel_ground_and_is_the_surer_cue():
+    from gvdepth_core.model.network import fuse
+
+    depth_f = torch.tensor([10.0, 10.0, 10.0, 10.0])
+    depth_y = torch.tensor([20.0, 20.0, 20.0, 20.0])
+    sigma_f = torch.tensor([1.0, 1.0, 1.0, 1.0])
+    sigma_y = torch.tensor([0.5, 2.0, 0.5, 2.0])
+    on_ground = torch.tensor([True, True, False, False])
+    weighted = (sigma_y * depth_f + sigma_f * depth_y) / (sigma_f + sigma_y)
+    fused = fuse(depth_f, sigma_f, depth_y, sigma_y, on_ground)
+    assert fused[0] == 20.0  # ground, and the vertical cue is surer: exactly D_Y
+    assert torch.equal(fused[1:], weighted[1:])  # the focal cue surer, or not ground: the weighted mean
+    assert torch.equal(fuse(depth_f, sigma_f, depth_y, sigma_y), weighted)
+
+
+def test_a_model_whose_vertical_cue_calls_everything_ground_publishes_the_vertical_depth_there():
+    torch.manual_seed(0)
+    model = build_model(backbone="tiny", encoder_weights=None).eval()  # fresh: every offset ≈ 1.2e-4 (ground)
+    out = run(model)
+    surer = out["sigma_vertical"] <= out["sigma_focal"]
+    assert surer.any() and (~surer).any()
+    assert torch.equal(out["depth"][surer], out["depth_vertical"][surer])
+    with torch.no_grad():
+        model.vertical_branch.head.bias[0] = 1.0  # offset softplus(20)/20 ≈ 1: nothing is ground any more
+    out = run(model)
+    sf, sy = out["sigma_focal"], out["sigma_vertical"]
+    assert torch.allclose(out["depth"], (sy * out["depth_focal"] + sf * out["depth_vertical"]) / (sf + sy))

@@ -63,3 +63,91 @@ def test_boards_pooled_from_parts_equal_one_board_and_the_exact_gate_table():
     bins = whole.depth_bins()["fused"]
     near = (g < 10)
     assert bins[0]["count"] == near.sum() and bins[0]["abs_rel"] == pytest.approx(np.mean(np.abs(p - g)[near] / g[near]))
+
+
+def _street():
+    """A 1.5 m high, level camera over flat ground, and a wall 10 m ahead standing on it in columns 40-79; GT
+    everywhere (dense), so the region of every pixel is known from the construction."""
+    from gvdepth_core.geometry import Camera
+
+    camera = Camera(fx=100.0, fy=100.0, cx=60.0, cy=40.0, width=120, height=80, height_m=1.5, pitch_rad=0.0)
+    v = np.arange(80, dtype=np.float64)[:, None].repeat(120, axis=1)
+    with np.errstate(divide="ignore"):
+        ground = np.where(v > 40.5, 1.5 * 100.0 / (v - 40.0), np.nan)
+    gt = ground.copy()
+    wall = np.zeros((80, 120), bool)
+    wall[:, 40:80] = True
+    wall &= ~(ground < 10.0)  # the wall hides the ground beyond 10 m: its own base stands at row 55
+    gt[wall] = 10.0
+    return camera, gt.astype(np.float32), wall
+
+
+def test_regions_split_ground_and_obstacles_by_height_above_the_plane_and_score_each():
+    from gvdepth_core.layout_prior import LayoutPrior
+    from gvdepth_core.scoring import RegionSplit, pixel_heights
+
+    camera, gt, wall = _street()
+    valid = np.isfinite(gt) & (gt <= 80.0)
+    index = np.flatnonzero(valid)
+    heights = pixel_heights(index, gt.reshape(-1)[index].astype(np.float64), camera)
+    v = index // camera.width
+    on_wall = wall.reshape(-1)[index]
+    # the wall's pixel at row v stands (55 - v) / 100 * 10 m above the ground; the ground's pixels at 0
+    assert np.allclose(heights[on_wall], (55 - v[on_wall]) / 100 * 10.0, atol=1e-6)
+    assert np.allclose(heights[~on_wall], 0.0, atol=1e-6)  # float32 GT
+    masks = RegionSplit().split(heights, gt.reshape(-1)[index])
+    assert masks["obstacles"].sum() == on_wall.sum() - 40 * 3  # rows 53-55 are within 0.3 m of the ground
+    assert (masks["near_obstacles"] == masks["obstacles"]).all()  # 10 m: near
+    ground_pixels = (~on_wall).sum() + 40 * 2  # the wall's rows 54 and 55 (0.1 m, 0 m) count as ground
+    assert masks["ground"].sum() == ground_pixels
+
+    # perfect on the ground, twice too far on the wall
+    depth = np.where(wall, 2 * gt, gt).astype(np.float32)
+    maps = {"depth": depth, "depth_focal": depth, "depth_vertical": gt.copy(),
+            "sigma_focal": np.ones_like(gt), "sigma_vertical": np.ones_like(gt)}
+    board = ScoreBoard(1e-3, 80.0)
+    prior = LayoutPrior(np.full(len(LayoutPrior.edges()) - 1, 10.0 / 1.5), 1, 1)  # 10 m everywhere
+    board.score(_prediction(maps), gt, valid, camera=camera, prior=prior)
+    table = board.region_table()
+    assert table["split"]["obstacle_height_m"] == 0.3 and table["pooled"] == "pixels"
+    assert table["obstacles"]["fused"]["abs_rel"] == pytest.approx(1.0)
+    assert table["obstacles"]["fused"]["a1"] == 0.0
+    assert table["obstacles"]["vertical"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+    assert table["obstacles"]["prior"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)  # the wall is at 10 m
+    # the analytic ground depth is exact on the ground, 150/14 m on the wall's row 54 (0.1 m up, 10 m away)
+    assert table["ground"]["analytic"]["abs_rel"] == pytest.approx(40 * (150 / 14 - 10) / 10 / ground_pixels, rel=1e-4)
+    assert table["ground"]["fused"]["pixels"] == ground_pixels
+    assert table["ground"]["fused"]["abs_rel"] == pytest.approx(40 * 2 / ground_pixels * 1.0)  # the wall's base rows
+
+
+def test_region_pools_merge_like_one_board_and_appear_in_the_report():
+    from gvdepth_core.scoring import format_report
+
+    camera, gt, wall = _street()
+    rng = np.random.default_rng(1)
+    frames = []
+    for _ in range(4):
+        depth = (gt * rng.uniform(0.8, 1.2, gt.shape)).astype(np.float32)
+        maps = {"depth": depth, "depth_focal": depth, "depth_vertical": depth,
+                "sigma_focal": np.ones_like(gt), "sigma_vertical": np.ones_like(gt)}
+        frames.append(_prediction(maps))
+    whole, parts = ScoreBoard(), [ScoreBoard(), ScoreBoard()]
+    for i, pred in enumerate(frames):
+        whole.score(pred, gt, np.isfinite(gt), camera=camera)
+        parts[i % 2].score(pred, gt, np.isfinite(gt), camera=camera)
+    merged = ScoreBoard()
+    for part in parts:
+        merged.add_state(part.state())
+    assert merged.region_table() == whole.region_table()
+    assert "prior" not in whole.region_table()["obstacles"]  # none given
+    report = format_report({"frames_total": 4, "frames_scored": 4, "metrics": {}, "regions": whole.region_table()})
+    assert "| obstacles |" in report and "| near_obstacles |" in report and "0.3 m above it" in report
+
+
+def test_region_thresholds_are_validated():
+    from gvdepth_core.scoring import RegionSplit
+
+    with pytest.raises(ValueError, match="ground_band_m"):
+        RegionSplit(ground_band_m=0.5, obstacle_height_m=0.3)
+    with pytest.raises(ValueError, match="near_depth_m"):
+        RegionSplit(near_depth_m=50.0, obstacle_max_depth_m=40.0)

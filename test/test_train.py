@@ -264,3 +264,45 @@ def test_training_on_synthetic_sky_and_a_pixel_budget_runs(tmp_path):
     cfg = config(tmp_path, batch_size=4, height_range=(64, 64), pixels_per_batch=int(64 * width * 2.5))
     (images, _), _, gt, _, _, sky = _batch(samples, cfg, np.random.default_rng(0))
     assert images.shape[0] == 2 and images.shape[2] == 64 and sky.shape == gt.shape and sky.any()
+
+
+def test_the_obstacle_term_scores_only_pixels_above_the_ground_plane():
+    from gvdepth_core.losses import total_loss
+
+    gt = torch.tensor([10.0, 20.0, 5.0, 8.0]).reshape(1, 1, 1, 4)
+    mask = torch.ones_like(gt, dtype=torch.bool)
+    obstacles = torch.tensor([False, False, True, True]).reshape(1, 1, 1, 4)
+    pred = gt.clone()
+    pred[..., 2:] *= 2.0  # wrong on the obstacles only
+    out = {"depth": pred, "depth_focal": pred, "depth_vertical": pred,
+           "sigma_focal": torch.ones_like(gt), "sigma_vertical": torch.ones_like(gt)}
+    weights = {"silog": 1.0, "unc": 0.5, "obstacle": 1.0}
+    _, parts = total_loss(out, None, gt, mask, None, None, weights, obstacles=obstacles)
+    on = mask & obstacles
+    assert parts["obstacle"] == pytest.approx(float(silog_loss(pred, gt, on) + uncertainty_l1_loss(out, gt, on)))
+    out_right = {**out, "depth": gt, "depth_focal": gt, "depth_vertical": gt}
+    _, right = total_loss(out_right, None, gt, mask, None, None, weights, obstacles=obstacles)
+    assert right["obstacle"] < parts["obstacle"]
+    _, none = total_loss(out, None, gt, mask, None, None, weights, obstacles=torch.zeros_like(obstacles))
+    assert none["obstacle"] == 0.0
+    _, unweighted = total_loss(out, None, gt, mask, None, None, {"silog": 1.0}, obstacles=obstacles)
+    assert "obstacle" not in unweighted
+
+
+def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout_prior(tmp_path, kitti_object):
+    from gvdepth_core.train import CachedSamples, build_dataset, label_real_sky
+
+    spec = {"format": "kitti-object", "root": str(kitti_object.parent)}
+    samples = CachedSamples([build_dataset(spec)], prepare=label_real_sky)
+    sample = samples[0]
+    assert sample.sky is not None and sample.sky.any() and not (sample.sky & np.isfinite(sample.depth)).any()
+    synthetic = SyntheticWorld("kitti", 1, width=96, seed=0)[0]
+    assert label_real_sky(synthetic) is synthetic  # the synthetic world keeps its own sky
+    result = train(config(tmp_path, steps=1, real_sky=True, data=[{**spec, "frames": [0, 1]}],
+                          loss_weights={"silog": 1.0, "unc": 0.5, "sky": 0.5, "obstacle": 1.0}), progress=False)
+    assert {"sky", "obstacle"} <= set(result.last_losses)
+    assert all(math.isfinite(v) for v in result.last_losses.values())
+    from gvdepth_core.checkpoint import load_checkpoint
+
+    prior = load_checkpoint(result.checkpoint).layout_prior
+    assert prior is not None and prior.frames == 2

@@ -45,6 +45,8 @@ _LOG_SIGMA_RANGE = (-7.0, 2.0)
 # ground to within 1e-4 in h/d.
 _RELATIVE_ROW_SHARPNESS = 20.0
 _RELATIVE_ROW_INIT = -0.3
+#: A relative C_Y offset below this (in h/d: 0.6% of the depth at 10 m, 1.2% at 20 m) says "this pixel is ground".
+GROUND_OFFSET = 1e-3
 
 
 @dataclass
@@ -174,6 +176,8 @@ class GVDepthModel(nn.Module):
         self.config = config
         #: the checkpoint's :class:`~gvdepth_core.checkpoint.ResolutionBand` (set when loaded or trained)
         self.resolution = None
+        #: the :class:`~gvdepth_core.layout_prior.LayoutPrior` of its real training frames (set when loaded or trained)
+        self.layout_prior = None
         kwargs = {"width": config.tiny_width} if config.backbone == "tiny" else {}
         self.encoder = build_encoder(config.backbone, config.encoder_weights, **kwargs)
         if list(self.encoder.reductions) != [2, 4, 8, 16, 32]:
@@ -223,6 +227,7 @@ class GVDepthModel(nn.Module):
         # that the geometry (the ground depth above all, nonlinear in the row) is exact at every output pixel.
         _, v = geometry.pixel_grid(height, width, like=x)
         nan = x.new_full((x.shape[0], 1, height, width), math.nan)
+        on_ground = None
         out = dict.fromkeys(OUTPUT_NAMES, nan)
         if self.focal_branch is not None:
             y = _upsample(self.focal_branch(x), height, width)
@@ -234,6 +239,7 @@ class GVDepthModel(nn.Module):
             if cfg.vertical_row == "relative":
                 offset = F.softplus((_RELATIVE_ROW_SHARPNESS * y[:, :1]).clamp(min=-30.0)) / _RELATIVE_ROW_SHARPNESS
                 row = geometry.row_below(v, offset, camera, cfg.far_ratio, cfg.near_ratio)
+                on_ground = offset < GROUND_OFFSET
             else:
                 v_far, v_near = geometry.vct_bounds(camera, cfg.far_ratio, cfg.near_ratio)
                 row = v_far + (v_near - v_far) * torch.sigmoid(y[:, :1])
@@ -249,14 +255,24 @@ class GVDepthModel(nn.Module):
                        depth_vertical=depth_ground)
 
         if cfg.representation == "fusion":
-            sf, sy = out["sigma_focal"], out["sigma_vertical"]
-            out["depth"] = (sy * out["depth_focal"] + sf * out["depth_vertical"]) / (sf + sy)
+            out["depth"] = fuse(out["depth_focal"], out["sigma_focal"], out["depth_vertical"], out["sigma_vertical"],
+                                on_ground)
         elif cfg.representation in ("baseline", "focal"):
             out["depth"] = out["depth_focal"]
         elif cfg.representation == "vertical":
             out["depth"] = out["depth_vertical"]
 
         return {name: out[name] for name in OUTPUT_NAMES}
+
+
+def fuse(depth_f: Tensor, sigma_f: Tensor, depth_y: Tensor, sigma_y: Tensor, on_ground: Tensor | None = None) -> Tensor:
+    """The uncertainty-weighted fusion ``(Σ_Y·D_F + Σ_F·D_Y) / (Σ_F + Σ_Y)``, except where the vertical cue says
+    the pixel is ground (``on_ground``) and is the more confident cue: there D_Y is the analytic ground depth,
+    exact by construction, and any weight on D_F only moves the fused depth away from it."""
+    fused = (sigma_y * depth_f + sigma_f * depth_y) / (sigma_f + sigma_y)
+    if on_ground is None:
+        return fused
+    return torch.where(on_ground & (sigma_y <= sigma_f), depth_y, fused)
 
 
 def _sigma(depth: Tensor, log_relative: Tensor) -> Tensor:

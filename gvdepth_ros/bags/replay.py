@@ -222,7 +222,8 @@ class Replay:
             result.reason = "no LiDAR point projects into the image"
             return
         result.status = "scored"
-        result.metrics = self.board.score(pred, gt, mask, image_to_rgb8(array, encoding))
+        result.metrics = self.board.score(pred, gt, mask, image_to_rgb8(array, encoding), camera,
+                                          self.predictor.layout_prior)
 
     @staticmethod
     def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction,
@@ -255,7 +256,7 @@ def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors
             "frames_skipped": len(frames) - len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "read_errors": list(dict.fromkeys(read_errors)),
             "metrics": board.mean_metrics([f.metrics for f in scored]), "depth_bins": board.depth_bins(),
-            "uncertainty": board.uncertainty(), "per_frame": per_frame}
+            "uncertainty": board.uncertainty(), "regions": board.region_table(), "per_frame": per_frame}
 
 
 def write_replay_reports(summary: dict[str, Any], frames: Sequence[FrameResult], board: ScoreBoard,

@@ -1,0 +1,98 @@
+"""The sky of real frames, which no LiDAR return marks: a training label and the check that scores it.
+
+The synthetic world knows its sky exactly. A real LiDAR frame only says where no return came back, and a missing
+return is not sky by itself: glass, black paint and everything above the scan's vertical field of view return
+nothing too. Colour does not settle it either (on KITTI, pale walls above the scan are as blue as the sky). The
+label is therefore the part of the image the scan swept without a return (:func:`no_return_sky`); the check
+(:class:`RealSkyCheck`) scores the blue sky everywhere in the top of the image, where no label reached.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .geometry import Camera
+
+#: blue: B exceeds R by this much (8-bit), B ≥ G, and B above a floor (a dark blue car is not sky)
+BLUE_MARGIN = 15
+BLUE_FLOOR = 80
+
+
+def blue_pixels(image: np.ndarray) -> np.ndarray:
+    """Sky-coloured pixels of an 8-bit RGB image (H x W x 3): clearly blue and not dark."""
+    rgb = image.astype(np.int16)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return (b > r + BLUE_MARGIN) & (b >= g) & (b > BLUE_FLOOR)
+
+
+def no_return_sky(image: np.ndarray, depth: np.ndarray, camera: Camera, window: int = 8, margin_rows: int = 3,
+                  min_brightness: int = 60) -> np.ndarray:
+    """The sky label of a real LiDAR frame (bool H x W): pixels the scan swept without any return.
+
+    A beam at a fixed elevation meets near and far surfaces on about one image row (up to the LiDAR-camera
+    offset), so the scan's upper edge is one row: the highest returns of the frame. Between that row and the
+    horizon every surface within range returns something; a pixel there with no return within ``window``
+    pixels (more than a beam spacing) saw nothing within range. Above the scan's upper edge nothing is known
+    (walls and trees rise there) and nothing is labelled. Dark pixels are left out (black paint and glass
+    return nothing either)."""
+    height, width = depth.shape
+    returned = np.isfinite(depth) & (depth > 0)
+    if not returned.any():
+        return np.zeros_like(returned)
+    scan_top = float(np.percentile(np.nonzero(returned)[0], 0.5))
+    size = 2 * window + 1
+    near_return = cv2.dilate(returned.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    v = np.arange(height)[:, None]
+    band = (v > scan_top + margin_rows) & (v < camera.horizon_row)
+    bright = image.astype(np.int16).max(axis=2) > min_brightness
+    return band & ~near_return & bright
+
+
+def sky_candidates(image: np.ndarray, depth: np.ndarray, top_fraction: float = 0.3) -> np.ndarray:
+    """What :class:`RealSkyCheck` scores: blue pixels in the top ``top_fraction`` of the image with no LiDAR
+    return (bool H x W). Looser than :func:`no_return_sky`, so a label that learned to fit it is still checked
+    where the label said nothing."""
+    mask = blue_pixels(image) & ~(np.isfinite(depth) & (depth > 0))
+    mask[int(round(top_fraction * image.shape[0])):] = False
+    return mask
+
+
+class RealSkyCheck:
+    """Share of real sky pixels (:func:`sky_candidates`) that get a published depth (nearer than the predictor's
+    max_depth: they become points), per cue, with the median depth given to them. Use as
+    ``evaluate(on_frame=...)``."""
+
+    def __init__(self, top_fraction: float = 0.3):
+        from .scoring import CUES
+
+        self.top_fraction = top_fraction
+        self.cues = CUES
+        self.pixels = 0
+        self.published = dict.fromkeys(CUES, 0)
+        self.depths: list[np.ndarray] = []
+        self.per_frame: list[dict[str, float]] = []
+
+    def __call__(self, sample, pred, mask: np.ndarray) -> None:
+        sky = sky_candidates(sample.image, sample.depth, self.top_fraction)
+        count = int(sky.sum())
+        if not count:
+            return
+        self.pixels += count
+        row = {"name": sample.name, "pixels": count}
+        for cue, attr in self.cues.items():
+            values = getattr(pred, attr)[sky]
+            published = int(np.isfinite(values).sum())
+            self.published[cue] += published
+            row[f"published_{cue}"] = published / count
+        fused = pred.depth[sky]
+        self.depths.append(fused[np.isfinite(fused)])
+        self.per_frame.append(row)
+
+    def summary(self) -> dict:
+        if not self.pixels:
+            return {"sky_pixels": 0}
+        depths = np.concatenate(self.depths) if self.depths else np.zeros(0)
+        return {"sky_pixels": self.pixels, "top_fraction": self.top_fraction,
+                **{f"published_{cue}": n / self.pixels for cue, n in self.published.items()},
+                "median_published_depth_m": float(np.median(depths)) if depths.size else float("nan"),
+                "per_frame": self.per_frame}

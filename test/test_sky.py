@@ -1,0 +1,53 @@
+import numpy as np
+
+from gvdepth_core.geometry import Camera
+from gvdepth_core.predictor import Prediction
+from gvdepth_core.sky import RealSkyCheck, blue_pixels, no_return_sky, sky_candidates
+
+
+def _frame():
+    """A 100 x 200 frame, horizon at row 50: blue sky above row 40, a grey wall in columns 0-59 up to row 10, the
+    scan's returns on the ground rows 60-99 and on the wall (rows 30-99); the scan's upper edge is row 30."""
+    camera = Camera(100.0, 100.0, 100.0, 50.0, 200, 100, 1.5, 0.0)
+    image = np.full((100, 200, 3), 90, np.uint8)
+    image[:40] = (110, 160, 230)  # sky blue
+    image[10:, :60] = (150, 150, 200)  # a pale, bluish wall, as KITTI's walls look
+    depth = np.full((100, 200), np.nan, np.float32)
+    depth[60::3, ::2] = 10.0
+    depth[30::3, :60:2] = 8.0
+    return camera, image, depth
+
+
+def test_blue_pixels_are_blue_and_not_dark():
+    image = np.array([[[110, 160, 230], [40, 40, 70], [200, 200, 200], [90, 120, 100]]], np.uint8)
+    assert blue_pixels(image).tolist() == [[True, False, False, False]]
+
+
+def test_the_label_is_where_the_scan_swept_without_a_return():
+    camera, image, depth = _frame()
+    label = no_return_sky(image, depth, camera, window=4)
+    rows, cols = np.nonzero(label)
+    # only between the scan's upper edge (row 30, + 3 margin) and the horizon (row 50) ...
+    assert rows.min() == 34 and rows.max() == 49
+    # ... and away from every return: the wall's columns (returns up to column 58) are not sky
+    assert cols.min() == 63
+    # nothing above the scan's edge is labelled, though it is blue
+    assert not label[:34].any() and blue_pixels(image)[:34, 100:].all()
+    assert not no_return_sky(image, np.full_like(depth, np.nan), camera).any()
+
+
+def test_the_check_counts_published_sky_in_the_top_of_the_image():
+    camera, image, depth = _frame()
+    sky = sky_candidates(image, depth, top_fraction=0.3)
+    assert sky[:30, 60:].all() and not sky[30:].any()
+    assert sky[10:30, :60].all()  # the pale wall above the scan counts too: the check is looser than the label
+    maps = {name: np.full((100, 200), 20.0, np.float32) for name in
+            ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")}
+    maps["depth"][:15] = np.nan  # the top half of the candidates beyond max_depth
+    check = RealSkyCheck()
+    check(type("S", (), {"image": image, "depth": depth, "name": "f"})(), Prediction(maps, camera, camera, 1.0), None)
+    summary = check.summary()
+    assert summary["sky_pixels"] == int(sky.sum())
+    assert summary["published_fused"] == np.isfinite(maps["depth"][sky]).mean()
+    assert 0 < summary["published_fused"] < 1 and summary["published_focal"] == 1.0
+    assert summary["median_published_depth_m"] == 20.0
