@@ -20,6 +20,7 @@ import yaml
 
 from . import geometry
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view
+from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
 from .checkpoint import (ResolutionBand, checkpoint_layout_prior, checkpoint_model_config, read_checkpoint,
                          save_checkpoint)
 from .config import from_section
@@ -66,6 +67,9 @@ class TrainConfig:
     loss_weights: dict[str, float] = field(default_factory=lambda: {"silog": 1.0, "unc": 0.5, "con": 0.1})
     #: GT pixels at least this high above the ground plane (m) count as obstacles for the ``obstacle`` loss weight
     obstacle_height_m: float = 0.3
+    #: geometry-aware copy-paste of labelled objects (:class:`~gvdepth_core.copy_paste.CopyPasteConfig` fields),
+    #: cut from the training frames that have labels; None for none
+    copy_paste: dict[str, Any] | None = None
     #: label the sky of real LiDAR frames (:func:`~gvdepth_core.sky.no_return_sky`) for the sky loss
     real_sky: bool = False
     seed: int = 0
@@ -94,6 +98,8 @@ class TrainConfig:
             raise ValueError(f"encoder_lr_scale must be >= 0, got {cfg.encoder_lr_scale}")
         if cfg.photometric is not None:
             from_section(PhotometricConfig, cfg.photometric, "photometric")
+        if cfg.copy_paste is not None:
+            from_section(CopyPasteConfig, cfg.copy_paste, "copy_paste")
         cfg.band()  # validates inference_height
         return cfg
 
@@ -173,12 +179,21 @@ def label_real_sky(sample: Sample) -> Sample:
     return replace(sample, sky=no_return_sky(sample.image, sample.depth, sample.camera))
 
 
+def object_bank(samples: CachedSamples) -> list[ObjectCrop]:
+    """Every labelled object of the training frames that is fit to paste (:func:`cut_objects`)."""
+    bank = [crop for i in range(len(samples)) if samples[i].boxes for crop in cut_objects(samples[i])]
+    if not bank:
+        raise ValueError("copy_paste: no training frame has labelled objects to cut (e.g. kitti-object label_2/)")
+    return bank
+
+
 def cosine_lr(step: int, total: int, start: float, end: float) -> float:
     return end + 0.5 * (start - end) * (1 + math.cos(math.pi * min(step, total) / max(total, 1)))
 
 
-def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator):
-    """One micro-batch: views of one random size, the aspect ratio of its first sample's image."""
+def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator, bank: list[ObjectCrop] | None = None):
+    """One micro-batch: views of one random size, the aspect ratio of its first sample's image; objects of
+    ``bank`` pasted per ``cfg.copy_paste``."""
     height = int(rng.integers(cfg.height_range[0], cfg.height_range[1] + 1))
     indices = samples.draw(rng, cfg.batch_size)
     first_image = samples[int(indices[0])].image
@@ -186,9 +201,12 @@ def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator):
     if cfg.pixels_per_batch:
         indices = indices[:max(1, min(cfg.batch_size, cfg.pixels_per_batch // (size[0] * size[1])))]
     colour = PhotometricConfig(**cfg.photometric) if cfg.photometric is not None else None
+    pasting = CopyPasteConfig(**cfg.copy_paste) if cfg.copy_paste is not None and bank else None
     firsts, seconds, grids, overlaps = [], [], [], []
     for index in indices:
         sample = samples[int(index)]
+        if pasting is not None:
+            sample = paste_random(sample, bank, pasting, rng)
         if cfg.flip and rng.random() < 0.5:
             sample = mirrored(sample)
         first, second = random_view(sample, size, cfg.crop_range, rng), random_view(sample, size, cfg.crop_range, rng)
@@ -259,6 +277,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     samples = CachedSamples([build_dataset(spec) for spec in cfg.data],
                             [float(spec.get("weight", 1.0)) for spec in cfg.data],
                             label_real_sky if cfg.real_sky else None)
+    bank = object_bank(samples) if cfg.copy_paste is not None else None
     out = Path(cfg.out_dir)
     bar = None
     if progress and rank == 0:
@@ -275,7 +294,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         optimizer.zero_grad(set_to_none=True)
         logged: dict[str, float] = {}
         for _ in range(cfg.accumulate):
-            (img_1, cam_1), (img_2, cam_2), gt, grid, overlap, sky = _batch(samples, cfg, rng)
+            (img_1, cam_1), (img_2, cam_2), gt, grid, overlap, sky = _batch(samples, cfg, rng, bank)
             out_1 = net(img_1, cam_1)
             with torch.no_grad():
                 out_2 = model(img_2, cam_2)  # the stop-gradient view (no DDP sync needed)

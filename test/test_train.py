@@ -306,3 +306,18 @@ def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout
 
     prior = load_checkpoint(result.checkpoint).layout_prior
     assert prior is not None and prior.frames == 2
+
+
+def test_copy_paste_trains_on_labelled_frames_and_says_when_there_are_none(tmp_path, kitti_object):
+    from gvdepth_core.train import CachedSamples, build_dataset, object_bank
+
+    spec = {"format": "kitti-object", "root": str(kitti_object.parent), "frames": [2, 4]}
+    bank = object_bank(CachedSamples([build_dataset(spec)]))
+    assert bank and {c.kind for c in bank} <= {"Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram"}
+    result = train(config(tmp_path, steps=1, data=[spec], copy_paste={"probability": 1.0, "max_objects": 2}),
+                   progress=False)
+    assert all(math.isfinite(v) for v in result.last_losses.values())
+    with pytest.raises(ValueError, match="no training frame has labelled objects"):
+        train(config(tmp_path, steps=1, copy_paste={}), progress=False)
+    with pytest.raises(ValueError, match="copy_paste"):
+        TrainConfig.from_dict({"copy_paste": {"probability": 2.0}})

@@ -9,6 +9,18 @@ import numpy as np
 from ..geometry import Camera, sparse_depth, transform_points
 
 
+@dataclass(frozen=True)
+class ObjectBox:
+    """A labelled object: its class, 2D box in pixels (left, top, right, bottom) and the depth (m) of its 3D box's
+    bottom centre (KITTI ``label_2``)."""
+
+    kind: str
+    box: tuple[float, float, float, float]
+    depth_m: float
+    truncated: float = 0.0
+    occluded: int = 0
+
+
 @dataclass
 class Sample:
     """One frame: RGB image, its camera (with h and θ), and metric depth (NaN where there is none).
@@ -16,6 +28,7 @@ class Sample:
     ``lidar`` (N x >=3, in ``lidar_frame``) and ``lidar_to_camera`` (4x4) are set for LiDAR datasets, so that
     calibration and bag conversion can use the raw scan. ``sky`` (bool H x W) is set where a dataset knows
     which pixels see no surface at all (the synthetic world); a LiDAR's missing returns are not sky.
+    ``boxes`` lists labelled objects where the dataset has labels.
     """
 
     name: str
@@ -27,6 +40,7 @@ class Sample:
     lidar_to_camera: np.ndarray | None = None
     frames: dict[str, str] = field(default_factory=lambda: {"camera": "camera_optical", "lidar": "lidar"})
     sky: np.ndarray | None = None
+    boxes: list[ObjectBox] | None = None
 
     @property
     def valid(self) -> np.ndarray:

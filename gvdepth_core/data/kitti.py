@@ -9,7 +9,7 @@ import numpy as np
 import cv2
 
 from ..geometry import Camera
-from .base import DepthDataset, Sample, lidar_sample
+from .base import DepthDataset, ObjectBox, Sample, lidar_sample
 
 #: KITTI's camera height (setup documentation) and a level pitch; the paper calibrates 1.659 m, -0.664°.
 KITTI_HEIGHT_M = 1.65
@@ -104,8 +104,31 @@ class KittiObject(DepthDataset):
         lidar = read_velodyne(self.root / "velodyne" / f"{name}.bin")
         # KITTI object frames have no time stamps; number them 0.1 s apart so that bags keep their order
         stamp = (self.names.index(name) + 1) * 100_000_000
-        return lidar_sample(name, bgr[..., ::-1].copy(), camera, lidar, calib.velo_to_camera(), stamp,
-                            {"camera": "camera2_optical", "lidar": "velodyne"})
+        sample = lidar_sample(name, bgr[..., ::-1].copy(), camera, lidar, calib.velo_to_camera(), stamp,
+                              {"camera": "camera2_optical", "lidar": "velodyne"})
+        label = self.root / "label_2" / f"{name}.txt"
+        if label.is_file():
+            sample.boxes = read_label(label)
+        return sample
+
+
+#: label_2 classes that stand on the ground (DontCare and Misc are left out)
+LABELLED_OBJECTS = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram")
+
+
+def read_label(path: str | Path) -> list[ObjectBox]:
+    """The objects of a KITTI ``label_2`` file: class, truncation, occlusion, alpha, 2D box, 3D size, 3D location
+    (bottom centre, camera coordinates) and yaw per line."""
+    boxes = []
+    for number, line in enumerate(Path(path).read_text().splitlines(), 1):
+        fields = line.split()
+        if not fields or fields[0] not in LABELLED_OBJECTS:
+            continue
+        if len(fields) < 15:
+            raise ValueError(f"{path}:{number}: a label line has 15 fields, this one {len(fields)}")
+        values = [float(x) for x in fields[1:15]]
+        boxes.append(ObjectBox(fields[0], tuple(values[3:7]), values[12], values[0], int(values[1])))
+    return boxes
 
 
 class KittiRaw(DepthDataset):
