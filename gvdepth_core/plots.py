@@ -6,7 +6,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .preview import colorize_depth
+from .preview import depth_panel
 
 
 def _figure():
@@ -64,17 +64,13 @@ def plot_sparsification(uncertainty: dict[str, dict], path: str | Path) -> Path:
                  ylabel="A.Rel of the rest", title="sparsification (dotted: oracle)")
 
 
-def preview_strip(rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], path: str | Path, tile_width: int = 480) -> Path:
-    """One row per frame: image | predicted depth | ground truth | |error| (0-5 m); (RGB, depth, GT) per row."""
-    out = []
-    for rgb, depth, gt in rows:
-        err = np.where(np.isfinite(gt), np.abs(depth - gt), np.nan)
-        scaled = np.clip(np.nan_to_num(err, nan=0.0) / 5.0, 0, 1)
-        tiles = [rgb[..., ::-1], colorize_depth(depth), colorize_depth(gt),
-                 cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)]
-        height = round(tile_width * rgb.shape[0] / rgb.shape[1])
-        out.append(np.concatenate([cv2.resize(t, (tile_width, height)) for t in tiles], 1))
+def preview_strip(rows: list[tuple], path: str | Path, tile_width: int = 640) -> Path:
+    """Frames side by side, each a :func:`~gvdepth_core.preview.depth_panel` (image, LiDAR points and fused depth in
+    one colour range, σ/D); ``rows`` of (RGB, depth, GT) or (RGB, depth, GT, σ/D)."""
+    panels = [depth_panel(row[0], row[2], row[1], row[3] if len(row) > 3 else None, width=tile_width) for row in rows]
+    height = max(p.shape[0] for p in panels)
+    panels = [np.pad(p, ((0, height - p.shape[0]), (0, 4), (0, 0))) for p in panels]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.concatenate(out, 0))
+    cv2.imwrite(str(path), np.concatenate(panels, 1))
     return path

@@ -193,7 +193,7 @@ class ScoreBoard:
         self.pools: dict[str, CuePool] = {}
         #: ground / obstacle pixels pooled per cue, for frames scored with their camera
         self.regions = RegionPool(split or RegionSplit())
-        self.previews: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.previews: list[tuple[np.ndarray, ...]] = []  # (RGB, fused depth, GT, σ/D)
         self._lock = threading.Lock()
 
     def score(self, pred: Prediction, gt: np.ndarray, mask: np.ndarray, rgb: np.ndarray | None = None,
@@ -229,7 +229,7 @@ class ScoreBoard:
             if regions is not None:
                 self.regions.add(regions)
             if rgb is not None and len(self.previews) < self.preview_frames:
-                self.previews.append((np.ascontiguousarray(rgb), pred.depth, gt))
+                self.previews.append((np.ascontiguousarray(rgb), pred.depth, gt, pred.relative_uncertainty))
         return metrics
 
     @staticmethod

@@ -29,3 +29,38 @@ def test_side_by_side_resizes_to_the_first_width():
     stacked = side_by_side(a, b)
     assert stacked.shape == (12, 20, 3)  # 5 x 40 -> 2 x 20 (round(2.5) = 2)
     assert (stacked[:10] == 0).all() and (stacked[10:] == 255).all()
+
+
+def test_the_colour_range_follows_the_lidar_of_the_image_and_log_colours_span_it():
+    from gvdepth_core.preview import colorize_log, depth_range
+
+    gt = np.full((10, 100), np.nan, np.float32)
+    gt[5] = np.linspace(4.0, 40.0, 100)
+    lo, hi = depth_range(gt, np.full((10, 100), 70.0, np.float32))
+    assert lo == np.percentile(gt[5], 2) and hi == np.percentile(gt[5], 98)
+    assert depth_range(np.full((2, 2), np.nan), np.array([[10.0, 20.0]])) == (np.percentile([10, 20], 2), np.percentile([10, 20], 98))
+    assert depth_range(np.full((2, 2), np.nan)) == (1.0, 80.0)
+    colour = colorize_log(np.array([[lo, hi, np.sqrt(lo * hi), np.nan]], np.float32), lo, hi)
+    assert (colour[0, 0] == TURBO[255]).all() and (colour[0, 1] == TURBO[0]).all()  # near red, far blue
+    assert (colour[0, 2] == TURBO[128]).all() or (colour[0, 2] == TURBO[127]).all()  # log scale: the middle
+    assert (colour[0, 3] == 0).all()
+
+
+def test_the_depth_panel_stacks_image_lidar_depth_bars_and_sigma(tmp_path):
+    from gvdepth_core.plots import preview_strip
+    from gvdepth_core.preview import depth_panel
+
+    rgb = np.zeros((50, 200, 3), np.uint8)
+    gt = np.full((50, 200), np.nan, np.float32)
+    gt[30:, ::4] = 10.0
+    depth = np.full((50, 200), 12.0, np.float32)
+    panel = depth_panel(rgb, gt, depth, np.full((50, 200), 0.1, np.float32), width=400)
+    assert panel.shape == (3 * 100 + 30 + 100 + 30, 400, 3)
+    lidar_tile = panel[100:200].astype(int)
+    coloured = lidar_tile.max(axis=2) - lidar_tile.min(axis=2) > 30  # the image is black, the label white
+    assert coloured[60:].any() and not coloured[:55].any()  # points only where the LiDAR has them (rows 30-49)
+    assert depth_panel(rgb, gt, depth, width=400).shape == (3 * 100 + 30, 400, 3)  # without σ
+    path = preview_strip([(rgb, depth, gt, np.full((50, 200), 0.1, np.float32)), (rgb, depth, gt)], tmp_path / "p.png",
+                         tile_width=200)
+    image = cv2.imread(str(path))
+    assert image.shape[1] == 2 * 204 and image.shape[0] == 3 * 50 + 30 + 50 + 30
