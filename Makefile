@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model clean
 
 venv: $(STAMP)
 
@@ -36,6 +36,11 @@ test-all: venv
 init-model:
 	mkdir -p out/init
 	git show 8529263:gvdepth_core/models/gvdepth_lite0_synthetic.pt > out/init/gvdepth_lite0_synthetic.pt
+
+# The bundled model this one replaced (gvdepth_lite0_kitti v1), from git history: bench/real_accuracy.py's baseline.
+baseline-model:
+	mkdir -p out/baseline
+	git show e785cba:gvdepth_core/models/gvdepth_lite0_kitti.pt > out/baseline/gvdepth_lite0_kitti_v1.pt
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json

@@ -1,13 +1,19 @@
 #!/usr/bin/env python3
-"""What each training choice of the bundled model buys: short fine-tunes of the same recipe with one choice
-changed, scored on real validation frames; writes docs/results/ablations.{md,json}.
+"""What each training choice buys: fine-tunes of one recipe with one choice changed, all from the same
+checkpoint with the same seed and step budget, scored by their training fit and on held-out real frames.
 
-    python bench/ablations.py --steps 200            # every variant (~6 min each on the 2-core CPU)
-    python bench/ablations.py --steps 200 --only full,no_synthetic
+    python bench/ablations.py --suite candidates --steps 250          # issue 16's recipe candidates
+    python bench/ablations.py --suite candidates --only candidate,copy_paste
+    python bench/ablations.py --suite ablations --steps 150           # the v1 recipe's ablations (make init-model)
 
-Each variant starts from the same checkpoint (the base config's ``init``) with the same seed and steps, so the
-differences come from the choice alone (and the noise of a short run: compare differences against the spread
-between heights). Scored on kitti_raw_later, kitti_depth_gt and ddad_scene_01 at 192 rows (see real_accuracy.py).
+Suites (configs as data: a base config and, per variant, what changes):
+- ``candidates`` -> docs/results/recipe_candidates.{md,json}: base configs/gvdepth_lite0_kitti_obstacles.yaml
+- ``ablations`` -> docs/results/ablations.{md,json}: base configs/gvdepth_lite0_kitti_real.yaml (the v1 recipe)
+
+Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
+kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
+the ground against the analytic depth and the real sky published. Short runs measure early training: compare
+differences against the noise of one run (the spread between the sets).
 """
 from __future__ import annotations
 
@@ -21,11 +27,10 @@ from pathlib import Path
 
 import yaml
 
-from real_accuracy import REPO, score, validation_sets
+from real_accuracy import REPO, region, score, validation_sets
 
 from gvdepth_core.train import TrainConfig, train
 
-BASE_CONFIG = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
 
 def synthetic_share(config: dict, per_real: float) -> dict:
     """The config with its synthetic weights scaled so that ``per_real`` synthetic samples are drawn per real one."""
@@ -37,82 +42,130 @@ def synthetic_share(config: dict, per_real: float) -> dict:
                                for d in config["data"]]}
 
 
-#: Each variant: what it changes, and the change applied to the base config (a function of a config dict).
-VARIANTS = {
-    "full": ("the bundled model's recipe", lambda c: c),
-    "no_synthetic": ("real frames only (no synthetic mix)",
-                     lambda c: {**c, "data": [d for d in c["data"] if d["format"] != "synthetic"]}),
-    "synthetic_5x": ("five synthetic frames per real one", lambda c: synthetic_share(c, 5.0)),
-    "no_photometric": ("no photometric augmentation", lambda c: {**c, "photometric": None}),
-    "no_flip": ("no horizontal flips", lambda c: {**c, "flip": False}),
-    "encoder_lr_1": ("encoder at the full learning rate (scale 1.0, not 0.5)", lambda c: {**c, "encoder_lr_scale": 1.0}),
-    "absolute_cy": ("the absolute C_Y sigmoid instead of the relative offset",
-                    lambda c: {**c, "model": {**c.get("model", {}), "vertical_row": "absolute"}}),
-    "narrow_band": ("the old band: 96-160 rows, crops 0.6-1.0", lambda c: {**c, "height_range": [96, 160],
-                                                                           "crop_range": [0.6, 1.0]}),
+def with_losses(config: dict, **weights: float) -> dict:
+    return {**config, "loss_weights": {**config["loss_weights"], **weights}}
+
+
+V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
+#: suite -> (base config, output, variants: name -> (what it changes, the change as a function of a config dict))
+SUITES = {
+    "candidates": (REPO / "configs" / "gvdepth_lite0_kitti_obstacles.yaml", "recipe_candidates", {
+        "candidate": ("the candidate recipe (band 160-224, crops 0.75-1, obstacle term, real sky, ground fusion)",
+                      lambda c: c),
+        "v1_recipe": ("the v1 recipe continued (band 96-384, crops 0.4-1, full photometric, no obstacle term or real sky)",
+                      lambda c: {**yaml.safe_load(V1_RECIPE.read_text()), "init": c["init"], "threads": c["threads"]}),
+        "copy_paste": ("+ geometry-aware copy-paste of the labelled kitti_object cars and people (p 0.5, up to 3)",
+                       lambda c: {**c, "copy_paste": {"probability": 0.5, "max_objects": 3}}),
+        "sky_replacement": ("+ a labelled sky painted over the top no LiDAR return describes, on 30% of real samples",
+                            lambda c: {**c, "sky_replacement": 0.3}),
+        "no_obstacle_term": ("no obstacle loss term", lambda c: with_losses(c, obstacle=0.0)),
+        "obstacle_x3": ("obstacle loss term weighted 3 (not 1)", lambda c: with_losses(c, obstacle=3.0)),
+        "no_real_sky": ("no sky label on real frames", lambda c: {**c, "real_sky": False}),
+        "fit_only": ("fixed 192 rows, no crops, flips, photometric changes or synthetic frames (the issue's fit probe)",
+                     lambda c: {**c, "height_range": [192, 192], "crop_range": [1.0, 1.0], "flip": False,
+                                "photometric": None, "real_sky": False,
+                                "data": [d for d in c["data"] if d["format"] != "synthetic"]}),
+        "lr_half": ("learning rate 1e-4 (not 2e-4)", lambda c: {**c, "lr": 1.0e-4}),
+    }),
+    "ablations": (V1_RECIPE, "ablations", {
+        "full": ("the bundled model's recipe", lambda c: c),
+        "no_synthetic": ("real frames only (no synthetic mix)",
+                         lambda c: {**c, "data": [d for d in c["data"] if d["format"] != "synthetic"]}),
+        "synthetic_5x": ("five synthetic frames per real one", lambda c: synthetic_share(c, 5.0)),
+        "no_photometric": ("no photometric augmentation", lambda c: {**c, "photometric": None}),
+        "no_flip": ("no horizontal flips", lambda c: {**c, "flip": False}),
+        "encoder_lr_1": ("encoder at the full learning rate (scale 1.0, not 0.5)", lambda c: {**c, "encoder_lr_scale": 1.0}),
+        "absolute_cy": ("the absolute C_Y sigmoid instead of the relative offset",
+                        lambda c: {**c, "model": {**c.get("model", {}), "vertical_row": "absolute"}}),
+        "narrow_band": ("the old band: 96-160 rows, crops 0.6-1.0", lambda c: {**c, "height_range": [96, 160],
+                                                                               "crop_range": [0.6, 1.0]}),
+    }),
 }
-SETS = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
+TABLE_FORMAT = 2
+HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
+TRAINING = ("train:kitti_raw_0-54", "train:kitti_object")
+
+
+def summarise(row: dict) -> dict:
+    """What the tables need of one real_accuracy score row."""
+    return {"fused": row["fused"]["abs_rel"], "a1": row["fused"]["a1"], "vertical": row["vertical"]["abs_rel"],
+            **{f"{r}_{c}": region(row, r, c) for r in ("ground", "obstacles", "near_obstacles")
+               for c in ("fused", "analytic", "prior")},
+            "sky": row["sky"].get("published_fused", float("nan"))}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--suite", choices=sorted(SUITES), default="candidates")
+    parser.add_argument("--steps", type=int, default=250)
     parser.add_argument("--only", help="comma list of variants (default: all)")
     parser.add_argument("--height", default="192")
     parser.add_argument("--work", default=str(REPO / "out" / "ablations"))
-    parser.add_argument("--out", default=str(REPO / "docs" / "results" / "ablations"))
+    parser.add_argument("--out", help="output path without suffix (default: docs/results/<the suite's name>)")
     args = parser.parse_args(argv)
-    names = args.only.split(",") if args.only else list(VARIANTS)
-    unknown = [n for n in names if n not in VARIANTS]
+    base_path, out_name, variants = SUITES[args.suite]
+    args.out = args.out or str(REPO / "docs" / "results" / out_name)
+    names = args.only.split(",") if args.only else list(variants)
+    unknown = [n for n in names if n not in variants]
     if unknown:
-        parser.error(f"unknown variants {unknown}; known: {', '.join(VARIANTS)}")
-    base = yaml.safe_load(BASE_CONFIG.read_text())
+        parser.error(f"unknown variants {unknown}; known: {', '.join(variants)}")
+    base = yaml.safe_load(base_path.read_text())
     if not (REPO / base["init"]).is_file():
-        parser.error(f"the recipe's init {base['init']} is missing: run `make init-model` first")
-    sets = [s for s in validation_sets(1) if s.name in SETS]
+        parser.error(f"the recipe's init {base['init']} is missing (`make init-model` restores the v1 recipe's)")
+    sets = [s for s in validation_sets(1) if s.name in HELD_OUT + TRAINING]
     datasets = {s.name: s.build() for s in sets}
     out_json = Path(args.out).with_suffix(".json")
-    results = json.loads(out_json.read_text())["variants"] if out_json.is_file() else {}
+    stored = json.loads(out_json.read_text()) if out_json.is_file() else {}
+    # variants measured before (this table's format only), so that --only adds to them
+    results = stored["variants"] if stored.get("format") == TABLE_FORMAT else {}
     for name in names:
-        describe, change = VARIANTS[name]
+        describe, change = variants[name]
         cfg = change(copy.deepcopy(base))
-        cfg.update(steps=args.steps, out_dir=str(Path(args.work) / name), checkpoint_every=args.steps)
+        cfg.update(steps=args.steps, out_dir=str(Path(args.work) / args.suite / name), checkpoint_every=args.steps)
         start = time.monotonic()
         print(f"== {name}: {describe} ({args.steps} steps)", flush=True)
         result = train(TrainConfig.from_dict(cfg), progress=True)
         minutes = (time.monotonic() - start) / 60
-        rows = {s.name: score(result.checkpoint, s, args.height, 2, datasets[s.name]) for s in sets}
-        results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes,
-                         **{k: {c: r[c] for c in ("fused", "focal", "vertical")} | {"ground": r["ground"]}
-                            for k, r in rows.items()}}
-        write(results, base, args)  # after every variant, so an interrupted run keeps what it measured
+        rows = {s.name: summarise(score(result.checkpoint, s, args.height, 2, datasets[s.name])) for s in sets}
+        results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, **rows}
+        write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
 
 
-def write(results: dict, base: dict, args: argparse.Namespace) -> None:
+def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace) -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps({"commit": commit, "base_config": str(BASE_CONFIG.relative_to(REPO)),
+    out.with_suffix(".json").write_text(json.dumps({"format": TABLE_FORMAT, "commit": commit, "base_config": str(base_path.relative_to(REPO)),
                                                     "height": args.height, "variants": results}, indent=1, default=float))
-    full = results.get("full")
-    lines = ["# Ablations", "",
-             f"`python bench/ablations.py --steps {args.steps}` at commit {commit}: each variant fine-tunes "
-             f"`{base.get('init')}` for {args.steps} steps with the recipe of `{BASE_CONFIG.relative_to(REPO)}` and one "
-             f"choice changed (same seed), scored at {args.height} rows on frames no variant trained on. Fused A.Rel "
-             "(vertical A.Rel) per set; Δ is the variant's fused A.Rel minus `full`'s, averaged over the three sets: "
-             "positive means the recipe's choice is better by that much, negative that the variant is.", "",
-             "| variant | what changes | " + " | ".join(SETS) + " | Δ vs full | ground: vertical / analytic (KITTI later) |",
-             "|---|---|" + "---|" * len(SETS) + "---|---|"]
+    first = next(iter(results.values()), None)
+    f = (lambda x: f"{x:.3f}")
+    lines = [f"# {args.suite.capitalize()}", "",
+             f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` at commit {commit}: each variant "
+             f"fine-tunes `{base.get('init')}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
+             f"one choice changed (same seed), scored at {args.height} rows. Fused A.Rel, pixels pooled per region "
+             "(obstacles: ≥ 0.3 m above the h/θ plane, < 40 m; near: < 20 m). Held-out: frames no variant trained on; "
+             "fit: the variants' own training frames. Δ: the variant's mean held-out fused A.Rel minus the first "
+             "row's (negative: the variant is better).", "",
+             "| variant | what changes | fit: fused / obstacles (drive 0-54; kitti_object) | "
+             + " | ".join(f"{s}: fused / obstacles / near" for s in HELD_OUT)
+             + " | Δ | ground fused / analytic (kitti_depth_gt) | DDAD real sky published |",
+             "|---|---|---|" + "---|" * len(HELD_OUT) + "---|---|---|"]
     for name, r in results.items():
-        cells = [f"{r[s]['fused']['abs_rel']:.3f} ({r[s]['vertical']['abs_rel']:.3f})" if s in r else "-" for s in SETS]
+        fit = "; ".join(f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])}" for s in TRAINING if s in r)
+        cells = [f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])} / {f(r[s]['near_obstacles_fused'])}" if s in r else "-"
+                 for s in HELD_OUT]
         delta = ""
-        if full and name != "full":
-            diffs = [r[s]["fused"]["abs_rel"] - full[s]["fused"]["abs_rel"] for s in SETS if s in r and s in full]
+        if first is not None and r is not first:
+            diffs = [r[s]["fused"] - first[s]["fused"] for s in HELD_OUT if s in r and s in first]
             delta = f"{sum(diffs) / len(diffs):+.3f}"
-        g = r.get("kitti_raw_later", {}).get("ground", {})
-        ground = f"{g['vertical']:.3f} / {g['analytic']:.3f}" if g.get("frames") else "-"
-        lines.append(f"| {name} | {r['describe']} | " + " | ".join(cells) + f" | {delta} | {ground} |")
+        g = r.get("kitti_depth_gt", {})
+        ground = f"{f(g['ground_fused'])} / {f(g['ground_analytic'])}" if g else "-"
+        sky = f"{r['ddad_scene_01']['sky']:.0%}" if "ddad_scene_01" in r else "-"
+        lines.append(f"| {name} | {r['describe']} | {fit} | " + " | ".join(cells) + f" | {delta} | {ground} | {sky} |")
+    if first is not None:
+        prior = [f"{s} {f(first[s]['obstacles_prior'])} / {f(first[s]['near_obstacles_prior'])}" for s in HELD_OUT if s in first]
+        lines += ["", "The layout prior on the same pixels (obstacles / near obstacles): " + "; ".join(prior) + "."]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 

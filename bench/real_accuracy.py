@@ -6,17 +6,20 @@ docs/results/real_accuracy.{md,json}.
     python bench/real_accuracy.py --checkpoint out/train/last.pt --baseline none --quick
 
 Per validation set and inference height: fused / focal / vertical A.Rel, RMS, δ1 and AUSE/AURG (A.Rel
-sparsification, pooled pixels); on real ground pixels (GT within 15 cm of the camera's ground plane) the
-vertical cue against the analytic ground-plane depth from h and θ alone; on the synthetic presets the share of
-sky pixels published nearer than max_depth; the σ/D gate table; the speed of the default setting against the
-old default (192 rows); and the issue's targets, met or by how much not. The ablations are
-bench/ablations.py's (docs/results/ablations.md).
+sparsification, pooled pixels); per region (ground: GT within 0.15 m of the frame's h/θ plane; obstacles: 0.3 m
+or more above it and nearer than 40 m; near obstacles: nearer than 20 m) each cue beside the analytic ground
+depth and the layout prior of the model's own real training frames; the real sky (blue, no LiDAR return, top
+30%) published nearer than max_depth; on the synthetic presets the share of sky pixels published; the
+training-set fit (the same metrics on the model's own training frames); the σ/D gate table; the speed of the
+default setting against the baseline's; and the issue's targets, met or by how much not.
 
-Validation sets (none of their frames is in the bundled model's training data):
+Validation sets (none of their frames is in either model's training data), then the training-fit sets (frames
+both models trained on, marked train:):
 - kitti_raw_later: frames 60-76 of the shared 77-frame drive (training used frames 0-54: 0.5 s gap, later in time)
 - kitti_depth_gt: 3 frames of other KITTI drives, semi-dense annotated depth
 - ddad_scene_01: 3 frames of a DDAD-format scene (another camera, zero-shot), with its own h / θ
 - synthetic:<preset>: frames of the five synthetic setups rendered with a seed no training config uses
+- train:kitti_raw_0-54, train:kitti_object: the training frames (the fit, not accuracy)
 """
 from __future__ import annotations
 
@@ -32,17 +35,18 @@ from typing import Any, Callable
 
 import numpy as np
 
-from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, load_checkpoint
+from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, load_checkpoint, read_checkpoint
 from gvdepth_core.data.base import DepthDataset, FrameRange
 from gvdepth_core.evaluate import evaluate
+from gvdepth_core.layout_prior import LayoutPrior, fit_from_training_config
 from gvdepth_core.predictor import Predictor
-from gvdepth_core.scoring import GroundCheck, SkyCheck
+from gvdepth_core.sky import RealSkyCheck, SkyCheck
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 DRIVE = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_sfnd_sync"
-#: the synthetic-only demo model this one was fine-tuned from; `make init-model` restores it (else no baseline)
-OLD_DEMO_MODEL = REPO / "out" / "init" / "gvdepth_lite0_synthetic.pt"
+#: the model this one replaces (`make baseline-model` restores it from git history; else no baseline)
+BASELINE_MODEL = REPO / "out" / "baseline" / "gvdepth_lite0_kitti_v1.pt"
 HEIGHTS = ("128", "192", "256", "native")
 
 
@@ -53,12 +57,14 @@ class ValidationSet:
     real: bool
     build: Callable[[], DepthDataset]
     path: Path | None = None
+    #: frames the models trained on: scored for the training fit, never counted as accuracy
+    training: bool = False
 
 
 def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
     from gvdepth_core.data.ddad import DDADScene
     from gvdepth_core.data.folder import KittiDepth
-    from gvdepth_core.data.kitti import KittiRaw
+    from gvdepth_core.data.kitti import KittiObject, KittiRaw
     from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld
 
     sets = [
@@ -73,6 +79,10 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
     for preset in PRESETS:
         sets.append(ValidationSet(f"synthetic:{preset}", f"synthetic {preset}-like, {synthetic_frames} frames (seed 4242)",
                                   False, lambda p=preset: SyntheticWorld(p, synthetic_frames, width=640, seed=4242)))
+    sets += [ValidationSet("train:kitti_raw_0-54", "training frames: the KITTI raw drive, frames 0-54", True,
+                           lambda: FrameRange(KittiRaw(DRIVE), 0, 54), DRIVE, training=True),
+             ValidationSet("train:kitti_object", "training frames: the 12 kitti_object frames", True,
+                           lambda: KittiObject(SHARED / "kitti_object"), SHARED / "kitti_object", training=True)]
     return [s for s in sets if s.path is None or s.path.exists()]
 
 
@@ -86,44 +96,60 @@ def cue_row(summary: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+_PRIORS: dict[Path, LayoutPrior] = {}
+
+
+def layout_prior(checkpoint: Path) -> LayoutPrior:
+    """The checkpoint's layout prior, or (for a checkpoint older than the field) one fitted on the real frames its
+    training config names."""
+    if checkpoint not in _PRIORS:
+        model = load_checkpoint(checkpoint)
+        _PRIORS[checkpoint] = model.layout_prior or fit_from_training_config(
+            read_checkpoint(checkpoint)["extra"]["train_config"])
+    return _PRIORS[checkpoint]
+
+
 def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, dataset: DepthDataset) -> dict[str, Any]:
     predictor = Predictor(checkpoint, threads=threads, inference_height=None if height == "native" else int(height),
                           warn=lambda message: None)
-    ground, sky = GroundCheck(), SkyCheck()
-
-    def both(sample, pred, mask):
-        ground(sample, pred, mask)
-        sky(sample, pred, mask)
+    predictor.layout_prior = layout_prior(checkpoint)
+    sky = RealSkyCheck() if vset.real else SkyCheck()
     start = time.perf_counter()
-    summary, _ = evaluate(predictor, dataset, on_frame=both)
+    summary, _ = evaluate(predictor, dataset, on_frame=sky)
     fused = summary["uncertainty"].get("fused", {})
-    return {"set": vset.name, "height": height, "frames": summary["frames_scored"], **cue_row(summary),
-            "ground": {k: v for k, v in ground.summary().items() if k != "per_frame"},
-            "ground_per_frame": ground.summary().get("per_frame", []),
-            "sky": sky.summary() if not vset.real else None, "gate": fused.get("gate", []),
+    regions = summary["regions"]
+    return {"set": vset.name, "height": height, "frames": summary["frames_scored"], "real": vset.real,
+            "training": vset.training,
+            **cue_row(summary), "regions": regions,
+            "sky": {k: v for k, v in sky.summary().items() if k != "per_frame"}, "gate": fused.get("gate", []),
             "out_of_band": predictor.out_of_band, "seconds": time.perf_counter() - start}
 
 
-def speed(checkpoint: Path, old: Path | None, repeats: int = 15) -> dict[str, Any]:
-    """Median predict() time (onnxruntime, 1 thread, a 375x1242 frame): the model at its default height against the
-    old default setting (the old model at 192 rows), alternating."""
+def region(row: dict[str, Any], name: str, cue: str, metric: str = "abs_rel") -> float:
+    """A region table's value (NaN where the region has no pixel)."""
+    return row["regions"].get(name, {}).get(cue, {}).get(metric, math.nan)
+
+
+def speed(checkpoint: Path, baseline: Path | None, repeats: int = 15) -> dict[str, Any]:
+    """Median predict() time (onnxruntime, 1 thread, a 375x1242 frame): the model and the baseline, each at its own
+    default height, alternating."""
     from gvdepth_core.geometry import Camera
 
     camera = Camera(721.5, 721.5, 609.6, 172.9, 1242, 375, 1.65, 0.0)
     image = np.random.default_rng(0).integers(0, 256, (375, 1242, 3), dtype=np.uint8)
     new = Predictor(checkpoint, backend="onnxruntime", threads=1, warn=lambda m: None)
-    ref = Predictor(old or checkpoint, backend="onnxruntime", threads=1, inference_height=192, warn=lambda m: None)
-    times: dict[str, list[float]] = {"default": [], "old_192": []}
+    ref = Predictor(baseline or checkpoint, backend="onnxruntime", threads=1, warn=lambda m: None)
+    times: dict[str, list[float]] = {"default": [], "baseline": []}
     for _ in range(3):
         new.predict(image, camera), ref.predict(image, camera)
     for _ in range(repeats):
-        for key, predictor in (("default", new), ("old_192", ref)):
+        for key, predictor in (("default", new), ("baseline", ref)):
             start = time.perf_counter()
             predictor.predict(image, camera)
             times[key].append((time.perf_counter() - start) * 1000)
     med = {k: float(np.median(v)) for k, v in times.items()}
-    return {"default_height": new.inference_height, "default_ms": med["default"], "old_192_ms": med["old_192"],
-            "ratio": med["default"] / med["old_192"]}
+    return {"default_height": new.inference_height, "baseline_height": ref.inference_height,
+            "default_ms": med["default"], "baseline_ms": med["baseline"], "ratio": med["default"] / med["baseline"]}
 
 
 def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict | None) -> list[dict[str, Any]]:
@@ -133,67 +159,124 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
 
     def add(what, value, target, met):
         out.append({"what": what, "value": value, "target": target, "met": bool(met)})
+    for r in (r for r in rows if r["training"]):
+        fused, obstacles = r["fused"]["abs_rel"], region(r, "obstacles", "fused")
+        add(f"training fit: fused / obstacles, {r['set']}", f"{fused:.3f} / {obstacles:.3f}", "≤ 0.08 / ≤ 0.12",
+            fused <= 0.08 and obstacles <= 0.12)
+    r = at.get(("kitti_depth_gt", default_height))
+    if r:
+        values = (r["fused"]["abs_rel"], region(r, "obstacles", "fused"), region(r, "near_obstacles", "fused"))
+        add("kitti_depth_gt fused / obstacles / near obstacles", " / ".join(f"{v:.3f}" for v in values),
+            "≤ 0.10 / ≤ 0.15 / ≤ 0.15", values[0] <= 0.10 and values[1] <= 0.15 and values[2] <= 0.15)
     later = at.get(("kitti_raw_later", default_height))
     if later:
-        add("fused A.Rel / δ1, kitti_raw_later, default height", f"{later['fused']['abs_rel']:.3f} / {later['fused']['a1']:.3f}",
-            "≤ 0.10 / ≥ 0.90", later["fused"]["abs_rel"] <= 0.10 and later["fused"]["a1"] >= 0.90)
-    for name, limit in (("kitti_depth_gt", 0.15), ("ddad_scene_01", 0.13)):
+        add("kitti_raw_later (frames 60-76) fused, δ1", f"{later['fused']['abs_rel']:.3f}, {later['fused']['a1']:.3f}",
+            "≤ 0.10, ≥ 0.90", later["fused"]["abs_rel"] <= 0.10 and later["fused"]["a1"] >= 0.90)
+    r = at.get(("ddad_scene_01", default_height))
+    if r:
+        near = region(r, "near_obstacles", "fused")
+        add("ddad_scene_01 (zero-shot) fused / near obstacles", f"{r['fused']['abs_rel']:.3f} / {near:.3f}",
+            "≤ 0.20 / ≤ 0.25", r["fused"]["abs_rel"] <= 0.20 and near <= 0.25)
+    held_out = sorted({r["set"] for r in rows if r["real"] and not r["training"]})
+    for name in held_out:
         r = at.get((name, default_height))
-        if r:
-            add(f"fused A.Rel, {name}, default height", f"{r['fused']['abs_rel']:.3f}", f"≤ {limit}", r["fused"]["abs_rel"] <= limit)
-    real = sorted({r["set"] for r in rows if not r["set"].startswith("synthetic")})
-    for name in real:
-        r = at.get((name, default_height))
-        if r and r["ground"].get("frames"):
-            ratio = r["ground"]["vertical_over_analytic"]
-            add(f"vertical / analytic A.Rel on ground pixels, {name}", f"{ratio:.2f}× ({r['ground']['vertical']:.3f} / "
-                f"{r['ground']['analytic']:.3f})", "≤ 1.5×", ratio <= 1.5)
-    for name in real:
+        if not r:
+            continue
+        for which in ("obstacles", "near_obstacles"):
+            model, prior = region(r, which, "fused"), region(r, which, "prior")
+            add(f"{which.replace('_', ' ')} against the layout prior, {name}", f"{model:.3f} vs {prior:.3f}",
+                "better than the prior", model < prior)
+        fused, analytic = region(r, "ground", "fused"), region(r, "ground", "analytic")
+        add(f"fused on ground pixels / analytic, {name}", f"{fused / analytic:.2f}× ({fused:.3f} / {analytic:.3f})",
+            "≤ 1.3×", fused <= 1.3 * analytic)
+    r = at.get(("ddad_scene_01", default_height))
+    if r and r["sky"].get("sky_pixels"):
+        add("real sky (blue, no return, top 30%) published nearer than max_depth, ddad_scene_01",
+            f"{r['sky']['published_fused']:.1%} (median {r['sky']['median_published_depth_m']:.0f} m)", "≤ 5%",
+            r["sky"]["published_fused"] <= 0.05)
+    for name in held_out:
         values = [at[(name, h)]["fused"]["abs_rel"] for h in HEIGHTS if (name, h) in at]
-        if values:
+        if len(values) > 1:
             spread = max(values) / min(values)
             add(f"spread over 128/192/256/native, {name}", f"{spread:.2f}× ({min(values):.3f}-{max(values):.3f})",
                 "≤ 1.1×", spread <= 1.1)
-    for name in real:
+    for name in held_out:
         r = at.get((name, default_height))
         if r:
             best = min(r["focal"]["abs_rel"], r["vertical"]["abs_rel"])
             add(f"fused ≤ the better cue, {name}", f"{r['fused']['abs_rel']:.3f} vs {best:.3f}", "fused ≤ best cue",
                 r["fused"]["abs_rel"] <= best)
-    for name in real:
-        r = at.get((name, default_height))
-        if r:
             add(f"fused AURG (A.Rel), {name}", f"{r['fused']['aurg']:.4f}", "> 0", r["fused"]["aurg"] > 0)
-    sky = [r["sky"] for r in rows if r["height"] == default_height and r["sky"] and r["sky"]["sky_pixels"]]
+    sky = [r["sky"] for r in rows if r["height"] == default_height and r["set"].startswith("synthetic")
+           and r["sky"].get("sky_pixels")]
     if sky:
         share = sum(s["published_fused"] * s["sky_pixels"] for s in sky) / sum(s["sky_pixels"] for s in sky)
         add("synthetic sky pixels published nearer than max_depth (fused, all presets)", f"{share:.2%}", "≤ 1%", share <= 0.01)
     if speed_result:
-        add("speed: default model at its default height / old default (192×640)",
-            f"{speed_result['ratio']:.2f}× ({speed_result['default_ms']:.1f} / {speed_result['old_192_ms']:.1f} ms)",
-            "≤ 1.10×", speed_result["ratio"] <= 1.10)
+        add("speed: the model at its default height / the baseline at its own",
+            f"{speed_result['ratio']:.2f}× ({speed_result['default_ms']:.1f} / {speed_result['baseline_ms']:.1f} ms)",
+            "≤ 1.3×", speed_result["ratio"] <= 1.3)
     return out
 
 
 def previews(models: dict[str, Path], sets: list[ValidationSet], datasets: dict[str, DepthDataset], out: Path) -> Path:
-    """One real frame per real set: the image, then each model's fused depth at its default height (black: NaN,
-    i.e. beyond max_depth or no answer), for people to look at the sky, the road and the objects."""
+    """One frame per held-out real set: per model (side by side) the image, the LiDAR points and the fused depth at
+    its default height in one colour range per image, and σ/D (preview.depth_panel; black is NaN: beyond
+    max_depth, e.g. the sky, or no answer)."""
     import cv2
 
-    from gvdepth_core.preview import colorize_depth, side_by_side
+    from gvdepth_core.preview import depth_panel
 
     predictors = {name: Predictor(path, threads=2, warn=lambda m: None) for name, path in models.items()}
     tiles = []
-    for vset in (s for s in sets if s.real):
+    for vset in (s for s in sets if s.real and not s.training):
         dataset = datasets[vset.name]
         sample = dataset[len(dataset) // 2]
-        rows = [sample.image[..., ::-1].copy()]
+        panels = []
         for name, predictor in predictors.items():
-            rows.append(colorize_depth(predictor.predict(sample.image, sample.camera).depth))
-        for row, label in zip(rows, [f"{vset.name} {sample.name}"] + list(predictors)):
-            cv2.putText(row, label, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * row.shape[1] / 1242, (255, 255, 255), 2)
-        tiles.append(cv2.resize(side_by_side(*rows), (960, round(960 * sum(r.shape[0] / r.shape[1] for r in rows)))))
-    cv2.imwrite(str(out), np.concatenate(tiles, 0))
+            pred = predictor.predict(sample.image, sample.camera)
+            panel = depth_panel(sample.image, sample.depth, pred.depth, pred.relative_uncertainty, width=640)
+            cv2.putText(panel, f"{vset.name} {sample.name}: {name}", (6, 36), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                        (255, 255, 255), 1)
+            panels.append(np.pad(panel, ((0, 6), (0, 6), (0, 0))))
+        tiles.append(np.concatenate(panels, 1))
+    width = max(t.shape[1] for t in tiles)
+    cv2.imwrite(str(out), np.concatenate([np.pad(t, ((0, 0), (0, width - t.shape[1]), (0, 0))) for t in tiles], 0))
+    return out
+
+
+def point_clouds(models: dict[str, Path], sample, out: Path) -> Path:
+    """The published point cloud of one real frame per model, seen from the side (forward distance against height
+    above the ground) and from above: what the points topic shows, sky included where it is published."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    from gvdepth_core.geometry import backproject, height_above_ground
+
+    fig, axes = plt.subplots(2, len(models), figsize=(6 * len(models), 8), squeeze=False)
+    cam = sample.camera.tensor()[None]
+    for column, (name, path) in enumerate(models.items()):
+        pred = Predictor(path, threads=2, warn=lambda m: None).predict(sample.image, sample.camera)
+        depth = torch.from_numpy(np.nan_to_num(pred.depth, nan=0.0))[None, None]
+        points = backproject(depth, cam)
+        height = height_above_ground(points, cam)[0].numpy()
+        x, z = points[0, 0].numpy(), points[0, 2].numpy()
+        keep = np.isfinite(pred.depth)
+        keep[::3] = False  # every third row left out: enough to see, light to draw
+        colours = sample.image[keep] / 255.0
+        share = np.isfinite(pred.depth[: int(0.3 * keep.shape[0])]).mean()
+        axes[0, column].scatter(z[keep], height[keep], s=0.2, c=colours)
+        axes[0, column].set(xlim=(0, 80), ylim=(-2, 25), xlabel="forward (m)", ylabel="height above ground (m)",
+                            title=f"{name}: side view ({share:.0%} of the top 30% published)")
+        axes[1, column].scatter(x[keep], z[keep], s=0.2, c=colours)
+        axes[1, column].set(xlim=(-30, 30), ylim=(0, 80), xlabel="right (m)", ylabel="forward (m)", title="top view")
+    fig.suptitle(f"published points (fused depth ≤ max_depth), {sample.name}")
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
     return out
 
 
@@ -207,17 +290,29 @@ def markdown(report: dict[str, Any]) -> str:
     lines += ["", "## Targets", "", "| what | measured | target | met |", "|---|---|---|---|"]
     lines += [f"| {t['what']} | {t['value']} | {t['target']} | {'yes' if t['met'] else '**no**'} |" for t in report["targets"]]
     for model, rows in report["models"].items():
-        lines += ["", f"## {model}", "", "| set | height | frames | fused | focal | vertical | AUSE / AURG fused | "
-                  "AURG focal / vertical | ground: vertical / fused / analytic |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += ["", f"## {model}", "", "A.Rel / RMS (m) / δ1 over every scored pixel (frames averaged):", "",
+                  "| set | height | frames | fused | focal | vertical | AUSE / AURG fused | AURG focal / vertical |",
+                  "|---|---|---|---|---|---|---|---|"]
         for r in rows:
             cells = [f"{r[c]['abs_rel']:.3f} / {r[c]['rmse']:.2f} / {r[c]['a1']:.3f}" for c in ("fused", "focal", "vertical")]
-            g = r["ground"]
-            ground = f"{g['vertical']:.3f} / {g['fused']:.3f} / {g['analytic']:.3f}" if g.get("frames") else "-"
             note = " (outside band)" if r["out_of_band"] else ""
             lines.append(f"| {r['set']} | {r['height']}{note} | {r['frames']} | " + " | ".join(cells)
                          + f" | {r['fused']['ause']:.3f} / {r['fused']['aurg']:.3f} | {r['focal']['aurg']:.3f} / "
-                         f"{r['vertical']['aurg']:.3f} | {ground} |")
-        sky = [r for r in rows if r["sky"] and r["sky"]["sky_pixels"]]
+                         f"{r['vertical']['aurg']:.3f} |")
+        real = [r for r in rows if r["real"]]
+        if real:
+            lines += ["", "By region, A.Rel (pixels pooled): ground against the analytic h/θ depth; obstacles and near "
+                      "obstacles per cue against the layout prior. Real sky: blue pixels without a LiDAR return in the "
+                      "image's top 30%, the share published nearer than max_depth (fused).", "",
+                      "| set | height | ground: fused / vertical / analytic | obstacles: fused / focal / vertical / prior | "
+                      "near obstacles: fused / focal / vertical / prior | real sky published |", "|---|---|---|---|---|---|"]
+            for r in real:
+                ground = " / ".join(f"{region(r, 'ground', c):.3f}" for c in ("fused", "vertical", "analytic"))
+                obstacles = " / ".join(f"{region(r, 'obstacles', c):.3f}" for c in ("fused", "focal", "vertical", "prior"))
+                near = " / ".join(f"{region(r, 'near_obstacles', c):.3f}" for c in ("fused", "focal", "vertical", "prior"))
+                sky = f"{r['sky']['published_fused']:.1%}" if r["sky"].get("sky_pixels") else "-"
+                lines.append(f"| {r['set']} | {r['height']} | {ground} | {obstacles} | {near} | {sky} |")
+        sky = [r for r in rows if not r["real"] and r["sky"].get("sky_pixels")]
         if sky:
             lines += ["", "Synthetic sky pixels published nearer than max_depth (fused / focal / vertical):", "",
                       "| set | height | sky pixels | fused | focal | vertical |", "|---|---|---|---|---|---|"]
@@ -233,13 +328,18 @@ def markdown(report: dict[str, Any]) -> str:
         lines += ["", "## Previews", "", f"![previews]({report['preview']}) — per real set, the image and then each "
                   "model's fused depth at its default height (turbo on inverse depth, red near; black is NaN: beyond "
                   "max_depth, e.g. the sky)."]
+    if report.get("points"):
+        lines += ["", "## Point clouds", "", f"![points]({report['points']}) — the published points of DDAD scene_01's "
+                  "first frame per model, from the side and from above (every point is a pixel with a fused depth "
+                  "≤ max_depth; the real sky should publish none)."]
     if report.get("speed"):
         s = report["speed"]
-        lines += ["", "## Speed", "", f"onnxruntime, 1 thread, 375×1242 input, medians of 15 alternating runs: default "
-                  f"({s['default_height']} rows) {s['default_ms']:.1f} ms, old default (192 rows) {s['old_192_ms']:.1f} ms, "
-                  f"ratio {s['ratio']:.2f}."]
-    lines += ["", "## Ablations", "", "What each training choice bought: `docs/results/ablations.md` (`bench/ablations.py`, "
-              "short fine-tunes of this recipe with one choice changed, scored on the same real validation frames)."]
+        lines += ["", "## Speed", "", f"onnxruntime, 1 thread, 375×1242 input, medians of 15 alternating runs: the model "
+                  f"({s['default_height']} rows) {s['default_ms']:.1f} ms, the baseline ({s['baseline_height']} rows) "
+                  f"{s['baseline_ms']:.1f} ms, ratio {s['ratio']:.2f}."]
+    lines += ["", "## Recipe candidates", "", "What each training choice bought: `docs/results/recipe_candidates.md` "
+              "(`bench/ablations.py`, fine-tunes of one step budget with one choice changed, scored by the training fit "
+              "and on the same held-out frames); the previous recipe's: `docs/results/ablations.md`."]
     if report.get("notes"):
         lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
     return "\n".join(lines) + "\n"
@@ -248,7 +348,7 @@ def markdown(report: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=str(BUNDLED_CHECKPOINT))
-    parser.add_argument("--baseline", default=str(OLD_DEMO_MODEL), help="a second checkpoint to compare ('none': skip)")
+    parser.add_argument("--baseline", default=str(BASELINE_MODEL), help="a second checkpoint to compare ('none': skip)")
     parser.add_argument("--heights", default=",".join(HEIGHTS))
     parser.add_argument("--synthetic-frames", type=int, default=6)
     parser.add_argument("--threads", type=int, default=2)
@@ -266,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     models = {f"model {checkpoint.name}": checkpoint}
     if args.baseline != "none" and Path(args.baseline).is_file() and Path(args.baseline).resolve() != checkpoint.resolve():
         models[f"baseline {Path(args.baseline).name}"] = Path(args.baseline)
-    jobs = [(m, s, h) for m in models for s in sets for h in (heights if s.real else [default_height])]
+    jobs = [(m, s, h) for m in models for s in sets for h in (heights if s.real and not s.training else [default_height])]
     results: dict[str, list] = {m: [] for m in models}
     datasets = {s.name: s.build() for s in sets}
     for model, vset, height in tqdm(jobs, unit="run", dynamic_ncols=True):
@@ -277,13 +377,16 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     preview = previews(models, sets, datasets, out.parent / f"{out.name}_preview.png")
+    clouds = None
+    if "ddad_scene_01" in datasets:
+        clouds = point_clouds(models, datasets["ddad_scene_01"][0], out.parent / f"{out.name}_points_ddad.png").name
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
     report = {"checkpoint": str(checkpoint.relative_to(REPO) if checkpoint.is_relative_to(REPO) else checkpoint),
               "commit": commit, "date": time.strftime("%Y-%m-%d"), "default_height": int(default_height),
               "sets": {s.name: s.describe for s in sets}, "models": results,
               "targets": targets(rows, default_height, speed_result), "speed": speed_result,
               "gate": {"set": "kitti_raw_later", "height": default_height, "rows": gate_row["gate"]} if gate_row else None,
-              "preview": preview.name,
+              "preview": preview.name, "points": clouds,
               "notes": Path(args.notes).read_text().strip().splitlines() if args.notes else []}
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
     out.with_suffix(".md").write_text(markdown(report))

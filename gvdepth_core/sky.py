@@ -8,10 +8,15 @@ label is therefore the part of the image the scan swept without a return (:func:
 """
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import cv2
 import numpy as np
 
 from .geometry import Camera
+from .predictor import Prediction
+from .scoring import CUES
 
 #: blue: B exceeds R by this much (8-bit), B ≥ G, and B above a floor (a dark blue car is not sky)
 BLUE_MARGIN = 15
@@ -63,23 +68,20 @@ class RealSkyCheck:
     ``evaluate(on_frame=...)``."""
 
     def __init__(self, top_fraction: float = 0.3):
-        from .scoring import CUES
-
         self.top_fraction = top_fraction
-        self.cues = CUES
         self.pixels = 0
         self.published = dict.fromkeys(CUES, 0)
         self.depths: list[np.ndarray] = []
         self.per_frame: list[dict[str, float]] = []
 
-    def __call__(self, sample, pred, mask: np.ndarray) -> None:
+    def __call__(self, sample, pred: Prediction, mask: np.ndarray) -> None:
         sky = sky_candidates(sample.image, sample.depth, self.top_fraction)
         count = int(sky.sum())
         if not count:
             return
         self.pixels += count
         row = {"name": sample.name, "pixels": count}
-        for cue, attr in self.cues.items():
+        for cue, attr in CUES.items():
             values = getattr(pred, attr)[sky]
             published = int(np.isfinite(values).sum())
             self.published[cue] += published
@@ -88,7 +90,7 @@ class RealSkyCheck:
         self.depths.append(fused[np.isfinite(fused)])
         self.per_frame.append(row)
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         if not self.pixels:
             return {"sky_pixels": 0}
         depths = np.concatenate(self.depths) if self.depths else np.zeros(0)
@@ -96,3 +98,66 @@ class RealSkyCheck:
                 **{f"published_{cue}": n / self.pixels for cue, n in self.published.items()},
                 "median_published_depth_m": float(np.median(depths)) if depths.size else float("nan"),
                 "per_frame": self.per_frame}
+
+
+class SkyCheck:
+    """Share of sky pixels (where the sample knows its sky) published with a depth, i.e. nearer than the
+    predictor's max_depth, for the fused depth and each cue. Use as ``evaluate(on_frame=...)``."""
+
+    def __init__(self):
+        self.sky = 0
+        self.published = dict.fromkeys(CUES, 0)
+
+    def __call__(self, sample, pred: Prediction, mask: np.ndarray) -> None:
+        if sample.sky is None or not sample.sky.any():
+            return
+        self.sky += int(sample.sky.sum())
+        for cue, attr in CUES.items():
+            self.published[cue] += int(np.isfinite(getattr(pred, attr)[sample.sky]).sum())
+
+    def summary(self) -> dict[str, Any]:
+        return {"sky_pixels": self.sky,
+                **{f"published_{cue}": (n / self.sky if self.sky else math.nan) for cue, n in self.published.items()}}
+
+
+def unobserved_top(depth: np.ndarray, camera: Camera, margin_px: int = 9) -> np.ndarray:
+    """The part of a real LiDAR frame above both the scan's upper edge and the horizon, more than ``margin_px``
+    from any return and connected to the image's top edge: where the image may show sky, walls or tree tops and
+    no GT says which (bool H x W)."""
+    returned = np.isfinite(depth) & (depth > 0)
+    if not returned.any():
+        return np.zeros_like(returned)
+    limit = min(float(np.percentile(np.nonzero(returned)[0], 0.5)), camera.horizon_row) - margin_px
+    size = 2 * margin_px + 1
+    free = ~cv2.dilate(returned.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    free[max(0, int(np.floor(limit))):] = False
+    count, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
+    touching = np.unique(labels[0][free[0]])
+    return np.isin(labels, touching) & free
+
+
+def replace_sky(sample, rng: np.random.Generator, probability: float = 0.5):
+    """With ``probability``, paint a sky over a real frame's :func:`unobserved_top` and label it sky.
+
+    Real frames cannot say where their sky is (KITTI's is mostly white, and its pale walls are as blue as a
+    clear sky), so the network learns "blue means far" from the synthetic world only, and "pale and smooth means
+    a wall a few metres away" from KITTI; a clear real sky (DDAD's) then came out at 2-70 m. Replacing the part
+    of the image no LiDAR return describes with a sky, and saying so, makes the pair consistent: what the image
+    shows there is sky. A vertical gradient of a random clear or overcast colour, with a little noise."""
+    if sample.sky is not None or rng.random() >= probability:
+        return sample
+    from dataclasses import replace
+
+    region = unobserved_top(sample.depth, sample.camera)
+    if region.sum() < 0.01 * region.size:
+        return sample
+    height = sample.image.shape[0]
+    clear = rng.random() < 0.7
+    top = np.array([rng.uniform(0.35, 0.6), rng.uniform(0.55, 0.75), rng.uniform(0.85, 1.0)]) if clear else \
+        np.full(3, rng.uniform(0.7, 1.0))
+    horizon = np.clip(top + rng.uniform(0.1, 0.3), 0, 1)
+    t = np.clip(np.arange(height) / max(sample.camera.horizon_row, 1.0), 0, 1)[:, None]
+    gradient = (top[None] * (1 - t) + horizon[None] * t)[:, None, :]  # H x 1 x 3
+    sky_rgb = np.clip(gradient + rng.normal(0, 0.01, (height, sample.image.shape[1], 3)), 0, 1)
+    image = np.where(region[..., None], (sky_rgb * 255).astype(np.uint8), sample.image)
+    return replace(sample, image=image, sky=region)

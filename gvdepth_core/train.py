@@ -20,6 +20,7 @@ import yaml
 
 from . import geometry
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view
+from .sky import replace_sky
 from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
 from .checkpoint import (ResolutionBand, checkpoint_layout_prior, checkpoint_model_config, read_checkpoint,
                          save_checkpoint)
@@ -72,6 +73,9 @@ class TrainConfig:
     copy_paste: dict[str, Any] | None = None
     #: label the sky of real LiDAR frames (:func:`~gvdepth_core.sky.no_return_sky`) for the sky loss
     real_sky: bool = False
+    #: per real LiDAR sample, the probability of painting a labelled sky over the top of the image that no return
+    #: describes (:func:`~gvdepth_core.sky.replace_sky`); 0 for never
+    sky_replacement: float = 0.0
     seed: int = 0
     threads: int = 1
     checkpoint_every: int = 200
@@ -100,6 +104,8 @@ class TrainConfig:
             from_section(PhotometricConfig, cfg.photometric, "photometric")
         if cfg.copy_paste is not None:
             from_section(CopyPasteConfig, cfg.copy_paste, "copy_paste")
+        if not 0.0 <= cfg.sky_replacement <= 1.0:
+            raise ValueError(f"sky_replacement must be a probability in [0, 1], got {cfg.sky_replacement}")
         cfg.band()  # validates inference_height
         return cfg
 
@@ -205,6 +211,8 @@ def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator, b
     firsts, seconds, grids, overlaps = [], [], [], []
     for index in indices:
         sample = samples[int(index)]
+        if cfg.sky_replacement > 0 and sample.lidar is not None:
+            sample = replace_sky(sample, rng, cfg.sky_replacement)
         if pasting is not None:
             sample = paste_random(sample, bank, pasting, rng)
         if cfg.flip and rng.random() < 0.5:

@@ -51,3 +51,32 @@ def test_the_check_counts_published_sky_in_the_top_of_the_image():
     assert summary["published_fused"] == np.isfinite(maps["depth"][sky]).mean()
     assert 0 < summary["published_fused"] < 1 and summary["published_focal"] == 1.0
     assert summary["median_published_depth_m"] == 20.0
+
+
+def test_the_unobserved_top_is_above_the_scan_and_the_horizon_and_away_from_returns():
+    from gvdepth_core.sky import unobserved_top
+
+    camera, image, depth = _frame()  # scan's upper edge row 30 (the wall), horizon row 50
+    top = unobserved_top(depth, camera, margin_px=4)
+    rows, cols = np.nonzero(top)
+    assert rows.max() == 30 - 4 - 1  # above the scan's edge less the margin
+    # everything above that, the wall's upper part too: no return says what it is (the scan does not reach it)
+    assert top[:26].all() and not top[26:].any()
+    assert not unobserved_top(np.full_like(depth, np.nan), camera).any()
+
+
+def test_sky_replacement_paints_and_labels_the_unobserved_top_of_real_frames_only():
+    from gvdepth_core.data.base import Sample
+    from gvdepth_core.sky import replace_sky, unobserved_top
+
+    camera, image, depth = _frame()
+    real = Sample("real", image, camera, depth)
+    rng = np.random.default_rng(0)
+    out = replace_sky(real, rng, probability=1.0)
+    region = unobserved_top(depth, camera)
+    assert np.array_equal(out.sky, region) and region.any()
+    assert (out.image[~region] == image[~region]).all() and not (out.image[region] == image[region]).all()
+    assert np.array_equal(out.depth, depth, equal_nan=True)  # GT untouched: no return was there
+    assert replace_sky(real, rng, probability=0.0) is real
+    synthetic = Sample("synthetic", image, camera, depth, sky=np.zeros((100, 200), bool))
+    assert replace_sky(synthetic, rng, probability=1.0) is synthetic  # a frame that knows its sky keeps it
