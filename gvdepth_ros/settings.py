@@ -1,8 +1,8 @@
 """The node's parameters as data: names, types, defaults, ranges and docs, and one immutable settings object.
 
 No rclpy import: the node declares its parameters from :data:`PARAMETERS`, and the parameter callback
-calls :func:`validate` before swapping in a new :class:`NodeSettings`. README's parameter table is made
-from the same list (``python -m gvdepth_ros.settings``).
+calls :func:`validate` before swapping in a new :class:`NodeSettings`. docs/node.md's parameter table is made
+from the same list (``python -m gvdepth_ros.settings --write docs/node.md``; a test fails when they differ).
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ class Spec:
 
 PARAMETERS: tuple[Spec, ...] = (
     Spec("checkpoint", "", "GVDepth checkpoint path; empty = the bundled model", rebuilds_predictor=True),
-    Spec("backend", "onnxruntime", "inference backend (onnxruntime is ~1.9x faster on a CPU, see README)",
+    Spec("backend", "onnxruntime", "inference backend (onnxruntime is ~1.9x faster on a CPU, see docs/results/speed.md)",
          choices=("onnxruntime", "torch"), rebuilds_predictor=True),
     Spec("device", "cpu", "inference device", choices=("cpu", "cuda"), rebuilds_predictor=True),
     Spec("threads", 1, "intra-op threads for inference", 1, 64, rebuilds_predictor=True),
@@ -53,7 +53,7 @@ PARAMETERS: tuple[Spec, ...] = (
     Spec("points_stride", 2, "publish every n-th pixel in each direction in 'points'", 1, 64),
     Spec("points_max_range", 80.0, "drop points farther than this (m) from 'points'", 0.1, 1000.0),
     Spec("points_max_relative_uncertainty", 0.0, "drop points whose fused relative uncertainty σ/D exceeds this "
-         "(0 = keep all; see README for what each value keeps and removes)", 0.0, 100.0),
+         "(0 = keep all; docs/results/real_accuracy.md says what each value keeps and removes)", 0.0, 100.0),
     Spec("depth_max_relative_uncertainty", 0.0, "publish NaN in 'depth' where σ/D exceeds this (0 = publish all)",
          0.0, 100.0),
     Spec("points_organized", False, "keep the strided image grid in 'points' (invalid points become NaN)"),
@@ -117,5 +117,29 @@ def markdown_table() -> str:
     return "\n".join(rows)
 
 
+DOC_START, DOC_END = "<!-- parameters:", "<!-- /parameters -->"
+
+
+def documented_table(doc: str) -> str:
+    """The parameter table between the markers of a markdown document."""
+    start, end = doc.find(DOC_START), doc.find(DOC_END)
+    if start < 0 or end < 0:
+        raise ValueError(f"no parameter table between {DOC_START!r} and {DOC_END!r}")
+    return doc[doc.index("\n", start) + 1:end].strip()
+
+
+def write_table(doc: str) -> str:
+    """``doc`` with the table between its markers replaced by :func:`markdown_table`."""
+    old = documented_table(doc)
+    return doc.replace(old, markdown_table(), 1)
+
+
 if __name__ == "__main__":
-    print(markdown_table())
+    import sys
+    from pathlib import Path
+
+    if len(sys.argv) == 3 and sys.argv[1] == "--write":
+        path = Path(sys.argv[2])
+        path.write_text(write_table(path.read_text()))
+    else:
+        print(markdown_table())

@@ -1,0 +1,30 @@
+from pathlib import Path
+
+import pytest
+
+from gvdepth_ros import settings
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "node.md"
+
+
+def test_the_node_doc_lists_every_parameter_as_the_code_declares_it():
+    """docs/node.md's table is generated from PARAMETERS; regenerate it with
+    `python -m gvdepth_ros.settings --write docs/node.md` when this fails."""
+    assert settings.documented_table(DOC.read_text()) == settings.markdown_table()
+
+
+def test_the_table_writer_replaces_only_the_marked_table_and_says_when_there_is_none():
+    doc = f"intro\n\n{settings.DOC_START} generated -->\n| old |\n{settings.DOC_END}\n\nafter\n"
+    written = settings.write_table(doc)
+    assert written.startswith("intro\n\n") and written.endswith("\n\nafter\n")
+    assert settings.documented_table(written) == settings.markdown_table()
+    assert "| `camera_height` | float | `1.65` |" in written
+    with pytest.raises(ValueError, match="no parameter table"):
+        settings.documented_table("no markers here")
+
+
+def test_validation_names_the_reason():
+    assert settings.validate("camera_height", 1.5) is None
+    assert "outside" in settings.validate("camera_height", 50.0)
+    assert "unknown parameter" in settings.validate("camera_hieght", 1.5)
+    assert "at least 32" in settings.validate("inference_height", 16)
