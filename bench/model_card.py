@@ -43,10 +43,26 @@ def data_lines(train_config: dict) -> list[str]:
 
 def metric_table(rows: list[dict]) -> list[str]:
     out = ["| set | height | frames | fused | focal | vertical | fused AUSE / AURG |", "|---|---|---|---|---|---|---|"]
-    for r in rows:
+    for r in (r for r in rows if not r.get("training")):
         cells = [f"{r[c]['abs_rel']:.3f} / {r[c]['rmse']:.2f} / {r[c]['a1']:.3f}" for c in ("fused", "focal", "vertical")]
         out.append(f"| {r['set']} | {r['height']}{' (outside band)' if r['out_of_band'] else ''} | {r['frames']} | "
                    + " | ".join(cells) + f" | {r['fused']['ause']:.3f} / {r['fused']['aurg']:.3f} |")
+    return out
+
+
+def region_table(rows: list[dict], training: bool) -> list[str]:
+    """Fused A.Rel per region beside the analytic ground depth and the layout prior, at the default height."""
+    from real_accuracy import region
+
+    out = ["| set | height | all | ground (analytic) | obstacles (prior) | near obstacles (prior) | real sky published |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if not r.get("real") or bool(r.get("training")) != training:
+            continue
+        cells = [f"{region(r, name, 'fused'):.3f} ({region(r, name, reference):.3f})"
+                 for name, reference in (("ground", "analytic"), ("obstacles", "prior"), ("near_obstacles", "prior"))]
+        sky = f"{r['sky']['published_fused']:.1%}" if r["sky"].get("sky_pixels") else "-"
+        out.append(f"| {r['set']} | {r['height']} | {r['fused']['abs_rel']:.3f} | " + " | ".join(cells) + f" | {sky} |")
     return out
 
 
@@ -56,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bundle", help="write the fp16 bundled file here first")
     parser.add_argument("--card", default=str(REPO / "gvdepth_core" / "models" / "MODEL_CARD.md"))
     parser.add_argument("--results", default=str(RESULTS))
+    parser.add_argument("--config", default="configs/gvdepth_lite0_kitti_obstacles.yaml", help="the recipe it was trained with")
     args = parser.parse_args(argv)
     path = bundle(Path(args.checkpoint), Path(args.bundle)) if args.bundle else Path(args.checkpoint)
     data = read_checkpoint(path)
@@ -71,17 +88,18 @@ def main(argv: list[str] | None = None) -> int:
             f"(`vertical_row: {data['config'].get('vertical_row')}`); {params:.2f} M parameters stored as fp16. "
             "**A small CPU-trained model, not the paper's**: a few thousand real frames would do far better than the "
             "few dozen it saw.", "",
-            f"- Recipe: `gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml` (embedded in the checkpoint), "
-            f"initialised from `{cfg.get('init')}` (the synthetic-only demo model, docs/models/gvdepth_lite0_synthetic.md; "
-            f"`make init-model` restores it); {data['extra']['step']} steps, {minutes:.0f} min on the 2-core CPU "
+            f"- Recipe: `gvdepth train --config {args.config}` (embedded in the checkpoint), "
+            f"initialised from `{cfg.get('init')}`; {data['extra']['step']} steps, {minutes:.0f} min on the 2-core CPU "
             f"({cfg['threads']} threads), lr {cfg['lr']:g} → {cfg['lr_end']:g} (encoder ×{cfg['encoder_lr_scale']:g}), "
             f"at most {cfg['pixels_per_batch']} pixels per micro-batch of up to {cfg['batch_size']} samples.",
             f"- Resolution band: trained at {band['train_heights'][0]}-{band['train_heights'][1]} rows, crops "
             f"{cfg['crop_range'][0]:g}-{cfg['crop_range'][1]:g} of the image; recommended (default) inference height "
             f"{band['inference_height']} rows.",
             f"- Augmentation: flips {'on' if cfg['flip'] else 'off'} (c_x mirrored), photometric "
-            f"{'on' if cfg['photometric'] is not None else 'off'}; losses {cfg['loss_weights']} (sky: hinge toward "
-            f"{cfg['sky_depth_m']:g} m on synthetic sky pixels).", "",
+            f"{'on' if cfg['photometric'] is not None else 'off'}, copy-paste {cfg.get('copy_paste') or 'off'}, sky "
+            f"replacement on {cfg.get('sky_replacement', 0):.0%} of real samples; losses {cfg['loss_weights']} (sky: hinge "
+            f"toward {cfg['sky_depth_m']:g} m on synthetic sky{' and the real no-return sky' if cfg.get('real_sky') else ''}; "
+            f"obstacle: GT ≥ {cfg.get('obstacle_height_m', 0.3):g} m above the ground plane).", "",
             "## Training data and licence", ""] + data_lines(cfg) + [
             "", "The weights derive from KITTI data, so they inherit its non-commercial share-alike licence "
             "(CC BY-NC-SA 3.0): use them for research and evaluation, not in a commercial product. The ImageNet "
@@ -89,10 +107,17 @@ def main(argv: list[str] | None = None) -> int:
             "## Metrics on frames it never saw", "",
             f"From `docs/results/real_accuracy.md` (commit {results['commit']}). Cells: A.Rel / RMS (m) / δ1; "
             "1e-3-80 m, no median scaling. The KITTI drive's training frames are 0-54; its validation frames 60-76.", ""]
-    card += metric_table(rows) + ["", "## Targets of the real-camera issue", "", "| what | measured | target | met |",
-                                  "|---|---|---|---|"] + targets
-    card += ["", "## Reproduce", "", "```bash", "make init-model", "gvdepth train --config configs/gvdepth_lite0_kitti_real.yaml 2>&1 | tee out/train_kitti_real.log",
-             "python bench/model_card.py out/train_kitti_real/last.pt --bundle gvdepth_core/models/gvdepth_lite0_kitti.pt",
+    card += metric_table(rows)
+    card += ["", "By region (fused A.Rel, pixels pooled; ground: within 0.15 m of the h/θ plane, against the analytic "
+             "ground depth; obstacles: ≥ 0.3 m above it and < 40 m, near: < 20 m, against the layout prior of the "
+             "training frames; real sky: blue pixels without a return in the top 30%, the share published):", ""]
+    card += region_table(rows, training=False)
+    card += ["", "## Training-set fit", "", "The same metrics on the frames it trained on (not accuracy: how well it "
+             "fits what it saw):", ""] + region_table(rows, training=True)
+    card += ["", "## Targets", "", "| what | measured | target | met |", "|---|---|---|---|"] + targets
+    card += ["", "## Reproduce", "", "```bash", "make baseline-model    # the model this one was fine-tuned from",
+             f"gvdepth train --config {args.config} 2>&1 | tee out/train.log",
+             f"python bench/model_card.py {cfg.get('out_dir', 'out/train')}/last.pt --bundle gvdepth_core/models/gvdepth_lite0_kitti.pt",
              "python bench/real_accuracy.py     # then run model_card.py once more (without --bundle) for the card", "```", ""]
     Path(args.card).write_text("\n".join(card))
     print(f"wrote {args.card}" + (f" and {path}" if args.bundle else ""))

@@ -5,7 +5,7 @@
 # sky loss; the fusion takes the vertical cue on pixels it calls ground (network.fuse). Same training frames:
 # the shared drive's frames 0-54 and the 12 kitti_object frames, plus two synthetic setups.
 # Reproduce: gvdepth train --config configs/gvdepth_lite0_kitti_obstacles.yaml  (2-core CPU; see its model card)
-init: gvdepth_core/models/gvdepth_lite0_kitti.pt
+init: out/baseline/gvdepth_lite0_kitti_v1.pt  # the v1 bundled model; `make baseline-model` restores it from git history
 data:
   - {format: kitti-raw, drive: ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_sfnd_sync, frames: [0, 54], weight: 2.5}
   - {format: kitti-object, root: ../shared/data/kitti_object, weight: 2.5}

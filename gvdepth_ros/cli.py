@@ -363,8 +363,9 @@ def finetune_config(recipe, bags: list[str], params: dict, frames: str | None):
     real = sum(float(d.get("weight", 1.0)) for d in recipe.data if d["format"] != "synthetic")
     synthetic = [d for d in recipe.data if d["format"] == "synthetic"]
     bundled = bundled_checkpoint()
+    # copy-paste needs labelled objects, which a bag has none of
     return replace(recipe, data=[{**spec, "weight": real or 1.0}] + synthetic, init=str(bundled) if bundled else None,
-                   model={}, out_dir="out/finetune")
+                   model={}, out_dir="out/finetune", copy_paste=None)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:

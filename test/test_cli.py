@@ -95,6 +95,8 @@ def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_c
     from gvdepth_ros.cli import finetune_config
 
     config = smoke_config(tmp_path, '[{format: synthetic, preset: kitti, count: 2, width: 64, weight: 0.5}]')
+    # a recipe with copy-paste (the bundled one's): a bag has no labelled objects, so the fine-tune goes without
+    config.write_text(config.read_text() + "copy_paste: {probability: 0.5}\nsky_replacement: 0.3\n")
     params = tmp_path / "mine.yaml"
     params.write_text("gvdepth_node:\n  ros__parameters:\n    camera_height: 1.7\n    camera_pitch: -0.01\n")
     bag = str(REPO / "bags" / "sample_synthetic")
@@ -103,6 +105,7 @@ def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_c
     assert real == {"format": "bag", "paths": [bag], "height_m": 1.7, "pitch_rad": -0.01, "use_projection": False,
                     "frames": [0, 5], "weight": 1.0}
     assert synthetic["format"] == "synthetic" and synthetic["weight"] == 0.5
+    assert cfg.copy_paste is None and cfg.sky_replacement == 0.3
     assert main(["train", "--config", str(config), "--bag", bag, "--params", str(params), "--frames", "0:5",
                  "--init", str(tiny_checkpoint), "--steps", "1", "--out-dir", str(tmp_path / "tuned")]) == 0
     saved = read_checkpoint(tmp_path / "tuned" / "last.pt")["extra"]["train_config"]
