@@ -191,3 +191,21 @@ def test_a_model_whose_vertical_cue_calls_everything_ground_publishes_the_vertic
     out = run(model)
     sf, sy = out["sigma_focal"], out["sigma_vertical"]
     assert torch.allclose(out["depth"], (sy * out["depth_focal"] + sf * out["depth_vertical"]) / (sf + sy))
+
+
+def test_pixels_the_vertical_cue_calls_ground_get_the_exact_ground_depth_and_still_train():
+    from gvdepth_core.geometry import ground_depth_map
+
+    torch.manual_seed(0)
+    model = build_model(backbone="tiny", encoder_weights=None).train()
+    with torch.no_grad():
+        model.vertical_branch.head.bias[0] = -0.2  # offset softplus(-4)/20 ≈ 9e-4: near ground, not on it
+    image = torch.rand(1, 3, 101, 333)
+    camera = CAM.tensor()[None]
+    out = model(image, camera)
+    ground = ground_depth_map(camera, 101, 333)
+    below = torch.isfinite(ground) & (ground < 40.0)  # where 9e-4 is under 3% of the pixel's own h/d
+    assert torch.allclose(out["depth_vertical"][below], ground[below], rtol=1e-5)
+    # straight through: the depth loss still reaches the row channel, so training can lift obstacles off the ground
+    out["depth_vertical"][below].sum().backward()
+    assert model.vertical_branch.head.bias.grad[0].abs() > 0

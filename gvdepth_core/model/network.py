@@ -45,8 +45,9 @@ _LOG_SIGMA_RANGE = (-7.0, 2.0)
 # ground to within 1e-4 in h/d.
 _RELATIVE_ROW_SHARPNESS = 20.0
 _RELATIVE_ROW_INIT = -0.3
-#: A relative C_Y offset below this (in h/d: 0.6% of the depth at 10 m, 1.2% at 20 m) says "this pixel is ground".
-GROUND_OFFSET = 1e-3
+#: A relative C_Y offset below this fraction of the pixel's own h/d (the contact is within ~3% of the depth of the
+#: ground seen at its own row) says "this pixel is ground": its vertical depth is then exactly the analytic one.
+GROUND_FRACTION = 0.03
 
 
 @dataclass
@@ -238,8 +239,12 @@ class GVDepthModel(nn.Module):
             y = _upsample(self.vertical_branch(x), height, width)
             if cfg.vertical_row == "relative":
                 offset = F.softplus((_RELATIVE_ROW_SHARPNESS * y[:, :1]).clamp(min=-30.0)) / _RELATIVE_ROW_SHARPNESS
+                own = geometry.inverse_ground_ratio(v, camera).clamp(1.0 / cfg.far_ratio, 1.0 / cfg.near_ratio)
+                on_ground = offset < GROUND_FRACTION * own
+                # snapped to the pixel's own ground row where it calls it ground (far ground errs most: 0.003 in h/d
+                # is 10% at 50 m), straight through: the offset keeps its gradient, so training still moves it
+                offset = offset - (offset * on_ground).detach()
                 row = geometry.row_below(v, offset, camera, cfg.far_ratio, cfg.near_ratio)
-                on_ground = offset < GROUND_OFFSET
             else:
                 v_far, v_near = geometry.vct_bounds(camera, cfg.far_ratio, cfg.near_ratio)
                 row = v_far + (v_near - v_far) * torch.sigmoid(y[:, :1])
