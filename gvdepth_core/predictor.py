@@ -254,7 +254,7 @@ class Predictor:
         #: the model's resolution band (None for a model that records none)
         self.band = getattr(self.model, "resolution", None)
         #: the layout prior of the model's real training frames, the baseline of the region tables (None: none)
-        self.layout_prior = self.model.layout_prior
+        self.layout_prior = getattr(self.model, "layout_prior", None)
         if inference_height == MODEL_HEIGHT:
             inference_height = self.band.inference_height if self.band is not None else None
         self.inference_height = None if inference_height is None else int(inference_height)
