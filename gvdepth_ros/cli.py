@@ -36,6 +36,13 @@ def _read_params(path: str | None) -> dict:
     raise SystemExit(f"gvdepth: {path} has no <node>: ros__parameters: section")
 
 
+def _explicit_first(flag: float | None, params: dict, name: str) -> float:
+    """A flag given on the command line, else the params file's value, else the node's default."""
+    from .settings import SPECS
+
+    return float(flag if flag is not None else params.get(name, SPECS[name].default))
+
+
 def _version(module: str) -> str:
     try:
         if module == "timm":  # needs the torchvision work-around
@@ -246,8 +253,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     params = _read_params(args.params)
     options = ReplayOptions(image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
                             lidar_topic=args.lidar_topic, odom_topic=args.odom_topic, lidar_to_camera=_lidar_to_camera(args.lidar_to_camera),
-                            height_m=float(params.get("camera_height", args.camera_height)),
-                            pitch_rad=float(params.get("camera_pitch", args.camera_pitch)),
+                            height_m=_explicit_first(args.camera_height, params, "camera_height"),
+                            pitch_rad=_explicit_first(args.camera_pitch, params, "camera_pitch"),
                             use_projection=bool(params.get("use_projection_matrix", False)),
                             garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth,
                             max_relative_uncertainty=args.max_relative_uncertainty)
@@ -473,8 +480,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--odom-topic", help="nav_msgs/Odometry for per-frame pitch (camera_pitch + change from the first)")
     p.add_argument("--lidar-to-camera", help="4x4 or 3x4 matrix (numbers, or a YAML file) instead of /tf_static")
     p.add_argument("--params", help="node params YAML with camera_height and camera_pitch")
-    p.add_argument("--camera-height", type=float, default=1.65)
-    p.add_argument("--camera-pitch", type=float, default=0.0)
+    p.add_argument("--camera-height", type=float, help="camera height (m); overrides --params (default: the "
+                                                       "params file's, else 1.65)")
+    p.add_argument("--camera-pitch", type=float, help="camera pitch (rad, negative looks down); overrides --params "
+                                                      "(default: the params file's, else 0)")
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
     height_option(p)
     p.add_argument("--garg-crop", action="store_true")

@@ -110,3 +110,21 @@ def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_c
                  "--init", str(tiny_checkpoint), "--steps", "1", "--out-dir", str(tmp_path / "tuned")]) == 0
     saved = read_checkpoint(tmp_path / "tuned" / "last.pt")["extra"]["train_config"]
     assert saved["data"][0]["format"] == "bag" and saved["data"][0]["height_m"] == 1.7
+
+
+def test_replay_flags_override_the_params_file(tmp_path, tiny_checkpoint):
+    """`--params P --camera-pitch X`: the flag wins; without it the file's value; without both, the node's default."""
+    from conftest import REPO
+
+    params = tmp_path / "mine.yaml"
+    params.write_text("gvdepth_node:\n  ros__parameters:\n    camera_height: 1.7\n    camera_pitch: -0.01\n")
+    bag = str(REPO / "bags" / "sample_synthetic")
+
+    def pitches(*extra: str) -> set[float]:
+        out = tmp_path / f"replay{len(list(tmp_path.iterdir()))}.json"
+        assert main(["replay", bag, "--checkpoint", str(tiny_checkpoint), "--backend", "torch", "--json", str(out),
+                     *extra]) == 0
+        return {round(f["pitch_rad"], 6) for f in json.loads(out.read_text())["per_frame"]}
+    assert pitches("--params", str(params), "--camera-pitch", "0.02") == {0.02}
+    assert pitches("--params", str(params)) == {-0.01}
+    assert pitches() == {0.0}
