@@ -137,14 +137,15 @@ def unobserved_top(depth: np.ndarray, camera: Camera, margin_px: int = 9) -> np.
 
 
 def replace_sky(sample, rng: np.random.Generator, probability: float = 0.5):
-    """With ``probability``, paint a sky over a real frame's :func:`unobserved_top` and label it sky.
+    """With ``probability``, paint a sky over a real LiDAR frame's :func:`unobserved_top` and label it sky (beside
+    any sky label it has, e.g. :func:`no_return_sky`'s).
 
     Real frames cannot say where their sky is (KITTI's is mostly white, and its pale walls are as blue as a
     clear sky), so the network learns "blue means far" from the synthetic world only, and "pale and smooth means
     a wall a few metres away" from KITTI; a clear real sky (DDAD's) then came out at 2-70 m. Replacing the part
     of the image no LiDAR return describes with a sky, and saying so, makes the pair consistent: what the image
     shows there is sky. A vertical gradient of a random clear or overcast colour, with a little noise."""
-    if sample.sky is not None or rng.random() >= probability:
+    if sample.lidar is None or rng.random() >= probability:  # not a real LiDAR frame: the synthetic world knows its sky
         return sample
     from dataclasses import replace
 
@@ -160,4 +161,4 @@ def replace_sky(sample, rng: np.random.Generator, probability: float = 0.5):
     gradient = (top[None] * (1 - t) + horizon[None] * t)[:, None, :]  # H x 1 x 3
     sky_rgb = np.clip(gradient + rng.normal(0, 0.01, (height, sample.image.shape[1], 3)), 0, 1)
     image = np.where(region[..., None], (sky_rgb * 255).astype(np.uint8), sample.image)
-    return replace(sample, image=image, sky=region)
+    return replace(sample, image=image, sky=region if sample.sky is None else sample.sky | region)

@@ -211,7 +211,7 @@ def _batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator, b
     firsts, seconds, grids, overlaps = [], [], [], []
     for index in indices:
         sample = samples[int(index)]
-        if cfg.sky_replacement > 0 and sample.lidar is not None:
+        if cfg.sky_replacement > 0:
             sample = replace_sky(sample, rng, cfg.sky_replacement)
         if pasting is not None:
             sample = paste_random(sample, bank, pasting, rng)

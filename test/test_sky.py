@@ -66,17 +66,21 @@ def test_the_unobserved_top_is_above_the_scan_and_the_horizon_and_away_from_retu
 
 
 def test_sky_replacement_paints_and_labels_the_unobserved_top_of_real_frames_only():
+    from dataclasses import replace
+
     from gvdepth_core.data.base import Sample
     from gvdepth_core.sky import replace_sky, unobserved_top
 
     camera, image, depth = _frame()
-    real = Sample("real", image, camera, depth)
+    real = Sample("real", image, camera, depth, lidar=np.zeros((1, 3)), lidar_to_camera=np.eye(4))
     rng = np.random.default_rng(0)
     out = replace_sky(real, rng, probability=1.0)
     region = unobserved_top(depth, camera)
     assert np.array_equal(out.sky, region) and region.any()
+    labelled = replace_sky(replace(real, sky=np.eye(100, 200, dtype=bool)), rng, probability=1.0)
+    assert np.array_equal(labelled.sky, region | np.eye(100, 200, dtype=bool))  # beside the no-return label
     assert (out.image[~region] == image[~region]).all() and not (out.image[region] == image[region]).all()
     assert np.array_equal(out.depth, depth, equal_nan=True)  # GT untouched: no return was there
     assert replace_sky(real, rng, probability=0.0) is real
     synthetic = Sample("synthetic", image, camera, depth, sky=np.zeros((100, 200), bool))
-    assert replace_sky(synthetic, rng, probability=1.0) is synthetic  # a frame that knows its sky keeps it
+    assert replace_sky(synthetic, rng, probability=1.0) is synthetic  # no scan: the synthetic world knows its sky

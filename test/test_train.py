@@ -298,6 +298,13 @@ def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout
     assert sample.sky is not None and sample.sky.any() and not (sample.sky & np.isfinite(sample.depth)).any()
     synthetic = SyntheticWorld("kitti", 1, width=96, seed=0)[0]
     assert label_real_sky(synthetic) is synthetic  # the synthetic world keeps its own sky
+    # sky replacement adds to the no-return label of the same real frames (it once skipped every labelled frame)
+    from gvdepth_core.train import _batch
+
+    views = dict(height_range=(64, 64), crop_range=(1.0, 1.0), batch_size=1, real_sky=True)
+    *_, plain = _batch(samples, config(tmp_path, **views), np.random.default_rng(0))
+    *_, painted = _batch(samples, config(tmp_path, sky_replacement=1.0, **views), np.random.default_rng(0))
+    assert painted.sum() > 2 * plain.sum() and (painted | plain).sum() == painted.sum()
     result = train(config(tmp_path, steps=1, real_sky=True, data=[{**spec, "frames": [0, 1]}],
                           loss_weights={"silog": 1.0, "unc": 0.5, "sky": 0.5, "obstacle": 1.0}), progress=False)
     assert {"sky", "obstacle"} <= set(result.last_losses)
