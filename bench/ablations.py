@@ -102,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", default="192")
     parser.add_argument("--work", default=str(REPO / "out" / "ablations"))
     parser.add_argument("--out", help="output path without suffix (default: docs/results/<the suite's name>)")
+    parser.add_argument("--rescore", action="store_true",
+                        help="score the variants' checkpoints already under --work again (after a change to the "
+                             "inference code) instead of training them")
     args = parser.parse_args(argv)
     base_path, out_name, variants = SUITES[args.suite]
     args.out = args.out or str(REPO / "docs" / "results" / out_name)
@@ -123,10 +126,16 @@ def main(argv: list[str] | None = None) -> int:
         cfg = change(copy.deepcopy(base))
         cfg.update(steps=args.steps, out_dir=str(Path(args.work) / args.suite / name), checkpoint_every=args.steps)
         start = time.monotonic()
-        print(f"== {name}: {describe} ({args.steps} steps)", flush=True)
-        result = train(TrainConfig.from_dict(cfg), progress=True)
-        minutes = (time.monotonic() - start) / 60
-        rows = {s.name: summarise(score(result.checkpoint, s, args.height, 2, datasets[s.name])) for s in sets}
+        if args.rescore:
+            checkpoint = Path(cfg["out_dir"]) / "last.pt"
+            if not checkpoint.is_file():
+                parser.error(f"--rescore: {checkpoint} is missing; train the variant first")
+            minutes = results.get(name, {}).get("train_minutes", float("nan"))
+        else:
+            print(f"== {name}: {describe} ({args.steps} steps)", flush=True)
+            checkpoint = train(TrainConfig.from_dict(cfg), progress=True).checkpoint
+            minutes = (time.monotonic() - start) / 60
+        rows = {s.name: summarise(score(checkpoint, s, args.height, 2, datasets[s.name])) for s in sets}
         results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, **rows}
         write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
