@@ -1,8 +1,12 @@
 """ONNX export with the camera as a graph input: one file serves every camera and image size."""
 from __future__ import annotations
 
+import hashlib
 import io
+import logging
+import os
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -51,3 +55,60 @@ def export_graph(module: torch.nn.Module, output_names: tuple[str, ...], path: s
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_bytes(data)
     return data
+
+
+_log = logging.getLogger("gvdepth.export")
+#: the sources whose code shapes an exported graph: a change to any of them changes the cache key
+_GRAPH_SOURCES = ("model/network.py", "model/encoders.py", "geometry.py", "predictor.py", "export.py")
+
+
+def cache_dir() -> Path:
+    """Where exported graphs are kept: ``$GVDEPTH_CACHE_DIR``, else ``$XDG_CACHE_HOME/gvdepth``, else
+    ``~/.cache/gvdepth``."""
+    root = os.environ.get("GVDEPTH_CACHE_DIR")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gvdepth"
+
+
+def graph_key(module: torch.nn.Module, output_names: tuple[str, ...], *settings: object) -> str:
+    """What an exported graph depends on: every parameter and buffer of ``module`` (the checkpoint's content and
+    the graph's own constants, e.g. max_depth), the output names, ``settings``, the code that builds the graph
+    and the torch / onnx / onnxruntime versions."""
+    import onnx
+    import onnxruntime
+
+    digest = hashlib.blake2b(digest_size=16)
+    for name, tensor in list(module.state_dict(keep_vars=False).items()) + \
+            [(f"buffer:{n}", b) for n, b in module.named_buffers() if n not in module.state_dict()]:
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    here = Path(__file__).resolve().parent
+    for source in _GRAPH_SOURCES:
+        digest.update((here / source).read_bytes())
+    digest.update(repr((output_names, settings, ONNX_OPSET, torch.__version__, onnx.__version__,
+                        onnxruntime.__version__)).encode())
+    return digest.hexdigest()
+
+
+def cached_graph(module: torch.nn.Module, output_names: tuple[str, ...], load: Callable[[bytes], object],
+                 *settings: object, directory: Path | None = None) -> object:
+    """``load(graph bytes)`` of the exported graph, from the cache when a graph with the same :func:`graph_key` is
+    there; exported (and kept) otherwise. A cached file that fails to load is rebuilt, with a log line; a cache
+    that cannot be written is skipped, with a log line."""
+    directory = directory or cache_dir()
+    path = directory / f"{graph_key(module, output_names, *settings)}.onnx"
+    if path.is_file():
+        try:
+            return load(path.read_bytes())
+        except Exception as err:  # onnxruntime raises its own types for a truncated or corrupt graph
+            _log.warning("cached ONNX graph %s does not load (%s); exporting it again", path, err)
+    data = export_graph(module, output_names)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(f".{os.getpid()}.partial")
+        partial.write_bytes(data)
+        partial.replace(path)  # atomic: a concurrent reader sees the whole file or none
+    except OSError as err:
+        _log.warning("cannot keep the exported ONNX graph in %s (%s); exporting it on every start", directory, err)
+    return load(data)

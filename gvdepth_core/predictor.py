@@ -273,14 +273,16 @@ class Predictor:
     def _make_session(self):
         import onnxruntime as ort
 
-        from .export import export_graph
+        from .export import cached_graph
 
         options = ort.SessionOptions()
         if self.threads is not None:
             options.intra_op_num_threads = int(self.threads)
             options.inter_op_num_threads = 1
         providers = ["CUDAExecutionProvider", "CPUExecutionProvider"] if self.device == "cuda" else ["CPUExecutionProvider"]
-        return ort.InferenceSession(export_graph(self._graph.cpu(), ("maps",)), options, providers=providers)
+        # exported once per checkpoint, code and runtime versions, and kept on disk: a second start skips the export
+        return cached_graph(self._graph.cpu(), ("maps",),
+                            lambda graph: ort.InferenceSession(graph, options, providers=providers))
 
     # ---------------------------------------------------------------------------------------------
     def inference_camera(self, camera: Camera) -> Camera:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,8 @@ KITTI_OBJECT = SHARED_DATA / "kitti_object" / "training"
 # Tests are single-threaded and must not reach the network.
 torch.set_num_threads(1)
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+# exported ONNX graphs are cached in a folder of the run's own (node subprocesses inherit it), not ~/.cache
+os.environ.setdefault("GVDEPTH_CACHE_DIR", tempfile.mkdtemp(prefix="gvdepth-cache-"))
 
 
 def smoke_config(folder: Path, data: str) -> Path:

@@ -28,3 +28,47 @@ def test_one_onnx_file_serves_two_cameras_and_sizes(tmp_path):
             np.testing.assert_allclose(array, expected[name].numpy(), rtol=1e-4, atol=1e-4 * float(expected[name].abs().max()))
         outputs.append(got[0])
     assert outputs[0].shape != outputs[1].shape
+
+
+def test_the_exported_graph_is_cached_by_content_and_a_corrupt_cache_is_rebuilt(tmp_path, tiny_checkpoint, monkeypatch,
+                                                                               caplog):
+    import numpy as np
+
+    from gvdepth_core import export
+    from gvdepth_core.geometry import Camera
+    from gvdepth_core.predictor import Predictor
+
+    monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / "cache"))
+    image = np.random.default_rng(0).integers(0, 256, (48, 160, 3), dtype=np.uint8)
+    camera = Camera(150.0, 150.0, 80.0, 24.0, 160, 48, 1.65, 0.0)
+    first = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None).predict(image, camera).depth
+    [cached] = list((tmp_path / "cache").glob("*.onnx"))
+
+    def no_export(*args, **kwargs):
+        raise AssertionError("exported again although the cache holds the graph")
+    monkeypatch.setattr(export, "export_graph", no_export)
+    again = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None).predict(image, camera).depth
+    np.testing.assert_array_equal(np.nan_to_num(first), np.nan_to_num(again))
+    monkeypatch.undo()
+    monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / "cache"))
+
+    # another setting baked into the graph (max_depth) is another graph
+    Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None, max_depth_m=30.0)
+    assert len(list((tmp_path / "cache").glob("*.onnx"))) == 2
+
+    cached.write_bytes(cached.read_bytes()[:1000])  # cut short
+    with caplog.at_level("WARNING", logger="gvdepth.export"):
+        rebuilt = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None).predict(image, camera).depth
+    assert "does not load" in caplog.text and cached.stat().st_size > 1000
+    np.testing.assert_array_equal(np.nan_to_num(first), np.nan_to_num(rebuilt))
+
+
+def test_a_cache_that_cannot_be_written_is_skipped_with_a_log_line(tmp_path, tiny_model, caplog):
+    from gvdepth_core.export import cached_graph
+    from gvdepth_core.model import OnnxWrapper, OUTPUT_NAMES
+
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    with caplog.at_level("WARNING", logger="gvdepth.export"):
+        graph = cached_graph(OnnxWrapper(tiny_model), OUTPUT_NAMES, lambda data: data, directory=blocked)
+    assert isinstance(graph, bytes) and len(graph) > 1000 and "cannot keep" in caplog.text
