@@ -72,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bundle", help="write the fp16 bundled file here first")
     parser.add_argument("--card", default=str(REPO / "gvdepth_core" / "models" / "MODEL_CARD.md"))
     parser.add_argument("--results", default=str(RESULTS))
+    parser.add_argument("--note", help="a paragraph under the title (e.g. whether it is the default, and why)")
     parser.add_argument("--config", default="configs/gvdepth_lite0_kitti_obstacles.yaml", help="the recipe it was trained with")
     args = parser.parse_args(argv)
     path = bundle(Path(args.checkpoint), Path(args.bundle)) if args.bundle else Path(args.checkpoint)
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             f"Fusion representation, EfficientNet-Lite0 encoder, the default CPU decoder, relative C_Y "
             f"(`vertical_row: {data['config'].get('vertical_row')}`); {params:.2f} M parameters stored as fp16. "
             "**A small CPU-trained model, not the paper's**: a few thousand real frames would do far better than the "
-            "few dozen it saw.", "",
+            "few dozen it saw.", ""] + ([args.note, ""] if args.note else []) + [
             f"- Recipe: `gvdepth train --config {args.config}` (embedded in the checkpoint), "
             f"initialised from `{cfg.get('init')}`; {data['extra']['step']} steps, {minutes:.0f} min on the 2-core CPU "
             f"({cfg['threads']} threads), lr {cfg['lr']:g} → {cfg['lr_end']:g} (encoder ×{cfg['encoder_lr_scale']:g}), "

@@ -241,7 +241,8 @@ def previews(models: dict[str, Path], sets: list[ValidationSet], datasets: dict[
             panels.append(np.pad(panel, ((0, 6), (0, 6), (0, 0))))
         tiles.append(np.concatenate(panels, 1))
     width = max(t.shape[1] for t in tiles)
-    cv2.imwrite(str(out), np.concatenate([np.pad(t, ((0, 0), (0, width - t.shape[1]), (0, 0))) for t in tiles], 0))
+    cv2.imwrite(str(out), np.concatenate([np.pad(t, ((0, 0), (0, width - t.shape[1]), (0, 0))) for t in tiles], 0),
+                [cv2.IMWRITE_JPEG_QUALITY, 85])
     return out
 
 
@@ -325,9 +326,10 @@ def markdown(report: dict[str, Any]) -> str:
         lines += [f"| {g['max_relative_uncertainty']:g} | {g['kept']:.1%} | {g['abs_rel_kept']:.3f} | {g['abs_rel_removed']:.3f} | "
                   f"{g['abs_rel_all']:.3f} |" for g in gate["rows"]]
     if report.get("preview"):
-        lines += ["", "## Previews", "", f"![previews]({report['preview']}) — per real set, the image and then each "
-                  "model's fused depth at its default height (turbo on inverse depth, red near; black is NaN: beyond "
-                  "max_depth, e.g. the sky)."]
+        lines += ["", "## Previews", "", f"![previews]({report['preview']}) — per held-out real set and model (side by "
+                  "side): the image, the LiDAR points and the fused depth at the default height in one log colour range "
+                  "per image (the bar below them, red near), then σ/D; black is NaN: beyond max_depth (e.g. the sky) or "
+                  "no answer."]
     if report.get("points"):
         lines += ["", "## Point clouds", "", f"![points]({report['points']}) — the published points of DDAD scene_01's "
                   "first frame per model, from the side and from above (every point is a pixel with a fused depth "
@@ -376,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     gate_row = next((r for r in rows if r["set"] == "kitti_raw_later" and r["height"] == default_height), None)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    preview = previews(models, sets, datasets, out.parent / f"{out.name}_preview.png")
+    preview = previews(models, sets, datasets, out.parent / f"{out.name}_preview.jpg")  # JPEG: a tenth of the PNG
     clouds = None
     if "ddad_scene_01" in datasets:
         clouds = point_clouds(models, datasets["ddad_scene_01"][0], out.parent / f"{out.name}_points_ddad.png").name
