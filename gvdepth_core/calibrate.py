@@ -105,11 +105,6 @@ class Calibration:
                 "per_frame": [{**asdict(f), "pitch_deg": math.degrees(f.pitch_rad) if f.ok else None}
                               for f in self.frames]}
 
-    def params_yaml(self, node_name: str = "gvdepth_node") -> str:
-        return (f"# From `gvdepth calibrate`: median of {sum(f.ok for f in self.frames)} frames.\n"
-                f"# {PITCH_CONVENTION}\n{node_name}:\n  ros__parameters:\n"
-                f"    camera_height: {self.height_m:.4f}\n    camera_pitch: {self.pitch_rad:.6f}\n")
-
     def histogram(self, path: str | Path) -> Path:
         import matplotlib
 

@@ -24,16 +24,10 @@ EXAMPLES = {
 }
 
 def _read_params(path: str | None) -> dict:
-    """camera_height / camera_pitch from a node params YAML."""
-    if not path:
-        return {}
-    import yaml
+    """A node params file's values (validated as the node validates them), {} without one."""
+    from .settings import read_params_file
 
-    data = yaml.safe_load(Path(path).read_text()) or {}
-    for node in data.values():
-        if isinstance(node, dict) and "ros__parameters" in node:
-            return node["ros__parameters"]
-    raise SystemExit(f"gvdepth: {path} has no <node>: ros__parameters: section")
+    return read_params_file(path) if path else {}
 
 
 def _explicit_first(flag: float | None, params: dict, name: str) -> float:
@@ -310,7 +304,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         print(f"histogram: {result.histogram(args.histogram)}")
     if args.write_params:
         Path(args.write_params).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.write_params).write_text(result.params_yaml())
+        from gvdepth_core.calibrate import PITCH_CONVENTION
+
+        from .settings import params_file_text
+
+        Path(args.write_params).write_text(params_file_text(
+            {"camera_height": round(result.height_m, 4), "camera_pitch": round(result.pitch_rad, 6)},
+            (f"From `gvdepth calibrate`: median of {sum(f.ok for f in result.frames)} frames.", PITCH_CONVENTION)))
         print(f"params: {args.write_params}")
     print(run.summary_line())
     return _exit_code(run, report["frames_used"])

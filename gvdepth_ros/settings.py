@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, make_dataclass, replace
+from pathlib import Path
 from typing import Any
 
 
@@ -117,6 +118,49 @@ def markdown_table() -> str:
     return "\n".join(rows)
 
 
+#: the node's name in params files (``<node>: ros__parameters: ...``)
+NODE_NAME = "gvdepth_node"
+
+
+def read_params_file(path: str | Path) -> dict[str, Any]:
+    """The ``ros__parameters`` of a node params file, each value validated as the node would (an unknown name or
+    a bad value is a ValueError naming it). The node's own section is preferred; else the file's only one."""
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not YAML: {err}") from err
+    sections = {name: node["ros__parameters"] for name, node in (data.items() if isinstance(data, dict) else [])
+                if isinstance(node, dict) and isinstance(node.get("ros__parameters"), dict)}
+    if NODE_NAME in sections:
+        values = sections[NODE_NAME]
+    elif len(sections) == 1:
+        values = next(iter(sections.values()))
+    else:
+        raise ValueError(f"{path} has no {NODE_NAME}: ros__parameters: section" if not sections else
+                         f"{path} has several ros__parameters sections ({', '.join(sections)}) and none is {NODE_NAME}")
+    out = {}
+    for name, value in values.items():
+        reason = validate(name, value)
+        if reason:
+            raise ValueError(f"{path}: {reason}")
+        out[name] = float(value) if SPECS[name].kind is float else value
+    return out
+
+
+def params_file_text(values: dict[str, Any], comments: tuple[str, ...] = ()) -> str:
+    """A node params file holding ``values`` (validated), with ``comments`` as its first lines."""
+    for name, value in values.items():
+        reason = validate(name, value)
+        if reason:
+            raise ValueError(reason)
+    lines = [f"# {c}" for c in comments] + [f"{NODE_NAME}:", "  ros__parameters:"]
+    lines += [f"    {name}: {value!r}" if isinstance(value, str) else f"    {name}: {value}" for name, value in values.items()]
+    return "\n".join(lines) + "\n"
+
+
 DOC_START, DOC_END = "<!-- parameters:", "<!-- /parameters -->"
 
 
@@ -136,7 +180,6 @@ def write_table(doc: str) -> str:
 
 if __name__ == "__main__":
     import sys
-    from pathlib import Path
 
     if len(sys.argv) == 3 and sys.argv[1] == "--write":
         path = Path(sys.argv[2])

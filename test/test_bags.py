@@ -173,7 +173,11 @@ def test_cli_convert_replay_calibrate(tmp_path, kitti_object, tiny_checkpoint, c
                  "--write-params", str(tmp_path / "cal.yaml")]) == 0
     cal = json.loads((tmp_path / "cal.json").read_text())
     assert cal["height_m"] == pytest.approx(1.65, abs=0.02)
-    assert "camera_height:" in (tmp_path / "cal.yaml").read_text()
+    from gvdepth_ros.settings import read_params_file
+
+    written = read_params_file(tmp_path / "cal.yaml")  # what the node and every tool read back
+    assert written["camera_height"] == pytest.approx(cal["height_m"], abs=1e-4)
+    assert written["camera_pitch"] == pytest.approx(cal["pitch_rad"], abs=1e-6)
     # nothing scorable: non-zero exit
     empty = tmp_path / "empty"
     write_samples(KittiObject(kitti_object)[:1], empty, "mcap", topics={"tf_static": "/elsewhere"})

@@ -43,7 +43,6 @@ def test_kitti_height_within_2cm_of_the_documented_1_65m(kitti_object, tmp_path)
     assert abs(result.pitch_deg) < 1.0
     report = result.to_json()
     assert {"height_m", "pitch_rad", "pitch_deg", "per_frame"} <= set(report)
-    assert "camera_height: 1.6" in result.params_yaml()
     assert result.histogram(tmp_path / "hist.png").stat().st_size > 1000
 
 

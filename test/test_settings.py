@@ -28,3 +28,23 @@ def test_validation_names_the_reason():
     assert "outside" in settings.validate("camera_height", 50.0)
     assert "unknown parameter" in settings.validate("camera_hieght", 1.5)
     assert "at least 32" in settings.validate("inference_height", 16)
+
+
+def test_params_files_round_trip_and_bad_ones_are_named(tmp_path):
+    text = settings.params_file_text({"camera_height": 1.7, "camera_pitch": -0.01, "queue_policy": "all"}, ("note",))
+    assert text.startswith("# note\ngvdepth_node:\n  ros__parameters:\n")
+    path = tmp_path / "mine.yaml"
+    path.write_text(text)
+    assert settings.read_params_file(path) == {"camera_height": 1.7, "camera_pitch": -0.01, "queue_policy": "all"}
+    path.write_text("other_node:\n  ros__parameters:\n    camera_height: 2\n")
+    assert settings.read_params_file(path) == {"camera_height": 2.0}  # the only section, an int taken as float
+    for text, message in (("gvdepth_node:\n  ros__parameters:\n    camera_hieght: 1.7\n", "unknown parameter"),
+                          ("gvdepth_node:\n  ros__parameters:\n    camera_height: 50\n", "outside"),
+                          ("camera_height: 1.7\n", "no gvdepth_node: ros__parameters"),
+                          ("a:\n  ros__parameters: {}\nb:\n  ros__parameters: {}\n", "several"),
+                          ("gvdepth_node: [unclosed\n", "not YAML")):
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            settings.read_params_file(path)
+    with pytest.raises(ValueError, match="outside"):
+        settings.params_file_text({"camera_height": 99.0})
