@@ -362,7 +362,9 @@ def finetune_config(recipe, bags: list[str], params: dict, frames: str | None):
     from gvdepth_core.checkpoint import bundled_checkpoint
     from gvdepth_core.data.base import parse_frame_range
 
-    spec = {"format": "bag", "paths": list(bags), "height_m": float(params.get("camera_height", 1.65)),
+    from .settings import DEFAULT_CAMERA_HEIGHT_M
+
+    spec = {"format": "bag", "paths": list(bags), "height_m": float(params.get("camera_height", DEFAULT_CAMERA_HEIGHT_M)),
             "pitch_rad": float(params.get("camera_pitch", 0.0)),
             "use_projection": bool(params.get("use_projection_matrix", False))}
     if frames:

@@ -73,6 +73,8 @@ PARAMETERS: tuple[Spec, ...] = (
 )
 
 SPECS = {spec.name: spec for spec in PARAMETERS}
+#: the one default camera height of the node and every tool (m)
+DEFAULT_CAMERA_HEIGHT_M: float = SPECS["camera_height"].default
 
 
 def _changed(self, **values: Any):

@@ -89,9 +89,10 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
     bag = bag_path(source)
     if bag is not None:
         from .bags.frames import BagSamples
+        from .settings import DEFAULT_CAMERA_HEIGHT_M
 
         params = params or {}
-        return BagSamples(bag, height_m=float(params.get("camera_height", 1.65)),
+        return BagSamples(bag, height_m=float(params.get("camera_height", DEFAULT_CAMERA_HEIGHT_M)),
                           pitch_rad=float(params.get("camera_pitch", 0.0)),
                           use_projection=bool(params.get("use_projection_matrix", False)), span=span)
     if sep and fmt in readers:

@@ -17,6 +17,7 @@ from gvdepth_core.predictor import InputError, image_to_rgb8
 
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
 from ..odometry import PitchHistory, odometry_pitch
+from ..settings import DEFAULT_CAMERA_HEIGHT_M
 from ..sync import StampSync, stamp_to_ns
 from .io import BagReader
 from .tf import StaticTfTree, TfError
@@ -141,7 +142,7 @@ class BagSamples(DepthDataset):
     format_name = "bag"
     sequential = True  # training caches it in one pass
 
-    def __init__(self, paths: str | Path | Sequence[str | Path], *, height_m: float = 1.65, pitch_rad: float = 0.0,
+    def __init__(self, paths: str | Path | Sequence[str | Path], *, height_m: float = DEFAULT_CAMERA_HEIGHT_M, pitch_rad: float = 0.0,
                  image_topic: str | None = None, camera_info_topic: str | None = None, lidar_topic: str | None = None,
                  lidar_to_camera: np.ndarray | None = None, max_lidar_offset_s: float = 0.1,
                  use_projection: bool = False, span: tuple[int, int] | None = None):

@@ -25,6 +25,7 @@ from gvdepth_core.scoring import CUES, ScoreBoard, format_report, skipped_reason
 from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_rgb8, responsive_gil
 
 from ..odometry import PitchHistory
+from ..settings import DEFAULT_CAMERA_HEIGHT_M
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
@@ -43,7 +44,7 @@ class ReplayOptions:
     odom_topic: str | None = None  # per-frame pitch, as in the node's use_odometry_pitch
     odometry_timeout_s: float = 0.5
     lidar_to_camera: np.ndarray | None = None  # overrides /tf_static
-    height_m: float = 1.65
+    height_m: float = DEFAULT_CAMERA_HEIGHT_M
     pitch_rad: float = 0.0
     use_projection: bool = False
     sync_slop_s: float = 0.0
