@@ -250,6 +250,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
                             height_m=_explicit_first(args.camera_height, params, "camera_height"),
                             pitch_rad=_explicit_first(args.camera_pitch, params, "camera_pitch"),
                             use_projection=bool(params.get("use_projection_matrix", False)),
+                            odometry_timeout_s=_explicit_first(None, params, "odometry_timeout"),
+                            odometry_rest_pitch=None if params.get("odometry_rest_from_first", True)
+                            else _explicit_first(None, params, "odometry_rest_pitch"),
+                            odometry_max_pitch_change=_explicit_first(None, params, "odometry_max_pitch_change"),
                             garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth,
                             max_relative_uncertainty=args.max_relative_uncertainty)
     sources = expand_sources(args.bags, bags_only=True)

@@ -202,6 +202,16 @@ def test_sample_bag_replays_with_per_frame_pitch_from_odometry(tmp_path, predict
     assert [f["gt_points"] for f in summary["per_frame"]] == [int((s.valid & (s.depth <= 80.0)).sum()) for s in world]
     without = Replay([path], predictor, ReplayOptions(pitch_rad=base)).run().summary()
     assert {f["pose_source"] for f in without["per_frame"]} == {"parameter"}
+    # the node's odometry options: a given rest pitch instead of the first message's, and a limit on the change
+    rest = world.pitch_change(0) + 0.01  # what the first message reads, plus 0.01 rad
+    given = Replay([path], predictor, ReplayOptions(odom_topic="/odom", pitch_rad=base,
+                                                    odometry_rest_pitch=rest)).run().summary()
+    for i, frame in enumerate(given["per_frame"]):
+        assert frame["pitch_rad"] == pytest.approx(world.frame_pitch(i) - world.pitch_change(0) - 0.01, abs=1e-6)
+    strict = Replay([path], predictor, ReplayOptions(odom_topic="/odom", pitch_rad=base, odometry_rest_pitch=rest + 0.1,
+                                                     odometry_max_pitch_change=0.05)).run()
+    assert {f.pose_source for f in strict.frames} == {"parameter (no odometry yet)"}  # every message 0.1 rad off
+    assert any("exceeds 0.05 rad" in e for e in strict.summary()["read_errors"])
 
 
 def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_the_gate(tmp_path, predictor):

@@ -128,3 +128,20 @@ def test_replay_flags_override_the_params_file(tmp_path, tiny_checkpoint):
     assert pitches("--params", str(params), "--camera-pitch", "0.02") == {0.02}
     assert pitches("--params", str(params)) == {-0.01}
     assert pitches() == {0.0}
+
+
+def test_replay_applies_the_params_files_odometry_options_as_the_node_does(tmp_path, tiny_checkpoint):
+    from conftest import REPO
+
+    bag = str(REPO / "bags" / "sample_synthetic")
+
+    def pitches(text: str) -> list[float]:
+        params, out = tmp_path / "p.yaml", tmp_path / "r.json"
+        params.write_text("gvdepth_node:\n  ros__parameters:\n" + text)
+        assert main(["replay", bag, "--checkpoint", str(tiny_checkpoint), "--backend", "torch", "--params", str(params),
+                     "--odom-topic", "/odom", "--json", str(out)]) == 0
+        return [f["pitch_rad"] for f in sorted(json.loads(out.read_text())["per_frame"], key=lambda f: f["stamp"])]
+    from_first = pitches("    camera_pitch: -0.01\n")
+    given = pitches("    camera_pitch: -0.01\n    odometry_rest_from_first: false\n    odometry_rest_pitch: 0.02\n")
+    offsets = {round(b - a, 9) for a, b in zip(from_first, given)}
+    assert len(offsets) == 1 and offsets != {0.0}  # the rest pitch moves every frame by the same amount

@@ -43,6 +43,10 @@ class ReplayOptions:
     lidar_topic: str | None = None
     odom_topic: str | None = None  # per-frame pitch, as in the node's use_odometry_pitch
     odometry_timeout_s: float = 0.5
+    #: the vehicle's pitch at rest (rad, nose up); None: the bag's first odometry message (odometry_rest_from_first)
+    odometry_rest_pitch: float | None = None
+    #: odometry whose pitch differs from rest by more than this (rad) is ignored, as the node ignores it
+    odometry_max_pitch_change: float = 0.25
     lidar_to_camera: np.ndarray | None = None  # overrides /tf_static
     height_m: float = DEFAULT_CAMERA_HEIGHT_M
     pitch_rad: float = 0.0
@@ -93,7 +97,7 @@ class Replay:
         self.frames: list[FrameResult] = []
         self.read_errors: list[str] = []
         self.board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m)
-        self.odometry = PitchHistory(size=None)
+        self.odometry = PitchHistory(self.options.odometry_rest_pitch, self.options.odometry_max_pitch_change, size=None)
 
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
