@@ -189,3 +189,31 @@ def pointcloud2_to_array(msg: Any) -> np.ndarray:
                          f"{int(msg.row_step) * int(msg.height)}")
     rows = buffer.reshape(int(msg.height), int(msg.row_step))[:, : int(msg.point_step) * int(msg.width)]
     return np.ascontiguousarray(rows).view(dtype).reshape(count)
+
+
+def prediction_points(pred: Any, array: np.ndarray, encoding: str, *, stride: int = 2, max_range: float = 80.0,
+                      max_relative_uncertainty: float = 0.0, rgb: bool = False, organized: bool = False) -> np.ndarray:
+    """What the node publishes on ``points``, as a structured array (x, y, z float32 in the optical frame, and
+    ``rgb`` packed float32 with ``rgb``): every ``stride``-th pixel of the fused depth, up to ``max_range`` and,
+    with ``max_relative_uncertainty`` > 0, at most that σ/D. ``organized`` keeps the strided grid (invalid points
+    NaN); else only the valid points, in row order. The node and replay's output bags share it."""
+    import torch
+
+    from gvdepth_core.geometry import backproject
+    from gvdepth_core.predictor import image_to_rgb8
+
+    depth = pred.depth[::stride, ::stride]
+    camera = pred.camera.subsample(stride)
+    xyz = backproject(torch.from_numpy(np.ascontiguousarray(depth))[None, None], camera.tensor()[None])[0].numpy()
+    valid = np.isfinite(depth) & (depth <= max_range)
+    if max_relative_uncertainty > 0:
+        with np.errstate(invalid="ignore"):
+            valid &= pred.relative_uncertainty[::stride, ::stride] <= max_relative_uncertainty
+    names = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + ([("rgb", "<f4")] if rgb else [])
+    points = np.zeros(depth.shape, dtype=names)
+    for i, axis in enumerate("xyz"):
+        points[axis] = np.where(valid, xyz[i], np.nan)
+    if rgb:
+        colour = image_to_rgb8(array[::stride, ::stride], encoding).astype(np.uint32)
+        points["rgb"] = ((colour[..., 0] << 16) | (colour[..., 1] << 8) | colour[..., 2]).view(np.float32)
+    return points if organized else points[valid]

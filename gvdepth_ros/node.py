@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 import rclpy
-import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -30,15 +29,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from gvdepth_core import geometry
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
-from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, image_to_rgb8,
-                                    inference_height_setting, responsive_gil)
+from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, inference_height_setting,
+                                    responsive_gil)
 from gvdepth_core.preview import colorize_depth
 
 from .cdr import image_bytes, serialize_pointcloud2
 from .conversions import (camera_for_image, camera_from_camera_info, image_to_array,
-                          pointcloud2_fields)
+                          pointcloud2_fields, prediction_points)
 from .odometry import PitchHistory
 from .ordering import InOrder
 from .settings import PARAMETERS, SPECS, NodeSettings, validate
@@ -334,24 +332,10 @@ class DepthNode(Node):
 
     @staticmethod
     def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> bytes:
-        step = s.points_stride
-        depth = pred.depth[::step, ::step]
-        camera = pred.camera.subsample(step)
-        xyz = geometry.backproject(torch.from_numpy(np.ascontiguousarray(depth))[None, None],
-                                   camera.tensor()[None])[0].numpy()
-        valid = np.isfinite(depth) & (depth <= s.points_max_range)
-        if s.points_max_relative_uncertainty > 0:
-            with np.errstate(invalid="ignore"):
-                valid &= pred.relative_uncertainty[::step, ::step] <= s.points_max_relative_uncertainty
-        names = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + ([("rgb", "<f4")] if s.points_rgb else [])
-        points = np.zeros(depth.shape, dtype=names)
-        for i, axis in enumerate("xyz"):
-            points[axis] = np.where(valid, xyz[i], np.nan)
-        if s.points_rgb:
-            rgb = image_to_rgb8(array[::step, ::step], encoding).astype(np.uint32)
-            points["rgb"] = ((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]).view(np.float32)
-        return serialize_pointcloud2(msg.header, pointcloud2_fields(points if s.points_organized else points[valid],
-                                                                    copy=False))
+        points = prediction_points(pred, array, encoding, stride=s.points_stride, max_range=s.points_max_range,
+                                   max_relative_uncertainty=s.points_max_relative_uncertainty, rgb=s.points_rgb,
+                                   organized=s.points_organized)
+        return serialize_pointcloud2(msg.header, pointcloud2_fields(points, copy=False))
 
     # ---- diagnostics and shutdown ----------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:

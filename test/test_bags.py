@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -240,3 +241,19 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
         np.testing.assert_array_equal(cut[kept], ungated[kept])
     for a, b in zip(maps(tmp_path / "plain", "/gvdepth/depth_vertical"), maps(tmp_path / "gated", "/gvdepth/depth_vertical")):
         np.testing.assert_array_equal(a, b)
+
+    # the points the node would publish, read back with the mcap library's own ROS 2 decoder, gated the same way
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from gvdepth_ros.conversions import pointcloud2_to_array
+
+    def clouds(bag):
+        [file] = sorted(Path(bag).glob("*.mcap"))
+        with open(file, "rb") as f:
+            return [pointcloud2_to_array(m) for _, _, _, m in
+                    make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/gvdepth/points"])]
+    plain_clouds, gated_clouds = clouds(tmp_path / "plain"), clouds(tmp_path / "gated")
+    assert len(plain_clouds) == 2 and all(0 < len(g) < len(p) for p, g in zip(plain_clouds, gated_clouds))
+    depth = maps(tmp_path / "plain", "/gvdepth/depth")[0]
+    assert len(plain_clouds[0]) == int(np.isfinite(depth[::2, ::2]).sum())  # every 2nd pixel with a depth

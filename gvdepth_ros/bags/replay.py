@@ -26,7 +26,7 @@ from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_r
 
 from ..odometry import PitchHistory
 from ..settings import DEFAULT_CAMERA_HEIGHT_M
-from ..conversions import camera_for_image, camera_from_camera_info, image_to_array
+from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, prediction_points
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
 from .io import BagReader, BagWriter
@@ -240,6 +240,10 @@ class Replay:
         for topic, attr in (("depth_focal", "depth_focal"), ("depth_vertical", "depth_vertical"),
                             ("uncertainty_focal", "sigma_focal"), ("uncertainty_vertical", "sigma_vertical")):
             writer.image(f"/gvdepth/{topic}", getattr(pred, attr), "32FC1", stamp, frame)
+        # the node's default points (every 2nd pixel, to 80 m), gated as the depth is
+        writer.point_cloud("/gvdepth/points", prediction_points(pred, array, encoding,
+                                                                max_relative_uncertainty=max_relative_uncertainty),
+                           stamp, frame)
 
     # ---- results --------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
