@@ -102,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", default="192")
     parser.add_argument("--work", default=str(REPO / "out" / "ablations"))
     parser.add_argument("--out", help="output path without suffix (default: docs/results/<the suite's name>)")
+    parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
     parser.add_argument("--rescore", action="store_true",
                         help="score the variants' checkpoints already under --work again (after a change to the "
                              "inference code) instead of training them")
@@ -115,6 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     base = yaml.safe_load(base_path.read_text())
     if not (REPO / base["init"]).is_file():
         parser.error(f"the recipe's init {base['init']} is missing (`make init-model` restores the v1 recipe's)")
+    if args.table_only:
+        stored = json.loads(Path(args.out).with_suffix(".json").read_text())
+        args.steps = next(iter(stored["variants"].values()))["steps"]
+        write(stored["variants"], base, base_path, args, stored["commit"])
+        return 0
     sets = [s for s in validation_sets(1) if s.name in HELD_OUT + TRAINING]
     datasets = {s.name: s.build() for s in sets}
     out_json = Path(args.out).with_suffix(".json")
@@ -141,8 +147,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace) -> None:
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, commit: str | None = None) -> None:
+    commit = commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                                      text=True).stdout.strip()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"format": TABLE_FORMAT, "commit": commit, "base_config": str(base_path.relative_to(REPO)),
@@ -175,6 +182,9 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace) 
     if first is not None:
         prior = [f"{s} {f(first[s]['obstacles_prior'])} / {f(first[s]['near_obstacles_prior'])}" for s in HELD_OUT if s in first]
         lines += ["", "The layout prior on the same pixels (obstacles / near obstacles): " + "; ".join(prior) + "."]
+    notes = out.with_name(f"{out.name}_notes.txt")  # what the numbers mean, by hand, one note a line
+    if notes.is_file():
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes.read_text().strip().splitlines()]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
