@@ -254,6 +254,15 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
             return [pointcloud2_to_array(m) for _, _, _, m in
                     make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/gvdepth/points"])]
     plain_clouds, gated_clouds = clouds(tmp_path / "plain"), clouds(tmp_path / "gated")
+    # the input's static transforms come along, so that a viewer can place the points
+    from gvdepth_ros.bags.frames import BagContext
+
+    with BagReader([path]) as given, BagReader([tmp_path / "plain"]) as written:
+        source = BagContext.read(given, None, "/tf_static").tree
+        copied = BagContext.read(written, None, "/tf_static").tree
+    assert source.transforms() and len(copied.transforms()) == len(source.transforms())
+    for parent, child, transform in source.transforms():
+        np.testing.assert_allclose(copied.lookup(parent, child), transform, atol=1e-9)
     assert len(plain_clouds) == 2 and all(0 < len(g) < len(p) for p, g in zip(plain_clouds, gated_clouds))
     depth = maps(tmp_path / "plain", "/gvdepth/depth")[0]
     assert len(plain_clouds[0]) == int(np.isfinite(depth[::2, ::2]).sum())  # every 2nd pixel with a depth

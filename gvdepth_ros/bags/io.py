@@ -289,14 +289,19 @@ class BagWriter:
 
 def concatenate_bags(parts: Sequence[str | Path], output: str | Path) -> int:
     """The messages of rosbag2 MCAP bags (as :class:`BagWriter` writes them: a fleet's parts of one output bag),
-    copied undecoded, in the order given, into one rosbag2 MCAP bag. Returns the message count."""
+    copied undecoded, in the order given, into one rosbag2 MCAP bag; /tf_static only from the first part that has
+    it (every shard of a replay writes the bag's static transforms). Returns the message count."""
     from rosbags.highlevel import AnyReader
 
-    count = 0
+    count, static_written = 0, False
     with BagWriter(output, "mcap") as writer:
         for part in parts:
             with AnyReader([Path(part)]) as reader:
+                has_static = any(c.topic == "/tf_static" for c in reader.connections)
                 for connection, timestamp, raw in reader.messages():
+                    if connection.topic == "/tf_static" and static_written:
+                        continue
                     writer.write_raw(connection.topic, connection.msgtype, raw, timestamp)
                     count += 1
+            static_written |= has_static
     return count

@@ -151,6 +151,8 @@ class Replay:
                     self._frame(pair, lidar_topic is not None, writer)
                 for future in self._pending:
                     future.result()
+                if writer is not None and self._context is not None:
+                    self._write_static_tf(writer)
             finally:
                 self._scorer.shutdown(wait=True)
                 if writer:
@@ -229,6 +231,12 @@ class Replay:
         result.status = "scored"
         result.metrics = self.board.score(pred, gt, mask, image_to_rgb8(array, encoding), camera,
                                           self.predictor.layout_prior)
+
+    def _write_static_tf(self, writer: BagWriter) -> None:
+        """The input's static transforms, so that a viewer can place the points (stamped at the first frame)."""
+        stamp = min((f.stamp_ns for f in self.frames), default=0)
+        for parent, child, transform in self._context.tree.transforms():
+            writer.static_transform("/tf_static", parent, child, transform, stamp)
 
     @staticmethod
     def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction,

@@ -22,9 +22,11 @@ class StaticTfTree:
 
     def __init__(self) -> None:
         self._edges: dict[str, dict[str, np.ndarray]] = {}
+        self._given: dict[tuple[str, str], np.ndarray] = {}  # as added (parent, child), for writing them out again
 
     def add(self, parent: str, child: str, transform: np.ndarray) -> None:
         parent, child = parent.lstrip("/"), child.lstrip("/")
+        self._given[(parent, child)] = transform
         self._edges.setdefault(parent, {})[child] = transform
         self._edges.setdefault(child, {})[parent] = np.linalg.inv(transform)
 
@@ -35,6 +37,10 @@ class StaticTfTree:
             self.add(stamped.header.frame_id, stamped.child_frame_id,
                      rigid_transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w)))
         return len(msg.transforms)
+
+    def transforms(self) -> list[tuple[str, str, np.ndarray]]:
+        """(parent, child, T_parent_child) as they were added (the last of each pair)."""
+        return [(parent, child, transform) for (parent, child), transform in self._given.items()]
 
     @property
     def frames(self) -> list[str]:
