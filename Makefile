@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model candidate-model clean
 
 venv: $(STAMP)
 
@@ -41,6 +41,12 @@ init-model:
 baseline-model:
 	mkdir -p out/baseline
 	git show e785cba:gvdepth_core/models/gvdepth_lite0_kitti.pt > out/baseline/gvdepth_lite0_kitti_v1.pt
+
+# The obstacle-recipe candidate (docs/models/gvdepth_lite0_kitti_obstacles.md), not kept in the tree: ~40 min here.
+candidate-model: venv baseline-model
+	$(VENV)/bin/gvdepth train --config configs/gvdepth_lite0_kitti_obstacles.yaml
+	$(PY) bench/model_card.py out/train_obstacles/last.pt --bundle out/candidate/gvdepth_lite0_kitti_obstacles.pt \
+		--card out/candidate/MODEL_CARD.md
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json

@@ -116,10 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     card += ["", "## Training-set fit", "", "The same metrics on the frames it trained on (not accuracy: how well it "
              "fits what it saw):", ""] + region_table(rows, training=True)
     card += ["", "## Targets", "", "| what | measured | target | met |", "|---|---|---|---|"] + targets
+    shown = path.resolve().relative_to(REPO) if path.resolve().is_relative_to(REPO) else path
     card += ["", "## Reproduce", "", "```bash", "make baseline-model    # the model this one was fine-tuned from",
              f"gvdepth train --config {args.config} 2>&1 | tee out/train.log",
-             f"python bench/model_card.py {cfg.get('out_dir', 'out/train')}/last.pt --bundle gvdepth_core/models/gvdepth_lite0_kitti.pt",
-             "python bench/real_accuracy.py     # then run model_card.py once more (without --bundle) for the card", "```", ""]
+             f"python bench/model_card.py {cfg.get('out_dir', 'out/train')}/last.pt --bundle {shown}",
+             f"python bench/real_accuracy.py --checkpoint {shown}     # then model_card.py once more (without --bundle)",
+             "```", ""]
     Path(args.card).write_text("\n".join(card))
     print(f"wrote {args.card}" + (f" and {path}" if args.bundle else ""))
     return 0
