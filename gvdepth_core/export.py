@@ -79,8 +79,9 @@ def graph_key(module: torch.nn.Module, output_names: tuple[str, ...], *settings:
     import onnxruntime
 
     digest = hashlib.blake2b(digest_size=16)
-    for name, tensor in list(module.state_dict(keep_vars=False).items()) + \
-            [(f"buffer:{n}", b) for n, b in module.named_buffers() if n not in module.state_dict()]:
+    state = module.state_dict()
+    # non-persistent buffers (the graph's constants, e.g. max_depth) are not in the state dict
+    for name, tensor in list(state.items()) + [(f"buffer:{n}", b) for n, b in module.named_buffers() if n not in state]:
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     here = Path(__file__).resolve().parent

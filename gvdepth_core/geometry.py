@@ -231,8 +231,20 @@ def row_below(v: Tensor, offset: Tensor, cam: Tensor, far_ratio: float, near_rat
     ``offset`` is in normalised rows along the ground (Δ(h/d) = Δv cos θ / f_y), so it means the same on every
     camera; offset 0 on a pixel below the far row gives exactly its ground depth through :func:`vct`.
     """
-    own = inverse_ground_ratio(v, cam).clamp(1.0 / far_ratio, 1.0 / near_ratio)
+    own = own_ground_ratio(v, cam, far_ratio, near_ratio)
     return row_for_ground_ratio(1.0 / (own + offset).clamp_max(1.0 / near_ratio), cam)
+
+
+def own_ground_ratio(v: Tensor, cam: Tensor, far_ratio: float, near_ratio: float) -> Tensor:
+    """h/d of the ground seen at row v, within the C_Y bounds: the ratio a relative C_Y offset adds to."""
+    return inverse_ground_ratio(v, cam).clamp(1.0 / far_ratio, 1.0 / near_ratio)
+
+
+def angle_below_horizon(v: Tensor, cam: Tensor) -> Tensor:
+    """Angle (rad) of the ray through row v below the horizon: atan2 of its downward component
+    (:func:`inverse_ground_ratio`) and its forward one along the ground."""
+    _, fy, _, cy, _, pitch = _unpack(cam)
+    return torch.atan2(inverse_ground_ratio(v, cam), _pitch_factor((v - cy) / fy, pitch))
 
 
 # ---- the two canonical transforms ----------------------------------------------------------------
@@ -284,8 +296,13 @@ def vct_inverse(depth: Tensor, v: Tensor, cam: Tensor) -> Tensor:
 # ---- 3D ------------------------------------------------------------------------------------------
 def backproject(depth: Tensor, cam: Tensor) -> Tensor:
     """Depth [B, 1, H, W] -> camera-frame points [B, 3, H, W] (x, y, z in the optical frame)."""
-    fx, fy, cx, cy, _, _ = _unpack(cam)
     u, v = pixel_grid(depth.shape[-2], depth.shape[-1], like=depth)
+    return backproject_pixels(u, v, depth, cam)
+
+
+def backproject_pixels(u: Tensor, v: Tensor, depth: Tensor, cam: Tensor) -> Tensor:
+    """Pixels (u, v) at ``depth`` -> camera-frame points [B, 3, ...], xyz on dim 1 (inputs [B, 1, H, W]-shaped)."""
+    fx, fy, cx, cy, _, _ = _unpack(cam)
     return torch.cat([(u - cx) / fx * depth, (v - cy) / fy * depth, depth], dim=1)
 
 

@@ -7,13 +7,14 @@ than this, so every accuracy table reports it beside the network's cues.
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
+from . import geometry
 from .geometry import Camera
 
 #: angle below the horizon (degrees; negative above it), binned in 0.25° steps
@@ -22,11 +23,10 @@ ANGLE_STEP_DEG = 0.25
 
 
 def angle_below_horizon(v: np.ndarray, camera: Camera) -> np.ndarray:
-    """Angle (degrees) of the ray through image row ``v`` below the horizon, for a camera pitched by θ: the ray
-    (y', 1) has a downward component ``y' cos θ - sin θ`` and a forward one ``cos θ + y' sin θ``."""
-    y = (np.asarray(v, np.float64) - camera.cy) / camera.fy
-    c, s = math.cos(camera.pitch_rad), math.sin(camera.pitch_rad)
-    return np.degrees(np.arctan2(y * c - s, c + y * s))
+    """Angle (degrees) of the ray through image row ``v`` below the horizon (:func:`geometry.angle_below_horizon`)."""
+    rows = torch.from_numpy(np.asarray(v, np.float64))
+    angle = geometry.angle_below_horizon(rows, camera.tensor(torch.float64)[None]).reshape(rows.shape)
+    return np.degrees(angle.numpy())
 
 
 @dataclass

@@ -135,12 +135,12 @@ def pixel_heights(index: np.ndarray, gt: np.ndarray, camera) -> np.ndarray:
     ``camera``'s size (``gt``: their depths)."""
     import torch
 
-    from .geometry import height_above_ground
+    from .geometry import backproject_pixels, height_above_ground
 
-    v, u = np.divmod(index, camera.width)
-    cam = camera.tensor(torch.float64)
-    points = torch.from_numpy(np.stack([(u - camera.cx) / camera.fx * gt, (v - camera.cy) / camera.fy * gt, gt])[None])
-    return height_above_ground(points, cam[None]).numpy()[0]
+    v, u = (torch.from_numpy(a.astype(np.float64)).reshape(1, 1, 1, -1) for a in np.divmod(index, camera.width))
+    cam = camera.tensor(torch.float64)[None]
+    points = backproject_pixels(u, v, torch.from_numpy(np.asarray(gt, np.float64)).reshape(1, 1, 1, -1), cam)
+    return height_above_ground(points, cam).numpy().reshape(-1)
 
 
 class RegionPool:

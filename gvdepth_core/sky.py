@@ -44,13 +44,23 @@ def no_return_sky(image: np.ndarray, depth: np.ndarray, camera: Camera, window: 
     returned = np.isfinite(depth) & (depth > 0)
     if not returned.any():
         return np.zeros_like(returned)
-    scan_top = float(np.percentile(np.nonzero(returned)[0], 0.5))
-    size = 2 * window + 1
-    near_return = cv2.dilate(returned.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    scan_top = _scan_top(returned)
+    near_return = _near(returned, window)
     v = np.arange(height)[:, None]
     band = (v > scan_top + margin_rows) & (v < camera.horizon_row)
     bright = image.astype(np.int16).max(axis=2) > min_brightness
     return band & ~near_return & bright
+
+
+def _scan_top(returned: np.ndarray) -> float:
+    """The scan's upper edge: the row of the frame's highest returns (a low percentile, not one stray return)."""
+    return float(np.percentile(np.nonzero(returned)[0], 0.5))
+
+
+def _near(returned: np.ndarray, radius: int) -> np.ndarray:
+    """Pixels within ``radius`` (a square) of a return."""
+    size = 2 * radius + 1
+    return cv2.dilate(returned.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
 
 
 def sky_candidates(image: np.ndarray, depth: np.ndarray, top_fraction: float = 0.3) -> np.ndarray:
@@ -127,9 +137,8 @@ def unobserved_top(depth: np.ndarray, camera: Camera, margin_px: int = 9) -> np.
     returned = np.isfinite(depth) & (depth > 0)
     if not returned.any():
         return np.zeros_like(returned)
-    limit = min(float(np.percentile(np.nonzero(returned)[0], 0.5)), camera.horizon_row) - margin_px
-    size = 2 * margin_px + 1
-    free = ~cv2.dilate(returned.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    limit = min(_scan_top(returned), camera.horizon_row) - margin_px
+    free = ~_near(returned, margin_px)
     free[max(0, int(np.floor(limit))):] = False
     count, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
     touching = np.unique(labels[0][free[0]])

@@ -175,7 +175,7 @@ class CachedSamples:
 
 
 def label_real_sky(sample: Sample) -> Sample:
-    """A real LiDAR frame (no sky of its own) with its sky labelled from colour and missing returns."""
+    """A real LiDAR frame (no sky of its own) with the no-return sky labelled (:func:`~gvdepth_core.sky.no_return_sky`)."""
     if sample.sky is not None or sample.lidar is None:
         return sample
     from dataclasses import replace
@@ -279,12 +279,12 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         from torch.nn.parallel import DistributedDataParallel
 
         net = DistributedDataParallel(model)
-    if rank == 0 and not resume:
-        model.layout_prior = _layout_prior(cfg)
     rng = np.random.default_rng([cfg.seed, rank, step])  # each rank sees other samples; resume continues fresh
     samples = CachedSamples([build_dataset(spec) for spec in cfg.data],
                             [float(spec.get("weight", 1.0)) for spec in cfg.data],
                             label_real_sky if cfg.real_sky else None)
+    if rank == 0 and not resume:
+        model.layout_prior = _layout_prior(samples)
     bank = object_bank(samples) if cfg.copy_paste is not None else None
     out = Path(cfg.out_dir)
     bar = None
@@ -336,12 +336,13 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     return TrainResult(path, model, step, logged)
 
 
-def _layout_prior(cfg: TrainConfig):
-    """The layout prior of the run's recorded frames (the baseline its checkpoints are scored against), None
-    for a run on synthetic frames alone."""
-    from .layout_prior import fit_from_training_config, real_training_data
+def _layout_prior(samples: CachedSamples):
+    """The layout prior of the run's recorded frames (the baseline its checkpoints are scored against), from the
+    samples already loaded for training; None for a run on synthetic frames alone."""
+    from .layout_prior import LayoutPrior
 
-    return fit_from_training_config(asdict(cfg)) if real_training_data(asdict(cfg)) else None
+    real = [i for i, (dataset, _) in enumerate(samples.index) if dataset.format_name != "synthetic"]
+    return LayoutPrior.fit(samples[i] for i in real) if real else None
 
 
 def _load_weights(model: GVDepthModel, data: dict[str, Any], path: str | Path) -> None:

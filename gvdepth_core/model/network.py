@@ -239,8 +239,7 @@ class GVDepthModel(nn.Module):
             y = _upsample(self.vertical_branch(x), height, width)
             if cfg.vertical_row == "relative":
                 offset = F.softplus((_RELATIVE_ROW_SHARPNESS * y[:, :1]).clamp(min=-30.0)) / _RELATIVE_ROW_SHARPNESS
-                own = geometry.inverse_ground_ratio(v, camera).clamp(1.0 / cfg.far_ratio, 1.0 / cfg.near_ratio)
-                on_ground = offset < GROUND_FRACTION * own
+                on_ground = offset < GROUND_FRACTION * geometry.own_ground_ratio(v, camera, cfg.far_ratio, cfg.near_ratio)
                 # snapped to the pixel's own ground row where it calls it ground (far ground errs most: 0.003 in h/d
                 # is 10% at 50 m), straight through: the offset keeps its gradient, so training still moves it
                 offset = offset - (offset * on_ground).detach()
