@@ -1,7 +1,9 @@
 """Training losses: L = L_SIlog + 0.5 L_unc + 0.1 L_con (method.md, Training), plus an optional sky hinge and an
 obstacle term: SIlog and uncertainty L1 again over the GT pixels that stand above the ground plane. Those are a
 few percent of a LiDAR frame's pixels, so in the image-wide terms the ground outvotes them; the obstacle term
-gives them a say of their own."""
+gives them a say of their own. And a ground term: on GT pixels that lie on the ground plane, the vertical cue's
+relative offset from the pixel's own ground row, so the head learns to call the ground ground (its depth is then
+snapped to the exact analytic one) instead of settling, under the σ-weighted L1, on a contact a few rows lower."""
 from __future__ import annotations
 
 import torch
@@ -49,6 +51,17 @@ def sky_loss(outputs: dict[str, Tensor], sky: Tensor, sky_depth_m: float) -> Ten
     return total / max(count, 1)
 
 
+def ground_loss(depth_vertical: Tensor, ground_depth: Tensor, ground: Tensor) -> Tensor:
+    """``|D_G / D_Y - 1|`` over the GT ground pixels ``ground``, with ``D_G`` the analytic ground depth of each
+    pixel's own row: the vertical cue's offset from its own contact row as a fraction of its own h/d (h/d is
+    affine in the row), the quantity the network's ground snapping thresholds. The label is the plane, not the
+    LiDAR depth, so the term does not learn the LiDAR's noise."""
+    ok = ground & torch.isfinite(depth_vertical) & torch.isfinite(ground_depth)
+    if not ok.any():
+        return depth_vertical.nan_to_num(0.0).sum() * 0.0
+    return torch.abs(ground_depth[ok] / depth_vertical[ok].clamp_min(1e-3) - 1.0).mean()
+
+
 def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, valid: Tensor) -> Tensor:
     """``|T2 ∘ T1⁻¹ ∘ D_1 - sg(D_2)|`` over the overlap: D_1 resampled at view 2's pixels (``grid_1_in_2``,
     normalised coordinates of view 2's pixels in view 1, as grid_sample takes them), against a detached D_2."""
@@ -62,15 +75,19 @@ def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, vali
 def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Tensor, mask: Tensor,
                grid: Tensor | None, overlap: Tensor | None, weights: dict[str, float],
                sky: Tensor | None = None, sky_depth_m: float = 100.0,
-               obstacles: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
+               obstacles: Tensor | None = None, ground: Tensor | None = None,
+               ground_depth: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
     """The weighted sum and its parts (as floats for logging). ``obstacles``: the GT pixels standing above the
-    ground plane (:func:`~gvdepth_core.geometry.height_map`), for the ``obstacle`` weight."""
+    ground plane (:func:`~gvdepth_core.geometry.height_map`), for the ``obstacle`` weight; ``ground``: the GT pixels
+    on it and ``ground_depth`` the analytic ground depth map, for the ``ground`` weight."""
     parts = {"silog": silog_loss(out_1["depth"], gt, mask),
              "unc": uncertainty_l1_loss(out_1, gt, mask)}
     if obstacles is not None and weights.get("obstacle", 0.0) > 0:
         on = mask & obstacles
         parts["obstacle"] = silog_loss(out_1["depth"], gt, on) + uncertainty_l1_loss(out_1, gt, on) if on.any() \
             else out_1["depth"].sum() * 0.0
+    if ground is not None and ground_depth is not None and weights.get("ground", 0.0) > 0:
+        parts["ground"] = ground_loss(out_1["depth_vertical"], ground_depth, mask & ground)
     if sky is not None and weights.get("sky", 0.0) > 0:
         parts["sky"] = sky_loss(out_1, sky, sky_depth_m)
     if out_2 is not None and grid is not None and overlap is not None:

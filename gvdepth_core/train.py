@@ -68,6 +68,8 @@ class TrainConfig:
     loss_weights: dict[str, float] = field(default_factory=lambda: {"silog": 1.0, "unc": 0.5, "con": 0.1})
     #: GT pixels at least this high above the ground plane (m) count as obstacles for the ``obstacle`` loss weight
     obstacle_height_m: float = 0.3
+    #: GT pixels within this distance of the ground plane (m) count as ground for the ``ground`` loss weight
+    ground_band_m: float = 0.1
     #: geometry-aware copy-paste of labelled objects (:class:`~gvdepth_core.copy_paste.CopyPasteConfig` fields),
     #: cut from the training frames that have labels; None for none
     copy_paste: dict[str, Any] | None = None
@@ -104,6 +106,8 @@ class TrainConfig:
             from_section(PhotometricConfig, cfg.photometric, "photometric")
         if cfg.copy_paste is not None:
             from_section(CopyPasteConfig, cfg.copy_paste, "copy_paste")
+        if not 0 < cfg.ground_band_m < cfg.obstacle_height_m:
+            raise ValueError(f"need 0 < ground_band_m < obstacle_height_m, got {cfg.ground_band_m}, {cfg.obstacle_height_m}")
         if not 0.0 <= cfg.sky_replacement <= 1.0:
             raise ValueError(f"sky_replacement must be a probability in [0, 1], got {cfg.sky_replacement}")
         cfg.band()  # validates inference_height
@@ -307,9 +311,12 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             with torch.no_grad():
                 out_2 = model(img_2, cam_2)  # the stop-gradient view (no DDP sync needed)
             mask = torch.isfinite(gt) & (gt > 1e-3) & (gt < 80.0)
-            obstacles = geometry.height_map(gt, cam_1) >= cfg.obstacle_height_m
+            heights = geometry.height_map(gt, cam_1)
+            ground_depth = geometry.ground_depth_map(cam_1, gt.shape[-2], gt.shape[-1]) \
+                if cfg.loss_weights.get("ground", 0.0) > 0 else None
             loss, parts = total_loss(out_1, out_2, gt, mask, grid, overlap, cfg.loss_weights, sky, cfg.sky_depth_m,
-                                     obstacles)
+                                     heights >= cfg.obstacle_height_m, heights.abs() <= cfg.ground_band_m,
+                                     ground_depth)
             (loss / cfg.accumulate).backward()
             for k, v in parts.items():
                 logged[k] = logged.get(k, 0.0) + v / cfg.accumulate

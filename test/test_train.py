@@ -289,6 +289,33 @@ def test_the_obstacle_term_scores_only_pixels_above_the_ground_plane():
     assert "obstacle" not in unweighted
 
 
+def test_the_ground_term_is_the_vertical_cues_offset_from_each_ground_pixels_own_row():
+    from gvdepth_core import geometry
+    from gvdepth_core.losses import ground_loss, total_loss
+
+    cam = torch.tensor([[200.0, 200.0, 32.0, 16.0, 1.65, 0.0]])
+    analytic = geometry.ground_depth_map(cam, 32, 64)  # rows 17-31 see the ground
+    ground = torch.zeros(1, 1, 32, 64, dtype=torch.bool)
+    ground[..., 24:, :] = True
+    exact = analytic.clone()
+    exact[..., :17, :] = 50.0  # above the horizon: not ground, never scored
+    assert float(ground_loss(exact, analytic, ground)) == pytest.approx(0.0, abs=1e-6)
+    nearer = torch.where(ground, exact * 0.8, exact * 3.0)  # a contact row lower: 25% of h/d on ground pixels
+    assert float(ground_loss(nearer, analytic, ground)) == pytest.approx(0.25, rel=1e-5)
+    gt = torch.where(ground, analytic, torch.full_like(analytic, 30.0))
+    out = {"depth": nearer, "depth_focal": nearer, "depth_vertical": nearer,
+           "sigma_focal": torch.ones_like(gt), "sigma_vertical": torch.ones_like(gt)}
+    mask = torch.ones_like(ground)
+    mask[..., 28:, :] = False  # no GT there: not scored even though it is ground
+    _, parts = total_loss(out, None, gt, mask, None, None, {"silog": 1.0, "ground": 1.0}, ground=ground,
+                          ground_depth=analytic)
+    assert parts["ground"] == pytest.approx(0.25, rel=1e-5)
+    _, none = total_loss(out, None, gt, mask, None, None, {"silog": 1.0}, ground=ground, ground_depth=analytic)
+    assert "ground" not in none
+    with pytest.raises(ValueError, match="ground_band_m"):
+        TrainConfig.from_dict({"ground_band_m": 0.5, "data": [{"format": "synthetic"}]})
+
+
 def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout_prior(tmp_path, kitti_object):
     from gvdepth_core.train import CachedSamples, build_dataset, label_real_sky
 
@@ -306,8 +333,9 @@ def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout
     *_, painted = _batch(samples, config(tmp_path, sky_replacement=1.0, **views), np.random.default_rng(0))
     assert painted.sum() > 2 * plain.sum() and (painted | plain).sum() == painted.sum()
     result = train(config(tmp_path, steps=1, real_sky=True, data=[{**spec, "frames": [0, 1]}],
-                          loss_weights={"silog": 1.0, "unc": 0.5, "sky": 0.5, "obstacle": 1.0}), progress=False)
-    assert {"sky", "obstacle"} <= set(result.last_losses)
+                          loss_weights={"silog": 1.0, "unc": 0.5, "sky": 0.5, "obstacle": 1.0,
+                                        "ground": 1.0}), progress=False)
+    assert {"sky", "obstacle", "ground"} <= set(result.last_losses)
     assert all(math.isfinite(v) for v in result.last_losses.values())
     from gvdepth_core.checkpoint import load_checkpoint
 
