@@ -8,6 +8,7 @@ checkpoint with the same seed and step budget, scored by their training fit and 
 
 Suites (configs as data: a base config and, per variant, what changes):
 - ``candidates`` -> docs/results/recipe_candidates.{md,json}: base configs/gvdepth_lite0_kitti_obstacles.yaml
+- ``fit`` -> docs/results/recipe_fit.{md,json}: base configs/gvdepth_lite0_kitti_fit.yaml (the fit recipe)
 - ``ablations`` -> docs/results/ablations.{md,json}: base configs/gvdepth_lite0_kitti_real.yaml (the v1 recipe)
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
@@ -66,6 +67,19 @@ SUITES = {
                                 "photometric": None, "real_sky": False,
                                 "data": [d for d in c["data"] if d["format"] != "synthetic"]}),
         "lr_half": ("learning rate 1e-4 (not 2e-4)", lambda c: {**c, "lr": 1.0e-4}),
+    }),
+    "fit": (REPO / "configs" / "gvdepth_lite0_kitti_fit.yaml", "recipe_fit", {
+        "fit": ("the fit recipe (192 rows, no crops, flips, photometric or synthetic; obstacle term, real sky, "
+                "sky replacement 0.5)", lambda c: c),
+        "ground_term": ("+ the ground term (weight 1): the vertical cue's offset on GT ground pixels",
+                        lambda c: with_losses(c, ground=1.0)),
+        "fraction_cy": ("the sigmoid-fraction C_Y (from the own row to the near bound, starting at 2%)",
+                        lambda c: {**c, "model": {**c.get("model", {}), "vertical_row": "fraction"}}),
+        "fraction_ground": ("the sigmoid-fraction C_Y and the ground term",
+                            lambda c: with_losses({**c, "model": {**c.get("model", {}), "vertical_row": "fraction"}},
+                                                  ground=1.0)),
+        "copy_paste": ("+ geometry-aware copy-paste (p 0.3, up to 3 objects)",
+                       lambda c: {**c, "copy_paste": {"probability": 0.3, "max_objects": 3}}),
     }),
     "ablations": (V1_RECIPE, "ablations", {
         "full": ("the bundled model's recipe", lambda c: c),

@@ -265,7 +265,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     if init is not None:
         _load_weights(model, init, cfg.init)
         if model.vertical_branch is not None and model.config.vertical_row != checkpoint_model_config(init)["vertical_row"]:
-            model.reset_vertical_row()  # the init's row channel is a sigmoid logit, not an offset
+            model.reset_vertical_row()  # the init's row channel means another parameterisation
     encoder = [p for p in model.encoder.parameters()]
     encoder_ids = {id(p) for p in encoder}
     groups = [{"params": encoder, "lr_scale": cfg.encoder_lr_scale},

@@ -164,6 +164,35 @@ def test_a_fresh_relative_vertical_head_starts_near_the_ground_plane():
     assert ratio.max() <= 1.0 and ratio.min() > 0.9
 
 
+def test_a_fraction_vertical_row_moves_the_contact_a_fraction_of_the_way_to_the_near_bound():
+    """``fraction`` C_Y: σ(y) → 0 is the pixel's own ground row (the analytic depth below the far row), σ(y) → 1
+    the near bound, and in between h/d moves that fraction of the room left below the pixel; it starts 2% of the
+    way."""
+    from gvdepth_core.geometry import inverse_ground_ratio, pixel_grid, vct, vct_bounds
+
+    cam = Camera(300.0, 300.0, 160.0, 45.0, 333, 101, 1.65, -0.02)
+    model = build_model(backbone="tiny", encoder_weights=None, representation="vertical", vertical_row="fraction").eval()
+    near = 1.0 / model.config.near_ratio
+    with torch.no_grad():
+        model.vertical_branch.head.weight.zero_()
+    assert float(model.vertical_branch.head.bias[0].detach()) == pytest.approx(math.log(0.02 / 0.98))
+    depth, ground, below = _ground_and_above(cam, model)
+    _, v = pixel_grid(cam.height, cam.width, like=depth)
+    own = inverse_ground_ratio(v, cam.tensor()[None]).expand_as(depth)[below]
+    ratio_start = cam.height_m / depth[below]  # h/d = own + (near - own)·0.02 off the ground (no snap: > 3% of own)
+    torch.testing.assert_close(ratio_start, own + (near - own) * 0.02, rtol=2e-3, atol=1e-5)
+    for bias, expect in ((-40.0, "own"), (40.0, "near")):
+        with torch.no_grad():
+            model.vertical_branch.head.bias[0] = bias
+        depth = run(model, camera=cam)["depth_vertical"]
+        if expect == "own":
+            torch.testing.assert_close(depth[below], ground[below], rtol=1e-5, atol=0)
+        else:
+            _, v_near = vct_bounds(cam.tensor()[None], model.config.far_ratio, model.config.near_ratio)
+            torch.testing.assert_close(depth[below], vct(v_near, v, cam.tensor()[None]).expand_as(depth)[below],
+                                       rtol=1e-4, atol=0)
+
+
 def test_fusion_takes_the_vertical_cue_where_it_calls_the_pixel_ground_and_is_the_surer_cue():
     from gvdepth_core.model.network import fuse
 

@@ -29,7 +29,7 @@ from ..config import from_section
 from .encoders import build_encoder
 
 REPRESENTATIONS = ("baseline", "focal", "vertical", "fusion", "gedepth")
-VERTICAL_ROWS = ("relative", "absolute")
+VERTICAL_ROWS = ("relative", "fraction", "absolute")
 
 #: Output maps, in the order ONNX graphs return them.
 OUTPUT_NAMES = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical",
@@ -45,6 +45,8 @@ _LOG_SIGMA_RANGE = (-7.0, 2.0)
 # ground to within 1e-4 in h/d.
 _RELATIVE_ROW_SHARPNESS = 20.0
 _RELATIVE_ROW_INIT = -0.3
+# The fraction C_Y starts 2% of the way from each pixel's own row to the near bound (the issue-16 probe's start).
+_FRACTION_ROW_INIT = 0.02
 #: A relative C_Y offset below this fraction of the pixel's own h/d (the contact is within ~3% of the depth of the
 #: ground seen at its own row) says "this pixel is ground": its vertical depth is then exactly the analytic one.
 GROUND_FRACTION = 0.03
@@ -75,6 +77,9 @@ class ModelConfig:
     #: How the vertical head parameterises C_Y. ``relative`` (the default): a non-negative offset below the
     #: pixel's own row, in normalised rows (Δ = (v_G - v) cos θ / f_y, the change in h/d), so a pixel the
     #: network takes for ground is its own contact point and gets the analytic ground depth on any camera.
+    #: ``fraction``: a sigmoid fraction of the way from the pixel's own row to the near bound,
+    #: ``v_G = v + (v_near - v)·σ(y)`` (h/d is affine in the row, so it is that fraction of the h/d left below),
+    #: which moves an obstacle pixel's contact in proportion to the room below it, far in a few steps.
     #: ``absolute``: a sigmoid between the far and near ground rows (checkpoints before the field existed).
     vertical_row: str = "relative"
 
@@ -189,7 +194,7 @@ class GVDepthModel(nn.Module):
         rep = config.representation
         self.focal_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("baseline", "focal", "fusion") else None
         self.vertical_branch = CueUNet(cue_in, config.unet_channels, 2) if rep in ("vertical", "fusion") else None
-        if self.vertical_branch is not None and config.vertical_row == "relative":
+        if self.vertical_branch is not None and config.vertical_row != "absolute":
             self.reset_vertical_row()
         elif self.vertical_branch is not None:
             # Start C_Y at the ground row of the depth prior, as the direct heads start at it: the sigmoid's
@@ -203,12 +208,15 @@ class GVDepthModel(nn.Module):
         self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def reset_vertical_row(self) -> None:
-        """Start every pixel as ground (relative C_Y offset softplus(-6)/20 ≈ 1.2e-4 in h/d): the analytic ground depth
-        below the far row and the far bound above it, from the first step on any camera. Also for weights of an
-        absolute-C_Y checkpoint, whose row channel means something else."""
+        """Start every pixel near the ground: relative C_Y offset softplus(-6)/20 ≈ 1.2e-4 in h/d (the analytic
+        ground depth below the far row and the far bound above it, from the first step on any camera), or the
+        fraction C_Y's 2% of the way to the near bound. Also for the weights of a checkpoint with another C_Y
+        parameterisation, whose row channel means something else."""
+        init = _RELATIVE_ROW_INIT if self.config.vertical_row == "relative" else \
+            math.log(_FRACTION_ROW_INIT / (1 - _FRACTION_ROW_INIT))
         with torch.no_grad():
             self.vertical_branch.head.weight[0].zero_()
-            self.vertical_branch.head.bias[0] = _RELATIVE_ROW_INIT
+            self.vertical_branch.head.bias[0] = init
 
     # ---------------------------------------------------------------------------------------------
     def forward(self, image: Tensor, camera: Tensor) -> dict[str, Tensor]:
@@ -237,9 +245,13 @@ class GVDepthModel(nn.Module):
             out.update(depth_focal=depth_f, canonical_focal=canonical, sigma_focal=_sigma(depth_f, y[:, 1:2]))
         if self.vertical_branch is not None:
             y = _upsample(self.vertical_branch(x), height, width)
-            if cfg.vertical_row == "relative":
-                offset = F.softplus((_RELATIVE_ROW_SHARPNESS * y[:, :1]).clamp(min=-30.0)) / _RELATIVE_ROW_SHARPNESS
-                on_ground = offset < GROUND_FRACTION * geometry.own_ground_ratio(v, camera, cfg.far_ratio, cfg.near_ratio)
+            if cfg.vertical_row != "absolute":
+                own = geometry.own_ground_ratio(v, camera, cfg.far_ratio, cfg.near_ratio)
+                if cfg.vertical_row == "relative":
+                    offset = F.softplus((_RELATIVE_ROW_SHARPNESS * y[:, :1]).clamp(min=-30.0)) / _RELATIVE_ROW_SHARPNESS
+                else:
+                    offset = (1.0 / cfg.near_ratio - own) * torch.sigmoid(y[:, :1])
+                on_ground = offset < GROUND_FRACTION * own
                 # snapped to the pixel's own ground row where it calls it ground (far ground errs most: 0.003 in h/d
                 # is 10% at 50 m), straight through: the offset keeps its gradient, so training still moves it
                 offset = offset - (offset * on_ground).detach()
