@@ -102,8 +102,7 @@ class BagContext:
                 finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)  # 1-D: ~10x faster than .all(axis=1)
                 xyz = np.stack([x[finite], y[finite], z[finite]], 1)  # float32 clouds stay float32
                 context.scans.append(Scan(stamp_to_ns(item.message.header.stamp), item.message.header.frame_id, xyz))
-        if reader.error:
-            context.errors.append(reader.error)
+        context.errors.extend(reader.errors)
         context.scans.sort(key=lambda s: s.stamp_ns)
         return context
 

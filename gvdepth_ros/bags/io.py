@@ -1,12 +1,13 @@
 """Reading and writing bags without ROS: rosbags for rosbag1 / rosbag2 (sqlite3, MCAP), mcap for bare .mcap files.
 
 Readers yield :class:`BagMessage` with the decoded message, whose attributes match rclpy's (``msg.header.stamp``,
-``msg.data``...), so the conversions in :mod:`gvdepth_ros.conversions` work on them unchanged. A read error
-part-way (a truncated or corrupt file) ends the iteration and is kept in ``BagReader.error``: everything read
-before it is still used.
+``msg.data``...), so the conversions in :mod:`gvdepth_ros.conversions` work on them unchanged. Read errors (a
+truncated or corrupt file, a damaged summary or chunk) are kept in ``BagReader.errors``: everything readable is
+still used.
 """
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ import numpy as np
 from gvdepth_core.geometry import Camera, quaternion_from_matrix
 
 from ..conversions import array_to_image_fields, camera_info_fields, pointcloud2_fields
+from . import mcap_file
 
 #: rosbag2 storage formats `convert` and `--write-bag` can write, and rosbag1
 FORMATS = ("mcap", "sqlite3", "rosbag1")
@@ -32,44 +34,71 @@ class BagMessage:
     error: str = ""
 
 
-def _is_bare_mcap(path: Path) -> bool:
-    return path.is_file() and path.suffix == ".mcap" and not (path.parent / "metadata.yaml").is_file()
+def mcap_files(path: Path) -> list[Path] | None:
+    """The MCAP files of a bag, in recording order (a rosbag2 folder's by its metadata.yaml), or None for a bag
+    rosbags reads (rosbag1, sqlite3)."""
+    if path.is_file():
+        if path.suffix != ".mcap":
+            return None
+        folder = path.parent
+        return mcap_files(folder) if (folder / "metadata.yaml").is_file() else [path]  # a file of a rosbag2 bag: all of it
+    found = sorted(path.glob("*.mcap"))
+    if not found:
+        return None
+    try:
+        import yaml
+
+        info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        listed = [path / name for name in info.get("relative_file_paths", [])]
+        if listed and all(p.is_file() for p in listed):
+            return listed
+    except (OSError, KeyError, TypeError, ValueError):
+        pass  # no or a damaged metadata.yaml: the folder's files in name order
+    return sorted(found, key=lambda p: (len(p.stem), p.stem))  # drive_2 before drive_10
 
 
 class BagReader:
-    """All messages of one or more bags in time order (rosbag1, rosbag2 folders or files, bare MCAP)."""
+    """All messages of one or more bags in time order (rosbag1, rosbag2 folders or files, bare MCAP).
+
+    MCAP files are read front to back (:mod:`.mcap_file`): a damaged summary or chunk is named in ``errors`` and
+    costs only what it holds. rosbag1 and sqlite3 bags are read with rosbags.
+    """
 
     def __init__(self, paths: Sequence[str | Path]):
         self.paths = [Path(p) for p in paths]
         missing = [str(p) for p in self.paths if not p.exists()]
         if missing:
             raise FileNotFoundError(f"bag not found: {', '.join(missing)}")
-        self.error = ""
+        self.errors: list[str] = []
         self.topics: dict[str, str] = {}
-        self._bare = [p for p in self.paths if _is_bare_mcap(p)]
-        self._rosbags = [p.parent if p.is_file() and p.suffix in (".mcap", ".db3") else p
-                         for p in self.paths if p not in self._bare]
-        if self._bare and self._rosbags:
-            raise ValueError("mix bare .mcap files and rosbag folders in separate runs")
+        self._mcap: list[Path] = []
+        others = []
+        for path in self.paths:
+            files = mcap_files(path)
+            if files is None:
+                others.append(path.parent if path.is_file() and path.suffix == ".db3" else path)
+            else:
+                self._mcap += [f for f in files if f not in self._mcap]
+        if self._mcap and others:
+            raise ValueError("mix MCAP bags and rosbag1 / sqlite3 bags in separate runs")
+        self._rosbags = others
         if self._rosbags:
             from rosbags.highlevel import AnyReader
 
-            try:
-                self._reader = AnyReader(self._rosbags)
-                self._reader.open()
-                self.topics = {c.topic: c.msgtype for c in self._reader.connections}
-            except Exception as err:
-                # A rosbag2 MCAP cut short has no summary and rosbags cannot open it: stream its .mcap files.
-                streamable = [f for p in self._rosbags for f in ([p] if p.is_file() else sorted(p.glob("*.mcap")))]
-                if not streamable:
-                    raise
-                self.error = f"{type(err).__name__}: {err}; read as a stream instead"
-                self._bare, self._rosbags = streamable, []
-        if self._bare:
-            for path in self._bare:
-                for kind, record in _stream_mcap(path, decode=False):
-                    if kind == "channel":
-                        self.topics[record[0]] = record[1]
+            self._reader = AnyReader(self._rosbags)
+            self._reader.open()
+            self.topics = {c.topic: c.msgtype for c in self._reader.connections}
+        for path in self._mcap:
+            channels, damage = mcap_file.channels(path)
+            if damage:
+                self.errors.append(f"{path.name}: {damage}; read from the data section in order")
+            for channel in channels.values():
+                self.topics.setdefault(channel.topic, channel.schema_name)
+
+    @property
+    def error(self) -> str:
+        """Every read problem so far, in one line ("" when none)."""
+        return "; ".join(dict.fromkeys(self.errors))
 
     def close(self) -> None:
         if self._rosbags:
@@ -85,88 +114,42 @@ class BagReader:
                  stop_ns: int | None = None) -> Iterator[BagMessage]:
         """Decoded messages of ``topics`` (all when None) whose receive time is in [start_ns, stop_ns)."""
         wanted = set(topics) if topics else None
+        if self._mcap:
+            yield from heapq.merge(*(self._mcap_messages(path, wanted, start_ns, stop_ns, decode=True)
+                                     for path in self._mcap), key=lambda m: m.timestamp_ns)
+            return
         try:
-            if self._bare:
-                yield from self._bare_messages(wanted, start_ns, stop_ns)
-            else:
-                connections = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
-                for connection, timestamp, raw in self._reader.messages(connections=connections, start=start_ns,
-                                                                        stop=stop_ns):
-                    try:
-                        message = self._reader.deserialize(raw, connection.msgtype)
-                        yield BagMessage(connection.topic, connection.msgtype, timestamp, message)
-                    except Exception as err:  # one bad message costs that message only
-                        yield BagMessage(connection.topic, connection.msgtype, timestamp, None,
-                                         f"cannot decode: {type(err).__name__}: {err}")
+            connections = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
+            for connection, timestamp, raw in self._reader.messages(connections=connections, start=start_ns,
+                                                                    stop=stop_ns):
+                try:
+                    message = self._reader.deserialize(raw, connection.msgtype)
+                    yield BagMessage(connection.topic, connection.msgtype, timestamp, message)
+                except Exception as err:  # one bad message costs that message only
+                    yield BagMessage(connection.topic, connection.msgtype, timestamp, None,
+                                     f"cannot decode: {type(err).__name__}: {err}")
         except Exception as err:  # truncated or corrupt: keep what was read
-            self.error = f"bag read stopped: {type(err).__name__}: {err}"
+            self.errors.append(f"bag read stopped: {type(err).__name__}: {err}")
 
     def receive_stamps(self, topic: str) -> list[int]:
         """Receive times (ns) of ``topic``'s messages, without decoding them: what a fleet plans shards by."""
+        if self._mcap:
+            return [m.timestamp_ns for m in heapq.merge(*(self._mcap_messages(p, {topic}, None, None, decode=False)
+                                                         for p in self._mcap), key=lambda m: m.timestamp_ns)]
         try:
-            if self._bare:
-                return [t for path in self._bare for kind, t in _stream_mcap(path, decode=False, topics={topic},
-                                                                               stamps=True) if kind == "stamp"]
             connections = [c for c in self._reader.connections if c.topic == topic]
             return [timestamp for _, timestamp, _ in self._reader.messages(connections=connections)]
         except Exception as err:  # truncated: the stamps before the cut (the frames replay can read)
-            self.error = f"bag read stopped: {type(err).__name__}: {err}"
+            self.errors.append(f"bag read stopped: {type(err).__name__}: {err}")
             return []
 
-    def _bare_messages(self, wanted: set[str] | None, start_ns: int | None = None,
-                       stop_ns: int | None = None) -> Iterator[BagMessage]:
-        for path in self._bare:
-            for kind, record in _stream_mcap(path, decode=True, topics=wanted, start_ns=start_ns, stop_ns=stop_ns):
-                if kind == "message":
-                    yield record
-                elif kind == "error":
-                    self.error = f"{path.name}: {record}"
-
-
-def _stream_mcap(path: Path, decode: bool, topics: set[str] | None = None, start_ns: int | None = None,
-                 stop_ns: int | None = None, stamps: bool = False) -> Iterator[tuple[str, Any]]:
-    """Records of an MCAP file read front to back, so that a file cut short still gives what precedes the cut.
-
-    Yields ("channel", (topic, schema name)), ("message", BagMessage) for messages with a log time in
-    [start_ns, stop_ns) (``stamps``: ("stamp", log time) instead, undecoded) and finally ("error", text) if
-    the file ends early or is corrupt.
-    """
-    lo, hi = start_ns if start_ns is not None else -1, stop_ns if stop_ns is not None else 2 ** 64
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-    from mcap_ros2.decoder import DecoderFactory
-
-    factory = DecoderFactory()
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    decoders: dict[int, Any] = {}
-    with path.open("rb") as f:
-        try:
-            for record in StreamReader(f).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    schema = schemas.get(record.schema_id)
-                    yield "channel", (record.topic, schema.name if schema else "")
-                elif isinstance(record, Message) and (decode or stamps):
-                    channel = channels.get(record.channel_id)
-                    if channel is None or (topics and channel.topic not in topics) or not lo <= record.log_time < hi:
-                        continue
-                    if stamps:
-                        yield "stamp", record.log_time
-                        continue
-                    schema = schemas.get(channel.schema_id)
-                    try:
-                        if record.channel_id not in decoders:
-                            decoders[record.channel_id] = factory.decoder_for(channel.message_encoding, schema)
-                        message = decoders[record.channel_id](record.data)
-                        yield "message", BagMessage(channel.topic, schema.name if schema else "", record.log_time, message)
-                    except Exception as err:
-                        yield "message", BagMessage(channel.topic, schema.name if schema else "", record.log_time, None,
-                                                    f"cannot decode: {type(err).__name__}: {err}")
-        except Exception as err:  # the end of a truncated file, or a corrupt record
-            yield "error", f"stopped reading: {type(err).__name__}: {err}"
+    def _mcap_messages(self, path: Path, wanted: set[str] | None, start_ns: int | None, stop_ns: int | None,
+                       decode: bool) -> Iterator[BagMessage]:
+        for kind, item in mcap_file.stream(path, wanted, start_ns, stop_ns, decode=decode):
+            if kind == "error":
+                self.errors.append(f"{path.name}: {item}")
+            else:
+                yield BagMessage(item.topic, item.schema_name, item.log_time, item.message, item.error)
 
 
 # ---- writing -------------------------------------------------------------------------------------------

@@ -157,8 +157,7 @@ class Replay:
                 self._scorer.shutdown(wait=True)
                 if writer:
                     writer.close()
-            if reader.error:
-                self.read_errors.append(reader.error)
+            self.read_errors.extend(reader.errors)
         self.frames.sort(key=lambda f: f.stamp_ns)
         return self
 
