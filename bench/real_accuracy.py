@@ -110,7 +110,7 @@ def layout_prior(checkpoint: Path) -> LayoutPrior:
 
 
 def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, dataset: DepthDataset) -> dict[str, Any]:
-    predictor = Predictor(checkpoint, threads=threads, inference_height=None if height == "native" else int(height),
+    predictor = Predictor(checkpoint, threads=threads, inference_height=height,
                           warn=lambda message: None)
     predictor.layout_prior = layout_prior(checkpoint)
     sky = RealSkyCheck() if vset.real else SkyCheck()
@@ -148,7 +148,7 @@ def speed(checkpoint: Path, baseline: Path | None, repeats: int = 15) -> dict[st
             predictor.predict(image, camera)
             times[key].append((time.perf_counter() - start) * 1000)
     med = {k: float(np.median(v)) for k, v in times.items()}
-    return {"default_height": new.inference_height, "baseline_height": ref.inference_height,
+    return {"default_height": new.inference_height.rows(new.band, 375), "baseline_height": ref.inference_height.rows(ref.band, 375),
             "default_ms": med["default"], "baseline_ms": med["baseline"], "ratio": med["default"] / med["baseline"]}
 
 

@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         bag = write_sample_bag(tmp / "bag", frames=args.frames)
     predictor = Predictor(checkpoint, backend=args.backend, threads=args.threads,
-                          inference_height=args.inference_height or None)
+                          inference_height=args.inference_height)
 
     with BagReader([bag]) as reader:  # decode the frames once for the bare predictor
         infos = {}

@@ -1,7 +1,6 @@
 """Self-describing checkpoints: the model config and format version travel inside the file."""
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -9,6 +8,7 @@ import torch
 
 from . import __version__
 from .model import GVDepthModel, ModelConfig
+from .resolution import ResolutionBand
 
 FORMAT = "gvdepth-checkpoint"
 FORMAT_VERSION = 1
@@ -16,29 +16,6 @@ FORMAT_VERSION = 1
 
 class CheckpointError(RuntimeError):
     """A checkpoint that is missing, not ours, of another format version, or of another architecture."""
-
-
-@dataclass(frozen=True)
-class ResolutionBand:
-    """The input heights (rows) a model was trained on and the height it is best run at."""
-
-    train_heights: tuple[int, int]
-    inference_height: int
-    #: "checkpoint" when the file records the band, else where the fallback came from
-    source: str = "checkpoint"
-
-    def __post_init__(self) -> None:
-        lo, hi = (int(h) for h in self.train_heights)
-        if not 32 <= lo <= hi:
-            raise ValueError(f"training heights {self.train_heights} must be increasing and >= 32")
-        object.__setattr__(self, "train_heights", (lo, hi))
-        object.__setattr__(self, "inference_height", int(self.inference_height))
-
-    def contains(self, height: int) -> bool:
-        return self.train_heights[0] <= height <= self.train_heights[1]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"train_heights": list(self.train_heights), "inference_height": self.inference_height}
 
 
 #: Stated fallback for checkpoints that predate the band: the demo model's training band, 64-96 rows, run at 96.
@@ -69,7 +46,7 @@ def save_checkpoint(path: str | Path, model: GVDepthModel, *, half: bool = False
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
-    band = resolution or getattr(model, "resolution", None)
+    band = resolution or model.resolution
     prior = model.layout_prior
     torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, "gvdepth_version": __version__,
                 "config": model.config.to_dict(), "state_dict": state, "extra": extra or {},

@@ -21,6 +21,7 @@ import torch
 from .checkpoint import load_checkpoint
 from .geometry import Camera
 from .model import GVDepthModel
+from .resolution import InferenceHeight
 
 #: Image encodings :meth:`Predictor.predict` accepts (sensor_msgs/Image names). 16-bit mono is scaled
 #: by 1/65535; cameras that put 12 bits in a 16-bit container should be rescaled by the caller.
@@ -30,22 +31,8 @@ BACKENDS = ("torch", "onnxruntime")
 PREDICTION_MAPS = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")
 DEPTH_MAPS = ("depth", "depth_focal", "depth_vertical")
 MAX_IMAGE_PIXELS = 8192 * 8192
-#: ``inference_height`` value meaning "the height the checkpoint recommends" (its resolution band's)
-MODEL_HEIGHT = "model"
 
 _log = logging.getLogger("gvdepth.predictor")
-
-
-def inference_height_setting(value: int | None | str) -> int | None | str:
-    """A user's inference height as the Predictor takes it: None or -1 (or "model") = the model's own, 0 = native
-    size, else rows (at least 32)."""
-    if value is None or value == MODEL_HEIGHT or value == -1:
-        return MODEL_HEIGHT
-    if value == 0:
-        return None
-    if int(value) < 32:
-        raise ValueError(f"inference_height must be at least 32 rows (0 = native, -1 = the model's), got {value}")
-    return int(value)
 
 
 #: GIL switch interval (s) for processes where inference runs beside other busy Python threads.
@@ -229,17 +216,18 @@ class Predictor:
     """Runs a GVDepth model on single frames.
 
     ``model``: a :class:`GVDepthModel` or a checkpoint path. ``backend``: ``torch`` or ``onnxruntime``
-    (the model is exported once at start-up, with the camera as a graph input). ``inference_height``:
-    resize the image to this height (width keeps the aspect ratio), with the intrinsics mapped exactly,
-    and resample the outputs back; :data:`MODEL_HEIGHT` (the default) uses the height the checkpoint's
-    resolution band recommends (native size for a model without one); None runs at the native size.
+    (the model is exported once at start-up, with the camera as a graph input). ``inference_height``
+    (:class:`~gvdepth_core.resolution.InferenceHeight`: -1, the default, the height the checkpoint's resolution
+    band recommends; 0 native size; else rows): resize the image to it (width keeps the aspect ratio), with the
+    intrinsics mapped exactly, and resample the outputs back.
     A height outside the band the model was trained on works, but is said once: a log warning and
     :attr:`out_of_band` (``warn`` says it; the default is a ``logging`` warning). ``threads`` sets the
     intra-op threads.
     """
 
     def __init__(self, model: GVDepthModel | str | Path, *, backend: str = "torch", device: str = "cpu",
-                 threads: int | None = 1, inference_height: int | None | str = MODEL_HEIGHT, max_depth_m: float = 80.0,
+                 threads: int | None = 1, inference_height: InferenceHeight | int | str = InferenceHeight.MODEL,
+                 max_depth_m: float = 80.0,
                  warn: Callable[[str], None] | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -247,17 +235,14 @@ class Predictor:
             raise ValueError(f"device must be cpu or cuda, got {device!r}")
         if device == "cuda" and not torch.cuda.is_available():
             raise RuntimeError("device=cuda was asked for, but torch sees no CUDA device")
-        if inference_height != MODEL_HEIGHT and inference_height is not None and int(inference_height) < 32:
-            raise ValueError(f"inference_height must be at least 32, got {inference_height}")
+        #: the requested height (resolved per image by :meth:`inference_camera`)
+        self.inference_height = InferenceHeight.parse(inference_height)
         self.model = load_checkpoint(model) if isinstance(model, (str, Path)) else model.eval()
         self.backend, self.device = backend, device
         #: the model's resolution band (None for a model that records none)
-        self.band = getattr(self.model, "resolution", None)
+        self.band = self.model.resolution
         #: the layout prior of the model's real training frames, the baseline of the region tables (None: none)
         self.layout_prior = getattr(self.model, "layout_prior", None)
-        if inference_height == MODEL_HEIGHT:
-            inference_height = self.band.inference_height if self.band is not None else None
-        self.inference_height = None if inference_height is None else int(inference_height)
         #: set (once) when the network first runs at a height outside the model's training band
         self.out_of_band: str | None = None
         self._warn = warn or _log.warning
@@ -287,10 +272,8 @@ class Predictor:
     # ---------------------------------------------------------------------------------------------
     def inference_camera(self, camera: Camera) -> Camera:
         """The camera of the image the network actually sees."""
-        if self.inference_height is None or self.inference_height == camera.height:
-            net = camera
-        else:
-            net = camera.resize(max(1, round(camera.width * self.inference_height / camera.height)), self.inference_height)
+        rows = self.inference_height.rows(self.band, camera.height)
+        net = camera if rows == camera.height else camera.resize(max(1, round(camera.width * rows / camera.height)), rows)
         if self.out_of_band is None and self.band is not None and not self.band.contains(net.height):
             lo, hi = self.band.train_heights
             self.out_of_band = (f"inference at {net.height} rows is outside the model's training band {lo}-{hi} rows "
@@ -334,7 +317,7 @@ class PredictorSpec:
     backbone: str = "tf_efficientnet_lite0"
     backend: str = "onnxruntime"
     threads: int | None = 1
-    inference_height: int | None | str = MODEL_HEIGHT
+    inference_height: int = InferenceHeight.MODEL  # an :class:`~gvdepth_core.resolution.InferenceHeight` value
     max_depth_m: float = 80.0
 
     def resolved_checkpoint(self) -> str | None:
@@ -366,4 +349,5 @@ class PredictorSpec:
 
         checkpoint = self.resolved_checkpoint()
         return {"model": file_digest([Path(checkpoint)]) if checkpoint else f"untrained {self.backbone} seed 0",
-                "backend": self.backend, "inference_height": self.inference_height, "max_depth_m": self.max_depth_m}
+                "backend": self.backend, "inference_height": InferenceHeight.parse(self.inference_height).value,
+                "max_depth_m": self.max_depth_m}

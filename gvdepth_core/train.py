@@ -22,8 +22,8 @@ from . import geometry
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view
 from .sky import replace_sky
 from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
-from .checkpoint import (ResolutionBand, checkpoint_layout_prior, checkpoint_model_config, read_checkpoint,
-                         save_checkpoint)
+from .checkpoint import checkpoint_layout_prior, checkpoint_model_config, read_checkpoint, save_checkpoint
+from .resolution import ResolutionBand
 from .config import from_section
 from .data import open_format
 from .data.base import DepthDataset, FrameRange, Sample
@@ -95,8 +95,6 @@ class TrainConfig:
         for spec in cfg.data:
             if float(spec.get("weight", 1.0)) <= 0:
                 raise ValueError(f"training config: data entry {spec} needs a positive 'weight'")
-        if cfg.height_range[0] < 32 or cfg.height_range[0] > cfg.height_range[1]:
-            raise ValueError(f"height_range {cfg.height_range} must be increasing and >= 32")
         lo, hi = cfg.crop_range
         if not 0 < lo <= hi <= 1:
             raise ValueError(f"crop_range {cfg.crop_range} must satisfy 0 < lo <= hi <= 1")
@@ -110,15 +108,13 @@ class TrainConfig:
             raise ValueError(f"need 0 < ground_band_m < obstacle_height_m, got {cfg.ground_band_m}, {cfg.obstacle_height_m}")
         if not 0.0 <= cfg.sky_replacement <= 1.0:
             raise ValueError(f"sky_replacement must be a probability in [0, 1], got {cfg.sky_replacement}")
-        cfg.band()  # validates inference_height
+        cfg.band()  # validates height_range and inference_height
         return cfg
 
     def band(self) -> ResolutionBand:
         """The resolution band this run trains and what its checkpoints record."""
         lo, hi = (int(h) for h in self.height_range)
         preferred = self.inference_height if self.inference_height is not None else min(max(192, lo), hi)
-        if preferred < 32:
-            raise ValueError(f"inference_height must be >= 32, got {preferred}")
         return ResolutionBand((lo, hi), preferred)
 
     @classmethod

@@ -8,7 +8,12 @@ import platform
 import sys
 from pathlib import Path
 
+from gvdepth_core.resolution import InferenceHeight
+
 from .sources import data_format_names, frame_range, open_dataset
+
+#: rows of the KITTI frame `bench-model` times the model's own height at
+KITTI_ROWS = 375
 
 EXAMPLES = {
     "info": "gvdepth info",
@@ -35,6 +40,14 @@ def _explicit_first(flag: float | None, params: dict, name: str) -> float:
     from .settings import SPECS
 
     return float(flag if flag is not None else params.get(name, SPECS[name].default))
+
+
+def _inference_height(text: str) -> int:
+    """--inference-height: validated as the node's parameter is (InferenceHeight's one rule)."""
+    try:
+        return InferenceHeight.parse(text).value
+    except (TypeError, ValueError) as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _version(module: str) -> str:
@@ -91,9 +104,10 @@ def cmd_bench_model(args: argparse.Namespace) -> int:
     model = _model_from_args(args)
     if args.resolutions:
         resolutions = [tuple(int(v) for v in r.split("x")) for r in args.resolutions.split(",")]
-    else:  # the model's recommended height first (at KITTI's aspect ratio), then a low and a high one
-        band = getattr(model, "resolution", None)
-        preferred = band.inference_height if band is not None else 192
+    else:  # the height the node and evaluate would run it at (on a KITTI frame) first, then a low and a high one
+        from gvdepth_core.resolution import InferenceHeight
+
+        preferred = InferenceHeight.parse(args.inference_height).rows(model.resolution, KITTI_ROWS)
         resolutions = list(dict.fromkeys([(preferred, round(preferred * 1242 / 375)), (96, 320), (384, 1280)]))
     report = run_model_benchmark(model, resolutions=resolutions,
                                  backends=args.backends.split(","), runs=args.runs, threads=args.threads or 2,
@@ -110,13 +124,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import cv2
 
     from gvdepth_core.demo import kitti_like_camera, make_demo_frame
-    from gvdepth_core.predictor import Predictor, inference_height_setting
+    from gvdepth_core.predictor import Predictor
     from gvdepth_core.preview import colorize_depth, side_by_side
 
     camera = kitti_like_camera()
     frame = make_demo_frame(camera)
     predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads or 2,
-                          inference_height=inference_height_setting(args.inference_height))
+                          inference_height=args.inference_height)
     pred = predictor.predict(frame, camera, "rgb8")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -161,14 +175,13 @@ def _lidar_to_camera(value: str | None):
 
 
 def _predictor_spec(args: argparse.Namespace, threads: int | None = None):
-    from gvdepth_core.predictor import PredictorSpec, inference_height_setting
+    from gvdepth_core.predictor import PredictorSpec
 
     if args.checkpoint and not Path(args.checkpoint).is_file():  # before the fleet starts, not in each worker
         raise FileNotFoundError(f"checkpoint not found: {args.checkpoint}")
     return PredictorSpec(checkpoint=args.checkpoint, backbone=args.backbone, backend=args.backend,
                          threads=threads if threads is not None else args.threads,
-                         inference_height=inference_height_setting(args.inference_height),
-                         max_depth_m=args.max_depth)
+                         inference_height=args.inference_height, max_depth_m=args.max_depth)
 
 
 def _worker_threads(args: argparse.Namespace) -> int:
@@ -452,8 +465,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                              "LAST may be left out), e.g. the later part of a drive")
 
     def height_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--inference-height", type=int, default=-1,
-                       help="network input rows: -1 = the model's recommended height (default), 0 = native size")
+        p.add_argument("--inference-height", type=_inference_height, default=InferenceHeight.MODEL,
+                       help="network input rows: -1 = the model's recommended height (default), 0 = native size, "
+                            "else at least 32")
 
     p = sub.add_parser("bench-model", help="model speed: eager / TorchScript / compile / onnxruntime",
                        epilog=f"example: {EXAMPLES['bench-model']}")
@@ -463,6 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backends", default="eager,torchscript,onnxruntime",
                    help="comma list of eager, torchscript, compile, onnxruntime (default: %(default)s)")
     p.add_argument("--runs", type=int, default=10, help="timed runs per case (default: %(default)s)")
+    height_option(p)
     p.add_argument("--json", help="write the report as JSON here")
     p.set_defaults(func=cmd_bench_model)
 

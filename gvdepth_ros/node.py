@@ -30,7 +30,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
-from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, inference_height_setting,
+from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor,
                                     responsive_gil)
 from gvdepth_core.preview import colorize_depth
 
@@ -61,7 +61,7 @@ def build_predictor(settings: NodeSettings, warn=None) -> Predictor:
     if not checkpoint:
         raise CheckpointError("no checkpoint given and no bundled model is installed; set the 'checkpoint' parameter")
     return Predictor(checkpoint, backend=settings.backend, device=settings.device, threads=settings.threads,
-                     inference_height=inference_height_setting(settings.inference_height), max_depth_m=settings.max_depth,
+                     inference_height=settings.inference_height, max_depth_m=settings.max_depth,
                      warn=warn)
 
 
@@ -130,7 +130,7 @@ class DepthNode(Node):
         self._publisher.start()
         self.get_logger().info(
             f"ready: {s.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
-            f"inference height {self._predictor.inference_height or 'native'}"
+            f"inference height {self._predictor.inference_height.describe(self._predictor.band)}"
             f"{' (the model’s)' if s.inference_height == -1 else ''}, "
             f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
 
@@ -348,7 +348,7 @@ class DepthNode(Node):
         values.update(camera_height=f"{height_m:.4f}", camera_pitch=f"{pitch_rad:.6f}", pose_source=source,
                       backend=s.backend, queue_policy=s.queue_policy)
         predictor = self._predictor
-        values["inference_height"] = str(predictor.inference_height or "native")
+        values["inference_height"] = predictor.inference_height.describe(predictor.band)
         if predictor.band is not None:
             values["model_band"] = "{}-{}".format(*predictor.band.train_heights)
         values["resolution_warning"] = predictor.out_of_band or ""

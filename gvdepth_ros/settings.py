@@ -11,6 +11,8 @@ from dataclasses import dataclass, make_dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from gvdepth_core.resolution import InferenceHeight
+
 
 @dataclass(frozen=True)
 class Spec:
@@ -104,8 +106,11 @@ def validate(name: str, value: Any) -> str | None:
         return f"{name} must be finite, got {value}"
     if spec.low is not None and not (spec.low <= value <= spec.high):
         return f"{name}={value} is outside [{spec.low}, {spec.high}]"
-    if name == "inference_height" and 0 < value < 32:
-        return f"inference_height={value}: use -1 (the model's), 0 (native) or at least 32 rows"
+    if name == "inference_height":
+        try:
+            InferenceHeight(value)
+        except ValueError as err:
+            return f"inference_height={value}: {err}"
     if spec.choices and value not in spec.choices:
         return f"{name} must be one of {', '.join(spec.choices)}, got {value!r}"
     return None

@@ -72,7 +72,8 @@ def test_the_bundled_model_loads_offline_and_runs(monkeypatch):
 
 
 def test_a_checkpoint_records_its_resolution_band_and_older_files_get_the_stated_fallback(tmp_path, tiny_model):
-    from gvdepth_core.checkpoint import LEGACY_BAND, ResolutionBand, read_checkpoint
+    from gvdepth_core.checkpoint import LEGACY_BAND, read_checkpoint
+    from gvdepth_core.resolution import ResolutionBand
 
     band = ResolutionBand((96, 384), 192)
     loaded = load_checkpoint(save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=band))

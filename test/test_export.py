@@ -41,24 +41,24 @@ def test_the_exported_graph_is_cached_by_content_and_a_corrupt_cache_is_rebuilt(
     monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / "cache"))
     image = np.random.default_rng(0).integers(0, 256, (48, 160, 3), dtype=np.uint8)
     camera = Camera(150.0, 150.0, 80.0, 24.0, 160, 48, 1.65, 0.0)
-    first = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None).predict(image, camera).depth
+    first = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=0).predict(image, camera).depth
     [cached] = list((tmp_path / "cache").glob("*.onnx"))
 
     def no_export(*args, **kwargs):
         raise AssertionError("exported again although the cache holds the graph")
     monkeypatch.setattr(export, "export_graph", no_export)
-    again = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None).predict(image, camera).depth
+    again = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=0).predict(image, camera).depth
     np.testing.assert_array_equal(np.nan_to_num(first), np.nan_to_num(again))
     monkeypatch.undo()
     monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / "cache"))
 
     # another setting baked into the graph (max_depth) is another graph
-    Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None, max_depth_m=30.0)
+    Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=0, max_depth_m=30.0)
     assert len(list((tmp_path / "cache").glob("*.onnx"))) == 2
 
     cached.write_bytes(cached.read_bytes()[:1000])  # cut short
     with caplog.at_level("WARNING", logger="gvdepth.export"):
-        rebuilt = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=None).predict(image, camera).depth
+        rebuilt = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=0).predict(image, camera).depth
     assert "does not load" in caplog.text and cached.stat().st_size > 1000
     np.testing.assert_array_equal(np.nan_to_num(first), np.nan_to_num(rebuilt))
 

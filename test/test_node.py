@@ -330,7 +330,8 @@ def test_uncertainty_gates_drop_points_and_depth_above_the_relative_threshold(ro
 
 def test_an_inference_height_outside_the_models_band_is_reported_once(ros, kitti_frame, tmp_path, tiny_model):
     """A checkpoint records its band; a height outside it still runs, with a WARN on /diagnostics naming it."""
-    from gvdepth_core.checkpoint import ResolutionBand, save_checkpoint
+    from gvdepth_core.checkpoint import save_checkpoint
+    from gvdepth_core.resolution import ResolutionBand
 
     image, camera = kitti_frame
     banded = save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=ResolutionBand((64, 128), 96))

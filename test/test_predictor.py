@@ -99,6 +99,8 @@ def test_non_finite_non_positive_and_too_far_outputs_become_nan(backend):
     values = torch.tensor([[np.inf, -1.0, 0.0, np.nan, 100.0, 5.0]] * 2)
 
     class Crafted(torch.nn.Module):  # a model whose every map is ``values``, whatever the input
+        resolution = layout_prior = None  # a GVDepthModel's fields: no band, no prior
+
         def forward(self, image, camera):
             tie = 1.0 + 0.0 * (image.mean() + camera.sum())  # keeps both inputs in the exported graph
             return {name: (values * tie).expand(image.shape[0], 1, 2, 6) for name in
@@ -140,31 +142,36 @@ def test_a_predictor_caps_numpys_blas_pool_at_one_thread(tiny_checkpoint):
 
 
 def test_the_default_inference_height_is_the_models_and_a_height_outside_its_band_is_said_once(tmp_path, tiny_model):
-    from gvdepth_core.checkpoint import ResolutionBand, save_checkpoint
-    from gvdepth_core.predictor import inference_height_setting
+    from gvdepth_core.checkpoint import save_checkpoint
+    from gvdepth_core.resolution import InferenceHeight, ResolutionBand
 
     path = save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=ResolutionBand((48, 96), 64))
     said = []
     default = Predictor(path, warn=said.append)
-    assert default.inference_height == 64
+    assert default.inference_height == InferenceHeight(-1) and default.inference_height.describe(default.band) == "64"
     pred = default.predict(frame(), CAM)
     assert pred.network_camera.height == 64 and pred.depth.shape == (100, 320)
     assert default.out_of_band is None and said == []
 
-    native = Predictor(path, inference_height=None, warn=said.append)  # explicit native: 100 rows, outside
-    assert native.inference_height is None
+    native = Predictor(path, inference_height=0, warn=said.append)  # explicit native: 100 rows, outside
+    assert native.inference_height.describe(native.band) == "native"
     native.predict(frame(), CAM)
     native.predict(frame(1), CAM)
     assert len(said) == 1 and "100 rows is outside the model's training band 48-96" in said[0]
     assert native.out_of_band == said[0]
 
-    # the user-facing values: -1 / None = the model's, 0 = native, else rows (at least 32)
-    assert inference_height_setting(-1) == inference_height_setting(None) == "model"
-    assert inference_height_setting(0) is None and inference_height_setting(256) == 256
+    # one encoding everywhere: -1 = the model's, 0 = native, else rows (at least 32); words for the first two
+    band = ResolutionBand((48, 96), 64)
+    assert [InferenceHeight.parse(v).rows(band, 375) for v in (-1, "model", 0, "native", "256", 256)] == \
+        [64, 64, 375, 375, 256, 256]
+    for bad in (16, -2, "tall", 1.5, True):
+        with pytest.raises((ValueError, TypeError), match="inference height"):
+            InferenceHeight.parse(bad)
     with pytest.raises(ValueError, match="at least 32"):
-        inference_height_setting(16)
+        Predictor(path, inference_height=16)
     # a model without a band (built, never trained) runs at native size by default
-    assert Predictor(tiny_model).inference_height is None
+    built = Predictor(tiny_model)
+    assert built.band is None and built.inference_camera(CAM).height == CAM.height
 
 
 def test_fused_sigma_lies_below_both_cues_and_gating_masks_by_relative_uncertainty(predictor):

@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from .. import geometry
 from ..config import from_section
+from ..resolution import ResolutionBand
 from .encoders import build_encoder
 
 REPRESENTATIONS = ("baseline", "focal", "vertical", "fusion", "gedepth")
@@ -180,8 +181,8 @@ class GVDepthModel(nn.Module):
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
-        #: the checkpoint's :class:`~gvdepth_core.checkpoint.ResolutionBand` (set when loaded or trained)
-        self.resolution = None
+        #: the heights it was trained on and is best run at (set when loaded or trained; None when just built)
+        self.resolution: ResolutionBand | None = None
         #: the :class:`~gvdepth_core.layout_prior.LayoutPrior` of its real training frames (set when loaded or trained)
         self.layout_prior = None
         kwargs = {"width": config.tiny_width} if config.backbone == "tiny" else {}
