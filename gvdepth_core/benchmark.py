@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
+from . import DEFAULT_CAMERA_HEIGHT_M
 from .geometry import Camera
 from .model import GVDepthModel, OnnxWrapper
 
@@ -92,7 +93,7 @@ def run_model_benchmark(model: GVDepthModel, *, resolutions: Sequence[tuple[int,
     peak = machine_gflops()
     results = []
     for height, width in resolutions:
-        camera = Camera(width * 1.13, width * 1.13, width / 2, height * 0.46, width, height, 1.65, -0.0116).tensor()[None]
+        camera = Camera(width * 1.13, width * 1.13, width / 2, height * 0.46, width, height, DEFAULT_CAMERA_HEIGHT_M, -0.0116).tensor()[None]
         image = torch.rand(1, 3, height, width)
         gflops = count_gflops(model, image, camera)
         for backend in backends:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import torch
 
+from . import DEFAULT_CAMERA_HEIGHT_M
 from .model import OUTPUT_NAMES, GVDepthModel, OnnxWrapper
 
 ONNX_OPSET = 17
@@ -37,7 +38,7 @@ def export_graph(module: torch.nn.Module, output_names: tuple[str, ...], path: s
     modes = [(m, m.training) for m in module.modules()]
     module.eval()
     image = torch.rand(1, 3, sample_height, sample_width)
-    camera = torch.tensor([[sample_width * 1.1, sample_width * 1.1, sample_width / 2, sample_height / 2, 1.65, -0.01]])
+    camera = torch.tensor([[sample_width * 1.1, sample_width * 1.1, sample_width / 2, sample_height / 2, DEFAULT_CAMERA_HEIGHT_M, -0.01]])
     dynamic = {"image": {0: "batch", 2: "height", 3: "width"}, "camera": {0: "batch"}}
     dynamic.update({name: {0: "batch", 2: "height", 3: "width"} for name in output_names})
     buffer = io.BytesIO()

@@ -26,8 +26,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from . import DEFAULT_CAMERA_HEIGHT_M
+
 #: Order of the camera parameters in a camera tensor.
 CAMERA_FIELDS = ("fx", "fy", "cx", "cy", "height_m", "pitch_rad")
+
 
 # Denominators below this are treated as "at the horizon".
 _EPS = 1e-6
@@ -47,7 +50,7 @@ class Camera:
     cy: float
     width: int
     height: int
-    height_m: float = 1.65
+    height_m: float = DEFAULT_CAMERA_HEIGHT_M
     pitch_rad: float = 0.0
 
     def __post_init__(self) -> None:
@@ -70,7 +73,7 @@ class Camera:
     # ---- constructors -------------------------------------------------------------------------
     @classmethod
     def from_K(cls, K: Sequence[float] | np.ndarray, width: int, height: int,
-               height_m: float = 1.65, pitch_rad: float = 0.0) -> "Camera":
+               height_m: float = DEFAULT_CAMERA_HEIGHT_M, pitch_rad: float = 0.0) -> "Camera":
         """From a 3x3 K (row-major, 9 values as in sensor_msgs/CameraInfo.k, or a 3x3 array)."""
         k = np.asarray(K, dtype=np.float64).reshape(-1)
         if k.size not in (9, 12):
@@ -81,7 +84,7 @@ class Camera:
 
     @classmethod
     def from_kitti_P(cls, P: Sequence[float] | np.ndarray, width: int, height: int,
-                     height_m: float = 1.65, pitch_rad: float = 0.0) -> "Camera":
+                     height_m: float = DEFAULT_CAMERA_HEIGHT_M, pitch_rad: float = 0.0) -> "Camera":
         """From a KITTI 3x4 rectified projection matrix (P2). Its translation column is ignored:
         it is the baseline to camera 0, not part of the intrinsics."""
         p = np.asarray(P, dtype=np.float64).reshape(3, 4)

@@ -122,6 +122,33 @@ class TrainConfig:
         return cls.from_dict(yaml.safe_load(Path(path).read_text()) or {})
 
 
+def bundled_recipe() -> TrainConfig:
+    """The training config the bundled model was trained with (it travels in its checkpoint): what a fine-tune on
+    a user's own frames starts from."""
+    from .checkpoint import bundled_checkpoint
+
+    bundled = bundled_checkpoint()
+    recipe = read_checkpoint(bundled)["extra"].get("train_config") if bundled else None
+    if not recipe:
+        raise ValueError("the bundled model carries no training config; give a config")
+    return TrainConfig.from_dict(recipe)
+
+
+def finetune_config(recipe: TrainConfig, real: dict[str, Any]) -> TrainConfig:
+    """``recipe`` turned into a fine-tune of the bundled model on the frames the data entry ``real`` names (a
+    user's bag, say), in place of the recipe's real frames and at their share, keeping its synthetic frames (they
+    teach the sky). Copy-paste goes (it needs labelled objects)."""
+    from dataclasses import replace
+
+    from .checkpoint import bundled_checkpoint
+
+    share = sum(float(d.get("weight", 1.0)) for d in recipe.data if d["format"] != "synthetic")
+    synthetic = [d for d in recipe.data if d["format"] == "synthetic"]
+    bundled = bundled_checkpoint()
+    return replace(recipe, data=[{**real, "weight": share or 1.0}] + synthetic, init=str(bundled) if bundled else None,
+                   model={}, out_dir="out/finetune", copy_paste=None)
+
+
 def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     """A dataset from a config entry: ``{format: synthetic, preset: kitti, count: 200, width: 320, seed: 0}``,
     ``{format: kitti-object, path: ...}``, ``{format: ddad, path: ...}`` or ``{format: bag, paths: ...}``."""

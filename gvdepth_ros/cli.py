@@ -28,18 +28,13 @@ EXAMPLES = {
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
-def _read_params(path: str | None) -> dict:
-    """A node params file's values (validated as the node validates them), {} without one."""
-    from .settings import read_params_file
+def _settings(args: argparse.Namespace):
+    """The node's settings this command applies: defaults, then ``--params``, then each flag given (the flags of
+    :data:`~gvdepth_ros.settings.TOOL_PARAMETERS` the command has)."""
+    from .settings import TOOL_PARAMETERS, tool_settings
 
-    return read_params_file(path) if path else {}
-
-
-def _explicit_first(flag: float | None, params: dict, name: str) -> float:
-    """A flag given on the command line, else the params file's value, else the node's default."""
-    from .settings import SPECS
-
-    return float(flag if flag is not None else params.get(name, SPECS[name].default))
+    return tool_settings(getattr(args, "params", None),
+                         **{name: getattr(args, name) for name in TOOL_PARAMETERS if hasattr(args, name)})
 
 
 def _inference_height(text: str) -> int:
@@ -257,18 +252,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     from .sources import expand_sources
 
-    params = _read_params(args.params)
-    options = ReplayOptions(image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
-                            lidar_topic=args.lidar_topic, odom_topic=args.odom_topic, lidar_to_camera=_lidar_to_camera(args.lidar_to_camera),
-                            height_m=_explicit_first(args.camera_height, params, "camera_height"),
-                            pitch_rad=_explicit_first(args.camera_pitch, params, "camera_pitch"),
-                            use_projection=bool(params.get("use_projection_matrix", False)),
-                            odometry_timeout_s=_explicit_first(None, params, "odometry_timeout"),
-                            odometry_rest_pitch=None if params.get("odometry_rest_from_first", True)
-                            else _explicit_first(None, params, "odometry_rest_pitch"),
-                            odometry_max_pitch_change=_explicit_first(None, params, "odometry_max_pitch_change"),
-                            garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth,
-                            max_relative_uncertainty=args.max_relative_uncertainty)
+    options = ReplayOptions.from_settings(
+        _settings(args), image_topic=args.image_topic, camera_info_topic=args.camera_info_topic,
+        lidar_topic=args.lidar_topic, odom_topic=args.odom_topic, lidar_to_camera=_lidar_to_camera(args.lidar_to_camera),
+        garg_crop=args.garg_crop, min_depth_m=args.min_depth, max_depth_m=args.max_depth)
     sources = expand_sources(args.bags, bags_only=True)
     outputs = output_bag_paths(sources, args.write_bag) if args.write_bag else {}
     taken = [o for o in outputs.values() if Path(o).exists()]
@@ -295,7 +282,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     from .sources import expand_sources
 
-    job = CalibrateJob(frames=args.frames, max_depth_m=args.max_depth, inlier_m=args.inlier)
+    from .settings import camera_values
+
+    job = CalibrateJob(params=camera_values(_settings(args)), frames=args.frames, max_depth_m=args.max_depth,
+                       inlier_m=args.inlier)
     run = _run_fleet(args, job, expand_sources(args.source), _store_dir(args))
     if not run.results:
         return _exit_code(run, 0)
@@ -334,16 +324,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from gvdepth_core.train import TrainConfig, train
-    from gvdepth_ros.bags import frames
-
-    frames.register()  # configs may name bags
+    import gvdepth_ros.bags  # noqa: F401  (registers the bag format: configs may name bags)
+    from gvdepth_core.train import TrainConfig, bundled_recipe, finetune_config, train
 
     if not args.config and not args.bag:
         raise SystemExit("gvdepth train: give --config, or --bag (fine-tune the bundled model on your own bag)")
     cfg = TrainConfig.load(args.config) if args.config else bundled_recipe()
     if args.bag:
-        cfg = finetune_config(cfg, args.bag, _read_params(args.params), args.frames)
+        cfg = finetune_config(cfg, bag_spec(args.bag, _settings(args), args.frames))
     if args.init:
         if args.resume:
             raise SystemExit("--init starts a new schedule from a checkpoint's weights; --resume continues one: pick one")
@@ -358,40 +346,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def bundled_recipe():
-    """The training config embedded in the bundled model: what `gvdepth train --bag` starts from."""
-    from gvdepth_core.checkpoint import bundled_checkpoint, read_checkpoint
-    from gvdepth_core.train import TrainConfig
-
-    bundled = bundled_checkpoint()
-    recipe = read_checkpoint(bundled)["extra"].get("train_config") if bundled else None
-    if not recipe:
-        raise SystemExit("gvdepth train --bag: the bundled model carries no training config; give --config")
-    return TrainConfig.from_dict(recipe)
-
-
-def finetune_config(recipe, bags: list[str], params: dict, frames: str | None):
-    """A config that fine-tunes the bundled model on ``bags`` (camera height and pitch from a node params file, as
-    `gvdepth calibrate --write-params` writes it), keeping the recipe's synthetic frames (they teach the sky)
-    at the recipe's share."""
-    from dataclasses import replace
-
-    from gvdepth_core.checkpoint import bundled_checkpoint
+def bag_spec(bags: list[str], settings, frames: str | None) -> dict:
+    """The training-config data entry of ``bags``, with the camera settings (h, θ, intrinsics source) the node
+    would use (a params file from `gvdepth calibrate --write-params`, or flags)."""
     from gvdepth_core.data.base import parse_frame_range
 
-    from .settings import DEFAULT_CAMERA_HEIGHT_M
-
-    spec = {"format": "bag", "paths": list(bags), "height_m": float(params.get("camera_height", DEFAULT_CAMERA_HEIGHT_M)),
-            "pitch_rad": float(params.get("camera_pitch", 0.0)),
-            "use_projection": bool(params.get("use_projection_matrix", False))}
+    spec = {"format": "bag", "paths": list(bags), "height_m": settings.camera_height, "pitch_rad": settings.camera_pitch,
+            "use_projection": settings.use_projection_matrix}
     if frames:
         spec["frames"] = list(parse_frame_range(frames))
-    real = sum(float(d.get("weight", 1.0)) for d in recipe.data if d["format"] != "synthetic")
-    synthetic = [d for d in recipe.data if d["format"] == "synthetic"]
-    bundled = bundled_checkpoint()
-    # copy-paste needs labelled objects, which a bag has none of
-    return replace(recipe, data=[{**spec, "weight": real or 1.0}] + synthetic, init=str(bundled) if bundled else None,
-                   model={}, out_dir="out/finetune", copy_paste=None)
+    return spec
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -402,7 +366,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from .sources import expand_sources
 
     sources = expand_sources(args.data)
-    job = EvaluateJob(params=_read_params(args.params), frames=args.frames,
+    from .settings import camera_values
+
+    job = EvaluateJob(params=camera_values(_settings(args)), frames=args.frames,
                       predictor=_predictor_spec(args, _worker_threads(args)), garg_crop=args.garg_crop)
     run = _run_fleet(args, job, sources, _store_dir(args))
     summary, board = job.merge(run)
@@ -464,6 +430,31 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--frames", metavar="FIRST:LAST", help="only frames FIRST..LAST (inclusive, in time order; "
                                                              "LAST may be left out), e.g. the later part of a drive")
 
+    def node_options(p: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
+        """Node parameters as flags of the same names, described as the node documents them; each overrides --params."""
+        from .settings import SPECS
+
+        for name in names:
+            spec = SPECS[name]
+            flag = "--" + name.replace("_", "-")
+            if spec.kind is bool:
+                p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
+                               help=f"{spec.description} (node default: {spec.default})")
+            else:
+                p.add_argument(flag, type=spec.kind, metavar=spec.kind.__name__.upper(),
+                               help=f"{spec.description} (node default: {spec.default:g})")
+
+    def camera_options(p: argparse.ArgumentParser, odometry: bool = False) -> None:
+        from .settings import CAMERA_PARAMETERS
+
+        group = p.add_argument_group("camera settings (the node's parameters: a params file, then flags, win in "
+                                     "that order over the node's defaults)")
+        group.add_argument("--params", help="node params YAML (e.g. from `gvdepth calibrate --write-params`)")
+        node_options(group, CAMERA_PARAMETERS)
+        if odometry:
+            node_options(group, ("odometry_timeout", "odometry_rest_pitch", "odometry_rest_from_first",
+                                 "odometry_max_pitch_change", "sync_slop"))
+
     def height_option(p: argparse.ArgumentParser) -> None:
         p.add_argument("--inference-height", type=_inference_height, default=InferenceHeight.MODEL,
                        help="network input rows: -1 = the model's recommended height (default), 0 = native size, "
@@ -500,11 +491,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lidar-topic", help="sensor_msgs/PointCloud2 (auto-detected when the bag has one)")
     p.add_argument("--odom-topic", help="nav_msgs/Odometry for per-frame pitch (camera_pitch + change from the first)")
     p.add_argument("--lidar-to-camera", help="4x4 or 3x4 matrix (numbers, or a YAML file) instead of /tf_static")
-    p.add_argument("--params", help="node params YAML with camera_height and camera_pitch")
-    p.add_argument("--camera-height", type=float, help="camera height (m); overrides --params (default: the "
-                                                       "params file's, else 1.65)")
-    p.add_argument("--camera-pitch", type=float, help="camera pitch (rad, negative looks down); overrides --params "
-                                                      "(default: the params file's, else 0)")
+    camera_options(p, odometry=True)
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
     height_option(p)
     p.add_argument("--garg-crop", action="store_true")
@@ -515,9 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write metrics.json alone here")
     p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs (several bags: a folder "
                                        "with one output bag per input bag)")
-    p.add_argument("--max-relative-uncertainty", type=float, default=0.0,
-                   help="the output bag's /gvdepth/depth is NaN where fused σ/D exceeds this (0 = ungated; scoring "
-                        "stays ungated, and the report's gate table shows what each threshold keeps)")
+    node_options(p, ("depth_max_relative_uncertainty",))  # the output bag's depth; scoring stays ungated
     p.set_defaults(func=cmd_replay)
 
     def dataset_command(name: str, help: str, many: bool = False) -> argparse.ArgumentParser:
@@ -537,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write the result (height_m, pitch_rad, pitch_deg, per_frame) here")
     p.add_argument("--histogram", help="PNG histogram of per-frame height and pitch")
     p.add_argument("--write-params", help="node params YAML with camera_height and camera_pitch")
+    camera_options(p)
     p.set_defaults(func=cmd_calibrate)
 
     p = dataset_command("convert", "a dataset to a bag (Image, CameraInfo, PointCloud2, /tf_static)")
@@ -548,7 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="training config YAML (see configs/)")
     p.add_argument("--bag", nargs="+", help="fine-tune the bundled model on these bags (LiDAR as GT), with the "
                                             "bundled recipe's settings (or --config's) and its synthetic mix")
-    p.add_argument("--params", help="with --bag: node params YAML (camera_height, camera_pitch), e.g. from calibrate")
+    camera_options(p)
     p.add_argument("--frames", metavar="FIRST:LAST", help="with --bag: train on these frames only (keep later ones "
                                                           "for replay)")
     p.add_argument("--resume", help="continue from this checkpoint (weights, optimizer and step)")
@@ -564,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"FORMAT:PATH ({', '.join(data_format_names())}; synthetic:PRESET[:COUNT]), a recognisable "
                         "folder or bag; several, folders of bags and globs too")
     fleet_options(p)
-    p.add_argument("--params", help="node params YAML: camera_height and camera_pitch for a bag")
+    camera_options(p)
     frames_option(p)
     p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
     height_option(p)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, make_dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
 from gvdepth_core.resolution import InferenceHeight
 
 
@@ -41,7 +42,7 @@ PARAMETERS: tuple[Spec, ...] = (
     Spec("inference_height", -1, "network input height in pixels (width keeps the aspect ratio); -1 = the model's "
          "recommended height (its checkpoint's resolution band), 0 = native size; at least 32 otherwise",
          -1, 4096, rebuilds_predictor=True),
-    Spec("camera_height", 1.65, "camera height above the ground plane (m)", 0.05, 20.0),
+    Spec("camera_height", DEFAULT_CAMERA_HEIGHT_M, "camera height above the ground plane (m)", 0.05, 20.0),
     Spec("camera_pitch", 0.0, "camera pitch (rad), negative looks down", -0.5, 0.5),
     Spec("use_projection_matrix", False, "read intrinsics from CameraInfo.p (rectified images) instead of .k"),
     Spec("use_odometry_pitch", False, "add the odometry pitch change to camera_pitch (subscribes to 'odom')",
@@ -75,8 +76,6 @@ PARAMETERS: tuple[Spec, ...] = (
 )
 
 SPECS = {spec.name: spec for spec in PARAMETERS}
-#: the one default camera height of the node and every tool (m)
-DEFAULT_CAMERA_HEIGHT_M: float = SPECS["camera_height"].default
 
 
 def _changed(self, **values: Any):
@@ -155,6 +154,34 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
             raise ValueError(f"{path}: {reason}")
         out[name] = float(value) if SPECS[name].kind is float else value
     return out
+
+
+#: The node's parameters the offline tools (replay, evaluate, calibrate, train --bag) also apply, each settable
+#: by a params file and overridden by a flag of the same name (``--camera-height`` for ``camera_height``).
+TOOL_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix", "odometry_timeout", "odometry_rest_pitch",
+                   "odometry_rest_from_first", "odometry_max_pitch_change", "sync_slop", "depth_max_relative_uncertainty")
+#: Of those, what a bag's frames need beside the bag itself (its camera's h, θ and intrinsics source).
+CAMERA_PARAMETERS = TOOL_PARAMETERS[:3]
+
+
+def tool_settings(params_file: str | Path | None = None, **flags: Any):
+    """The node's settings as an offline tool applies them: the defaults, then the params file's values, then each
+    flag that was given (``None``: not given). Flags go by the node's parameter names and are validated as the
+    node validates its parameters."""
+    values = read_params_file(params_file) if params_file else {}
+    for name, value in flags.items():
+        if value is None:
+            continue
+        reason = validate(name, value)
+        if reason:
+            raise ValueError(f"--{name.replace('_', '-')}: {reason}")
+        values[name] = float(value) if SPECS[name].kind is float else value
+    return NodeSettings(**values)
+
+
+def camera_values(settings) -> dict[str, Any]:
+    """A bag's camera settings (:data:`CAMERA_PARAMETERS`) as plain values, for jobs that travel to workers."""
+    return {name: getattr(settings, name) for name in CAMERA_PARAMETERS}
 
 
 def params_file_text(values: dict[str, Any], comments: tuple[str, ...] = ()) -> str:

@@ -72,8 +72,9 @@ def bag_path(source: str) -> str | None:
 def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] | None = None):
     """``FORMAT:PATH``, or a bag or a folder whose layout is recognised (KITTI object, KITTI raw, DGP scene).
 
-    ``params`` (a node params file's values) give a bag's camera_height, camera_pitch and
-    use_projection_matrix; the datasets carry their own. ``span``: a bag's receive-time shard.
+    ``params`` (node parameter values, :func:`~gvdepth_ros.settings.camera_values`) give a bag's camera_height,
+    camera_pitch and use_projection_matrix (the node's defaults where missing); the datasets carry their own.
+    ``span``: a bag's receive-time shard.
     """
     from gvdepth_core.data import dataset_formats
     from gvdepth_core.data.ddad import DDADScene
@@ -89,12 +90,11 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
     bag = bag_path(source)
     if bag is not None:
         from .bags.frames import BagSamples
-        from .settings import DEFAULT_CAMERA_HEIGHT_M
+        from .settings import NodeSettings, camera_values
 
-        params = params or {}
-        return BagSamples(bag, height_m=float(params.get("camera_height", DEFAULT_CAMERA_HEIGHT_M)),
-                          pitch_rad=float(params.get("camera_pitch", 0.0)),
-                          use_projection=bool(params.get("use_projection_matrix", False)), span=span)
+        camera = {**camera_values(NodeSettings()), **(params or {})}
+        return BagSamples(bag, height_m=float(camera["camera_height"]), pitch_rad=float(camera["camera_pitch"]),
+                          use_projection=bool(camera["use_projection_matrix"]), span=span)
     if sep and fmt in readers:
         return readers[fmt](path)
     folder = Path(source)

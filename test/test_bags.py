@@ -225,7 +225,7 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     plain = Replay([path], predictor).run(write_bag=tmp_path / "plain").summary()
     first = sample_world(2, width=160)[0]
     threshold = float(np.nanmedian(predictor.predict(first.image, first.camera).relative_uncertainty))
-    gated = Replay([path], predictor, ReplayOptions(max_relative_uncertainty=threshold)).run(write_bag=tmp_path / "gated")
+    gated = Replay([path], predictor, ReplayOptions(depth_max_relative_uncertainty=threshold)).run(write_bag=tmp_path / "gated")
     assert gated.summary()["metrics"] == plain["metrics"]
     assert {"ause_abs_rel", "aurg_abs_rel", "curves", "gate"} <= set(plain["uncertainty"]["fused"])
 

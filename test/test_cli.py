@@ -91,8 +91,9 @@ def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_c
     from conftest import REPO, smoke_config
 
     from gvdepth_core.checkpoint import read_checkpoint
-    from gvdepth_core.train import TrainConfig
-    from gvdepth_ros.cli import finetune_config
+    from gvdepth_core.train import TrainConfig, finetune_config
+    from gvdepth_ros.cli import bag_spec
+    from gvdepth_ros.settings import tool_settings
 
     config = smoke_config(tmp_path, '[{format: synthetic, preset: kitti, count: 2, width: 64, weight: 0.5}]')
     # a recipe with copy-paste (the bundled one's): a bag has no labelled objects, so the fine-tune goes without
@@ -100,7 +101,7 @@ def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_c
     params = tmp_path / "mine.yaml"
     params.write_text("gvdepth_node:\n  ros__parameters:\n    camera_height: 1.7\n    camera_pitch: -0.01\n")
     bag = str(REPO / "bags" / "sample_synthetic")
-    cfg = finetune_config(TrainConfig.load(config), [bag], {"camera_height": 1.7, "camera_pitch": -0.01}, "0:5")
+    cfg = finetune_config(TrainConfig.load(config), bag_spec([bag], tool_settings(params), "0:5"))
     real, synthetic = cfg.data
     assert real == {"format": "bag", "paths": [bag], "height_m": 1.7, "pitch_rad": -0.01, "use_projection": False,
                     "frames": [0, 5], "weight": 1.0}
@@ -128,6 +129,55 @@ def test_replay_flags_override_the_params_file(tmp_path, tiny_checkpoint):
     assert pitches("--params", str(params), "--camera-pitch", "0.02") == {0.02}
     assert pitches("--params", str(params)) == {-0.01}
     assert pitches() == {0.0}
+
+
+# A params-file value, a different flag value, and the ReplayOptions field each node parameter becomes.
+TOOL_CASES = {"camera_height": (1.7, 2.1, "height_m"), "camera_pitch": (-0.01, 0.02, "pitch_rad"),
+              "use_projection_matrix": (True, False, "use_projection"), "odometry_timeout": (0.8, 0.2, "odometry_timeout_s"),
+              "odometry_rest_pitch": (0.03, -0.04, "odometry_rest_pitch"),
+              "odometry_rest_from_first": (False, True, None), "odometry_max_pitch_change": (0.1, 0.3, "odometry_max_pitch_change"),
+              "sync_slop": (0.01, 0.05, "sync_slop"), "depth_max_relative_uncertainty": (0.3, 0.5, "depth_max_relative_uncertainty")}
+
+
+def flag_args(name: str, value) -> list[str]:
+    flag = "--" + name.replace("_", "-")
+    if isinstance(value, bool):
+        return [flag if value else "--no-" + flag[2:]]
+    return [flag, str(value)]
+
+
+@pytest.mark.parametrize("command", ["replay", "evaluate", "calibrate", "train"])
+def test_every_tool_takes_the_nodes_settings_with_explicit_flags_winning_over_the_params_file(tmp_path, command):
+    """One settings source: each node parameter a tool applies, from the params file, overridden by its flag of the
+    same name, else the node's default; replay's options follow them as the node does."""
+    from gvdepth_ros.bags.replay import ReplayOptions
+    from gvdepth_ros.cli import _settings, build_parser
+    from gvdepth_ros.settings import CAMERA_PARAMETERS, SPECS, TOOL_PARAMETERS
+
+    params = tmp_path / "mine.yaml"
+    names = TOOL_PARAMETERS if command == "replay" else CAMERA_PARAMETERS
+    params.write_text("gvdepth_node:\n  ros__parameters:\n" + "".join(f"    {n}: {TOOL_CASES[n][0]}\n" for n in names))
+    positional = {"replay": ["bag"], "evaluate": ["--data", "bag"], "calibrate": ["bag"], "train": ["--bag", "bag"]}[command]
+    parse = lambda *extra: _settings(build_parser().parse_args([command, *positional, *extra]))
+    defaults, from_file = parse(), parse("--params", str(params))
+    for name in names:
+        in_file, in_flag, _ = TOOL_CASES[name]
+        flagged = parse("--params", str(params), *flag_args(name, in_flag))
+        assert (getattr(defaults, name), getattr(from_file, name), getattr(flagged, name)) == \
+            (SPECS[name].default, in_file, in_flag), name
+        others = [n for n in names if n != name]
+        assert all(getattr(flagged, n) == getattr(from_file, n) for n in others), name
+    if command != "replay":
+        return
+    for name in names:
+        in_file, in_flag, field = TOOL_CASES[name]
+        options = ReplayOptions.from_settings(parse("--params", str(params), *flag_args(name, in_flag)))
+        if field is not None:  # (the file's odometry_rest_from_first is false, so the rest pitch is the one given)
+            assert getattr(options, field) == in_flag, name
+    # the rest pitch is the first odometry message's unless odometry_rest_from_first is false
+    assert ReplayOptions.from_settings(parse("--params", str(params), "--odometry-rest-from-first")).odometry_rest_pitch is None
+    with pytest.raises(ValueError, match="--camera-height: camera_height=50.0 is outside"):
+        parse("--camera-height", "50")
 
 
 def test_replay_applies_the_params_files_odometry_options_as_the_node_does(tmp_path, tiny_checkpoint):

@@ -122,7 +122,7 @@ def test_one_registry_names_every_reader_for_configs_and_the_cli():
     formats = dataset_formats()
     assert {"synthetic", "kitti-object", "kitti-raw", "kitti-depth", "folder", "ddad"} <= set(formats)
     assert all(cls.format_name == name for name, cls in formats.items())
-    frames.register()
+    import gvdepth_ros.bags  # noqa: F401  (importing the package registers the format)
     assert dataset_formats()["bag"] is frames.BagSamples and data_format_names() == list(dataset_formats())
     assert len(build_dataset({"format": "synthetic", "count": 2, "width": 64})) == 2
     with pytest.raises(ValueError, match="unknown data format 'nope'; formats: synthetic, kitti-object"):

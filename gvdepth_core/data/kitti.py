@@ -66,7 +66,7 @@ class KittiCalib:
         shift[:3, 3] = np.linalg.solve(self.P2[:, :3], self.P2[:, 3])
         return shift @ rect @ velo
 
-    def camera(self, width: int, height: int, height_m: float = 1.65, pitch_rad: float = 0.0) -> Camera:
+    def camera(self, width: int, height: int, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0) -> Camera:
         return Camera.from_kitti_P(self.P2, width, height, height_m, pitch_rad)
 
 

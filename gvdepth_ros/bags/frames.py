@@ -17,7 +17,7 @@ from gvdepth_core.predictor import InputError, image_to_rgb8
 
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
 from ..odometry import PitchHistory, odometry_pitch
-from ..settings import DEFAULT_CAMERA_HEIGHT_M
+from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
 from ..sync import StampSync, stamp_to_ns
 from .io import BagReader
 from .tf import StaticTfTree, TfError
@@ -218,10 +218,3 @@ class BagSamples(DepthDataset):
             if sample.name == name:
                 return sample
         raise KeyError(f"no frame {name} in {', '.join(map(str, self.paths))}")
-
-
-def register() -> None:
-    """Let training configs read bags: ``data: [{format: bag, paths: drive.mcap, height_m: 1.65}]``."""
-    from gvdepth_core.data import EXTRA_FORMATS
-
-    EXTRA_FORMATS["bag"] = BagSamples

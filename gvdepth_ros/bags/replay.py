@@ -25,7 +25,7 @@ from gvdepth_core.scoring import CUES, ScoreBoard, format_report, skipped_reason
 from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_rgb8, responsive_gil
 
 from ..odometry import PitchHistory
-from ..settings import DEFAULT_CAMERA_HEIGHT_M
+from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
 from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, prediction_points
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
@@ -51,7 +51,8 @@ class ReplayOptions:
     height_m: float = DEFAULT_CAMERA_HEIGHT_M
     pitch_rad: float = 0.0
     use_projection: bool = False
-    sync_slop_s: float = 0.0
+    #: largest image/CameraInfo stamp difference that still pairs (s), the node's sync_slop
+    sync_slop: float = 0.0
     max_lidar_offset_s: float = 0.1
     min_depth_m: float = 1e-3
     max_depth_m: float = 80.0
@@ -59,7 +60,17 @@ class ReplayOptions:
     #: the output bag's /gvdepth/depth is NaN where fused σ/D exceeds this (0: ungated), as the node's
     #: depth_max_relative_uncertainty; scoring stays on the ungated depth, and the report's gate table says
     #: what each threshold keeps and removes
-    max_relative_uncertainty: float = 0.0
+    depth_max_relative_uncertainty: float = 0.0
+
+    @classmethod
+    def from_settings(cls, settings, **options: Any) -> "ReplayOptions":
+        """The node's parameters the replay applies (:func:`~gvdepth_ros.settings.tool_settings`: defaults, a params
+        file, flags), as the node applies them, plus the replay's own ``options`` (topics, scoring range...)."""
+        return cls(height_m=settings.camera_height, pitch_rad=settings.camera_pitch,
+                   use_projection=settings.use_projection_matrix, odometry_timeout_s=settings.odometry_timeout,
+                   odometry_rest_pitch=None if settings.odometry_rest_from_first else settings.odometry_rest_pitch,
+                   odometry_max_pitch_change=settings.odometry_max_pitch_change, sync_slop=settings.sync_slop,
+                   depth_max_relative_uncertainty=settings.depth_max_relative_uncertainty, **options)
 
 
 @dataclass
@@ -124,7 +135,7 @@ class Replay:
                 self._read_context(lidar_topic, tf_topic, opts.odom_topic)
             else:  # the scoring thread reads LiDAR and TF while the first frames are predicted
                 self._pending.append(self._scorer.submit(self._read_context, lidar_topic, tf_topic, None))
-            sync = StampSync(slop_ns=int(opts.sync_slop_s * 1e9), wait_ns=int(1e18), max_images=1000)
+            sync = StampSync(slop_ns=int(opts.sync_slop * 1e9), wait_ns=int(1e18), max_images=1000)
             writer = BagWriter(write_bag, "mcap") if write_bag else None
             start, stop = self.span or (None, None)
             window = (None, None) if self.span is None else widen(self.span, SHARD_MARGIN_NS)
@@ -196,7 +207,7 @@ class Replay:
             result.reason = str(err)
             return
         if writer is not None:
-            self._write_outputs(writer, pair, array, encoding, pred, opts.max_relative_uncertainty)
+            self._write_outputs(writer, pair, array, encoding, pred, opts.depth_max_relative_uncertainty)
         if not has_lidar:
             result.reason = "no LiDAR scan in the bag"
             return
