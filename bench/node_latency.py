@@ -29,8 +29,10 @@ from gvdepth_core.demo import kitti_like_camera, make_demo_frame
 from gvdepth_core.model import build_model
 from gvdepth_core.predictor import Predictor
 from gvdepth_ros.cdr import image_bytes
-from gvdepth_ros.harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id, ros_environment
-from gvdepth_ros.harness import stamp as harness_stamp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the node's DDS test peer
+from harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id, ros_environment  # noqa: E402
+from harness import stamp as harness_stamp  # noqa: E402
 
 SEC = 1_000_000_000
 

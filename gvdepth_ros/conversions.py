@@ -111,17 +111,30 @@ def camera_from_camera_info(msg: Any, *, height_m: float, pitch_rad: float, use_
         raise InputError(f"CameraInfo: {err}") from err
 
 
+class CameraInfoMismatch(InputError):
+    """A CameraInfo that describes an image of another aspect ratio than the one it came with."""
+
+
+def frame_camera(info: Any, width: int, height: int, *, height_m: float, pitch_rad: float,
+                 use_projection: bool = False) -> Camera:
+    """The camera of one frame: its CameraInfo's intrinsics (K, or P for rectified images) at the image's own size
+    ``width`` x ``height``, with the frame's camera height and pitch. The one path the node, replay and bag samples
+    take. Raises :class:`InputError` for a bad CameraInfo, :class:`CameraInfoMismatch` for one of another image."""
+    camera = camera_from_camera_info(info, height_m=height_m, pitch_rad=pitch_rad, use_projection=use_projection)
+    return camera_for_image(camera, width, height)
+
+
 def camera_for_image(camera: Camera, width: int, height: int, tolerance: float = 0.01) -> Camera:
     """The camera rescaled to an image of another size, when only the resolution differs.
 
     A CameraInfo for 1242x375 applies to a 621x188 image (same aspect within ``tolerance``); other
-    mismatches raise :class:`InputError`.
+    mismatches raise :class:`CameraInfoMismatch`.
     """
     if (camera.width, camera.height) == (width, height):
         return camera
     aspect_info, aspect_image = camera.width / camera.height, width / height
     if abs(aspect_info / aspect_image - 1.0) > tolerance:
-        raise InputError(f"CameraInfo is {camera.width}x{camera.height} but the image is {width}x{height}, "
+        raise CameraInfoMismatch(f"CameraInfo is {camera.width}x{camera.height} but the image is {width}x{height}, "
                          "a different aspect ratio: cannot rescale K")
     return camera.resize(width, height)
 
@@ -189,6 +202,21 @@ def pointcloud2_to_array(msg: Any) -> np.ndarray:
                          f"{int(msg.row_step) * int(msg.height)}")
     rows = buffer.reshape(int(msg.height), int(msg.row_step))[:, : int(msg.point_step) * int(msg.width)]
     return np.ascontiguousarray(rows).view(dtype).reshape(count)
+
+
+#: The node's outputs besides the preview, each topic (in the node's namespace) with the Prediction map it carries
+#: (32FC1: metres, Σ in metres; NaN where invalid); ``depth`` is gated by depth_max_relative_uncertainty. The node
+#: publishes them, and replay writes the same under /gvdepth/.
+DEPTH_TOPICS = {"depth": "depth", "depth_focal": "depth_focal", "depth_vertical": "depth_vertical",
+                "uncertainty_focal": "sigma_focal", "uncertainty_vertical": "sigma_vertical"}
+POINTS_TOPIC = "points"
+
+
+def depth_topic_map(pred: Any, topic: str, max_relative_uncertainty: float = 0.0) -> np.ndarray:
+    """The map a :data:`DEPTH_TOPICS` topic carries, ``depth`` gated by σ/D (0: ungated)."""
+    if topic == "depth":
+        return pred.gated_depth(max_relative_uncertainty)
+    return getattr(pred, DEPTH_TOPICS[topic])
 
 
 def prediction_points(pred: Any, array: np.ndarray, encoding: str, *, stride: int = 2, max_range: float = 80.0,

@@ -35,8 +35,8 @@ from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction,
 from gvdepth_core.preview import colorize_depth
 
 from .cdr import image_bytes, serialize_pointcloud2
-from .conversions import (camera_for_image, camera_from_camera_info, image_to_array,
-                          pointcloud2_fields, prediction_points)
+from .conversions import (DEPTH_TOPICS, POINTS_TOPIC, CameraInfoMismatch, depth_topic_map, frame_camera,
+                          image_to_array, pointcloud2_fields, prediction_points)
 from .odometry import PitchHistory
 from .ordering import InOrder
 from .settings import PARAMETERS, SPECS, NodeSettings, validate
@@ -46,8 +46,6 @@ from .sync import StampSync, stamp_to_ns
 NODE_NAME = "gvdepth_node"
 #: Input encodings: the predictor's, plus 16UC1 read as mono16.
 INPUT_ENCODINGS = SUPPORTED_ENCODINGS + ("16UC1",)
-DEPTH_TOPICS = {"depth": "depth", "depth_focal": "depth_focal", "depth_vertical": "depth_vertical",
-                "uncertainty_focal": "sigma_focal", "uncertainty_vertical": "sigma_vertical"}
 
 
 class FrameRejected(Exception):
@@ -107,7 +105,7 @@ class DepthNode(Node):
             self.create_subscription(Odometry, "odom", self._on_odometry, qos)
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self._depth_pubs = {topic: self.create_publisher(Image, topic, out_qos) for topic in DEPTH_TOPICS}
-        self._points_pub = self.create_publisher(PointCloud2, "points", out_qos)
+        self._points_pub = self.create_publisher(PointCloud2, POINTS_TOPIC, out_qos)
         self._preview_pub = self.create_publisher(Image, "depth_preview", out_qos)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(s.diagnostics_period, self._publish_diagnostics)
@@ -289,14 +287,12 @@ class DepthNode(Node):
         height_m, pitch_rad, source = self._camera_pose(s, stamp)
         self._pose = (height_m, pitch_rad, source)
         try:
-            camera = camera_from_camera_info(info, height_m=height_m, pitch_rad=pitch_rad,
-                                             use_projection=s.use_projection_matrix)
+            camera = frame_camera(info, array.shape[1], array.shape[0], height_m=height_m, pitch_rad=pitch_rad,
+                                  use_projection=s.use_projection_matrix)
+        except CameraInfoMismatch as err:
+            raise FrameRejected("camera_info_mismatch", str(err)) from err
         except InputError as err:
             raise FrameRejected("bad_camera_info", str(err)) from err
-        try:
-            camera = camera_for_image(camera, array.shape[1], array.shape[0])
-        except InputError as err:
-            raise FrameRejected("camera_info_mismatch", str(err)) from err
         wanted = [t for t, pub in self._depth_pubs.items() if pub.get_subscription_count()]
         want_points = self._points_pub.get_subscription_count() > 0
         want_preview = self._preview_pub.get_subscription_count() > 0
@@ -304,7 +300,7 @@ class DepthNode(Node):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
         if s.depth_max_relative_uncertainty > 0:  # every output that shows the fused depth shows the gated one
-            pred.depth = pred.gated_depth(s.depth_max_relative_uncertainty)
+            pred.depth = depth_topic_map(pred, "depth", s.depth_max_relative_uncertainty)
         depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
         with self._order.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
@@ -319,7 +315,7 @@ class DepthNode(Node):
             msg, pred, array, encoding, s, topics, want_points, want_preview, latency_ms = job
             try:
                 for topic in topics:
-                    self._depth_pubs[topic].publish(image_bytes(msg.header, getattr(pred, DEPTH_TOPICS[topic]), "32FC1"))
+                    self._depth_pubs[topic].publish(image_bytes(msg.header, depth_topic_map(pred, topic), "32FC1"))
                 if want_points:
                     self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s))
                 if want_preview:

@@ -91,6 +91,22 @@ def test_camera_info_of_another_resolution_is_rescaled_only_at_the_same_aspect()
         camera_for_image(cam, 640, 480)
 
 
+def test_a_frames_camera_is_its_camera_infos_at_the_images_size_with_the_frames_pose():
+    """frame_camera: the one path of node, replay and bag samples; the two failures stay apart (the node counts
+    them under different reasons)."""
+    from gvdepth_ros.conversions import CameraInfoMismatch, frame_camera
+
+    info = camera_info()
+    full = camera_from_camera_info(info, height_m=1.4, pitch_rad=-0.02)
+    assert frame_camera(info, full.width // 2, full.height // 2, height_m=1.4, pitch_rad=-0.02) == \
+        full.resize(full.width // 2, full.height // 2)
+    with pytest.raises(CameraInfoMismatch):
+        frame_camera(info, 640, 640, height_m=1.4, pitch_rad=0.0)
+    with pytest.raises(InputError) as bad:
+        frame_camera(camera_info(k=[0.0] * 9), full.width, full.height, height_m=1.4, pitch_rad=0.0)
+    assert not isinstance(bad.value, CameraInfoMismatch)
+
+
 def test_pitch_from_quaternion():
     angle = math.radians(3.0)  # rotation about +y (left): nose down in REP-103
     assert pitch_from_quaternion(0.0, math.sin(angle / 2), 0.0, math.cos(angle / 2)) == pytest.approx(angle)

@@ -1,7 +1,7 @@
 import numpy as np
 from rclpy.serialization import serialize_message
 
-from gvdepth_ros.harness import header_stamp_ns, image_message
+from harness import header_stamp_ns, image_message
 
 
 def test_header_stamp_is_read_from_the_serialized_message():

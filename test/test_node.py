@@ -21,7 +21,7 @@ from gvdepth_core.data.kitti import KittiCalib  # noqa: E402
 from gvdepth_core.geometry import project_points  # noqa: E402
 from gvdepth_core.predictor import Predictor  # noqa: E402
 from gvdepth_ros.conversions import image_to_array, pointcloud2_to_array  # noqa: E402
-from gvdepth_ros.harness import (NodeProcess, Peer, camera_info_message, image_message, next_domain_id,  # noqa: E402
+from harness import (NodeProcess, Peer, camera_info_message, image_message, next_domain_id,  # noqa: E402
                                  odometry_message, ros_environment)
 
 SEC = 1_000_000_000

@@ -15,7 +15,7 @@ import numpy as np
 from gvdepth_core.data.base import DepthDataset, Sample, lidar_sample
 from gvdepth_core.predictor import InputError, image_to_rgb8
 
-from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, pointcloud2_to_array
+from ..conversions import frame_camera, image_to_array, pointcloud2_to_array
 from ..odometry import PitchHistory, odometry_pitch
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
 from ..sync import StampSync, stamp_to_ns
@@ -190,9 +190,8 @@ class BagSamples(DepthDataset):
         if pair.info is None:
             raise InputError(pair.reason)
         image, encoding = image_to_array(pair.image)
-        camera = camera_from_camera_info(pair.info, height_m=self.height_m, pitch_rad=self.pitch_rad,
-                                         use_projection=self.use_projection)
-        camera = camera_for_image(camera, image.shape[1], image.shape[0])
+        camera = frame_camera(pair.info, image.shape[1], image.shape[0], height_m=self.height_m,
+                              pitch_rad=self.pitch_rad, use_projection=self.use_projection)
         scan, offset_ms = self.context.nearest_scan(pair.stamp_ns)
         if abs(offset_ms) > self.max_lidar_offset_s * 1e3:
             raise InputError(f"nearest LiDAR scan is {offset_ms:.0f} ms away (max {self.max_lidar_offset_s * 1e3:.0f})")

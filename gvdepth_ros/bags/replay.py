@@ -26,12 +26,14 @@ from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_r
 
 from ..odometry import PitchHistory
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
-from ..conversions import camera_for_image, camera_from_camera_info, image_to_array, prediction_points
+from ..conversions import DEPTH_TOPICS, POINTS_TOPIC, depth_topic_map, frame_camera, image_to_array, prediction_points
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
 from .io import BagReader, BagWriter
 from .tf import TfError
 
+#: the namespace of the node's outputs in an output bag (/gvdepth/depth, /gvdepth/points, ...)
+OUTPUT_NAMESPACE = "/gvdepth"
 #: the name replay's callers know for a bag that cannot be used
 ReplayError = BagError
 
@@ -199,9 +201,8 @@ class Replay:
         result.pitch_rad = pitch
         try:
             array, encoding = image_to_array(pair.image)
-            camera = camera_from_camera_info(pair.info, height_m=opts.height_m, pitch_rad=pitch,
-                                             use_projection=opts.use_projection)
-            camera = camera_for_image(camera, array.shape[1], array.shape[0])
+            camera = frame_camera(pair.info, array.shape[1], array.shape[0], height_m=opts.height_m, pitch_rad=pitch,
+                                  use_projection=opts.use_projection)
             pred = self.predictor.predict(array, camera, encoding)
         except InputError as err:
             result.reason = str(err)
@@ -254,14 +255,12 @@ class Replay:
         frame, stamp = pair.image.header.frame_id, pair.stamp_ns
         writer.image("/camera/image", array, encoding, stamp, frame)
         writer.camera_info("/camera/camera_info", pred.camera, stamp, frame)
-        writer.image("/gvdepth/depth", pred.gated_depth(max_relative_uncertainty), "32FC1", stamp, frame)
-        for topic, attr in (("depth_focal", "depth_focal"), ("depth_vertical", "depth_vertical"),
-                            ("uncertainty_focal", "sigma_focal"), ("uncertainty_vertical", "sigma_vertical")):
-            writer.image(f"/gvdepth/{topic}", getattr(pred, attr), "32FC1", stamp, frame)
+        for topic in DEPTH_TOPICS:  # every output the node publishes, under the node's topic names
+            writer.image(f"{OUTPUT_NAMESPACE}/{topic}", depth_topic_map(pred, topic, max_relative_uncertainty), "32FC1",
+                         stamp, frame)
         # the node's default points (every 2nd pixel, to 80 m), gated as the depth is
-        writer.point_cloud("/gvdepth/points", prediction_points(pred, array, encoding,
-                                                                max_relative_uncertainty=max_relative_uncertainty),
-                           stamp, frame)
+        writer.point_cloud(f"{OUTPUT_NAMESPACE}/{POINTS_TOPIC}", prediction_points(
+            pred, array, encoding, max_relative_uncertainty=max_relative_uncertainty), stamp, frame)
 
     # ---- results --------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:

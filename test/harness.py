@@ -32,7 +32,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from gvdepth_core.geometry import Camera
 
-from .conversions import array_to_image_fields, camera_info_fields
+from gvdepth_ros.conversions import array_to_image_fields, camera_info_fields
 
 FASTDDS_PROFILE = Path(__file__).resolve().parents[1] / "params" / "fastdds.xml"
 OUTPUT_TOPICS = {"depth": Image, "depth_focal": Image, "depth_vertical": Image, "uncertainty_focal": Image,
