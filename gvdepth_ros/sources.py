@@ -35,9 +35,9 @@ def _bags_under(folder: Path) -> list[Path]:
 
 
 def _is_dataset_folder(folder: Path) -> bool:
-    return ((folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir()
-            or (folder / "image_02" / "data").is_dir() or bool(list(folder.glob("scene_*.json")))
-            or bool(list(folder.glob("*/scene_*.json"))))
+    from gvdepth_core.data import recognise_folder
+
+    return recognise_folder(folder) is not None
 
 
 def expand_sources(items: Iterable[str], bags_only: bool = False) -> list[str]:
@@ -76,9 +76,7 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
     camera_pitch and use_projection_matrix (the node's defaults where missing); the datasets carry their own.
     ``span``: a bag's receive-time shard.
     """
-    from gvdepth_core.data import dataset_formats
-    from gvdepth_core.data.ddad import DDADScene
-    from gvdepth_core.data.kitti import KittiObject, KittiRaw
+    from gvdepth_core.data import dataset_formats, recognise_folder
 
     readers = {k: v for k, v in dataset_formats().items() if k not in ("synthetic", "bag")}
     fmt, sep, path = source.partition(":")
@@ -97,16 +95,10 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
                           use_projection=bool(camera["use_projection_matrix"]), span=span)
     if sep and fmt in readers:
         return readers[fmt](path)
-    folder = Path(source)
-    if (folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir():
-        return KittiObject(folder)
-    if (folder / "image_02" / "data").is_dir():
-        return KittiRaw(folder)
-    if list(folder.glob("scene_*.json")):
-        return DDADScene(folder)
-    scenes = sorted(folder.glob("*/scene_*.json")) + sorted(folder.glob("*/*/scene_*.json"))
-    if len(scenes) == 1:
-        return DDADScene(scenes[0].parent)
+    found = recognise_folder(source) if Path(source).is_dir() else None
+    if found is not None:
+        reader, root = found
+        return reader(root)
     raise ValueError(f"cannot tell the format of {source}; use FORMAT:PATH with FORMAT one of "
                      f"{', '.join(data_format_names())}")
 

@@ -127,3 +127,24 @@ def test_one_registry_names_every_reader_for_configs_and_the_cli():
     assert len(build_dataset({"format": "synthetic", "count": 2, "width": 64})) == 2
     with pytest.raises(ValueError, match="unknown data format 'nope'; formats: synthetic, kitti-object"):
         open_format("nope")
+
+
+def test_each_reader_recognises_its_own_folder_layout_and_no_other(tmp_path, kitti_object):
+    """Folder detection lives in the readers (``recognise``): the tools open a folder by the reader that claims it."""
+    from conftest import SHARED_DATA
+
+    from gvdepth_core.data import recognise_folder
+    from gvdepth_core.data.ddad import DDADScene
+    from gvdepth_core.data.kitti import KittiObject, KittiRaw
+
+    drive = SHARED_DATA / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_sfnd_sync"
+    scene = SHARED_DATA / "ddad_format" / "test_scene" / "scene_01"
+    if not (drive.is_dir() and scene.is_dir()):
+        pytest.skip("needs the shared KITTI raw drive and DDAD-format scene")
+    cases = {kitti_object: KittiObject, kitti_object.parent: KittiObject, drive: KittiRaw, scene: DDADScene,
+             scene.parent: DDADScene}
+    for folder, reader in cases.items():
+        found, root = recognise_folder(folder)
+        assert found is reader and len(reader(root)) > 0, folder
+        assert [cls for cls in (KittiObject, KittiRaw, DDADScene) if cls.recognise(folder) is not None] == [reader]
+    assert recognise_folder(tmp_path) is None

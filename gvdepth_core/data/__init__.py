@@ -3,6 +3,7 @@ of them that training configs (``format:``) and the CLI (``FORMAT:PATH``) both r
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 from .base import DepthDataset
 
@@ -19,6 +20,17 @@ def dataset_formats() -> dict[str, Callable[..., DepthDataset]]:
 
     readers = (SyntheticWorld, KittiObject, KittiRaw, KittiDepth, DepthFolder, DDADScene)
     return {**{cls.format_name: cls for cls in readers}, **EXTRA_FORMATS}
+
+
+def recognise_folder(folder) -> tuple[Callable[..., DepthDataset], Path] | None:
+    """The reader whose layout ``folder`` has (each reader's ``recognise``, in registry order) and the path to open
+    it with; None when none recognises it."""
+    for cls in dataset_formats().values():
+        recognise = getattr(cls, "recognise", None)  # registered extras may be plain callables
+        root = recognise(Path(folder)) if recognise is not None else None
+        if root is not None:
+            return cls, root
+    return None
 
 
 def open_format(fmt: str, *args, **kwargs) -> DepthDataset:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -73,6 +74,12 @@ class DepthDataset(Sequence[Sample]):
 
     def load(self, name: str) -> Sample:
         raise NotImplementedError
+
+    @classmethod
+    def recognise(cls, folder: Path) -> Path | None:
+        """The path to open this reader with when ``folder`` has its layout, else None: what lets the tools take a
+        folder without ``FORMAT:``. Readers whose layout says too little to tell (plain folders) keep None."""
+        return None
 
 
 class FrameRange(DepthDataset):

@@ -20,6 +20,11 @@ def _pose(entry: dict) -> np.ndarray:
     return rigid_transform((t["x"], t["y"], t["z"]), (q["qx"], q["qy"], q["qz"], q["qw"]))
 
 
+def _scene_files(folder: Path) -> list[Path]:
+    """A scene's ``scene_<hash>.json`` (not the dataset-level ``scene_dataset_*.json`` one folder up)."""
+    return sorted(p for p in folder.glob("scene_*.json") if not p.name.startswith("scene_dataset"))
+
+
 class DDADScene(DepthDataset):
     """One DGP scene folder (the one holding ``scene_*.json``), one camera (default CAMERA_01, the front one).
 
@@ -29,10 +34,19 @@ class DDADScene(DepthDataset):
 
     format_name = "ddad"
 
+    @classmethod
+    def recognise(cls, folder: Path) -> Path | None:
+        """A scene folder, or a dataset folder holding exactly one scene (one or two levels down)."""
+        if _scene_files(folder):
+            return folder
+        scenes = sorted({p.parent for pattern in ("*/", "*/*/") for p in folder.glob(pattern + "scene_*.json")
+                         if _scene_files(p.parent)})
+        return scenes[0] if len(scenes) == 1 else None
+
     def __init__(self, root: str | Path, camera: str = "CAMERA_01", height_m: float = DDAD_HEIGHT_M,
                  pitch_rad: float = DDAD_PITCH_RAD, lidar: str = "LIDAR"):
         root = Path(root)
-        scenes = sorted(root.glob("scene_*.json"))
+        scenes = _scene_files(root)
         if not scenes:
             raise FileNotFoundError(f"{root} is not a DGP scene folder: no scene_*.json")
         self.root, self.camera_name, self.lidar_name = root, camera, lidar

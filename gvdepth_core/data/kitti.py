@@ -83,6 +83,10 @@ class KittiObject(DepthDataset):
 
     format_name = "kitti-object"
 
+    @classmethod
+    def recognise(cls, folder: Path) -> Path | None:
+        return folder if (folder / "image_2").is_dir() or (folder / "training" / "image_2").is_dir() else None
+
     def __init__(self, root: str | Path, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0):
         root = Path(root)
         if (root / "training" / "image_2").is_dir():
@@ -136,6 +140,10 @@ class KittiRaw(DepthDataset):
     ``velodyne_points/data``), calibrated from the ``calib_*.txt`` of its date folder (the drive's parent)."""
 
     format_name = "kitti-raw"
+
+    @classmethod
+    def recognise(cls, folder: Path) -> Path | None:
+        return folder if (folder / "image_02" / "data").is_dir() else None
 
     def __init__(self, drive: str | Path, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0,
                  calib_dir: str | Path | None = None):
