@@ -15,7 +15,6 @@ import queue
 import sys
 import threading
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -38,10 +37,10 @@ from .cdr import image_bytes, serialize_pointcloud2
 from .conversions import (DEPTH_TOPICS, POINTS_TOPIC, CameraInfoMismatch, depth_topic_map, frame_camera,
                           image_to_array, pointcloud2_fields, prediction_points)
 from .odometry import PitchHistory
-from .ordering import InOrder
 from .settings import PARAMETERS, SPECS, NodeSettings, validate
 from .stats import FrameStats
 from .sync import StampSync, stamp_to_ns
+from .workers import WorkerPool
 
 NODE_NAME = "gvdepth_node"
 #: Input encodings: the predictor's, plus 16UC1 read as mono16.
@@ -90,9 +89,6 @@ class DepthNode(Node):
         self._sync = self._make_sync(self._settings)
         self._odometry = self._make_odometry(self._settings)
         self._pose = (self._settings.camera_height, self._settings.camera_pitch, "parameter")
-        self._queue: deque = deque()
-        self._wake = threading.Condition()
-        self._stopping = False
         self._last_log: dict[str, tuple[float, int]] = {}
 
         s = self._settings
@@ -116,16 +112,12 @@ class DepthNode(Node):
         # publishes the other outputs while the workers already run the next frames. The one-slot hand-off
         # makes a worker wait rather than drop when the publisher falls behind. With several workers,
         # frames overlap on the cores the publisher and DDS leave idle (one thread each scales better
-        # than intra-op threads for these small convolutions; see README), and leave in arrival order.
-        self._order = InOrder()
+        # than intra-op threads for these small convolutions; see docs/results/node_benchmark.md), and leave
+        # in arrival order.
         self._outbox: queue.Queue = queue.Queue(maxsize=1)
-        self._idle: list[int] = []  # idle workers, most recent last (guarded by _wake)
-        self._workers = [threading.Thread(target=self._work, args=(i,), name=f"gvdepth-inference-{i}", daemon=True)
-                         for i in range(s.inference_workers)]
         self._publisher = threading.Thread(target=self._publish_outputs, name="gvdepth-publisher", daemon=True)
-        for worker in self._workers:
-            worker.start()
         self._publisher.start()
+        self._workers = WorkerPool(s.inference_workers, self._process, self._failed, self._drop)
         self.get_logger().info(
             f"ready: {s.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
             f"inference height {self._predictor.inference_height.describe(self._predictor.band)}"
@@ -212,16 +204,8 @@ class DepthNode(Node):
             if pair.info is None:
                 self._drop("no_camera_info", f"image {pair.stamp_ns * 1e-9:.3f}: {pair.reason}")
                 continue
-            with self._wake:
-                if self._settings.queue_policy == "latest":
-                    while self._queue:
-                        self._queue.popleft()
-                        self._drop("busy", "", log=False)
-                elif len(self._queue) >= self._settings.queue_size:
-                    self._queue.popleft()
-                    self._drop("queue_full", f"queue_size={self._settings.queue_size} frames waiting: dropped the oldest")
-                self._queue.append((pair.image, pair.info, time.perf_counter()))
-                self._wake.notify_all()  # the waiting workers pick which of them takes it
+            s = self._settings
+            self._workers.submit((pair.image, pair.info, time.perf_counter()), s.queue_policy, s.queue_size)
 
     def _drop(self, reason: str, detail: str, log: bool = True) -> None:
         self.stats.drop(reason, detail)
@@ -239,31 +223,12 @@ class DepthNode(Node):
         more = f" (+{suppressed} more in the last second)" if suppressed else ""
         self.get_logger().warning(f"frame dropped ({reason}): {detail}{more}")
 
-    # ---- the worker -----------------------------------------------------------------------------
-    def _work(self, index: int) -> None:
-        # (intra-op threads are the Predictor's: it sets them when it is built or rebuilt)
-        while True:
-            with self._wake:
-                # The most recently idle worker takes the next frame: below full load one thread does all the
-                # work, as with a single worker, and the others join only when frames overlap.
-                self._idle.append(index)
-                while not self._stopping and not (self._queue and self._idle[-1] == index):
-                    self._wake.wait()
-                self._idle.remove(index)
-                if self._stopping:
-                    return
-                image, info, ready = self._queue.popleft()
-                ticket = self._order.ticket()  # under the queue's lock: tickets follow arrival order
-                if self._queue:
-                    self._wake.notify_all()  # more frames wait (queue_policy all): the next idle worker
-            try:
-                self._process(image, info, ready, ticket)
-            except FrameRejected as err:
-                self._drop(err.reason, str(err))
-            except Exception as err:  # keep serving: an unexpected failure costs one frame, counted
-                self._drop("inference_error", f"{type(err).__name__}: {err}")
-            finally:
-                self._order.done(ticket)  # a frame without output must not hold back the later ones
+    # ---- one frame, on a worker ------------------------------------------------------------------
+    def _failed(self, frame, err: Exception) -> None:
+        if isinstance(err, FrameRejected):
+            self._drop(err.reason, str(err))
+        else:  # keep serving: an unexpected failure costs one frame, counted
+            self._drop("inference_error", f"{type(err).__name__}: {err}")
 
     def _camera_pose(self, s: NodeSettings, stamp_ns: int) -> tuple[float, float, str]:
         if not s.use_odometry_pitch:
@@ -271,7 +236,8 @@ class DepthNode(Node):
         pitch, source = self._odometry.pitch_at(stamp_ns, s.camera_pitch, s.odometry_timeout)
         return s.camera_height, pitch, source
 
-    def _process(self, msg: Image, info: CameraInfo, ready: float, ticket: int) -> None:
+    def _process(self, frame: tuple[Image, CameraInfo, float], ticket: int) -> None:
+        msg, info, ready = frame
         with self._lock:
             s, predictor = self._settings, self._predictor
         if msg.encoding not in INPUT_ENCODINGS:
@@ -302,7 +268,7 @@ class DepthNode(Node):
         if s.depth_max_relative_uncertainty > 0:  # every output that shows the fused depth shows the gated one
             pred.depth = depth_topic_map(pred, "depth", s.depth_max_relative_uncertainty)
         depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
-        with self._order.turn(ticket):
+        with self._workers.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
                 self._depth_pubs["depth"].publish(depth)
             # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms
@@ -364,11 +330,7 @@ class DepthNode(Node):
         self._diag_pub.publish(array)
 
     def stop(self) -> None:
-        with self._wake:
-            self._stopping = True
-            self._wake.notify_all()
-        for worker in self._workers:
-            worker.join(timeout=10.0)
+        self._workers.stop()
         with contextlib.suppress(queue.Full):  # the publisher drains what the worker handed over, then ends
             self._outbox.put(None, timeout=10.0)
         self._publisher.join(timeout=10.0)
