@@ -32,6 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 #: frames per bag (10 Hz: 16-48 s drives): mixed, so that whole-bag scheduling alone would leave a worker idle;
 #: 2720 frames in all
 LENGTHS = (160, 480, 240, 400, 200, 480, 320, 440)
+#: the small fleet: 8 bags of 8 frames, where start-up is most of the wall time
+SMALL_LENGTHS = (8,) * 8
+EXTRA = ["--params", "params/kitti.yaml", "--odom-topic", "/odom"]
 
 
 def make_fleet(cache: Path, lengths: tuple[int, ...]) -> list[Path]:
@@ -74,6 +77,28 @@ def replay(bags: list[Path], out: Path, workers: int, threads: int, extra: list[
             "final_line": done.stdout.strip().splitlines()[-1]}
 
 
+def small_fleet(cache: Path, rounds: int, threads: int, work: Path) -> dict:
+    """The small fleet on 1 in-process worker and on 2 Ray workers, rounds alternating the order: medians of the
+    wall time, Ray's start-up and the workers' (after Ray is up)."""
+    bags = make_fleet(cache, SMALL_LENGTHS)
+    runs: dict[str, list[dict]] = {"in-process": [], "ray": []}
+    for r in range(rounds):
+        for name in (("in-process", "ray") if r % 2 == 0 else ("ray", "in-process")):
+            runs[name].append(replay(bags, work / "small", 1 if name == "in-process" else 2, threads, EXTRA))
+    med = lambda name, key: statistics.median(run[key] for run in runs[name])
+    return {"bags": len(bags), "frames": sum(SMALL_LENGTHS), "rounds": rounds,
+            "wall_s": {name: med(name, "wall_s") for name in runs},
+            "worker_start_s": {name: med(name, "worker_start_s") for name in runs},
+            "ray_startup_s": med("ray", "ray_startup_s"),
+            "per_frame_identical": all(run["per_frame"] == runs["in-process"][0]["per_frame"]
+                                       for rs in runs.values() for run in rs)}
+
+
+def small_fleet_lines(small: dict) -> list[str]:
+    return [f"| {name} | {small['wall_s'][name]:.1f} | " + (f"{small['ray_startup_s']:.1f} | " if name == "ray" else "– | ")
+            + f"{small['worker_start_s'][name]:.1f} |" for name in ("in-process", "ray")]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=3)
@@ -90,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     short_lengths = tuple(max(4, n // args.memory_times) for n in lengths)
     bags = make_fleet(cache, lengths)
     short_bags = make_fleet(cache, short_lengths)
-    extra = ["--params", "params/kitti.yaml", "--odom-topic", "/odom"]
+    extra = EXTRA
     tmp = Path(tempfile.mkdtemp())
     configs = {"in-process": (1, args.threads), "ray": (2, args.threads), "in-process, 2 threads": (1, 2)}
     runs: dict[str, list[dict]] = {name: [] for name in configs}
@@ -131,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                    "in_process_peak_rss_mb": max(max(run["peak_rss_mb_per_worker"].values())
                                                  for run in runs["in-process"])},
         "final_line_example": runs["ray"][-1]["final_line"],
+        "small_fleet": small_fleet(cache, args.rounds, args.threads, tmp),
     }
     lines = [
         "# Fleet replay: 2 Ray workers against 1 in-process worker",
@@ -156,6 +182,12 @@ def main(argv: list[str] | None = None) -> int:
         f"the fleet of {big['frames']} ({report['memory']['ratio']:.2f}x; target within 10%); in-process: "
         f"{report['memory']['in_process_peak_rss_mb']:.0f} MB",
         f"- Final line: `{report['final_line_example']}`",
+        "",
+        f"The small fleet: {report['small_fleet']['bags']} bags of 8 frames, medians of {args.rounds} rounds "
+        f"(per-frame results identical: {report['small_fleet']['per_frame_identical']}):",
+        "",
+        "| configuration | wall (s) | Ray start-up (s) | workers ready after it (s) |", "|---|---|---|---|",
+        *small_fleet_lines(report["small_fleet"]),
     ]
     text = "\n".join(lines) + "\n"
     print(text)

@@ -372,6 +372,10 @@ def _run_on_ray(job: FleetJob, shards: list[Shard], workers: int, address: str |
             options["address"] = address
         else:  # a local cluster with a slot for every worker's threads
             options["num_cpus"] = max(os.cpu_count() or 1, workers * threads)
+            # Ray runs its workers at niceness 15 by default: beside Ray's own processes and the driver (all at 0)
+            # they got a few percent of a core while importing torch and building the Predictor (workers ready
+            # 15-75 s after Ray was up). Ours are the work, not background.
+            options["_system_config"] = {"worker_niceness": 0}
         ray.init(**options)
     worker_cls, board_cls = _ray_classes()
     progress_actor = board_cls.remote()

@@ -82,16 +82,18 @@ def test_sharded_replay_equals_whole_bag_replays_pooled_as_one_board(serial, spe
 def test_two_ray_workers_with_one_killed_mid_run_and_a_broken_bag_equal_the_serial_run(serial, spec, bags, tmp_path):
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(b"\x89MCAP0\r\n" + os.urandom(300))
-    killed = []
+    killed, niceness = [], []
 
     def kill_one(pids):
+        # a local cluster's workers run at the driver's priority (Ray's default, 15, starved them at start-up)
+        niceness.extend(os.getpriority(os.PRIO_PROCESS, pid) - os.getpriority(os.PRIO_PROCESS, 0) for pid in pids)
         os.kill(pids[0], signal.SIGKILL)  # its first shard is in flight
         killed.append(pids[0])
     job = ReplayJob(spec, OPTIONS)
     run = run_fleet(job, [bags[0], str(broken), *bags[1:]], workers=2, threads_per_worker=1, shard_frames=3,
                     on_workers=kill_one)
     summary = job.merge(run)[0]
-    assert run.backend == "Ray, local cluster" and run.startup_s > 0
+    assert run.backend == "Ray, local cluster" and run.startup_s > 0 and niceness == [0, 0]
     assert killed and killed[0] not in {r.worker.rsplit(":", 1)[1] for r in run.results}
     assert comparable(summary["per_frame"]) == comparable(serial["per_frame"])  # each frame once, as serially
     for key in ("metrics", "depth_bins", "uncertainty"):
