@@ -402,6 +402,72 @@ def cmd_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- option groups, each built once and shared by the commands that take it ----------------------------
+def model_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoint", help="GVDepth checkpoint (default: the bundled model, else an untrained one)")
+    p.add_argument("--backbone", default="tf_efficientnet_lite0", help="backbone of the untrained model (default: %(default)s)")
+    p.add_argument("--threads", type=int, help="intra-op threads per worker (default: 2; with --workers N on a "
+                                               "local cluster, the cores shared out; on --ray-address, 1)")
+
+
+def fleet_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=1,
+                   help="workers (default 1: in this process, without Ray); N > 1 runs on a local Ray cluster")
+    p.add_argument("--ray-address", help="run on this Ray cluster (an address, or auto) instead of a local one")
+    p.add_argument("--shard-frames", type=int, default=64,
+                   help="split each source into shards of at most this many frames (default: %(default)s)")
+    p.add_argument("--resume", metavar="DIR", help="keep finished shards here and skip those already kept (keyed "
+                                                  "by the source's content, the model and the settings)")
+
+
+def frames_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", metavar="FIRST:LAST", help="only frames FIRST..LAST (inclusive, in time order; "
+                                                         "LAST may be left out), e.g. the later part of a drive")
+
+
+def node_options(p: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
+    """Node parameters as flags of the same names, described as the node documents them; each overrides --params."""
+    from .settings import SPECS
+
+    for name in names:
+        spec = SPECS[name]
+        flag = "--" + name.replace("_", "-")
+        if spec.kind is bool:
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
+                           help=f"{spec.description} (node default: {spec.default})")
+        else:
+            p.add_argument(flag, type=spec.kind, metavar=spec.kind.__name__.upper(),
+                           help=f"{spec.description} (node default: {spec.default:g})")
+
+
+def camera_options(p: argparse.ArgumentParser, odometry: bool = False) -> None:
+    from .settings import CAMERA_PARAMETERS
+
+    group = p.add_argument_group("camera settings (the node's parameters: a params file, then flags, win in "
+                                 "that order over the node's defaults)")
+    group.add_argument("--params", help="node params YAML (e.g. from `gvdepth calibrate --write-params`)")
+    node_options(group, CAMERA_PARAMETERS)
+    if odometry:
+        node_options(group, ("odometry_timeout", "odometry_rest_pitch", "odometry_rest_from_first",
+                             "odometry_max_pitch_change", "sync_slop"))
+
+
+def height_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--inference-height", type=_inference_height, default=InferenceHeight.MODEL,
+                   help="network input rows: -1 = the model's recommended height (default), 0 = native size, "
+                        "else at least 32")
+
+
+def inference_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
+    height_option(p)
+
+
+def scoring_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--garg-crop", action="store_true", help="score inside the Garg crop only")
+    p.add_argument("--max-depth", type=float, default=80.0, help="score GT up to this depth (m; default: %(default)s)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gvdepth", description="GVDepth: metric monocular depth for ground vehicles.",
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -410,55 +476,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("info", help="versions, threads, rclpy, available backbones", epilog=f"example: {EXAMPLES['info']}")
     p.set_defaults(func=cmd_info)
-
-    def model_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--checkpoint", help="GVDepth checkpoint (default: the bundled model, else an untrained one)")
-        p.add_argument("--backbone", default="tf_efficientnet_lite0", help="backbone of the untrained model (default: %(default)s)")
-        p.add_argument("--threads", type=int, help="intra-op threads per worker (default: 2; with --workers N on a "
-                                                   "local cluster, the cores shared out; on --ray-address, 1)")
-
-    def fleet_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--workers", type=int, default=1,
-                       help="workers (default 1: in this process, without Ray); N > 1 runs on a local Ray cluster")
-        p.add_argument("--ray-address", help="run on this Ray cluster (an address, or auto) instead of a local one")
-        p.add_argument("--shard-frames", type=int, default=64,
-                       help="split each source into shards of at most this many frames (default: %(default)s)")
-        p.add_argument("--resume", metavar="DIR", help="keep finished shards here and skip those already kept (keyed "
-                                                      "by the source's content, the model and the settings)")
-
-    def frames_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--frames", metavar="FIRST:LAST", help="only frames FIRST..LAST (inclusive, in time order; "
-                                                             "LAST may be left out), e.g. the later part of a drive")
-
-    def node_options(p: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
-        """Node parameters as flags of the same names, described as the node documents them; each overrides --params."""
-        from .settings import SPECS
-
-        for name in names:
-            spec = SPECS[name]
-            flag = "--" + name.replace("_", "-")
-            if spec.kind is bool:
-                p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
-                               help=f"{spec.description} (node default: {spec.default})")
-            else:
-                p.add_argument(flag, type=spec.kind, metavar=spec.kind.__name__.upper(),
-                               help=f"{spec.description} (node default: {spec.default:g})")
-
-    def camera_options(p: argparse.ArgumentParser, odometry: bool = False) -> None:
-        from .settings import CAMERA_PARAMETERS
-
-        group = p.add_argument_group("camera settings (the node's parameters: a params file, then flags, win in "
-                                     "that order over the node's defaults)")
-        group.add_argument("--params", help="node params YAML (e.g. from `gvdepth calibrate --write-params`)")
-        node_options(group, CAMERA_PARAMETERS)
-        if odometry:
-            node_options(group, ("odometry_timeout", "odometry_rest_pitch", "odometry_rest_from_first",
-                                 "odometry_max_pitch_change", "sync_slop"))
-
-    def height_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--inference-height", type=_inference_height, default=InferenceHeight.MODEL,
-                       help="network input rows: -1 = the model's recommended height (default), 0 = native size, "
-                            "else at least 32")
 
     p = sub.add_parser("bench-model", help="model speed: eager / TorchScript / compile / onnxruntime",
                        epilog=f"example: {EXAMPLES['bench-model']}")
@@ -475,8 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="predict depth on a generated frame and write a coloured preview",
                        epilog=f"example: {EXAMPLES['demo']}")
     model_options(p)
-    p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
-    height_option(p)
+    inference_options(p)
     p.add_argument("--out", default="out/demo", help="output folder (default: %(default)s)")
     p.set_defaults(func=cmd_demo)
 
@@ -492,11 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--odom-topic", help="nav_msgs/Odometry for per-frame pitch (camera_pitch + change from the first)")
     p.add_argument("--lidar-to-camera", help="4x4 or 3x4 matrix (numbers, or a YAML file) instead of /tf_static")
     camera_options(p, odometry=True)
-    p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
-    height_option(p)
-    p.add_argument("--garg-crop", action="store_true")
-    p.add_argument("--min-depth", type=float, default=1e-3)
-    p.add_argument("--max-depth", type=float, default=80.0)
+    inference_options(p)
+    scoring_options(p)
+    p.add_argument("--min-depth", type=float, default=1e-3, help="score GT from this depth (m; default: %(default)s)")
     p.add_argument("--out", help="folder for report.md, metrics.json, frames.csv, plots and shards/ (finished shards, "
                                  "for --resume)")
     p.add_argument("--json", help="write metrics.json alone here")
@@ -552,10 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     fleet_options(p)
     camera_options(p)
     frames_option(p)
-    p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
-    height_option(p)
-    p.add_argument("--garg-crop", action="store_true")
-    p.add_argument("--max-depth", type=float, default=80.0)
+    inference_options(p)
+    scoring_options(p)
     p.add_argument("--json", help="write metrics.json here")
     p.add_argument("--out", help="folder for metrics.json, report.md and plots")
     p.set_defaults(func=cmd_evaluate)
