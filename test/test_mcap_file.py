@@ -148,3 +148,15 @@ def test_flipped_bytes_in_a_chunk_cost_that_chunks_frame_and_name_it(bags, tmp_p
     for frame in summary["per_frame"]:
         if frame["status"] == "scored":
             assert frame["fused"]["abs_rel"] == pytest.approx(intact[frame["stamp"]]["fused"]["abs_rel"], rel=1e-9)
+
+
+def test_the_data_section_gives_the_messages_in_the_order_an_indexed_reader_does(bags):
+    """Writers put messages in chunks in arrival order, a little out of log-time order across topics; the stream
+    holds each until no earlier one can follow, so the order is rosbags' (index-sorted) order, message for message."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bags["rosbags"]]) as reader:
+        indexed = [(c.topic, t) for c, t, _ in reader.messages()]
+    streamed = [(m.topic, m.log_time) for kind, m in mcap_file.stream(mcap_of(bags["rosbags"])) if kind == "message"]
+    assert streamed == indexed and len(streamed) > 3 * FRAMES
+    assert [t for _, t in streamed] == sorted(t for _, t in streamed)
