@@ -42,11 +42,11 @@ baseline-model:
 	mkdir -p out/baseline
 	git show e785cba:gvdepth_core/models/gvdepth_lite0_kitti.pt > out/baseline/gvdepth_lite0_kitti_v1.pt
 
-# The obstacle-recipe candidate (docs/models/gvdepth_lite0_kitti_obstacles.md), not kept in the tree: ~40 min here.
+# The candidate model (docs/models/gvdepth_lite0_kitti_fit_mixed.md), not kept in the tree: ~35 min here.
 candidate-model: venv baseline-model
-	$(VENV)/bin/gvdepth train --config configs/gvdepth_lite0_kitti_obstacles.yaml
-	$(PY) bench/model_card.py out/train_obstacles/last.pt --bundle out/candidate/gvdepth_lite0_kitti_obstacles.pt \
-		--card out/candidate/MODEL_CARD.md
+	$(VENV)/bin/gvdepth train --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
+	$(PY) bench/model_card.py out/train_fit_mixed/last.pt --bundle out/candidate/gvdepth_lite0_kitti_fit_mixed.pt \
+		--card out/candidate/MODEL_CARD.md --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json
