@@ -194,6 +194,9 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
         add("real sky (blue, no return, top 30%) published nearer than max_depth, ddad_scene_01",
             f"{r['sky']['published_fused']:.1%} (median {r['sky']['median_published_depth_m']:.0f} m)", "≤ 5%",
             r["sky"]["published_fused"] <= 0.05)
+        for gate, share in r["sky"].get("published_fused_gated", {}).items():
+            add(f"the same with the σ/D gate at {gate} (points/depth_max_relative_uncertainty), ddad_scene_01",
+                f"{share:.1%}", "≤ 5%", share <= 0.05)
     for name in held_out:
         values = [at[(name, h)]["fused"]["abs_rel"] for h in HEIGHTS if (name, h) in at]
         if len(values) > 1:

@@ -74,13 +74,16 @@ def sky_candidates(image: np.ndarray, depth: np.ndarray, top_fraction: float = 0
 
 class RealSkyCheck:
     """Share of real sky pixels (:func:`sky_candidates`) that get a published depth (nearer than the predictor's
-    max_depth: they become points), per cue, with the median depth given to them. Use as
+    max_depth: they become points), per cue, with the median depth given to them, and the fused share still
+    published under each σ/D gate of ``gates`` (the node's points/depth_max_relative_uncertainty). Use as
     ``evaluate(on_frame=...)``."""
 
-    def __init__(self, top_fraction: float = 0.3):
+    def __init__(self, top_fraction: float = 0.3, gates: tuple[float, ...] = (0.2,)):
         self.top_fraction = top_fraction
+        self.gates = tuple(gates)
         self.pixels = 0
         self.published = dict.fromkeys(CUES, 0)
+        self.gated = dict.fromkeys(self.gates, 0)
         self.depths: list[np.ndarray] = []
         self.per_frame: list[dict[str, float]] = []
 
@@ -97,6 +100,9 @@ class RealSkyCheck:
             self.published[cue] += published
             row[f"published_{cue}"] = published / count
         fused = pred.depth[sky]
+        with np.errstate(invalid="ignore"):
+            for gate in self.gates:
+                self.gated[gate] += int((np.isfinite(fused) & (pred.relative_uncertainty[sky] <= gate)).sum())
         self.depths.append(fused[np.isfinite(fused)])
         self.per_frame.append(row)
 
@@ -106,6 +112,7 @@ class RealSkyCheck:
         depths = np.concatenate(self.depths) if self.depths else np.zeros(0)
         return {"sky_pixels": self.pixels, "top_fraction": self.top_fraction,
                 **{f"published_{cue}": n / self.pixels for cue, n in self.published.items()},
+                "published_fused_gated": {f"{gate:g}": n / self.pixels for gate, n in self.gated.items()},
                 "median_published_depth_m": float(np.median(depths)) if depths.size else float("nan"),
                 "per_frame": self.per_frame}
 

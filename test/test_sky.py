@@ -51,6 +51,12 @@ def test_the_check_counts_published_sky_in_the_top_of_the_image():
     assert summary["published_fused"] == np.isfinite(maps["depth"][sky]).mean()
     assert 0 < summary["published_fused"] < 1 and summary["published_focal"] == 1.0
     assert summary["median_published_depth_m"] == 20.0
+    # the σ/D gate: Σ_F = Σ_Y = 20 m at 20 m is σ/D 0.5 (fused Σ 10 m); rows 20-24 at Σ 4 m, σ/D 0.1, pass 0.2
+    maps["sigma_focal"][20:25] = maps["sigma_vertical"][20:25] = 4.0
+    gated = RealSkyCheck(gates=(0.2, 0.6))
+    gated(type("S", (), {"image": image, "depth": depth, "name": "f"})(), Prediction(maps, camera, camera, 1.0), None)
+    shares = gated.summary()["published_fused_gated"]
+    assert shares["0.2"] == sky[20:25].sum() / sky.sum() and shares["0.6"] == summary["published_fused"]
 
 
 def test_the_unobserved_top_is_above_the_scan_and_the_horizon_and_away_from_returns():
