@@ -95,8 +95,20 @@ def small_fleet(cache: Path, rounds: int, threads: int, work: Path) -> dict:
 
 
 def small_fleet_lines(small: dict) -> list[str]:
-    return [f"| {name} | {small['wall_s'][name]:.1f} | " + (f"{small['ray_startup_s']:.1f} | " if name == "ray" else "– | ")
-            + f"{small['worker_start_s'][name]:.1f} |" for name in ("in-process", "ray")]
+    """The small fleet's table."""
+    return ["| configuration | wall (s) | Ray start-up (s) | workers ready after it (s) |", "|---|---|---|---|"] + [
+        f"| {name} | {small['wall_s'][name]:.1f} | " + (f"{small['ray_startup_s']:.1f} | " if name == "ray" else "– | ")
+        + f"{small['worker_start_s'][name]:.1f} |" for name in ("in-process", "ray")]
+
+
+def write_report(lines: list[str], report: dict, json_path: str | None, md_path: str | None) -> None:
+    """Print the markdown and write it and the JSON where asked."""
+    text = "\n".join(lines) + "\n"
+    print(text)
+    for path, content in ((json_path, json.dumps(report, indent=2)), (md_path, text)):
+        if path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(content)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -186,15 +198,9 @@ def main(argv: list[str] | None = None) -> int:
         f"The small fleet: {report['small_fleet']['bags']} bags of 8 frames, medians of {args.rounds} rounds "
         f"(per-frame results identical: {report['small_fleet']['per_frame_identical']}):",
         "",
-        "| configuration | wall (s) | Ray start-up (s) | workers ready after it (s) |", "|---|---|---|---|",
         *small_fleet_lines(report["small_fleet"]),
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    for path, content in ((args.json, json.dumps(report, indent=2)), (args.md, text)):
-        if path:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(content)
+    write_report(lines, report, args.json, args.md)
     shutil.rmtree(tmp, ignore_errors=True)
     return 0 if identical else 1
 

@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from fleet_replay import REPO, small_fleet, small_fleet_lines
+from fleet_replay import REPO, small_fleet, small_fleet_lines, write_report
 
 DEMO = ["replay", "bags/sample_synthetic", "--params", "params/kitti.yaml", "--odom-topic", "/odom"]
 
@@ -68,14 +68,8 @@ def main(argv: list[str] | None = None) -> int:
              f"| `make demo`'s replay: worker ready (s) | {demo['first']:.1f} | {demo['second']:.1f} | ≤ 3 s second |",
              "", f"The small fleet ({small['bags']} bags of 8 frames, graph cached; per-frame results identical: "
              f"{small['per_frame_identical']}); target: Ray workers ready ≤ 5 s after Ray is up:", "",
-             "| configuration | wall (s) | Ray start-up (s) | workers ready after it (s) |", "|---|---|---|---|",
              *small_fleet_lines(small)]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    for path, content in ((args.json, json.dumps(report, indent=2)), (args.md, text)):
-        if path:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(content)
+    write_report(lines, report, args.json, args.md)
     return 0
 
 

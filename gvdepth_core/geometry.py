@@ -227,14 +227,14 @@ def vct_bounds(cam: Tensor, far_ratio: float, near_ratio: float) -> tuple[Tensor
     return row_for_ground_ratio(far_ratio, cam), row_for_ground_ratio(near_ratio, cam)
 
 
-def row_below(v: Tensor, offset: Tensor, cam: Tensor, far_ratio: float, near_ratio: float) -> Tensor:
+def row_below(own: Tensor, offset: Tensor, cam: Tensor, near_ratio: float) -> Tensor:
     """C_Y from a non-negative offset below each pixel's own row: the row whose ground ratio h/d is the
-    pixel's own (at least the far bound's) plus ``offset``, at most the near bound's.
+    pixel's own ``own`` (:func:`own_ground_ratio`, at least the far bound's) plus ``offset``, at most the near
+    bound's.
 
     ``offset`` is in normalised rows along the ground (Δ(h/d) = Δv cos θ / f_y), so it means the same on every
     camera; offset 0 on a pixel below the far row gives exactly its ground depth through :func:`vct`.
     """
-    own = own_ground_ratio(v, cam, far_ratio, near_ratio)
     return row_for_ground_ratio(1.0 / (own + offset).clamp_max(1.0 / near_ratio), cam)
 
 

@@ -100,9 +100,12 @@ class RealSkyCheck:
             self.published[cue] += published
             row[f"published_{cue}"] = published / count
         fused = pred.depth[sky]
-        with np.errstate(invalid="ignore"):
-            for gate in self.gates:
-                self.gated[gate] += int((np.isfinite(fused) & (pred.relative_uncertainty[sky] <= gate)).sum())
+        if self.gates:
+            with np.errstate(invalid="ignore"):
+                published = np.isfinite(fused)
+                relative = pred.relative_uncertainty[sky]
+                for gate in self.gates:
+                    self.gated[gate] += int((published & (relative <= gate)).sum())
         self.depths.append(fused[np.isfinite(fused)])
         self.per_frame.append(row)
 

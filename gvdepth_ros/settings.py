@@ -156,12 +156,12 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
     return out
 
 
+#: What a bag's frames need beside the bag itself: its camera's h, θ and intrinsics source.
+CAMERA_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix")
 #: The node's parameters the offline tools (replay, evaluate, calibrate, train --bag) also apply, each settable
 #: by a params file and overridden by a flag of the same name (``--camera-height`` for ``camera_height``).
-TOOL_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix", "odometry_timeout", "odometry_rest_pitch",
-                   "odometry_rest_from_first", "odometry_max_pitch_change", "sync_slop", "depth_max_relative_uncertainty")
-#: Of those, what a bag's frames need beside the bag itself (its camera's h, θ and intrinsics source).
-CAMERA_PARAMETERS = TOOL_PARAMETERS[:3]
+TOOL_PARAMETERS = CAMERA_PARAMETERS + ("odometry_timeout", "odometry_rest_pitch", "odometry_rest_from_first",
+                                       "odometry_max_pitch_change", "sync_slop", "depth_max_relative_uncertainty")
 
 
 def tool_settings(params_file: str | Path | None = None, **flags: Any):

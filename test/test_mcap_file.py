@@ -157,6 +157,6 @@ def test_the_data_section_gives_the_messages_in_the_order_an_indexed_reader_does
 
     with AnyReader([bags["rosbags"]]) as reader:
         indexed = [(c.topic, t) for c, t, _ in reader.messages()]
-    streamed = [(m.topic, m.log_time) for kind, m in mcap_file.stream(mcap_of(bags["rosbags"])) if kind == "message"]
+    streamed = [(m.topic, m.timestamp_ns) for kind, m in mcap_file.stream(mcap_of(bags["rosbags"])) if kind == "message"]
     assert streamed == indexed and len(streamed) > 3 * FRAMES
     assert [t for _, t in streamed] == sorted(t for _, t in streamed)

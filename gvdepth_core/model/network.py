@@ -256,7 +256,7 @@ class GVDepthModel(nn.Module):
                 # snapped to the pixel's own ground row where it calls it ground (far ground errs most: 0.003 in h/d
                 # is 10% at 50 m), straight through: the offset keeps its gradient, so training still moves it
                 offset = offset - (offset * on_ground).detach()
-                row = geometry.row_below(v, offset, camera, cfg.far_ratio, cfg.near_ratio)
+                row = geometry.row_below(own, offset, camera, cfg.near_ratio)
             else:
                 v_far, v_near = geometry.vct_bounds(camera, cfg.far_ratio, cfg.near_ratio)
                 row = v_far + (v_near - v_far) * torch.sigmoid(y[:, :1])

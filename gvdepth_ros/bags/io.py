@@ -10,7 +10,6 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,18 +19,10 @@ from gvdepth_core.geometry import Camera, quaternion_from_matrix
 
 from ..conversions import array_to_image_fields, camera_info_fields, pointcloud2_fields
 from . import mcap_file
+from .mcap_file import BagMessage
 
 #: rosbag2 storage formats `convert` and `--write-bag` can write, and rosbag1
 FORMATS = ("mcap", "sqlite3", "rosbag1")
-
-
-@dataclass
-class BagMessage:
-    topic: str
-    msgtype: str
-    timestamp_ns: int  # the bag's receive time
-    message: Any | None  # None when decoding failed (see ``error``)
-    error: str = ""
 
 
 def mcap_files(path: Path) -> list[Path] | None:
@@ -149,7 +140,7 @@ class BagReader:
             if kind == "error":
                 self.errors.append(f"{path.name}: {item}")
             else:
-                yield BagMessage(item.topic, item.schema_name, item.log_time, item.message, item.error)
+                yield item
 
 
 # ---- writing -------------------------------------------------------------------------------------------

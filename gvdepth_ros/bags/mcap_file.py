@@ -8,7 +8,7 @@ message is intact. So:
   writer does; rosbags and many Python writers store 0), else its channels against the data section's own.
 - :func:`channels` lists the topics from the summary when it is sound, else from the data section.
 - :func:`stream` reads the data section in order. A chunk that fails its CRC or cannot be parsed is named and
-  skipped, and each message its index lists comes out as an undecodable :class:`~.io.BagMessage`, so a reader
+  skipped, and each message its index lists comes out as an undecodable :class:`BagMessage`, so a reader
   counts the frames it lost instead of never seeing them. Structural damage (a record length that runs off the
   file) ends the stream with the byte offset named: everything before it is kept.
 """
@@ -27,6 +27,16 @@ MAGIC = b"\x89MCAP0\r\n"
 _FOOTER = struct.Struct("<BQQQI")
 _FOOTER_OPCODE = 0x02
 _CRC_COVERED = 1 + 8 + 8 + 8  # the footer's bytes the summary CRC covers (all but the CRC itself)
+
+
+@dataclass
+class BagMessage:
+    """One message as every bag reader yields it (:class:`~.io.BagReader`, :func:`stream`)."""
+    topic: str
+    msgtype: str
+    timestamp_ns: int  # the bag's receive time (an MCAP's log time)
+    message: Any | None  # None when decoding failed or a damaged chunk lost it (see ``error``); bytes undecoded
+    error: str = ""
 
 
 @dataclass(frozen=True)
@@ -179,19 +189,10 @@ def _data_records(path: Path, *, lo: int = -1, hi: int = 2 ** 64, messages: bool
             yield "error", f"stopped reading at byte {f.tell()}: {type(err).__name__}: {err}"
 
 
-@dataclass
-class StreamedMessage:
-    topic: str
-    schema_name: str
-    log_time: int
-    message: Any | None  # the decoded message (raw bytes when not decoding); None when lost or undecodable
-    error: str = ""
-
-
 def stream(path: Path, topics: set[str] | None = None, start_ns: int | None = None, stop_ns: int | None = None,
            decode: bool = True) -> Iterator[tuple[str, Any]]:
     """The messages of ``topics`` (all when None) with a log time in [start_ns, stop_ns) in log-time order, as
-    ("message", :class:`StreamedMessage`), and ("error", text) for each damage met (a skipped chunk, the end of a
+    ("message", :class:`BagMessage`), and ("error", text) for each damage met (a skipped chunk, the end of a
     truncated file). ``decode=False`` leaves each message's bytes undecoded.
 
     Writers put messages in chunks in the order they receive them, a little out of log-time order across
@@ -229,17 +230,17 @@ def stream(path: Path, topics: set[str] | None = None, start_ns: int | None = No
         yield "message", _decoded(heapq.heappop(held)[2], decode, decoders, factory, schemas)
 
 
-def _decoded(item, decode: bool, decoders: dict, factory, schemas: dict) -> StreamedMessage:
+def _decoded(item, decode: bool, decoders: dict, factory, schemas: dict) -> BagMessage:
     kind, channel, value = item
     schema = schemas.get(channel.schema_id)
     name = schema.name if schema else ""
     if kind == "lost":
-        return StreamedMessage(channel.topic, name, value[1], None, value[2])
+        return BagMessage(channel.topic, name, value[1], None, value[2])
     if not decode:
-        return StreamedMessage(channel.topic, name, value.log_time, value.data)
+        return BagMessage(channel.topic, name, value.log_time, value.data)
     try:
         if channel.id not in decoders:
             decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
-        return StreamedMessage(channel.topic, name, value.log_time, decoders[channel.id](value.data))
+        return BagMessage(channel.topic, name, value.log_time, decoders[channel.id](value.data))
     except Exception as err:
-        return StreamedMessage(channel.topic, name, value.log_time, None, f"cannot decode: {type(err).__name__}: {err}")
+        return BagMessage(channel.topic, name, value.log_time, None, f"cannot decode: {type(err).__name__}: {err}")
