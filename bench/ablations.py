@@ -48,6 +48,8 @@ def with_losses(config: dict, **weights: float) -> dict:
 
 
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
+#: where capacity goes (issue 16): the strides at which objects are resolved, not the stride-2 layers
+WIDE = {"decoder_channels": [128, 96, 48, 16], "unet_channels": [16, 32, 64, 128]}
 #: suite -> (base config, output, variants: name -> (what it changes, the change as a function of a config dict))
 SUITES = {
     "candidates": (REPO / "configs" / "gvdepth_lite0_kitti_obstacles.yaml", "recipe_candidates", {
@@ -80,6 +82,9 @@ SUITES = {
                                                   ground=1.0)),
         "copy_paste": ("+ geometry-aware copy-paste (p 0.3, up to 3 objects)",
                        lambda c: {**c, "copy_paste": {"probability": 0.3, "max_objects": 3}}),
+        "wide": ("decoder 128/96/48 wide at strides 16-4 (not 64/48/32) and cue UNets 32/64/128 at strides 4-16 (not "
+                 "16/16/32), widened from v1 so that it starts computing what v1 does; stride 2 unchanged",
+                 lambda c: {**c, "model": {**c.get("model", {}), **WIDE}}),
     }),
     "ablations": (V1_RECIPE, "ablations", {
         "full": ("the bundled model's recipe", lambda c: c),

@@ -29,6 +29,7 @@ from .data import open_format
 from .data.base import DepthDataset, FrameRange, Sample
 from .losses import total_loss
 from .model import GVDepthModel, ModelConfig
+from .model.widen import needs_widening, widened
 
 
 @dataclass
@@ -286,7 +287,14 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     model = GVDepthModel(ModelConfig.from_dict({**checkpoint_model_config(init), **cfg.model} if init else cfg.model))
     model.resolution = cfg.band()
     if init is not None:
-        _load_weights(model, init, cfg.init)
+        init_config = ModelConfig.from_dict(checkpoint_model_config(init))
+        if needs_widening(init_config, model.config):  # a wider decoder or cue UNets: start as the init computes
+            try:
+                model.load_state_dict(widened(init, init_config, model))
+            except ValueError as err:
+                raise ValueError(f"{cfg.init}: {err}") from err
+        else:
+            _load_weights(model, init, cfg.init)
         if model.vertical_branch is not None and model.config.vertical_row != checkpoint_model_config(init)["vertical_row"]:
             model.reset_vertical_row()  # the init's row channel means another parameterisation
     encoder = [p for p in model.encoder.parameters()]

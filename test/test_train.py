@@ -168,6 +168,30 @@ def test_init_loads_weights_only_with_a_fresh_schedule_and_the_configs_model_key
         train(config(tmp_path / "c", init=str(first.checkpoint), model={"tiny_width": 16}), progress=False)
 
 
+def test_init_into_a_wider_decoder_starts_computing_what_the_init_did(tmp_path):
+    """An init with narrower decoder / cue widths than the config's model is widened (model/widen.py): at lr 0 the
+    wider model gives the init's outputs; a narrower config is refused with the checkpoint's path."""
+    narrow = {"backbone": "tiny", "encoder_weights": None, "decoder_channels": [8, 8, 8, 8],
+              "unet_channels": [8, 8, 8, 8]}
+    first = train(config(tmp_path / "a", steps=1, model=narrow), progress=False)
+    wide = train(config(tmp_path / "b", steps=1, lr=0.0, lr_end=0.0, init=str(first.checkpoint),
+                        model={"decoder_channels": [16, 16, 8, 8], "unet_channels": [8, 16, 16, 16]}), progress=False)
+    assert wide.model.config.unet_channels == (8, 16, 16, 16)
+    image, camera = torch.rand(1, 3, 40, 96), torch.tensor([[60.0, 62.0, 48.0, 20.0, 1.65, 0.0]])
+    with torch.no_grad():
+        # lr 0 leaves the weights, but the step still moved BatchNorm's running statistics: take the init's
+        first.model.eval(), wide.model.eval()
+        state = wide.model.state_dict()
+        for key, value in first.model.state_dict().items():
+            if "running" in key:
+                state[key][:value.shape[0]] = value
+        wide.model.load_state_dict(state)
+        a, b = first.model(image, camera), wide.model(image, camera)
+    torch.testing.assert_close(b["depth"], a["depth"], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="narrower than the initial model"):
+        train(config(tmp_path / "c", init=str(wide.checkpoint), model={"unet_channels": [8, 8, 8, 8]}), progress=False)
+
+
 def test_checkpoints_record_the_training_band_and_its_preferred_height(tmp_path):
     result = train(config(tmp_path, steps=1, height_range=(32, 48)), progress=False)
     band = read_checkpoint(result.checkpoint)["resolution"]

@@ -1,0 +1,111 @@
+"""Function-preserving widening: start a wider decoder and cue UNets from a narrower model's weights.
+
+A trained model is the cheapest start for a wider one, but fresh decoder and heads cost the thousands of steps the
+narrow model already took. Here every narrow weight goes to the same place in the wide model, each new channel keeps
+its fresh incoming weights, and every weight that *reads* a new channel is zero (Net2Net-style, Chen et al. 2016).
+The wide model then computes exactly what the narrow one did, and training moves it from there: a new channel's
+outgoing weights see its activations from the first step, so they leave zero at once.
+
+Only the decoder and cue-UNet widths may grow; the encoder, the representation and everything else must match.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .network import ModelConfig
+
+# (narrow, wide) channel counts of a conv's input segments, in concatenation order
+Segments = list[tuple[int, int]]
+_ARCHITECTURE_FIELDS = ("representation", "backbone", "tiny_width", "ground_embedding", "vertical_row")
+
+
+def check_widening(narrow: ModelConfig, wide: ModelConfig) -> None:
+    """Raise ValueError unless ``wide`` is ``narrow`` with equal or wider decoder and cue-UNet widths."""
+    for name in _ARCHITECTURE_FIELDS:
+        if name == "vertical_row":
+            continue  # a different C_Y parameterisation resets the row channel after widening (train does it)
+        if getattr(narrow, name) != getattr(wide, name):
+            raise ValueError(f"cannot widen: {name} differs ({getattr(narrow, name)!r} -> {getattr(wide, name)!r})")
+    for name in ("decoder_channels", "unet_channels"):
+        a, b = getattr(narrow, name), getattr(wide, name)
+        if any(w < n for n, w in zip(a, b)):
+            raise ValueError(f"cannot widen: {name} {list(b)} is narrower than the initial model's {list(a)} somewhere")
+
+
+def needs_widening(narrow: ModelConfig, wide: ModelConfig) -> bool:
+    return (narrow.decoder_channels, narrow.unet_channels) != (wide.decoder_channels, wide.unet_channels)
+
+
+def widen_state(narrow_state: dict[str, Tensor], narrow: ModelConfig, wide_state: dict[str, Tensor],
+                wide: ModelConfig, encoder_channels: list[int]) -> dict[str, Tensor]:
+    """The wide model's state dict: ``narrow_state`` embedded in ``wide_state`` (the wide model's fresh weights).
+
+    ``encoder_channels`` are the encoder's output widths at strides 2-32 (the same for both models)."""
+    check_widening(narrow, wide)
+    plan = _plan(narrow, wide, encoder_channels)
+    out: dict[str, Tensor] = {}
+    for key, fresh in wide_state.items():
+        old = narrow_state.get(key)
+        if old is None:
+            raise ValueError(f"cannot widen: the initial model has no {key}")
+        module = key.rpartition(".")[0]
+        if module in plan and fresh.ndim > 0:
+            out[key] = _embed(old, fresh, plan[module] if fresh.ndim == 4 else None)
+        elif old.shape != fresh.shape:
+            raise ValueError(f"cannot widen: {key} is {tuple(old.shape)} here, {tuple(fresh.shape)} wide")
+        else:
+            out[key] = old.clone()
+    return out
+
+
+def _embed(old: Tensor, fresh: Tensor, inputs: Segments | None) -> Tensor:
+    """Copy ``old`` into the leading output channels of ``fresh``; for a conv weight also map its input segments
+    and zero the columns that read new channels (the rows of new output channels keep their fresh values)."""
+    new = fresh.clone()
+    n_out = old.shape[0]
+    if inputs is None:  # BatchNorm parameters and buffers, conv biases: per output channel
+        new[:n_out] = old
+        return new
+    new[:n_out] = 0.0
+    start_old = start_new = 0
+    for n, w in inputs:
+        new[:n_out, start_new:start_new + n] = old[:, start_old:start_old + n]
+        start_old, start_new = start_old + n, start_new + w
+    return new
+
+
+def _plan(narrow: ModelConfig, wide: ModelConfig, encoder_channels: list[int]) -> dict[str, Segments]:
+    """Module name -> the input segments of its conv, for every conv and BatchNorm whose shape depends on a width
+    (a BatchNorm's entry is empty: it only has output channels)."""
+    plan: dict[str, Segments] = {}
+
+    def conv_bn(name: str, inputs: Segments) -> None:
+        plan[f"{name}.0"] = inputs
+        plan[f"{name}.1"] = []
+
+    embed = 2 if narrow.ground_embedding else 0
+    skips = encoder_channels[-2::-1]
+    previous = (encoder_channels[-1], encoder_channels[-1])
+    for i, (n, w) in enumerate(zip(narrow.decoder_channels, wide.decoder_channels)):
+        conv_bn(f"decoder.laterals.{i}", [(skips[i] + embed, skips[i] + embed)])
+        conv_bn(f"decoder.blocks.{i}", [previous, (n, w)])
+        previous = (n, w)
+    unet = list(zip(narrow.unet_channels, wide.unet_channels))
+    for branch in ("focal_branch", "vertical_branch", "residual_branch"):
+        conv_bn(f"{branch}.inp", [previous])
+        for j in range(len(unet) - 1):
+            conv_bn(f"{branch}.down.{j}", [unet[j]])
+        # up k reads [the upsampled coarser stage b, the skip a] (CueUNet's order: strides 8, 4, 2)
+        for k, (a, b) in enumerate(zip(unet[-2::-1], unet[:0:-1])):
+            conv_bn(f"{branch}.up.{k}", [b, a])
+        plan[f"{branch}.head"] = [unet[0]]
+    return plan
+
+
+def widened(narrow_data: dict[str, Any], narrow: ModelConfig, model: torch.nn.Module) -> dict[str, Tensor]:
+    """The state dict that makes ``model`` (built with the wide config) compute what the narrow checkpoint did."""
+    state = {k: v.float() if v.is_floating_point() else v for k, v in narrow_data["state_dict"].items()}
+    return widen_state(state, narrow, model.state_dict(), model.config, list(model.encoder.channels))
