@@ -336,8 +336,10 @@ class PredictorSpec:
             warn(f"no checkpoint given and none bundled: using an untrained {self.backbone} model "
                  f"(ImageNet encoder where available)")
         torch.manual_seed(0)
+        from .model.encoders import LITE_IMAGENET
+
         return build_model(backbone=self.backbone,
-                           encoder_weights="imagenet" if self.backbone == "tf_efficientnet_lite0" else None)
+                           encoder_weights="imagenet" if self.backbone in LITE_IMAGENET else None)
 
     def build(self) -> "Predictor":
         return Predictor(self.load_model(), backend=self.backend, threads=self.threads,

@@ -3,45 +3,52 @@ import socket
 import pytest
 import torch
 
-from gvdepth_core.model.encoders import (build_encoder, import_timm, lite0_weights_path, load_lite0_imagenet_state,
-                                         remap_lite0_state_dict)
+from gvdepth_core.model.encoders import (LITE_IMAGENET, build_encoder, import_timm, lite_weights_path,
+                                         load_lite_imagenet_state, remap_lite_state_dict)
 
 
-@pytest.fixture(scope="module")
-def reference_lite0():
+def reference_lite(backbone):
     lite = pytest.importorskip("efficientnet_lite_pytorch", reason="reference EfficientNet-Lite package not installed")
-    return lite.EfficientNet.from_pretrained("efficientnet-lite0", weights_path=str(lite0_weights_path())).eval()
+    name = f"efficientnet-lite{LITE_IMAGENET[backbone]}"
+    return lite.EfficientNet.from_pretrained(name, weights_path=str(lite_weights_path(backbone))).eval()
 
 
-def test_remapped_timm_lite0_gives_the_original_imagenet_logits(reference_lite0):
+@pytest.mark.parametrize("backbone", sorted(LITE_IMAGENET))
+def test_remapped_timm_lite_gives_the_original_imagenet_logits(backbone):
+    reference = reference_lite(backbone)
     timm = import_timm()
-    model = timm.create_model("tf_efficientnet_lite0", pretrained=False).eval()
-    model.load_state_dict(load_lite0_imagenet_state(model), strict=True)
+    model = timm.create_model(backbone, pretrained=False).eval()
+    model.load_state_dict(load_lite_imagenet_state(model, backbone), strict=True)
     torch.manual_seed(0)
-    x = torch.randn(2, 3, 224, 224)
+    size = reference._global_params.image_size  # its static 'same' padding is computed for this size
+    x = torch.randn(2, 3, size, size)
     with torch.no_grad():
-        expected, got = reference_lite0(x), model(x)
+        expected, got = reference(x), model(x)
     assert expected.abs().max() > 1.0, "reference logits look untrained"
     torch.testing.assert_close(got, expected, atol=1e-4, rtol=0)
     # a natural-ish input gives the same top classes
     assert torch.equal(got.topk(5).indices, expected.topk(5).indices)
 
 
-def test_features_only_encoder_carries_the_imagenet_weights(reference_lite0):
+@pytest.mark.parametrize("backbone, channels", [("tf_efficientnet_lite0", [16, 24, 40, 112, 320]),
+                                                ("tf_efficientnet_lite1", [16, 24, 40, 112, 320]),
+                                                ("tf_efficientnet_lite2", [16, 24, 48, 120, 352])])
+def test_features_only_encoder_carries_the_imagenet_weights(backbone, channels):
     """The decoder's encoder (features_only) gets the same weights: its stem output equals the reference's."""
-    encoder = build_encoder("tf_efficientnet_lite0", "imagenet").eval()
+    reference = reference_lite(backbone)
+    encoder = build_encoder(backbone, "imagenet").eval()
     x = torch.randn(1, 3, 192, 640)
     with torch.no_grad():
         feats = encoder(x)
-        expected = reference_lite0._swish(reference_lite0._bn0(reference_lite0._conv_stem(x)))
+        expected = reference._swish(reference._bn0(reference._conv_stem(x)))
         stem = encoder.body.bn1(encoder.body.conv_stem(x))  # timm's bn1 includes the activation
-    assert [f.shape[1] for f in feats] == [16, 24, 40, 112, 320]
+    assert [f.shape[1] for f in feats] == channels
     torch.testing.assert_close(stem, expected, atol=1e-5, rtol=0)
 
 
 def test_remap_rejects_weights_of_another_layout():
     with pytest.raises(KeyError, match="block 20"):
-        remap_lite0_state_dict({"_blocks.20._bn0.weight": torch.zeros(1)}, [1, 2, 2, 3, 3, 4, 1])
+        remap_lite_state_dict({"_blocks.20._bn0.weight": torch.zeros(1)}, [1, 2, 2, 3, 3, 4, 1])
 
 
 def test_building_encoders_never_touches_the_network(monkeypatch):
@@ -66,7 +73,7 @@ def test_convnext_loads_a_local_checkpoint(tmp_path):
     assert encoder.reductions == [2, 4, 8, 16, 32]
     with pytest.raises(FileNotFoundError, match="encoder weights not found"):
         build_encoder("convnext_atto", str(tmp_path / "missing.pth"))
-    with pytest.raises(ValueError, match="only bundled for tf_efficientnet_lite0"):
+    with pytest.raises(ValueError, match="only bundled for tf_efficientnet_lite0, tf_efficientnet_lite1, tf_efficientnet_lite2"):
         build_encoder("convnext_atto", "imagenet")
 
 
