@@ -122,3 +122,49 @@ def format_table(report: dict[str, Any]) -> str:
                      f"{r['median_ms']:.1f} | {r['p90_ms']:.1f} | {r['achieved_gflops_per_s']:.0f} | "
                      f"{100 * r['fraction_of_machine']:.0f}% |")
     return "\n".join(lines)
+
+
+def compare_latency(models: dict[str, GVDepthModel], *, height: int = 192, width: int = 640, threads: int = 2,
+                    rounds: int = 5, runs: int = 10, reference: str | None = None,
+                    progress: Callable[[str], None] | None = None) -> dict[str, dict[str, float]]:
+    """onnxruntime latency of several models side by side: each round times every model in turn (``runs`` calls,
+    their median), so a load change on a shared machine hits all of them alike; the ratio to ``reference`` (default:
+    the first) is taken within each round. Returns name -> median ms, ratio (medians over rounds), GFLOPs, params."""
+    if not models:
+        raise ValueError("no models to compare")
+    reference = reference or next(iter(models))
+    if reference not in models:
+        raise ValueError(f"reference {reference!r} is not among the models {list(models)}")
+    torch.set_num_threads(threads)
+    camera = Camera(width * 1.13, width * 1.13, width / 2, height * 0.46, width, height, DEFAULT_CAMERA_HEIGHT_M,
+                    -0.0116).tensor()[None]
+    image = torch.rand(1, 3, height, width)
+    runners, out = {}, {}
+    for name, model in models.items():
+        model = model.eval()
+        out[name] = {"gflops": count_gflops(model, image, camera), "params": sum(p.numel() for p in model.parameters())}
+        with torch.inference_mode():
+            runners[name] = _runner("onnxruntime", model, image, camera, threads)
+    medians: dict[str, list[float]] = {name: [] for name in models}
+    for index in range(rounds):
+        if progress:
+            progress(f"round {index + 1}/{rounds}")
+        for name, fn in runners.items():
+            medians[name].append(float(np.median(_time(fn, runs, warmup=1))))
+    for name in models:
+        ratios = [m / r for m, r in zip(medians[name], medians[reference])]
+        out[name].update(median_ms=float(np.median(medians[name])), ratio=float(np.median(ratios)),
+                         rounds=rounds, runs=runs, threads=threads, height=height, width=width)
+    return out
+
+
+def pareto_front(points: dict[str, tuple[float, float]]) -> list[str]:
+    """Names not dominated on (cost, error), both lower-is-better: no other point is at most as costly and as wrong
+    and better in one of them. In input order."""
+    front = []
+    for name, (cost, error) in points.items():
+        dominated = any(c <= cost and e <= error and (c < cost or e < error)
+                        for other, (c, e) in points.items() if other != name)
+        if not dominated:
+            front.append(name)
+    return front

@@ -1,0 +1,109 @@
+#!/usr/bin/env python3
+"""Accuracy per millisecond: encoders and decoder widths on one latency scale, the trained ones also scored.
+
+    python bench/frontier.py --model v1=out/baseline/gvdepth_lite0_kitti_v1.pt \\
+        --model wide=out/train_wide_mixed/last.pt            # writes docs/results/frontier.{md,json}
+
+Every architecture (Lite0/1/2 encoders, the default and the wide decoder) is timed side by side with onnxruntime at
+192x640 and 2 threads (gvdepth_core.benchmark.compare_latency: rounds of interleaved runs, ratios within a round,
+medians); latency does not depend on the weights, so the untrained ones are timed as built. Trained checkpoints
+(--model NAME=PATH) are also scored at 192 rows on the held-out real sets (real_accuracy.py's scoring): fused A.Rel
+overall, on obstacles and near obstacles. The frontier: trained models no other is both faster and better than on
+mean held-out obstacle A.Rel.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from real_accuracy import REPO, region, score, validation_sets
+
+from gvdepth_core.benchmark import compare_latency, pareto_front
+from gvdepth_core.checkpoint import load_checkpoint
+from gvdepth_core.model import build_model
+
+NARROW = {"decoder_channels": (64, 48, 32, 16), "unet_channels": (16, 16, 16, 32)}
+WIDE = {"decoder_channels": (128, 96, 48, 16), "unet_channels": (16, 32, 64, 128)}
+ARCHITECTURES = {f"lite{n} {label}": {"backbone": f"tf_efficientnet_lite{n}", **widths}
+                 for n in (0, 1, 2) for label, widths in (("default", NARROW), ("wide", WIDE))}
+HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
+
+
+def architecture_of(config) -> str:
+    for name, spec in ARCHITECTURES.items():
+        if (config.backbone, config.decoder_channels, config.unet_channels) == \
+                (spec["backbone"], spec["decoder_channels"], spec["unet_channels"]):
+            return name
+    return f"{config.backbone} {list(config.decoder_channels)}/{list(config.unet_channels)}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", action="append", default=[], metavar="NAME=PATH", help="a trained checkpoint")
+    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--runs", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", default=str(REPO / "docs" / "results" / "frontier"))
+    args = parser.parse_args(argv)
+    trained = {}
+    for item in args.model:
+        name, sep, path = item.partition("=")
+        if not sep or not Path(path).is_file():
+            parser.error(f"--model wants NAME=PATH of an existing checkpoint, got {item!r}")
+        trained[name] = Path(path)
+
+    # latency does not depend on the weights: a trained model takes its architecture's timing
+    models = {name: build_model(encoder_weights=None, **spec) for name, spec in ARCHITECTURES.items()}
+    loaded = {name: load_checkpoint(path) for name, path in trained.items()}
+    arch = {**{name: name for name in models}, **{n: architecture_of(m.config) for n, m in loaded.items()}}
+    models.update({n: m for n, m in loaded.items() if arch[n] not in models})
+    print(f"timing {len(models)} architectures side by side ({args.rounds} rounds x {args.runs} runs)", flush=True)
+    timed = compare_latency(models, threads=args.threads, rounds=args.rounds, runs=args.runs,
+                            progress=lambda m: print(f"  {m}", flush=True))
+    speed = {name: timed[a] for name, a in arch.items()}
+
+    sets = [s for s in validation_sets(1) if s.name in HELD_OUT]
+    datasets = {s.name: s.build() for s in sets}
+    rows = {}
+    for name in arch:
+        row = {"architecture": arch[name], **speed[name], "checkpoint": None, "sets": {}}
+        if name in trained:
+            row["checkpoint"] = str(trained[name])
+            for s in sets:
+                r = score(trained[name], s, "192", args.threads, datasets[s.name])
+                row["sets"][s.name] = {"fused": r["fused"]["abs_rel"], "obstacles": region(r, "obstacles", "fused"),
+                                       "near_obstacles": region(r, "near_obstacles", "fused")}
+            row["mean_obstacles"] = sum(v["obstacles"] for v in row["sets"].values()) / len(sets)
+        rows[name] = row
+    front = pareto_front({n: (r["median_ms"], r["mean_obstacles"]) for n, r in rows.items() if "mean_obstacles" in r})
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    out = Path(args.out)
+    out.with_suffix(".json").write_text(json.dumps({"commit": commit, "models": rows, "frontier": front}, indent=1))
+    reference = next(iter(ARCHITECTURES))
+    f = (lambda x: f"{x:.3f}")
+    lines = ["# Accuracy per millisecond", "",
+             f"`python bench/frontier.py {' '.join('--model ' + m for m in args.model)}` at commit {commit}. Latency: "
+             f"onnxruntime, 192x640, {args.threads} threads, {args.rounds} rounds of {args.runs} interleaved runs on "
+             f"this machine (medians; × is the ratio to `{reference}` within each round). Accuracy: fused A.Rel at 192 "
+             "rows on frames no model trained on (overall / obstacles / near obstacles). Untrained rows are timed "
+             "only. Frontier: no trained model is both faster and better on mean held-out obstacles.", "",
+             "| model | architecture | params (M) | GFLOP | ms | × | " + " | ".join(HELD_OUT) + " | frontier |",
+             "|---|---|---|---|---|---|" + "---|" * len(HELD_OUT) + "---|"]
+    for name, r in rows.items():
+        cells = [" / ".join(f(v) for v in r["sets"][s].values()) if s in r["sets"] else "not trained" for s in HELD_OUT]
+        lines.append(f"| {name} | {r['architecture']} | {r['params'] / 1e6:.2f} | {r['gflops']:.2f} | "
+                     f"{r['median_ms']:.1f} | {r['ratio']:.2f} | " + " | ".join(cells)
+                     + f" | {'yes' if name in front else ''} |")
+    notes = out.with_name(f"{out.name}_notes.txt")
+    if notes.is_file():
+        lines += ["", "## Notes", ""] + [f"- {line}" for line in notes.read_text().splitlines() if line.strip()]
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,26 @@
+import pytest
+
+from gvdepth_core.benchmark import compare_latency, pareto_front
+from gvdepth_core.model import build_model
+
+
+def tiny(**widths):
+    return build_model(backbone="tiny", encoder_weights=None, **widths)
+
+
+def test_compare_latency_times_each_model_side_by_side_against_the_reference():
+    models = {"narrow": tiny(), "wide": tiny(decoder_channels=(64, 64, 32, 16), unet_channels=(16, 32, 64, 64))}
+    report = compare_latency(models, height=64, width=128, threads=1, rounds=2, runs=2)
+    assert list(report) == ["narrow", "wide"]
+    assert report["narrow"]["ratio"] == 1.0
+    assert report["wide"]["gflops"] > report["narrow"]["gflops"] and report["wide"]["params"] > report["narrow"]["params"]
+    assert all(r["median_ms"] > 0 and r["rounds"] == 2 for r in report.values())
+    with pytest.raises(ValueError, match="reference 'other'"):
+        compare_latency(models, reference="other")
+
+
+def test_pareto_front_keeps_exactly_the_undominated_points():
+    points = {"fast": (10.0, 0.30), "slow_better": (20.0, 0.20), "dominated": (25.0, 0.25), "tie_cost_worse": (10.0, 0.31),
+              "best_and_slowest": (40.0, 0.10)}
+    assert pareto_front(points) == ["fast", "slow_better", "best_and_slowest"]
+    assert pareto_front({"a": (1.0, 1.0), "b": (1.0, 1.0)}) == ["a", "b"], "equal points do not dominate each other"
