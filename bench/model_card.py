@@ -27,10 +27,14 @@ LICENCES = {
 }
 
 
-def bundle(source: Path, target: Path) -> Path:
+def bundle(source: Path, target: Path, gate: float | None = None) -> Path:
+    """The fp16 file without optimizer state; ``gate``: the σ/D gate it recommends (the node's gates at -1)."""
     data = read_checkpoint(source)
     extra = {k: v for k, v in data["extra"].items() if k != "optimizer"}
-    return save_checkpoint(target, load_checkpoint(source), half=True, extra=extra)
+    model = load_checkpoint(source)
+    if gate is not None:
+        model.recommended_gate = gate if gate > 0 else None
+    return save_checkpoint(target, model, half=True, extra=extra)
 
 
 def data_lines(train_config: dict) -> list[str]:
@@ -70,12 +74,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", help="the trained checkpoint (with or without optimizer state)")
     parser.add_argument("--bundle", help="write the fp16 bundled file here first")
+    parser.add_argument("--gate", type=float, help="with --bundle: the σ/D gate the file recommends, applied by the "
+                        "node's points/depth_max_relative_uncertainty at -1 (0: none; default: the checkpoint's)")
     parser.add_argument("--card", default=str(REPO / "gvdepth_core" / "models" / "MODEL_CARD.md"))
     parser.add_argument("--results", default=str(RESULTS))
     parser.add_argument("--note", help="a paragraph under the title (e.g. whether it is the default, and why)")
     parser.add_argument("--config", default="configs/gvdepth_lite0_kitti_obstacles.yaml", help="the recipe it was trained with")
     args = parser.parse_args(argv)
-    path = bundle(Path(args.checkpoint), Path(args.bundle)) if args.bundle else Path(args.checkpoint)
+    if args.gate is not None and not args.bundle:
+        parser.error("--gate needs --bundle")
+    path = bundle(Path(args.checkpoint), Path(args.bundle), args.gate) if args.bundle else Path(args.checkpoint)
     data = read_checkpoint(path)
     cfg = data["extra"]["train_config"]
     band = data["resolution"]
@@ -84,9 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     params = sum(v.numel() for v in data["state_dict"].values() if v.is_floating_point()) / 1e6
     minutes = data["extra"].get("training_wall_time_s", float("nan")) / 60
     targets = [f"| {t['what']} | {t['value']} | {t['target']} | {'yes' if t['met'] else '**no**'} |" for t in results["targets"]]
+    model_cfg = data["config"]
+    gate = data.get("recommended_gate")
     card = [f"# GVDepth bundled model: `{path.name}`", "",
-            f"Fusion representation, EfficientNet-Lite0 encoder, the default CPU decoder, relative C_Y "
-            f"(`vertical_row: {data['config'].get('vertical_row')}`); {params:.2f} M parameters stored as fp16. "
+            f"{model_cfg['representation'].capitalize()} representation, `{model_cfg['backbone']}` encoder, decoder "
+            f"widths {model_cfg['decoder_channels']} (strides 16-2), cue UNets {model_cfg['unet_channels']} (strides "
+            f"2-16), `vertical_row: {model_cfg.get('vertical_row')}`; {params:.2f} M parameters stored as fp16. "
             "**A small CPU-trained model, not the paper's**: a few thousand real frames would do far better than the "
             "few dozen it saw.", ""] + ([args.note, ""] if args.note else []) + [
             f"- Recipe: `gvdepth train --config {args.config}` (embedded in the checkpoint), "
@@ -96,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
             f"- Resolution band: trained at {band['train_heights'][0]}-{band['train_heights'][1]} rows, crops "
             f"{cfg['crop_range'][0]:g}-{cfg['crop_range'][1]:g} of the image; recommended (default) inference height "
             f"{band['inference_height']} rows.",
+            f"- Recommended σ/D gate: " + (f"{gate:g} (the node's `points_max_relative_uncertainty` and "
+                                          "`depth_max_relative_uncertainty` at their default -1 apply it; 0 turns it off)"
+                                          if gate else "none (the node publishes all its depth at the default -1)"),
             f"- Augmentation: flips {'on' if cfg['flip'] else 'off'} (c_x mirrored), photometric "
             f"{'on' if cfg['photometric'] is not None else 'off'}, copy-paste {cfg.get('copy_paste') or 'off'}, sky "
             f"replacement on {cfg.get('sky_replacement', 0):.0%} of real samples; losses {cfg['loss_weights']} (sky: hinge "

@@ -48,10 +48,12 @@ def save_checkpoint(path: str | Path, model: GVDepthModel, *, half: bool = False
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
     band = resolution or model.resolution
     prior = model.layout_prior
+    gate = model.recommended_gate
     torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, "gvdepth_version": __version__,
                 "config": model.config.to_dict(), "state_dict": state, "extra": extra or {},
                 **({"resolution": band.to_dict()} if band else {}),
-                **({"layout_prior": prior.to_dict()} if prior is not None else {})}, path)
+                **({"layout_prior": prior.to_dict()} if prior is not None else {}),
+                **({"recommended_gate": float(gate)} if gate else {})}, path)
     return path
 
 
@@ -94,7 +96,18 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
         raise CheckpointError(f"{path}: weights do not match the architecture in its config: {err}") from err
     model.resolution = resolution_band(data)
     model.layout_prior = checkpoint_layout_prior(data, path)
+    model.recommended_gate = checkpoint_recommended_gate(data, path)
     return model.eval()
+
+
+def checkpoint_recommended_gate(data: dict[str, Any], path: str | Path = "checkpoint") -> float | None:
+    """The σ/D gate the checkpoint recommends (None where it records none)."""
+    gate = data.get("recommended_gate")
+    if gate is None:
+        return None
+    if not isinstance(gate, (int, float)) or not gate > 0:
+        raise CheckpointError(f"{path}: recommended_gate must be a positive σ/D, got {gate!r}")
+    return float(gate)
 
 
 def checkpoint_layout_prior(data: dict[str, Any], path: str | Path = "checkpoint"):

@@ -134,7 +134,8 @@ class Prediction:
         return self.sigma / self.depth
 
     def gated_depth(self, max_relative_uncertainty: float) -> np.ndarray:
-        """The fused depth with NaN where σ/D exceeds ``max_relative_uncertainty`` (0 or less: ungated)."""
+        """The fused depth with NaN where σ/D exceeds ``max_relative_uncertainty`` (0 or less: ungated; resolve
+        a setting of -1 with :func:`gvdepth_core.gate.applied_gate` first)."""
         if max_relative_uncertainty <= 0:
             return self.depth
         with np.errstate(invalid="ignore"):
@@ -243,6 +244,8 @@ class Predictor:
         self.band = self.model.resolution
         #: the layout prior of the model's real training frames, the baseline of the region tables (None: none)
         self.layout_prior = getattr(self.model, "layout_prior", None)
+        #: the σ/D gate the model recommends (None: none); gate.applied_gate resolves the settings' -1 to it
+        self.recommended_gate = getattr(self.model, "recommended_gate", None)
         #: set (once) when the network first runs at a height outside the model's training band
         self.out_of_band: str | None = None
         self._warn = warn or _log.warning

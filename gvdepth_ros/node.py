@@ -29,6 +29,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
+from gvdepth_core.gate import applied_gate
 from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor,
                                     responsive_gil)
 from gvdepth_core.preview import colorize_depth
@@ -265,25 +266,27 @@ class DepthNode(Node):
         if not (wanted or want_points or want_preview):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
-        if s.depth_max_relative_uncertainty > 0:  # every output that shows the fused depth shows the gated one
-            pred.depth = depth_topic_map(pred, "depth", s.depth_max_relative_uncertainty)
+        gate = applied_gate(s.depth_max_relative_uncertainty, predictor.recommended_gate)
+        if gate > 0:  # every output that shows the fused depth shows the gated one
+            pred.depth = depth_topic_map(pred, "depth", gate)
         depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
         with self._workers.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
                 self._depth_pubs["depth"].publish(depth)
             # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms
             latency_ms = (time.perf_counter() - ready) * 1000.0
+            points_gate = applied_gate(s.points_max_relative_uncertainty, predictor.recommended_gate)
             self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
-                              want_preview, latency_ms))
+                              points_gate, want_preview, latency_ms))
 
     def _publish_outputs(self) -> None:
         while (job := self._outbox.get()) is not None:
-            msg, pred, array, encoding, s, topics, want_points, want_preview, latency_ms = job
+            msg, pred, array, encoding, s, topics, want_points, points_gate, want_preview, latency_ms = job
             try:
                 for topic in topics:
                     self._depth_pubs[topic].publish(image_bytes(msg.header, depth_topic_map(pred, topic), "32FC1"))
                 if want_points:
-                    self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s))
+                    self._points_pub.publish(self._point_cloud(msg, pred, array, encoding, s, points_gate))
                 if want_preview:
                     preview = colorize_depth(pred.depth, max_depth=s.max_depth)
                     self._preview_pub.publish(image_bytes(msg.header, preview, "bgr8"))
@@ -293,9 +296,10 @@ class DepthNode(Node):
             self.stats.frame_out(pred.inference_ms, latency_ms)
 
     @staticmethod
-    def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings) -> bytes:
+    def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings,
+                     gate: float) -> bytes:
         points = prediction_points(pred, array, encoding, stride=s.points_stride, max_range=s.points_max_range,
-                                   max_relative_uncertainty=s.points_max_relative_uncertainty, rgb=s.points_rgb,
+                                   max_relative_uncertainty=gate, rgb=s.points_rgb,
                                    organized=s.points_organized)
         return serialize_pointcloud2(msg.header, pointcloud2_fields(points, copy=False))
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
+from gvdepth_core.gate import applied_gate
 from gvdepth_core.resolution import InferenceHeight
 
 
@@ -56,10 +57,11 @@ PARAMETERS: tuple[Spec, ...] = (
     Spec("max_depth", 80.0, "depth beyond this (m) is published as NaN", 1.0, 1000.0),
     Spec("points_stride", 2, "publish every n-th pixel in each direction in 'points'", 1, 64),
     Spec("points_max_range", 80.0, "drop points farther than this (m) from 'points'", 0.1, 1000.0),
-    Spec("points_max_relative_uncertainty", 0.0, "drop points whose fused relative uncertainty σ/D exceeds this "
-         "(0 = keep all; docs/results/real_accuracy.md says what each value keeps and removes)", 0.0, 100.0),
-    Spec("depth_max_relative_uncertainty", 0.0, "publish NaN in 'depth' where σ/D exceeds this (0 = publish all)",
-         0.0, 100.0),
+    Spec("points_max_relative_uncertainty", -1.0, "drop points whose fused relative uncertainty σ/D exceeds this; "
+         "-1 = the model's recommended gate (its checkpoint's; none: keep all), 0 = keep all "
+         "(docs/results/real_accuracy.md says what each value keeps and removes)", -1.0, 100.0),
+    Spec("depth_max_relative_uncertainty", -1.0, "publish NaN in 'depth' where σ/D exceeds this; -1 = the model's "
+         "recommended gate (none: publish all), 0 = publish all", -1.0, 100.0),
     Spec("points_organized", False, "keep the strided image grid in 'points' (invalid points become NaN)"),
     Spec("points_rgb", False, "add an rgb field (packed float32, PCL convention) to 'points'"),
     Spec("sync_slop", 0.0, "largest image/CameraInfo stamp difference that still pairs (s); 0 = exact", 0.0, 1.0),
@@ -92,6 +94,10 @@ NodeSettings = make_dataclass("NodeSettings", [(s.name, s.kind, s.default) for s
                               namespace={"changed": _changed, "predictor_key": _predictor_key})
 
 
+#: the σ/D gates: -1 (the model's recommended gate), 0 (off) or a positive σ/D
+GATES = ("points_max_relative_uncertainty", "depth_max_relative_uncertainty")
+
+
 def validate(name: str, value: Any) -> str | None:
     """None when ``value`` is acceptable for parameter ``name``, else the reason."""
     spec = SPECS.get(name)
@@ -110,6 +116,11 @@ def validate(name: str, value: Any) -> str | None:
             InferenceHeight(value)
         except ValueError as err:
             return f"inference_height={value}: {err}"
+    if name in GATES:
+        try:
+            applied_gate(value, None)
+        except ValueError as err:
+            return f"{name}={value}: {err}"
     if spec.choices and value not in spec.choices:
         return f"{name} must be one of {', '.join(spec.choices)}, got {value!r}"
     return None

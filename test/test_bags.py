@@ -238,6 +238,17 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     for ungated, cut in zip(maps(tmp_path / "plain", "/gvdepth/depth"), maps(tmp_path / "gated", "/gvdepth/depth")):
         kept = np.isfinite(cut)
         assert 0 < kept.sum() < np.isfinite(ungated).sum()
+    # a model that recommends this gate gets it at the default setting (-1), and 0 still turns it off
+    predictor.recommended_gate = threshold
+    try:
+        Replay([path], predictor).run(write_bag=tmp_path / "model_gate")
+        Replay([path], predictor, ReplayOptions(depth_max_relative_uncertainty=0.0)).run(write_bag=tmp_path / "off")
+    finally:
+        predictor.recommended_gate = None
+    for a, b in zip(maps(tmp_path / "gated", "/gvdepth/depth"), maps(tmp_path / "model_gate", "/gvdepth/depth")):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(maps(tmp_path / "plain", "/gvdepth/depth"), maps(tmp_path / "off", "/gvdepth/depth")):
+        np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(cut[kept], ungated[kept])
     for a, b in zip(maps(tmp_path / "plain", "/gvdepth/depth_vertical"), maps(tmp_path / "gated", "/gvdepth/depth_vertical")):
         np.testing.assert_array_equal(a, b)

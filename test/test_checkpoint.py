@@ -17,6 +17,21 @@ def test_checkpoint_round_trip_needs_only_the_path(tmp_path, tiny_model):
         assert torch.equal(loaded(x, CAM)["depth"], tiny_model(x, CAM)["depth"])
 
 
+def test_a_checkpoint_carries_its_recommended_gate_and_a_bad_one_is_refused(tmp_path, tiny_model):
+    assert load_checkpoint(save_checkpoint(tmp_path / "none.pt", tiny_model)).recommended_gate is None
+    tiny_model.recommended_gate = 0.2
+    try:
+        path = save_checkpoint(tmp_path / "gated.pt", tiny_model)
+    finally:
+        tiny_model.recommended_gate = None
+    assert load_checkpoint(path).recommended_gate == 0.2
+    data = torch.load(path, weights_only=True)
+    data["recommended_gate"] = -0.2
+    torch.save(data, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="recommended_gate must be a positive"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
 def test_fp16_checkpoint_loads_close_to_float(tmp_path, tiny_model):
     loaded = load_checkpoint(save_checkpoint(tmp_path / "half.pt", tiny_model, half=True))
     x = torch.rand(1, 3, 64, 128)

@@ -328,6 +328,25 @@ def test_uncertainty_gates_drop_points_and_depth_above_the_relative_threshold(ro
     assert not result.successful
 
 
+def test_a_checkpoints_recommended_gate_applies_at_the_default_settings(ros, kitti_frame, tiny_checkpoint, tmp_path):
+    """points/depth_max_relative_uncertainty default to -1: the checkpoint's recommended σ/D gate (none: all)."""
+    from gvdepth_core.checkpoint import load_checkpoint, save_checkpoint
+
+    image, camera = kitti_frame
+    reference = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01)
+    threshold = float(np.nanmedian(reference.relative_uncertainty))
+    model = load_checkpoint(tiny_checkpoint)
+    model.recommended_gate = threshold
+    gated_checkpoint = save_checkpoint(tmp_path / "gated.pt", model)
+    node, peer = ros(checkpoint=str(gated_checkpoint))
+    cloud = pointcloud2_to_array(send_and_wait(peer, image, camera, 20 * SEC, "points"))
+    depth = depth_of(send_and_wait(peer, image, camera, 21 * SEC))
+    strided = reference.relative_uncertainty[::4, ::4]
+    keep = np.isfinite(reference.depth[::4, ::4]) & (strided <= threshold) & (reference.depth[::4, ::4] <= 80.0)
+    assert abs(len(cloud) - int(keep.sum())) <= max(3, keep.sum() // 1000)
+    assert 0.3 < np.isfinite(depth).mean() / np.isfinite(reference.depth).mean() < 0.7
+
+
 def test_an_inference_height_outside_the_models_band_is_reported_once(ros, kitti_frame, tmp_path, tiny_model):
     """A checkpoint records its band; a height outside it still runs, with a WARN on /diagnostics naming it."""
     from gvdepth_core.checkpoint import save_checkpoint

@@ -28,6 +28,9 @@ def test_validation_names_the_reason():
     assert "outside" in settings.validate("camera_height", 50.0)
     assert "unknown parameter" in settings.validate("camera_hieght", 1.5)
     assert "at least 32" in settings.validate("inference_height", 16)
+    for gate in ("points_max_relative_uncertainty", "depth_max_relative_uncertainty"):
+        assert settings.validate(gate, -1.0) is None and settings.validate(gate, 0.0) is None
+        assert "-1 (the model's), 0 (off) or positive" in settings.validate(gate, -0.5)
 
 
 def test_params_files_round_trip_and_bad_ones_are_named(tmp_path):

@@ -185,6 +185,9 @@ class GVDepthModel(nn.Module):
         self.resolution: ResolutionBand | None = None
         #: the :class:`~gvdepth_core.layout_prior.LayoutPrior` of its real training frames (set when loaded or trained)
         self.layout_prior = None
+        #: the σ/D above which its card says not to trust its fused depth (the node's gates at -1 apply it; None:
+        #: no recommendation, publish all). Set when loaded, or when bundled (bench/model_card.py --gate).
+        self.recommended_gate: float | None = None
         kwargs = {"width": config.tiny_width} if config.backbone == "tiny" else {}
         self.encoder = build_encoder(config.backbone, config.encoder_weights, **kwargs)
         if list(self.encoder.reductions) != [2, 4, 8, 16, 32]:

@@ -22,6 +22,7 @@ import numpy as np
 from gvdepth_core.geometry import sparse_depth, transform_points
 from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
 from gvdepth_core.scoring import CUES, ScoreBoard, format_report, skipped_reasons
+from gvdepth_core.gate import MODEL_GATE, applied_gate
 from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_rgb8, responsive_gil
 
 from ..odometry import PitchHistory
@@ -59,10 +60,10 @@ class ReplayOptions:
     min_depth_m: float = 1e-3
     max_depth_m: float = 80.0
     garg_crop: bool = False
-    #: the output bag's /gvdepth/depth is NaN where fused σ/D exceeds this (0: ungated), as the node's
-    #: depth_max_relative_uncertainty; scoring stays on the ungated depth, and the report's gate table says
-    #: what each threshold keeps and removes
-    depth_max_relative_uncertainty: float = 0.0
+    #: the output bag's /gvdepth/depth is NaN where fused σ/D exceeds this (0: ungated; -1: the model's
+    #: recommended gate), as the node's depth_max_relative_uncertainty; scoring stays on the ungated depth, and
+    #: the report's gate table says what each threshold keeps and removes
+    depth_max_relative_uncertainty: float = MODEL_GATE
 
     @classmethod
     def from_settings(cls, settings, **options: Any) -> "ReplayOptions":
@@ -208,7 +209,8 @@ class Replay:
             result.reason = str(err)
             return
         if writer is not None:
-            self._write_outputs(writer, pair, array, encoding, pred, opts.depth_max_relative_uncertainty)
+            self._write_outputs(writer, pair, array, encoding, pred,
+                                applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate))
         if not has_lidar:
             result.reason = "no LiDAR scan in the bag"
             return
