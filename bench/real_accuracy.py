@@ -328,6 +328,17 @@ def markdown(report: dict[str, Any]) -> str:
                   "| max σ/D | points kept | A.Rel kept | A.Rel removed | A.Rel all |", "|---|---|---|---|---|"]
         lines += [f"| {g['max_relative_uncertainty']:g} | {g['kept']:.1%} | {g['abs_rel_kept']:.3f} | {g['abs_rel_removed']:.3f} | "
                   f"{g['abs_rel_all']:.3f} |" for g in gate["rows"]]
+    kept_rows = [(model, r, region, r["regions"]["gate_kept"][region]) for model, rows in report["models"].items()
+                 for r in rows if r["real"] and not r.get("training") and r["height"] == str(report["default_height"])
+                 for region in ("ground", "obstacles", "near_obstacles") if region in r["regions"].get("gate_kept", {})]
+    if kept_rows:
+        thresholds = [g["max_relative_uncertainty"] for g in kept_rows[0][3]]
+        lines += ["", f"What each σ/D gate keeps of each region's LiDAR pixels, held-out real sets at "
+                  f"{report['default_height']} rows (does a gate cost obstacles?):", "",
+                  "| model | set | region | " + " | ".join(f"≤ {t:g}" for t in thresholds) + " |",
+                  "|---|---|---|" + "---|" * len(thresholds)]
+        lines += [f"| {model.split()[0]} | {r['set']} | {region} | " + " | ".join(f"{g['kept']:.0%}" for g in kept) + " |"
+                  for model, r, region, kept in kept_rows]
     if report.get("preview"):
         lines += ["", "## Previews", "", f"![previews]({report['preview']}) — per held-out real set and model (side by "
                   "side): the image, the LiDAR points and the fused depth at the default height in one log colour range "

@@ -145,18 +145,24 @@ def pixel_heights(index: np.ndarray, gt: np.ndarray, camera) -> np.ndarray:
 
 class RegionPool:
     """Per region and per :data:`REGION_CUES` entry: pixel count, A.Rel and squared-error sums and the δ1 count,
-    pooled over every scored pixel (integer sums, so any grouping of frames gives identical numbers)."""
+    pooled over every scored pixel (integer sums, so any grouping of frames gives identical numbers); and per
+    region how many pixels each σ/D gate of :data:`GATE_THRESHOLDS` keeps (does a gate cost obstacles?)."""
 
     def __init__(self, split: RegionSplit):
         self.split = split
         self.sums = {(r, c): np.zeros(4, np.int64) for r in REGIONS for c in REGION_CUES}
+        self.kept = {r: np.zeros(len(GATE_THRESHOLDS), np.int64) for r in REGIONS}
 
     def score(self, g: np.ndarray, values: dict[str, np.ndarray], heights: np.ndarray,
-              min_depth_m: float, max_depth_m: float) -> None:
+              min_depth_m: float, max_depth_m: float, relative: np.ndarray | None = None) -> None:
+        """``relative``: the fused σ/D of the same pixels, for the gate counts."""
         for region, sel in self.split.split(heights, g).items():
             if not sel.any():
                 continue
             gr = g[sel]
+            if relative is not None:
+                r = np.nan_to_num(relative[sel], nan=np.inf)
+                self.kept[region] += [int((r <= t).sum()) for t in GATE_THRESHOLDS]
             for cue, depth in values.items():
                 p = np.clip(np.nan_to_num(depth[sel], nan=max_depth_m), min_depth_m, max_depth_m)
                 index = np.zeros(len(gr), np.int64)
@@ -168,9 +174,11 @@ class RegionPool:
     def add(self, other: "RegionPool") -> None:
         for key, value in other.sums.items():
             self.sums[key] += value
+        for key, value in other.kept.items():
+            self.kept[key] += value
 
     def summary(self) -> dict[str, Any]:
-        table = {}
+        table: dict[str, Any] = {}
         for region in REGIONS:
             row = {}
             for cue in REGION_CUES:
@@ -179,7 +187,13 @@ class RegionPool:
                     row[cue] = {"pixels": n, "abs_rel": abs_rel / FIXED_POINT_SCALE / n,
                                 "rmse": math.sqrt(sq_err / FIXED_POINT_SCALE / n), "a1": a1 / n}
             table[region] = row
-        return {"split": asdict(self.split), "pooled": "pixels", **table}
+        kept = {}
+        for region in REGIONS:
+            n = int(self.sums[(region, "fused")][0])
+            if n and self.kept[region].any():
+                kept[region] = [{"max_relative_uncertainty": t, "kept": int(k) / n}
+                                for t, k in zip(GATE_THRESHOLDS, self.kept[region])]
+        return {"split": asdict(self.split), "pooled": "pixels", **table, "gate_kept": kept}
 
 
 class ScoreBoard:
@@ -221,8 +235,11 @@ class ScoreBoard:
         regions = None
         if camera is not None and len(index):
             regions = RegionPool(self.regions.split)
+            relative = None
+            if np.isfinite(pred.depth).any():
+                relative = pred.relative_uncertainty.reshape(-1)[index]
             regions.score(g, self._region_values(pred, index, camera, prior), pixel_heights(index, g, camera),
-                          self.min_depth_m, self.max_depth_m)
+                          self.min_depth_m, self.max_depth_m, relative)
         with self._lock:  # pooled under the lock only: the per-pixel work above runs in parallel
             for cue, pool in pools.items():
                 self._pool(cue).add(pool)
@@ -359,6 +376,12 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
             cells = [f"{row[c]['abs_rel']:.3f} / {row[c]['rmse']:.2f} / {row[c]['a1']:.3f}" if c in row else "-"
                      for c in REGION_CUES]
             lines.append(f"| {region} | {pixels} | " + " | ".join(cells) + " |")
+        kept = regions.get("gate_kept") or {}
+        if kept:
+            thresholds = [r["max_relative_uncertainty"] for r in next(iter(kept.values()))]
+            lines += ["", "What each σ/D gate keeps per region (share of the region's pixels):", "",
+                      "| region | " + " | ".join(f"≤ {t:g}" for t in thresholds) + " |", "|---|" + "---|" * len(thresholds)]
+            lines += [f"| {region} | " + " | ".join(f"{r['kept']:.1%}" for r in rows) + " |" for region, rows in kept.items()]
     if summary.get("sources"):
         calibrated = any("height_m" in b for b in summary["sources"])
         lines += ["", f"Per source ({len(summary['sources'])}; the tables above pool every frame of all of them):", "",

@@ -101,10 +101,12 @@ def test_regions_split_ground_and_obstacles_by_height_above_the_plane_and_score_
     ground_pixels = (~on_wall).sum() + 40 * 2  # the wall's rows 54 and 55 (0.1 m, 0 m) count as ground
     assert masks["ground"].sum() == ground_pixels
 
-    # perfect on the ground, twice too far on the wall
+    # perfect on the ground, twice too far on the wall; fused σ/D 0.4 on the wall, 0.01 elsewhere (each cue's Σ
+    # twice the fused one: Σ_F Σ_Y / (Σ_F + Σ_Y))
     depth = np.where(wall, 2 * gt, gt).astype(np.float32)
+    cue_sigma = (2 * np.where(wall, 0.4, 0.01) * depth).astype(np.float32)
     maps = {"depth": depth, "depth_focal": depth, "depth_vertical": gt.copy(),
-            "sigma_focal": np.ones_like(gt), "sigma_vertical": np.ones_like(gt)}
+            "sigma_focal": cue_sigma, "sigma_vertical": cue_sigma.copy()}
     board = ScoreBoard(1e-3, 80.0)
     prior = LayoutPrior(np.full(len(LayoutPrior.edges()) - 1, 10.0 / 1.5), 1, 1)  # 10 m everywhere
     board.score(_prediction(maps), gt, valid, camera=camera, prior=prior)
@@ -118,6 +120,10 @@ def test_regions_split_ground_and_obstacles_by_height_above_the_plane_and_score_
     assert table["ground"]["analytic"]["abs_rel"] == pytest.approx(40 * (150 / 14 - 10) / 10 / ground_pixels, rel=1e-4)
     assert table["ground"]["fused"]["pixels"] == ground_pixels
     assert table["ground"]["fused"]["abs_rel"] == pytest.approx(40 * 2 / ground_pixels * 1.0)  # the wall's base rows
+    # what each σ/D gate keeps: the wall from 0.5 on; the ground all but the wall's two base rows from 0.05 on
+    kept = {r: {g["max_relative_uncertainty"]: g["kept"] for g in rows} for r, rows in table["gate_kept"].items()}
+    assert kept["obstacles"][0.3] == 0.0 and kept["obstacles"][0.5] == 1.0
+    assert kept["ground"][0.05] == pytest.approx(1 - 80 / ground_pixels) and kept["ground"][0.5] == 1.0
 
 
 def test_region_pools_merge_like_one_board_and_appear_in_the_report():
@@ -142,6 +148,7 @@ def test_region_pools_merge_like_one_board_and_appear_in_the_report():
     assert "prior" not in whole.region_table()["obstacles"]  # none given
     report = format_report({"frames_total": 4, "frames_scored": 4, "metrics": {}, "regions": whole.region_table()})
     assert "| obstacles |" in report and "| near_obstacles |" in report and "0.3 m above it" in report
+    assert "What each σ/D gate keeps per region" in report
 
 
 def test_region_thresholds_are_validated():
