@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model candidate-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model clean
 
 venv: $(STAMP)
 
@@ -42,7 +42,14 @@ baseline-model:
 	mkdir -p out/baseline
 	git show e785cba:gvdepth_core/models/gvdepth_lite0_kitti.pt > out/baseline/gvdepth_lite0_kitti_v1.pt
 
-# The candidate model (docs/models/gvdepth_lite0_kitti_fit_mixed.md), not kept in the tree: ~35 min here.
+# The bundled model (gvdepth_core/models/MODEL_CARD.md), rebuilt from v1: ~40 min here. Its σ/D gate (0.2) comes
+# from docs/results/real_accuracy.md's gate tables.
+bundled-model: venv baseline-model
+	$(VENV)/bin/gvdepth train --config configs/gvdepth_lite0_kitti_wide_mixed.yaml
+	$(PY) bench/model_card.py out/train_wide_mixed/last.pt --bundle gvdepth_core/models/gvdepth_lite0_kitti.pt --gate 0.2 \
+		--config configs/gvdepth_lite0_kitti_wide_mixed.yaml
+
+# The earlier candidate (docs/models/gvdepth_lite0_kitti_fit_mixed.md), not kept in the tree: ~35 min here.
 candidate-model: venv baseline-model
 	$(VENV)/bin/gvdepth train --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
 	$(PY) bench/model_card.py out/train_fit_mixed/last.pt --bundle out/candidate/gvdepth_lite0_kitti_fit_mixed.pt \
