@@ -47,7 +47,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "frontier"))
+    parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
     args = parser.parse_args(argv)
+    out = Path(args.out)
+    if args.table_only:
+        stored = json.loads(out.with_suffix(".json").read_text())
+        write_markdown(out, stored)
+        return 0
     trained = {}
     for item in args.model:
         name, sep, path = item.partition("=")
@@ -80,14 +86,21 @@ def main(argv: list[str] | None = None) -> int:
         rows[name] = row
     front = pareto_front({n: (r["median_ms"], r["mean_obstacles"]) for n, r in rows.items() if "mean_obstacles" in r})
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-    out = Path(args.out)
-    out.with_suffix(".json").write_text(json.dumps({"commit": commit, "models": rows, "frontier": front}, indent=1))
+    report = {"commit": commit, "command": " ".join(f"--model {m}" for m in args.model), "threads": args.threads,
+              "rounds": args.rounds, "runs": args.runs, "models": rows, "frontier": front}
+    out.with_suffix(".json").write_text(json.dumps(report, indent=1))
+    print(write_markdown(out, report))
+    return 0
+
+
+def write_markdown(out: Path, report: dict) -> str:
+    rows, front = report["models"], report["frontier"]
     reference = next(iter(ARCHITECTURES))
     f = (lambda x: f"{x:.3f}")
     lines = ["# Accuracy per millisecond", "",
-             f"`python bench/frontier.py {' '.join('--model ' + m for m in args.model)}` at commit {commit}. Latency: "
-             f"onnxruntime, 192x640, {args.threads} threads, {args.rounds} rounds of {args.runs} interleaved runs on "
-             f"this machine (medians; × is the ratio to `{reference}` within each round). Accuracy: fused A.Rel at 192 "
+             f"`python bench/frontier.py {report['command']}` at commit {report['commit']}. Latency: "
+             f"onnxruntime, 192x640, {report['threads']} threads, {report['rounds']} rounds of {report['runs']} interleaved "
+             f"runs on this machine (medians; × is the ratio to `{reference}` within each round). Accuracy: fused A.Rel at 192 "
              "rows on frames no model trained on (overall / obstacles / near obstacles). Untrained rows are timed "
              "only. Frontier: no trained model is both faster and better on mean held-out obstacles.", "",
              "| model | architecture | params (M) | GFLOP | ms | × | " + " | ".join(HELD_OUT) + " | frontier |",
@@ -100,9 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     notes = out.with_name(f"{out.name}_notes.txt")
     if notes.is_file():
         lines += ["", "## Notes", ""] + [f"- {line}" for line in notes.read_text().splitlines() if line.strip()]
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
+    text = "\n".join(lines) + "\n"
+    out.with_suffix(".md").write_text(text)
+    return text
 
 
 if __name__ == "__main__":

@@ -133,8 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     shown = path.resolve().relative_to(REPO) if path.resolve().is_relative_to(REPO) else path
     card += ["", "## Reproduce", "", "```bash", "make baseline-model    # the model this one was fine-tuned from",
              f"gvdepth train --config {args.config} 2>&1 | tee out/train.log",
-             f"python bench/model_card.py {cfg.get('out_dir', 'out/train')}/last.pt --bundle {shown}",
-             f"python bench/real_accuracy.py --checkpoint {shown}     # then model_card.py once more (without --bundle)",
+             f"python bench/model_card.py {cfg.get('out_dir', 'out/train')}/last.pt --bundle {shown}"
+             + (f" --gate {gate:g}" if gate else ""),
+             f"python bench/real_accuracy.py --checkpoint {shown} --notes docs/results/real_accuracy_notes.txt"
+             "     # then model_card.py once more (without --bundle)",
              "```", ""]
     Path(args.card).write_text("\n".join(card))
     print(f"wrote {args.card}" + (f" and {path}" if args.bundle else ""))
