@@ -251,7 +251,8 @@ def previews(models: dict[str, Path], sets: list[ValidationSet], datasets: dict[
 
 def point_clouds(models: dict[str, Path], sample, out: Path) -> Path:
     """The published point cloud of one real frame per model, seen from the side (forward distance against height
-    above the ground) and from above: what the points topic shows, sky included where it is published."""
+    above the ground) and from above: what the points topic shows, sky included where it is published. A model
+    that recommends a σ/D gate gets a second column: what the node publishes at its default settings."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -260,21 +261,29 @@ def point_clouds(models: dict[str, Path], sample, out: Path) -> Path:
 
     from gvdepth_core.geometry import backproject, height_above_ground
 
-    fig, axes = plt.subplots(2, len(models), figsize=(6 * len(models), 8), squeeze=False)
+    columns = []
+    for name, path in models.items():
+        predictor = Predictor(path, threads=2, warn=lambda m: None)
+        pred = predictor.predict(sample.image, sample.camera)
+        gate = predictor.recommended_gate
+        columns.append((f"{name}, ungated" if gate else name, pred.depth))
+        if gate:
+            columns.append((f"{name}, its σ/D gate {gate:g} (the default)", pred.gated_depth(gate)))
+    fig, axes = plt.subplots(2, len(columns), figsize=(6 * len(columns), 8), squeeze=False)
     cam = sample.camera.tensor()[None]
-    for column, (name, path) in enumerate(models.items()):
-        pred = Predictor(path, threads=2, warn=lambda m: None).predict(sample.image, sample.camera)
-        depth = torch.from_numpy(np.nan_to_num(pred.depth, nan=0.0))[None, None]
+    for column, (name, published) in enumerate(columns):
+        depth = torch.from_numpy(np.nan_to_num(published, nan=0.0))[None, None]
         points = backproject(depth, cam)
         height = height_above_ground(points, cam)[0].numpy()
         x, z = points[0, 0].numpy(), points[0, 2].numpy()
-        keep = np.isfinite(pred.depth)
+        keep = np.isfinite(published)
         keep[::3] = False  # every third row left out: enough to see, light to draw
         colours = sample.image[keep] / 255.0
-        share = np.isfinite(pred.depth[: int(0.3 * keep.shape[0])]).mean()
+        share = np.isfinite(published[: int(0.3 * keep.shape[0])]).mean()
         axes[0, column].scatter(z[keep], height[keep], s=0.2, c=colours)
         axes[0, column].set(xlim=(0, 80), ylim=(-2, 25), xlabel="forward (m)", ylabel="height above ground (m)",
-                            title=f"{name}: side view ({share:.0%} of the top 30% published)")
+                            title=f"{name}\nside view: {share:.0%} of the top 30% published")
+        axes[0, column].title.set_fontsize(9)
         axes[1, column].scatter(x[keep], z[keep], s=0.2, c=colours)
         axes[1, column].set(xlim=(-30, 30), ylim=(0, 80), xlabel="right (m)", ylabel="forward (m)", title="top view")
     fig.suptitle(f"published points (fused depth ≤ max_depth), {sample.name}")
@@ -347,7 +356,8 @@ def markdown(report: dict[str, Any]) -> str:
     if report.get("points"):
         lines += ["", "## Point clouds", "", f"![points]({report['points']}) — the published points of DDAD scene_01's "
                   "first frame per model, from the side and from above (every point is a pixel with a fused depth "
-                  "≤ max_depth; the real sky should publish none)."]
+                  "≤ max_depth; the real sky should publish none); a model that recommends a σ/D gate is shown "
+                  "ungated and at its gate, which is what the node publishes at its default settings."]
     if report.get("speed"):
         s = report["speed"]
         lines += ["", "## Speed", "", f"onnxruntime, 1 thread, 375×1242 input, medians of 15 alternating runs: the model "
