@@ -30,6 +30,7 @@ import yaml
 
 from real_accuracy import REPO, region, score, validation_sets
 
+from gvdepth_core.model.network import WIDTHS
 from gvdepth_core.train import TrainConfig, train
 
 
@@ -48,8 +49,6 @@ def with_losses(config: dict, **weights: float) -> dict:
 
 
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
-#: where capacity goes (issue 16): the strides at which objects are resolved, not the stride-2 layers
-WIDE = {"decoder_channels": [128, 96, 48, 16], "unet_channels": [16, 32, 64, 128]}
 #: suite -> (base config, output, variants: name -> (what it changes, the change as a function of a config dict))
 SUITES = {
     "candidates": (REPO / "configs" / "gvdepth_lite0_kitti_obstacles.yaml", "recipe_candidates", {
@@ -84,7 +83,7 @@ SUITES = {
                        lambda c: {**c, "copy_paste": {"probability": 0.3, "max_objects": 3}}),
         "wide": ("decoder 128/96/48 wide at strides 16-4 (not 64/48/32) and cue UNets 32/64/128 at strides 4-16 (not "
                  "16/16/32), widened from v1 so that it starts computing what v1 does; stride 2 unchanged",
-                 lambda c: {**c, "model": {**c.get("model", {}), **WIDE}}),
+                 lambda c: {**c, "model": {**c.get("model", {}), **{k: list(v) for k, v in WIDTHS["wide"].items()}}}),
     }),
     "ablations": (V1_RECIPE, "ablations", {
         "full": ("the bundled model's recipe", lambda c: c),

@@ -24,11 +24,10 @@ from real_accuracy import REPO, region, score, validation_sets
 from gvdepth_core.benchmark import compare_latency, pareto_front
 from gvdepth_core.checkpoint import load_checkpoint
 from gvdepth_core.model import build_model
+from gvdepth_core.model.network import WIDTHS
 
-NARROW = {"decoder_channels": (64, 48, 32, 16), "unet_channels": (16, 16, 16, 32)}
-WIDE = {"decoder_channels": (128, 96, 48, 16), "unet_channels": (16, 32, 64, 128)}
 ARCHITECTURES = {f"lite{n} {label}": {"backbone": f"tf_efficientnet_lite{n}", **widths}
-                 for n in (0, 1, 2) for label, widths in (("default", NARROW), ("wide", WIDE))}
+                 for n in (0, 1, 2) for label, widths in WIDTHS.items()}
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
 
 

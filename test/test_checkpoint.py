@@ -4,6 +4,7 @@ import torch
 from gvdepth_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from gvdepth_core.geometry import Camera
 from gvdepth_core.model import build_model
+from gvdepth_core.model.network import WIDTHS
 
 CAM = Camera(200.0, 200.0, 64.0, 32.0, 128, 64, 1.65, -0.01).tensor()[None]
 
@@ -79,7 +80,9 @@ def test_the_bundled_model_loads_offline_and_runs(monkeypatch):
     data = torch.load(BUNDLED_CHECKPOINT, weights_only=True)
     assert all(v.dtype == torch.float16 for v in data["state_dict"].values() if v.is_floating_point())
     assert BUNDLED_CHECKPOINT.stat().st_size < 10_000_000
-    model = load_checkpoint(BUNDLED_CHECKPOINT, expect={"representation": "fusion", "backbone": "tf_efficientnet_lite0"})
+    model = load_checkpoint(BUNDLED_CHECKPOINT, expect={"representation": "fusion", "backbone": "tf_efficientnet_lite0",
+                                                        **WIDTHS["wide"]})
+    assert model.recommended_gate == 0.2, "the card's and README's gate"
     with torch.no_grad():
         out = model(torch.rand(1, 3, 96, 320), CAM)
     assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()

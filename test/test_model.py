@@ -1,10 +1,13 @@
 import math
+from pathlib import Path
 
 import pytest
 import torch
 
 from gvdepth_core.geometry import Camera
 from gvdepth_core.model import OUTPUT_NAMES, REPRESENTATIONS, ModelConfig, build_model
+
+REPO = Path(__file__).resolve().parents[1]
 
 CAM = Camera(300.0, 300.0, 160.0, 45.0, 333, 101, 1.65, math.radians(-0.66))
 
@@ -104,6 +107,18 @@ def test_default_model_is_sized_for_a_cpu():
     with torch.no_grad(), FlopCounterMode(display=False) as counter:
         run(model, 192, 640, CAM.resize(640, 192))
     assert 3.0e9 < counter.get_total_flops() < 4.5e9
+
+
+def test_the_wide_widths_are_the_bundled_recipes():
+    """WIDTHS['wide'] names the widths the bundled model's config trains (configs are data; this keeps them one)."""
+    import yaml
+
+    from gvdepth_core.model.network import WIDTHS
+
+    config = yaml.safe_load((REPO / "configs" / "gvdepth_lite0_kitti_wide_mixed.yaml").read_text())
+    assert {k: tuple(v) for k, v in config["model"].items()} == WIDTHS["wide"]
+    assert WIDTHS["default"] == {"decoder_channels": ModelConfig().decoder_channels,
+                                 "unet_channels": ModelConfig().unet_channels}
 
 
 def test_the_absolute_vertical_head_starts_at_the_depth_prior_for_any_camera():

@@ -32,6 +32,11 @@ from .encoders import build_encoder
 REPRESENTATIONS = ("baseline", "focal", "vertical", "fusion", "gedepth")
 VERTICAL_ROWS = ("relative", "fraction", "absolute")
 
+#: Decoder (strides 16-2) and cue-UNet (strides 2-16) widths by name: v1's CPU default, and the bundled model's
+#: (wider at strides 16-4, where objects are resolved; stride 2 unchanged). The paper's GPU decoder: 756/512/256/128.
+WIDTHS = {"default": {"decoder_channels": (64, 48, 32, 16), "unet_channels": (16, 16, 16, 32)},
+          "wide": {"decoder_channels": (128, 96, 48, 16), "unet_channels": (16, 32, 64, 128)}}
+
 #: Output maps, in the order ONNX graphs return them.
 OUTPUT_NAMES = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical",
                 "canonical_focal", "canonical_vertical")
@@ -61,10 +66,10 @@ class ModelConfig:
     #: built from scratch; a GVDepth checkpoint carries all weights itself.
     encoder_weights: str | None = "imagenet"
     tiny_width: int = 8
-    #: Decoder widths at strides 16, 8, 4, 2 (the paper's GPU model uses 756, 512, 256, 128).
-    decoder_channels: tuple[int, ...] = (64, 48, 32, 16)
+    #: Decoder widths at strides 16, 8, 4, 2 (:data:`WIDTHS`).
+    decoder_channels: tuple[int, ...] = WIDTHS["default"]["decoder_channels"]
     #: Per-cue UNet widths at strides 2, 4, 8, 16.
-    unet_channels: tuple[int, ...] = (16, 16, 16, 32)
+    unet_channels: tuple[int, ...] = WIDTHS["default"]["unet_channels"]
     ground_embedding: bool = True
     #: The focal length (px) at which C_F is metric. Kept near the focal lengths the network sees at its
     #: inference resolutions (~100-400 px), so that D_F starts at the 20 m prior as the other heads do: at
