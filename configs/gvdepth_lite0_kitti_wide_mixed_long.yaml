@@ -1,6 +1,8 @@
 # The wide mixed recipe (configs/gvdepth_lite0_kitti_wide_mixed.yaml, the bundled model) continued: 1000 more steps
 # at half the learning rate, another sample order. Asks whether the fit (0.100 / 0.093 on the training frames at
 # 1200 steps; target 0.08) and the held-out sets gain from more steps of the same recipe.
+# Answer (docs/results/real_accuracy_notes.txt): the fit and the seen drive gain, the unseen sets and the ground lose;
+# not kept.
 # Reproduce: gvdepth train --config configs/gvdepth_lite0_kitti_wide_mixed.yaml, then this config (~35 min each here)
 init: out/train_wide_mixed/last.pt
 data:
