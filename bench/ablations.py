@@ -44,6 +44,11 @@ def synthetic_share(config: dict, per_real: float) -> dict:
                                for d in config["data"]]}
 
 
+def wide(config: dict) -> dict:
+    """The config with the wide decoder and cue UNets (an init with default widths is widened at the start)."""
+    return {**config, "model": {**config.get("model", {}), **{k: list(v) for k, v in WIDTHS["wide"].items()}}}
+
+
 def with_losses(config: dict, **weights: float) -> dict:
     return {**config, "loss_weights": {**config["loss_weights"], **weights}}
 
@@ -83,7 +88,10 @@ SUITES = {
                        lambda c: {**c, "copy_paste": {"probability": 0.3, "max_objects": 3}}),
         "wide": ("decoder 128/96/48 wide at strides 16-4 (not 64/48/32) and cue UNets 32/64/128 at strides 4-16 (not "
                  "16/16/32), widened from v1 so that it starts computing what v1 does; stride 2 unchanged",
-                 lambda c: {**c, "model": {**c.get("model", {}), **{k: list(v) for k, v in WIDTHS["wide"].items()}}}),
+                 lambda c: wide(c)),
+        "wide_copy_paste": ("the wide variant + geometry-aware copy-paste (p 0.3, up to 3 objects): does pasting real "
+                            "cars and people at other depths help the width place near obstacles?",
+                            lambda c: {**wide(c), "copy_paste": {"probability": 0.3, "max_objects": 3}}),
     }),
     "ablations": (V1_RECIPE, "ablations", {
         "full": ("the bundled model's recipe", lambda c: c),
