@@ -89,7 +89,7 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
         if getattr(config, key) != value:
             raise CheckpointError(f"{path}: checkpoint has {key}={getattr(config, key)!r}, expected {value!r}")
     model = GVDepthModel(config)
-    state = {k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()}
+    state = float_state(data)
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as err:  # missing, unexpected or mis-shaped weights
@@ -98,6 +98,11 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
     model.layout_prior = checkpoint_layout_prior(data, path)
     model.recommended_gate = checkpoint_recommended_gate(data, path)
     return model.eval()
+
+
+def float_state(data: dict[str, Any]) -> dict[str, Any]:
+    """The read checkpoint's weights as float32 (the bundled file stores fp16)."""
+    return {k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()}
 
 
 def checkpoint_recommended_gate(data: dict[str, Any], path: str | Path = "checkpoint") -> float | None:

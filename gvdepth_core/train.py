@@ -22,7 +22,7 @@ from . import geometry
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view
 from .sky import replace_sky
 from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
-from .checkpoint import checkpoint_layout_prior, checkpoint_model_config, read_checkpoint, save_checkpoint
+from .checkpoint import checkpoint_layout_prior, checkpoint_model_config, float_state, read_checkpoint, save_checkpoint
 from .resolution import ResolutionBand
 from .config import from_section
 from .data import open_format
@@ -290,12 +290,12 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         init_config = ModelConfig.from_dict(checkpoint_model_config(init))
         if needs_widening(init_config, model.config):  # a wider decoder or cue UNets: start as the init computes
             try:
-                model.load_state_dict(widened(init, init_config, model))
+                model.load_state_dict(widened(float_state(init), init_config, model))
             except ValueError as err:
                 raise ValueError(f"{cfg.init}: {err}") from err
         else:
             _load_weights(model, init, cfg.init)
-        if model.vertical_branch is not None and model.config.vertical_row != checkpoint_model_config(init)["vertical_row"]:
+        if model.vertical_branch is not None and model.config.vertical_row != init_config.vertical_row:
             model.reset_vertical_row()  # the init's row channel means another parameterisation
     encoder = [p for p in model.encoder.parameters()]
     encoder_ids = {id(p) for p in encoder}
@@ -384,7 +384,7 @@ def _layout_prior(samples: CachedSamples):
 
 
 def _load_weights(model: GVDepthModel, data: dict[str, Any], path: str | Path) -> None:
-    state = {k: v.float() if v.is_floating_point() else v for k, v in data["state_dict"].items()}
+    state = float_state(data)
     try:
         model.load_state_dict(state)
     except RuntimeError as err:

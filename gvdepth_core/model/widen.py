@@ -10,8 +10,6 @@ Only the decoder and cue-UNet widths may grow; the encoder, the representation a
 """
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 from torch import Tensor
 
@@ -19,14 +17,13 @@ from .network import ModelConfig
 
 # (narrow, wide) channel counts of a conv's input segments, in concatenation order
 Segments = list[tuple[int, int]]
-_ARCHITECTURE_FIELDS = ("representation", "backbone", "tiny_width", "ground_embedding", "vertical_row")
+# must match; a different vertical_row is allowed (train resets the row channel after widening)
+_ARCHITECTURE_FIELDS = ("representation", "backbone", "tiny_width", "ground_embedding")
 
 
 def check_widening(narrow: ModelConfig, wide: ModelConfig) -> None:
     """Raise ValueError unless ``wide`` is ``narrow`` with equal or wider decoder and cue-UNet widths."""
     for name in _ARCHITECTURE_FIELDS:
-        if name == "vertical_row":
-            continue  # a different C_Y parameterisation resets the row channel after widening (train does it)
         if getattr(narrow, name) != getattr(wide, name):
             raise ValueError(f"cannot widen: {name} differs ({getattr(narrow, name)!r} -> {getattr(wide, name)!r})")
     for name in ("decoder_channels", "unet_channels"):
@@ -105,7 +102,6 @@ def _plan(narrow: ModelConfig, wide: ModelConfig, encoder_channels: list[int]) -
     return plan
 
 
-def widened(narrow_data: dict[str, Any], narrow: ModelConfig, model: torch.nn.Module) -> dict[str, Tensor]:
-    """The state dict that makes ``model`` (built with the wide config) compute what the narrow checkpoint did."""
-    state = {k: v.float() if v.is_floating_point() else v for k, v in narrow_data["state_dict"].items()}
-    return widen_state(state, narrow, model.state_dict(), model.config, list(model.encoder.channels))
+def widened(narrow_state: dict[str, Tensor], narrow: ModelConfig, model: torch.nn.Module) -> dict[str, Tensor]:
+    """The state dict that makes ``model`` (built with the wide config) compute what the narrow weights did."""
+    return widen_state(narrow_state, narrow, model.state_dict(), model.config, list(model.encoder.channels))
