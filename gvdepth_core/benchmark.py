@@ -36,6 +36,13 @@ def _time(fn: Callable[[], Any], runs: int, warmup: int = 2) -> list[float]:
     return times
 
 
+def _inputs(height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A random image and a KITTI-like camera (focal 1.13 widths) at the given size."""
+    camera = Camera(width * 1.13, width * 1.13, width / 2, height * 0.46, width, height, DEFAULT_CAMERA_HEIGHT_M,
+                    -0.0116).tensor()[None]
+    return torch.rand(1, 3, height, width), camera
+
+
 def machine_gflops(runs: int = 5) -> float:
     """Sustained GFLOP/s of a large dense 3x3 convolution (256 -> 256 channels, 96 x 160)."""
     x = torch.randn(1, 256, 96, 160)
@@ -93,8 +100,7 @@ def run_model_benchmark(model: GVDepthModel, *, resolutions: Sequence[tuple[int,
     peak = machine_gflops()
     results = []
     for height, width in resolutions:
-        camera = Camera(width * 1.13, width * 1.13, width / 2, height * 0.46, width, height, DEFAULT_CAMERA_HEIGHT_M, -0.0116).tensor()[None]
-        image = torch.rand(1, 3, height, width)
+        image, camera = _inputs(height, width)
         gflops = count_gflops(model, image, camera)
         for backend in backends:
             if progress:
@@ -136,9 +142,7 @@ def compare_latency(models: dict[str, GVDepthModel], *, height: int = 192, width
     if reference not in models:
         raise ValueError(f"reference {reference!r} is not among the models {list(models)}")
     torch.set_num_threads(threads)
-    camera = Camera(width * 1.13, width * 1.13, width / 2, height * 0.46, width, height, DEFAULT_CAMERA_HEIGHT_M,
-                    -0.0116).tensor()[None]
-    image = torch.rand(1, 3, height, width)
+    image, camera = _inputs(height, width)
     runners, out = {}, {}
     for name, model in models.items():
         model = model.eval()
