@@ -120,15 +120,20 @@ def pasted_points(crop: ObjectCrop, placement: Placement) -> tuple[np.ndarray, n
     return uv[:, 0], uv[:, 1], crop.points_depth + (placement.depth_m - crop.contact_depth_m)
 
 
-def paste(target: Sample, crop: ObjectCrop, placement: Placement, max_blocked: float = 0.05) -> Sample | None:
-    """``target`` with the object pasted (a new Sample), or None where it does not fit: partly off the image, under
-    8 pixels tall, or behind nearer returns on more than ``max_blocked`` of its pixels."""
+def paste(target: Sample, crop: ObjectCrop, placement: Placement, max_blocked: float = 0.05,
+          max_truncated: float = 0.0) -> Sample | None:
+    """``target`` with the object pasted (a new Sample), or None where it does not fit: more than
+    ``max_truncated`` of its box off the image, under 8 pixels tall in view, or behind nearer returns on more than
+    ``max_blocked`` of its pixels. A truncated paste is what a near car looks like: its contact row may lie below
+    the image, its depth and scale still follow from h/θ."""
     H, W = target.depth.shape
     matrix = placement.transform(crop)
     ph, pw = crop.mask.shape
     corners = np.array([[-0.5, -0.5], [pw - 0.5, ph - 0.5]]) @ matrix[:, :2].T + matrix[:, 2]
     (u0, v0), (u1, v1) = corners
-    if u0 < -0.5 or v0 < -0.5 or u1 > W - 0.5 or v1 > H - 0.5 or v1 - v0 < 8:
+    seen_w = max(0.0, min(u1, W - 0.5) - max(u0, -0.5))
+    seen_h = max(0.0, min(v1, H - 0.5) - max(v0, -0.5))
+    if seen_h < 8 or seen_w * seen_h < (1.0 - max_truncated) * (u1 - u0) * (v1 - v0):
         return None
     mask = cv2.warpAffine(crop.mask.astype(np.uint8), matrix, (W, H), flags=cv2.INTER_NEAREST).astype(bool)
     u, v, d = pasted_points(crop, placement)
@@ -151,12 +156,14 @@ def paste(target: Sample, crop: ObjectCrop, placement: Placement, max_blocked: f
 @dataclass
 class CopyPasteConfig:
     """How often and how far: per training sample with ``probability``, up to ``max_objects`` objects, each at a
-    contact depth drawn from ``depth_range_m`` within ``max_scale`` of its own size."""
+    contact depth drawn from ``depth_range_m`` within ``max_scale`` of its own size, with at most
+    ``max_truncated`` of its box off the image (0: whole objects only)."""
 
     probability: float = 0.5
     max_objects: int = 3
     depth_range_m: tuple[float, float] = (4.0, 40.0)
     max_scale: float = 2.0
+    max_truncated: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.probability <= 1.0:
@@ -167,6 +174,8 @@ class CopyPasteConfig:
         self.depth_range_m = (lo, hi)
         if self.max_objects < 1 or self.max_scale <= 1.0:
             raise ValueError("copy_paste needs max_objects >= 1 and max_scale > 1")
+        if not 0.0 <= self.max_truncated < 1.0:
+            raise ValueError(f"copy_paste max_truncated must be in [0, 1), got {self.max_truncated}")
 
 
 def paste_random(target: Sample, bank: list[ObjectCrop], cfg: CopyPasteConfig, rng: np.random.Generator,
@@ -187,7 +196,7 @@ def paste_random(target: Sample, bank: list[ObjectCrop], cfg: CopyPasteConfig, r
             continue
         placement = place(crop, target, float(np.exp(rng.uniform(np.log(lo), np.log(hi)))),
                           float(rng.uniform(0, target.camera.width)))
-        result = paste(target, crop, placement)
+        result = paste(target, crop, placement, max_truncated=cfg.max_truncated)
         if result is not None:
             target, pasted = result, pasted + 1
     return target

@@ -98,6 +98,40 @@ def test_a_paste_behind_a_nearer_surface_or_off_the_image_is_refused():
     assert paste(open_road, crop, place(crop, open_road, 3.0, 300.0)) is None  # so near its base is below the image
 
 
+def test_a_truncated_paste_is_allowed_up_to_max_truncated_and_keeps_its_geometry():
+    source, _ = _source()
+    [crop] = cut_objects(source)
+    camera = Camera(500.0, 500.0, 320.0, 200.0, 640, 400, 2.2, 0.0)
+    road = Sample("dst", np.zeros((400, 640, 3), np.uint8), camera, _ground(camera).astype(np.float32))
+    # 4 m ahead: contact row 200 + 500 * 2.2 / 4 = 475, below the 400-row image; 1.5 m tall = 187.5 rows, so 60%
+    # of the board is in view
+    placement = place(crop, road, 4.0, 320.0)
+    assert placement.contact_v == pytest.approx(475.0, abs=1e-6)
+    assert paste(road, crop, placement) is None
+    assert paste(road, crop, placement, max_truncated=0.35) is None
+    pasted = paste(road, crop, placement, max_truncated=0.45)
+    assert pasted is not None
+    on = np.isfinite(pasted.depth) & (np.abs(pasted.depth - 4.0) < 1e-4) & (pasted.image[..., 0] > 150)
+    rows, cols = np.nonzero(on)
+    # the board's top row 475 - 187.5 = 287.5; it runs to the image's last row; 2 m wide at 4 m = 250 columns
+    assert rows.min() == pytest.approx(287.5, abs=1.5) and rows.max() == 399
+    assert cols.max() - cols.min() == pytest.approx(250.0, abs=2.5)
+    # every return in view is the source's moved by d1 - d0 and stands as high above this ground as it stood there
+    u, v, d = pasted_points(crop, placement)
+    ui, vi = np.round(u).astype(int), np.round(v).astype(int)
+    inside = (vi >= 0) & (vi < 400) & (ui >= 0) & (ui < 640)
+    assert inside.any() and not inside.all()
+    at_contact = inside & (np.abs(d - 4.0) < 1e-9)
+    assert np.allclose(pasted.depth[vi[at_contact], ui[at_contact]], 4.0, atol=1e-5)
+    x0, _, x1, contact_v = source.boxes[0].box
+    su, sv, sd = pasted_points(crop, Placement(10.0, (x0 + x1) / 2, contact_v, 1.0))
+    assert np.allclose(_heights(u, v, d, camera)[at_contact], _heights(su, sv, sd, source.camera)[at_contact], atol=1e-4)
+    # half off the left edge: in view on a 0.6 allowance only
+    assert paste(road, crop, place(crop, road, 20.0, 5.0), max_truncated=0.6) is not None
+    with pytest.raises(ValueError, match="max_truncated"):
+        CopyPasteConfig(max_truncated=1.0)
+
+
 def test_random_pastes_follow_the_config_and_frames_without_labels_give_no_crops():
     source, _ = _source()
     bank = cut_objects(source)

@@ -1,10 +1,12 @@
 import math
 import os
 import socket
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from gvdepth_core.augment import consistency_grid, random_view
 from gvdepth_core.checkpoint import read_checkpoint
@@ -380,3 +382,13 @@ def test_copy_paste_trains_on_labelled_frames_and_says_when_there_are_none(tmp_p
         train(config(tmp_path, steps=1, copy_paste={}), progress=False)
     with pytest.raises(ValueError, match="copy_paste"):
         TrainConfig.from_dict({"copy_paste": {"probability": 2.0}})
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml")),
+                         ids=lambda p: p.stem)
+def test_every_shipped_training_config_parses_and_validates(path):
+    """Configs are data: a misspelt key or an out-of-range value fails here, not an hour into a run."""
+    cfg = TrainConfig.load(path)
+    assert cfg.data and cfg.steps > 0
+    with pytest.raises(ValueError):
+        TrainConfig.from_dict({**yaml.safe_load(path.read_text()), "copy_paste": {"max_truncated": 1.5}})
