@@ -2,14 +2,16 @@
 """Accuracy per millisecond: encoders and decoder widths on one latency scale, the trained ones also scored.
 
     python bench/frontier.py --model v1=out/baseline/gvdepth_lite0_kitti_v1.pt \\
-        --model wide=out/train_wide_mixed/last.pt            # writes docs/results/frontier.{md,json}
+        --model wide=out/train_wide_mixed/last.pt --model wide@160=out/train_wide_mixed/last.pt@160
+                                                             # writes docs/results/frontier.{md,json}
 
 Every architecture (Lite0/1/2 encoders, the default and the wide decoder) is timed side by side with onnxruntime at
-192x640 and 2 threads (gvdepth_core.benchmark.compare_latency: rounds of interleaved runs, ratios within a round,
-medians); latency does not depend on the weights, so the untrained ones are timed as built. Trained checkpoints
-(--model NAME=PATH) are also scored at 192 rows on the held-out real sets (real_accuracy.py's scoring): fused A.Rel
-overall, on obstacles and near obstacles. The frontier: trained models no other is both faster and better than on
-mean held-out obstacle A.Rel.
+2 threads on a KITTI frame (375x1242) resized to 192 rows (gvdepth_core.benchmark.compare_latency: rounds of
+interleaved runs, ratios within a round, medians); latency does not depend on the weights, so the untrained ones are
+timed as built. Trained checkpoints (--model NAME=PATH[@ROWS]) are timed at their inference height (ROWS, else the
+checkpoint's own) and scored at it on the held-out real sets (real_accuracy.py's scoring): fused A.Rel overall, on
+obstacles and near obstacles. The frontier: trained models no other is both faster and better than on mean
+held-out obstacle A.Rel.
 """
 from __future__ import annotations
 
@@ -29,6 +31,23 @@ from gvdepth_core.model.network import WIDTHS
 ARCHITECTURES = {f"lite{n} {label}": {"backbone": f"tf_efficientnet_lite{n}", **widths}
                  for n in (0, 1, 2) for label, widths in WIDTHS.items()}
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
+#: the frame the timings stand for (KITTI's), and the height the untrained architectures are timed at
+FRAME = (375, 1242)
+DEFAULT_ROWS = 192
+
+
+def network_size(rows: int) -> tuple[int, int]:
+    """The network's input for :data:`FRAME` at ``rows`` (the predictor's resize: the aspect ratio kept)."""
+    return rows, max(1, round(FRAME[1] * rows / FRAME[0]))
+
+
+def parse_model(item: str) -> tuple[str, Path, int | None]:
+    """NAME=PATH[@ROWS] -> (name, path, rows or None: the checkpoint's own inference height)."""
+    name, sep, rest = item.partition("=")
+    path, at, rows = rest.rpartition("@") if "@" in rest else (rest, "", "")
+    if not sep or not name or not Path(path).is_file() or (at and not rows.isdigit()):
+        raise ValueError(f"--model wants NAME=PATH[@ROWS] of an existing checkpoint, got {item!r}")
+    return name, Path(path), int(rows) if at else None
 
 
 def architecture_of(config) -> str:
@@ -53,22 +72,26 @@ def main(argv: list[str] | None = None) -> int:
         stored = json.loads(out.with_suffix(".json").read_text())
         write_markdown(out, stored)
         return 0
-    trained = {}
+    trained, rows_of = {}, {name: DEFAULT_ROWS for name in ARCHITECTURES}
     for item in args.model:
-        name, sep, path = item.partition("=")
-        if not sep or not Path(path).is_file():
-            parser.error(f"--model wants NAME=PATH of an existing checkpoint, got {item!r}")
-        trained[name] = Path(path)
+        try:
+            name, path, rows = parse_model(item)
+        except ValueError as err:
+            parser.error(str(err))
+        trained[name] = path
+        rows_of[name] = rows or load_checkpoint(path).resolution.inference_height
 
-    # latency does not depend on the weights: a trained model takes its architecture's timing
+    # latency does not depend on the weights: a trained model takes the timing of its architecture at its height
     models = {name: build_model(encoder_weights=None, **spec) for name, spec in ARCHITECTURES.items()}
     loaded = {name: load_checkpoint(path) for name, path in trained.items()}
     arch = {**{name: name for name in models}, **{n: architecture_of(m.config) for n, m in loaded.items()}}
-    models.update({n: m for n, m in loaded.items() if arch[n] not in models})
+    timing_key = {n: arch[n] if rows_of[n] == DEFAULT_ROWS else f"{arch[n]} @{rows_of[n]}" for n in arch}
+    models.update({timing_key[n]: m for n, m in loaded.items() if timing_key[n] not in models})
+    sizes = {timing_key[n]: network_size(rows_of[n]) for n in arch}
     print(f"timing {len(models)} architectures side by side ({args.rounds} rounds x {args.runs} runs)", flush=True)
-    timed = compare_latency(models, threads=args.threads, rounds=args.rounds, runs=args.runs,
+    timed = compare_latency(models, sizes=sizes, threads=args.threads, rounds=args.rounds, runs=args.runs,
                             progress=lambda m: print(f"  {m}", flush=True))
-    speed = {name: timed[a] for name, a in arch.items()}
+    speed = {name: timed[key] for name, key in timing_key.items()}
 
     sets = [s for s in validation_sets(1) if s.name in HELD_OUT]
     datasets = {s.name: s.build() for s in sets}
@@ -78,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         if name in trained:
             row["checkpoint"] = str(trained[name])
             for s in sets:
-                r = score(trained[name], s, "192", args.threads, datasets[s.name])
+                r = score(trained[name], s, str(rows_of[name]), args.threads, datasets[s.name])
                 row["sets"][s.name] = {"fused": r["fused"]["abs_rel"], "obstacles": region(r, "obstacles", "fused"),
                                        "near_obstacles": region(r, "near_obstacles", "fused")}
             row["mean_obstacles"] = sum(v["obstacles"] for v in row["sets"].values()) / len(sets)
@@ -98,15 +121,17 @@ def write_markdown(out: Path, report: dict) -> str:
     f = (lambda x: f"{x:.3f}")
     lines = ["# Accuracy per millisecond", "",
              f"`python bench/frontier.py {report['command']}` at commit {report['commit']}. Latency: "
-             f"onnxruntime, 192x640, {report['threads']} threads, {report['rounds']} rounds of {report['runs']} interleaved "
-             f"runs on this machine (medians; × is the ratio to `{reference}` within each round). Accuracy: fused A.Rel at 192 "
-             "rows on frames no model trained on (overall / obstacles / near obstacles). Untrained rows are timed "
-             "only. Frontier: no trained model is both faster and better on mean held-out obstacles.", "",
-             "| model | architecture | params (M) | GFLOP | ms | × | " + " | ".join(HELD_OUT) + " | frontier |",
-             "|---|---|---|---|---|---|" + "---|" * len(HELD_OUT) + "---|"]
+             f"onnxruntime, a {FRAME[0]}x{FRAME[1]} frame at each model's input size, {report['threads']} threads, "
+             f"{report['rounds']} rounds of {report['runs']} interleaved runs on this machine (medians; × is the ratio "
+             f"to `{reference}` within each round). Accuracy: fused A.Rel at the model's input height on frames no "
+             "model trained on (overall / obstacles / near obstacles). Untrained rows are timed only. Frontier: no "
+             "trained model is both faster and better on mean held-out obstacles.", "",
+             "| model | architecture | input | params (M) | GFLOP | ms | × | " + " | ".join(HELD_OUT) + " | frontier |",
+             "|---|---|---|---|---|---|---|" + "---|" * len(HELD_OUT) + "---|"]
     for name, r in rows.items():
         cells = [" / ".join(f(v) for v in r["sets"][s].values()) if s in r["sets"] else "not trained" for s in HELD_OUT]
-        lines.append(f"| {name} | {r['architecture']} | {r['params'] / 1e6:.2f} | {r['gflops']:.2f} | "
+        size = f"{r['height']}x{r['width']}" if "height" in r else "192x640"
+        lines.append(f"| {name} | {r['architecture']} | {size} | {r['params'] / 1e6:.2f} | {r['gflops']:.2f} | "
                      f"{r['median_ms']:.1f} | {r['ratio']:.2f} | " + " | ".join(cells)
                      + f" | {'yes' if name in front else ''} |")
     notes = out.with_name(f"{out.name}_notes.txt")

@@ -132,21 +132,29 @@ def format_table(report: dict[str, Any]) -> str:
 
 def compare_latency(models: dict[str, GVDepthModel], *, height: int = 192, width: int = 640, threads: int = 2,
                     rounds: int = 5, runs: int = 10, reference: str | None = None,
+                    sizes: dict[str, tuple[int, int]] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict[str, dict[str, float]]:
     """onnxruntime latency of several models side by side: each round times every model in turn (``runs`` calls,
     their median), so a load change on a shared machine hits all of them alike; the ratio to ``reference`` (default:
-    the first) is taken within each round. Returns name -> median ms, ratio (medians over rounds), GFLOPs, params."""
+    the first) is taken within each round. ``sizes``: a model's own input (rows, columns) where it is not
+    ``height`` x ``width`` (a model run at a lower inference height). Returns name -> median ms, ratio (medians over
+    rounds), GFLOPs, params and the input size."""
     if not models:
         raise ValueError("no models to compare")
     reference = reference or next(iter(models))
     if reference not in models:
         raise ValueError(f"reference {reference!r} is not among the models {list(models)}")
+    unknown = set(sizes or {}) - set(models)
+    if unknown:
+        raise ValueError(f"sizes for models not compared: {sorted(unknown)}")
     torch.set_num_threads(threads)
-    image, camera = _inputs(height, width)
     runners, out = {}, {}
     for name, model in models.items():
         model = model.eval()
-        out[name] = {"gflops": count_gflops(model, image, camera), "params": sum(p.numel() for p in model.parameters())}
+        rows, cols = (sizes or {}).get(name, (height, width))
+        image, camera = _inputs(rows, cols)
+        out[name] = {"gflops": count_gflops(model, image, camera), "params": sum(p.numel() for p in model.parameters()),
+                     "height": rows, "width": cols}
         with torch.inference_mode():
             runners[name] = _runner("onnxruntime", model, image, camera, threads)
     medians: dict[str, list[float]] = {name: [] for name in models}
@@ -158,7 +166,7 @@ def compare_latency(models: dict[str, GVDepthModel], *, height: int = 192, width
     for name in models:
         ratios = [m / r for m, r in zip(medians[name], medians[reference])]
         out[name].update(median_ms=float(np.median(medians[name])), ratio=float(np.median(ratios)),
-                         rounds=rounds, runs=runs, threads=threads, height=height, width=width)
+                         rounds=rounds, runs=runs, threads=threads)
     return out
 
 

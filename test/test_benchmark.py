@@ -19,6 +19,17 @@ def test_compare_latency_times_each_model_side_by_side_against_the_reference():
         compare_latency(models, reference="other")
 
 
+def test_compare_latency_times_a_model_at_its_own_input_size():
+    models = {"full": tiny(), "low": tiny()}
+    report = compare_latency(models, height=64, width=128, sizes={"low": (32, 64)}, threads=1, rounds=1, runs=1)
+    assert (report["full"]["height"], report["full"]["width"]) == (64, 128)
+    assert (report["low"]["height"], report["low"]["width"]) == (32, 64)
+    # the same weights at a quarter of the pixels: a quarter of the FLOPs
+    assert report["low"]["gflops"] == pytest.approx(report["full"]["gflops"] / 4, rel=0.05)
+    with pytest.raises(ValueError, match="not compared"):
+        compare_latency(models, sizes={"other": (32, 64)})
+
+
 def test_pareto_front_keeps_exactly_the_undominated_points():
     points = {"fast": (10.0, 0.30), "slow_better": (20.0, 0.20), "dominated": (25.0, 0.25), "tie_cost_worse": (10.0, 0.31),
               "best_and_slowest": (40.0, 0.10)}
