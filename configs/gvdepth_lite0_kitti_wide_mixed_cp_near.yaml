@@ -2,6 +2,8 @@
 # object's own size, and up to half of its box off the image (the contact row may lie below it). KITTI's bottom row
 # sees the road 5.9 m ahead, so a nearer car is always cut by the image's edge and a whole-object paste never makes
 # one; DDAD's near cars come out ~1.4x too far in every cue.
+# Result (docs/results/real_accuracy_notes.txt): DDAD's near cars did not move (1.011 against v2's 0.999) and
+# kitti_depth_gt and the ground got worse; not kept.
 # Reproduce: make baseline-model && gvdepth train --config configs/gvdepth_lite0_kitti_wide_mixed_cp_near.yaml (~40 min)
 init: out/baseline/gvdepth_lite0_kitti_v1.pt
 data:
