@@ -27,6 +27,7 @@ from gvdepth_core.benchmark import compare_latency, pareto_front
 from gvdepth_core.checkpoint import load_checkpoint
 from gvdepth_core.model import build_model
 from gvdepth_core.model.network import WIDTHS
+from gvdepth_core.resolution import network_size
 
 ARCHITECTURES = {f"lite{n} {label}": {"backbone": f"tf_efficientnet_lite{n}", **widths}
                  for n in (0, 1, 2) for label, widths in WIDTHS.items()}
@@ -34,11 +35,6 @@ HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
 #: the frame the timings stand for (KITTI's), and the height the untrained architectures are timed at
 FRAME = (375, 1242)
 DEFAULT_ROWS = 192
-
-
-def network_size(rows: int) -> tuple[int, int]:
-    """The network's input for :data:`FRAME` at ``rows`` (the predictor's resize: the aspect ratio kept)."""
-    return rows, max(1, round(FRAME[1] * rows / FRAME[0]))
 
 
 def parse_model(item: str) -> tuple[str, Path, int | None]:
@@ -87,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     arch = {**{name: name for name in models}, **{n: architecture_of(m.config) for n, m in loaded.items()}}
     timing_key = {n: arch[n] if rows_of[n] == DEFAULT_ROWS else f"{arch[n]} @{rows_of[n]}" for n in arch}
     models.update({timing_key[n]: m for n, m in loaded.items() if timing_key[n] not in models})
-    sizes = {timing_key[n]: network_size(rows_of[n]) for n in arch}
+    sizes = {timing_key[n]: network_size(rows_of[n], *FRAME) for n in arch}
     print(f"timing {len(models)} architectures side by side ({args.rounds} rounds x {args.runs} runs)", flush=True)
     timed = compare_latency(models, sizes=sizes, threads=args.threads, rounds=args.rounds, runs=args.runs,
                             progress=lambda m: print(f"  {m}", flush=True))

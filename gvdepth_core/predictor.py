@@ -21,7 +21,7 @@ import torch
 from .checkpoint import load_checkpoint
 from .geometry import Camera
 from .model import GVDepthModel
-from .resolution import InferenceHeight
+from .resolution import InferenceHeight, network_size
 
 #: Image encodings :meth:`Predictor.predict` accepts (sensor_msgs/Image names). 16-bit mono is scaled
 #: by 1/65535; cameras that put 12 bits in a 16-bit container should be rescaled by the caller.
@@ -276,7 +276,7 @@ class Predictor:
     def inference_camera(self, camera: Camera) -> Camera:
         """The camera of the image the network actually sees."""
         rows = self.inference_height.rows(self.band, camera.height)
-        net = camera if rows == camera.height else camera.resize(max(1, round(camera.width * rows / camera.height)), rows)
+        net = camera if rows == camera.height else camera.resize(network_size(rows, camera.height, camera.width)[1], rows)
         if self.out_of_band is None and self.band is not None and not self.band.contains(net.height):
             lo, hi = self.band.train_heights
             self.out_of_band = (f"inference at {net.height} rows is outside the model's training band {lo}-{hi} rows "

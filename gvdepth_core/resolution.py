@@ -35,6 +35,12 @@ class ResolutionBand:
 
 
 
+def network_size(rows: int, height: int, width: int) -> tuple[int, int]:
+    """The network's input (rows, columns) for a ``height`` x ``width`` image run at ``rows``: the aspect ratio
+    kept, as the predictor resizes."""
+    return rows, width if rows == height else max(1, round(width * rows / height))
+
+
 @dataclass(frozen=True)
 class InferenceHeight:
     """A requested inference height: ``-1`` (:attr:`MODEL`) the height the model's band recommends, ``0``

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from gvdepth_core.resolution import MIN_ROWS, InferenceHeight, ResolutionBand
+from gvdepth_core.resolution import MIN_ROWS, InferenceHeight, ResolutionBand, network_size
 
 
 def test_the_band_checks_its_heights_and_the_training_config_uses_it():
@@ -45,3 +45,10 @@ def test_every_entry_point_takes_the_same_encoding(tmp_path):
         with pytest.raises(argparse.ArgumentTypeError, match="inference height"):
             _inference_height(str(bad))
     assert _inference_height("model") == -1 and _inference_height("native") == 0
+
+
+def test_network_size_keeps_the_aspect_ratio_and_the_native_size():
+    assert network_size(192, 375, 1242) == (192, 636)  # a KITTI frame at the default height
+    assert network_size(160, 375, 1242) == (160, 530)
+    assert network_size(375, 375, 1242) == (375, 1242)
+    assert network_size(32, 1000, 10) == (32, 1)  # never zero columns
