@@ -68,18 +68,18 @@ def main(argv: list[str] | None = None) -> int:
         stored = json.loads(out.with_suffix(".json").read_text())
         write_markdown(out, stored)
         return 0
-    trained, rows_of = {}, {name: DEFAULT_ROWS for name in ARCHITECTURES}
+    trained, loaded, rows_of = {}, {}, {name: DEFAULT_ROWS for name in ARCHITECTURES}
     for item in args.model:
         try:
             name, path, rows = parse_model(item)
         except ValueError as err:
             parser.error(str(err))
-        trained[name] = path
-        rows_of[name] = rows or load_checkpoint(path).resolution.inference_height
+        trained[name], loaded[name] = path, load_checkpoint(path)
+        band = loaded[name].resolution
+        rows_of[name] = rows or (band.inference_height if band is not None else DEFAULT_ROWS)
 
     # latency does not depend on the weights: a trained model takes the timing of its architecture at its height
     models = {name: build_model(encoder_weights=None, **spec) for name, spec in ARCHITECTURES.items()}
-    loaded = {name: load_checkpoint(path) for name, path in trained.items()}
     arch = {**{name: name for name in models}, **{n: architecture_of(m.config) for n, m in loaded.items()}}
     timing_key = {n: arch[n] if rows_of[n] == DEFAULT_ROWS else f"{arch[n]} @{rows_of[n]}" for n in arch}
     models.update({timing_key[n]: m for n, m in loaded.items() if timing_key[n] not in models})
@@ -126,8 +126,7 @@ def write_markdown(out: Path, report: dict) -> str:
              "|---|---|---|---|---|---|---|" + "---|" * len(HELD_OUT) + "---|"]
     for name, r in rows.items():
         cells = [" / ".join(f(v) for v in r["sets"][s].values()) if s in r["sets"] else "not trained" for s in HELD_OUT]
-        size = f"{r['height']}x{r['width']}" if "height" in r else "192x640"
-        lines.append(f"| {name} | {r['architecture']} | {size} | {r['params'] / 1e6:.2f} | {r['gflops']:.2f} | "
+        lines.append(f"| {name} | {r['architecture']} | {r['height']}x{r['width']} | {r['params'] / 1e6:.2f} | {r['gflops']:.2f} | "
                      f"{r['median_ms']:.1f} | {r['ratio']:.2f} | " + " | ".join(cells)
                      + f" | {'yes' if name in front else ''} |")
     notes = out.with_name(f"{out.name}_notes.txt")

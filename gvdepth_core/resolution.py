@@ -34,7 +34,6 @@ class ResolutionBand:
         return {"train_heights": list(self.train_heights), "inference_height": self.inference_height}
 
 
-
 def network_size(rows: int, height: int, width: int) -> tuple[int, int]:
     """The network's input (rows, columns) for a ``height`` x ``width`` image run at ``rows``: the aspect ratio
     kept, as the predictor resizes."""
