@@ -31,7 +31,7 @@ import yaml
 from real_accuracy import REPO, region, score, validation_sets
 
 from gvdepth_core.model.network import WIDTHS
-from gvdepth_core.train import TrainConfig, train
+from gvdepth_core.training import TrainConfig, train
 
 
 def synthetic_share(config: dict, per_real: float) -> dict:

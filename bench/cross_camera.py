@@ -27,7 +27,7 @@ from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld
 from gvdepth_core.evaluate import evaluate
 from gvdepth_core.model import REPRESENTATIONS
 from gvdepth_core.predictor import Predictor
-from gvdepth_core.train import TrainConfig, train
+from gvdepth_core.training import TrainConfig, train
 
 REPO = Path(__file__).resolve().parents[1]
 

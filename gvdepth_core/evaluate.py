@@ -8,17 +8,21 @@ from typing import Any
 
 import numpy as np
 
-from .data.base import DepthDataset, Sample
+from .data.base import DepthDataset, Sample, with_neighbours
 from .metrics import valid_mask
 from .predictor import Prediction, Predictor
 from .scoring import CUES, ScoreBoard, format_report, skipped_reasons
+from .video_metrics import SequenceScorer, video_summary
 
 
 def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, garg_crop: bool = False,
-                 on_frame: Callable[[Sample, Prediction, np.ndarray], None] | None = None) -> dict[str, Any]:
+                 on_frame: Callable[[Sample, Prediction, np.ndarray], None] | None = None,
+                 sequence: SequenceScorer | None = None) -> dict[str, Any]:
     """Predict and score one sample: its ``per_frame`` entry. The one per-frame function of ``evaluate``, in
-    process or on a fleet's workers."""
+    process or on a fleet's workers. A sample with video sources is also scored by ``sequence`` (the photometric
+    error and the TAE: ``video`` in the entry)."""
     pred = predictor.predict(sample.image, sample.camera, "rgb8")
+    video = sequence.score(sample, pred.depth) if sequence is not None and sample.sources else None
     mask = valid_mask(sample.depth, board.min_depth_m, board.max_depth_m, garg_crop)
     if on_frame is not None:
         on_frame(sample, pred, mask)
@@ -26,7 +30,7 @@ def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, gar
                           predictor.layout_prior) if mask.any() else {}
     return {"name": sample.name, "status": "scored" if metrics else "skipped",
             "reason": "" if metrics else "no valid ground truth", "gt_points": int(mask.sum()),
-            **{cue: metrics.get(cue) for cue in CUES}}
+            **{cue: metrics.get(cue) for cue in CUES}, **({"video": video} if video else {})}
 
 
 def evaluation_summary(per_frame: list[dict[str, Any]], board: ScoreBoard) -> dict[str, Any]:
@@ -35,18 +39,22 @@ def evaluation_summary(per_frame: list[dict[str, Any]], board: ScoreBoard) -> di
     return {"frames_total": len(per_frame), "frames_scored": len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "metrics": board.mean_metrics([{c: f[c] for c in CUES if f.get(c)} for f in scored]),
             "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "regions": board.region_table(),
-            "per_frame": per_frame}
+            "video": video_summary(scored), "per_frame": per_frame}
 
 
 def evaluate(predictor: Predictor, dataset: DepthDataset, *, garg_crop: bool = False, min_depth_m: float = 1e-3,
              max_depth_m: float = 80.0, progress: Callable[[int], None] | None = None,
              on_frame: Callable[[Sample, Prediction, np.ndarray], None] | None = None) -> tuple[dict[str, Any], ScoreBoard]:
     """Score ``predictor`` on every frame of ``dataset``. ``on_frame(sample, prediction, mask)`` sees each frame
-    with its scored-pixel mask, for analyses beyond the standard report (ground pixels, sky)."""
+    with its scored-pixel mask, for analyses beyond the standard report (ground pixels, sky). A dataset with
+    ego-motion is scored on video too (:func:`~gvdepth_core.data.base.with_neighbours`)."""
     board = ScoreBoard(min_depth_m, max_depth_m)
+    dataset = with_neighbours(dataset)
+    sequence = SequenceScorer(max_depth_m)
     per_frame = []
     for i, sample in enumerate(dataset):
-        per_frame.append(score_sample(predictor, board, sample, garg_crop=garg_crop, on_frame=on_frame))
+        per_frame.append(score_sample(predictor, board, sample, garg_crop=garg_crop, on_frame=on_frame,
+                                      sequence=sequence))
         if progress:
             progress(i + 1)
     return evaluation_summary(per_frame, board), board

@@ -109,7 +109,7 @@ def real_training_data(train_config: dict[str, Any]) -> list[dict[str, Any]]:
 
 def fit_from_training_config(train_config: dict[str, Any]) -> LayoutPrior:
     """The prior of the real frames a training config names (the frames a checkpoint was trained on)."""
-    from .train import build_dataset
+    from .training.data import build_dataset
 
     specs = real_training_data(train_config)
     if not specs:

@@ -382,6 +382,15 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
             lines += ["", "What each σ/D gate keeps per region (share of the region's pixels):", "",
                       "| region | " + " | ".join(f"≤ {t:g}" for t in thresholds) + " |", "|---|" + "---|" * len(thresholds)]
             lines += [f"| {region} | " + " | ".join(f"{r['kept']:.1%}" for r in rows) + " |" for region, rows in kept.items()]
+    video = summary.get("video") or {}
+    if video:
+        def cell(key, digits=4):
+            return f"{video[key]:.{digits}f} ({video[key + '_frames']} frames)" if key in video else "-"
+        lines += ["", "On video with ego-motion (fused depth; photometric: the minimum reprojection error of the "
+                  "neighbouring frames, 0.85 (1 - SSIM) / 2 + 0.15 L1; TAE: each map warped into the next by the "
+                  "ego-motion, A.Rel, both ways):", "",
+                  "| photometric, whole image | photometric, above the LiDAR's top row | TAE |", "|---|---|---|",
+                  f"| {cell('photometric')} | {cell('photometric_above_lidar')} | {cell('tae')} |"]
     if summary.get("sources"):
         calibrated = any("height_m" in b for b in summary["sources"])
         lines += ["", f"Per source ({len(summary['sources'])}; the tables above pool every frame of all of them):", "",

@@ -44,7 +44,7 @@ def no_return_sky(image: np.ndarray, depth: np.ndarray, camera: Camera, window: 
     returned = np.isfinite(depth) & (depth > 0)
     if not returned.any():
         return np.zeros_like(returned)
-    scan_top = _scan_top(returned)
+    scan_top = scan_top_row(returned)
     near_return = _near(returned, window)
     v = np.arange(height)[:, None]
     band = (v > scan_top + margin_rows) & (v < camera.horizon_row)
@@ -52,7 +52,7 @@ def no_return_sky(image: np.ndarray, depth: np.ndarray, camera: Camera, window: 
     return band & ~near_return & bright
 
 
-def _scan_top(returned: np.ndarray) -> float:
+def scan_top_row(returned: np.ndarray) -> float:
     """The scan's upper edge: the row of the frame's highest returns (a low percentile, not one stray return)."""
     return float(np.percentile(np.nonzero(returned)[0], 0.5))
 
@@ -147,7 +147,7 @@ def unobserved_top(depth: np.ndarray, camera: Camera, margin_px: int = 9) -> np.
     returned = np.isfinite(depth) & (depth > 0)
     if not returned.any():
         return np.zeros_like(returned)
-    limit = min(_scan_top(returned), camera.horizon_row) - margin_px
+    limit = min(scan_top_row(returned), camera.horizon_row) - margin_px
     free = ~_near(returned, margin_px)
     free[max(0, int(np.floor(limit))):] = False
     count, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)

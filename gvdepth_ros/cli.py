@@ -325,11 +325,16 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     import gvdepth_ros.bags  # noqa: F401  (registers the bag format: configs may name bags)
-    from gvdepth_core.train import TrainConfig, bundled_recipe, finetune_config, train
+    from gvdepth_core.training import TrainConfig, bundled_recipe, finetune_config, resumed_config, train
 
-    if not args.config and not args.bag:
-        raise SystemExit("gvdepth train: give --config, or --bag (fine-tune the bundled model on your own bag)")
-    cfg = TrainConfig.load(args.config) if args.config else bundled_recipe()
+    if not args.config and not args.bag and not args.resume:
+        raise SystemExit("gvdepth train: give --config, --resume, or --bag (fine-tune the bundled model on your own bag)")
+    if args.config:
+        cfg = TrainConfig.load(args.config)
+    elif args.resume and not args.bag:
+        cfg = resumed_config(args.resume)
+    else:
+        cfg = bundled_recipe()
     if args.bag:
         cfg = finetune_config(cfg, bag_spec(args.bag, _settings(args), args.frames))
     if args.init:
@@ -340,7 +345,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg.steps = args.steps
     if args.out_dir:
         cfg.out_dir = args.out_dir
-    result = train(cfg, resume=args.resume)
+    if args.for_minutes is not None and args.for_minutes <= 0:
+        raise SystemExit("--for-minutes must be positive")
+    result = train(cfg, resume=args.resume, stop_at_step=args.until_step,
+                   stop_after_s=None if args.for_minutes is None else 60.0 * args.for_minutes)
+    if result.step < cfg.steps:
+        print(f"stopped at step {result.step} of {cfg.steps}: continue with gvdepth train --resume {result.checkpoint}")
     print(f"checkpoint: {result.checkpoint} (step {result.step}; last losses "
           + ", ".join(f"{k} {v:.3f}" for k, v in result.last_losses.items()) + ")")
     return 0
@@ -551,7 +561,12 @@ def build_parser() -> argparse.ArgumentParser:
     camera_options(p)
     p.add_argument("--frames", metavar="FIRST:LAST", help="with --bag: train on these frames only (keep later ones "
                                                           "for replay)")
-    p.add_argument("--resume", help="continue from this checkpoint (weights, optimizer and step)")
+    p.add_argument("--resume", help="continue the run this checkpoint's state stopped (weights, optimizer, schedule, "
+                                    "random state and data order, exactly); alone, with the run's own config")
+    p.add_argument("--for-minutes", type=float, metavar="M", help="stop this session after M minutes, its state "
+                                                                 "saved for --resume")
+    p.add_argument("--until-step", type=int, metavar="N", help="stop this session at step N of the schedule, its "
+                                                               "state saved for --resume")
     p.add_argument("--init", help="fine-tune: weights only from this checkpoint, a new optimizer and schedule "
                                   "(the config's model section overrides the checkpoint's where it names a key)")
     p.add_argument("--steps", type=int, help="override the config's steps")

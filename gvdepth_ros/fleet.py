@@ -15,11 +15,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from gvdepth_core.calibrate import Calibration, PlaneFit, calibration_from_fits, fit_ground_plane
-from gvdepth_core.data.base import FrameRange
+from gvdepth_core.data.base import FrameRange, with_neighbours
 from gvdepth_core.evaluate import evaluation_summary, score_sample
 from gvdepth_core.fleet import FleetJob, FleetRun, Shard, ShardResult, index_shards, time_shards
 from gvdepth_core.predictor import PredictorSpec
 from gvdepth_core.scoring import ScoreBoard, source_table
+from gvdepth_core.video_metrics import SequenceScorer
 
 from .bags.frames import BagError, pick_topic
 from .bags.io import BagReader, concatenate_bags
@@ -207,9 +208,10 @@ class EvaluateJob(DatasetJob):
     def run_shard(self, state, shard: Shard, progress) -> ShardResult:
         dataset = self.dataset(shard)
         board = ScoreBoard(self.min_depth_m, self.predictor.max_depth_m, preview_frames=preview_frames(shard))
-        per_frame = []
-        for sample in dataset:
-            per_frame.append({"bag": shard.source, **score_sample(state, board, sample, garg_crop=self.garg_crop)})
+        per_frame, sequence = [], SequenceScorer(self.predictor.max_depth_m)
+        for sample in with_neighbours(dataset):  # a shard's first frame has no TAE: its previous one is elsewhere
+            per_frame.append({"bag": shard.source, **score_sample(state, board, sample, garg_crop=self.garg_crop,
+                                                                  sequence=sequence)})
             progress(len(per_frame))
         per_frame += _skipped_frames(dataset, shard.source)
         return ShardResult(shard, {"per_frame": per_frame, "board": board.state()}, frames=len(per_frame))

@@ -11,6 +11,8 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("GVDEPTH_SHARED_DATA", REPO.parent / "shared" / "data"))
 KITTI_OBJECT = SHARED_DATA / "kitti_object" / "training"
+#: the city drive with OXTS ego-motion and object tracks (110 frames)
+KITTI_CITY_DRIVE = SHARED_DATA / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0005_sync"
 
 # Tests are single-threaded and must not reach the network.
 torch.set_num_threads(1)
@@ -42,6 +44,11 @@ def require_shared(path: Path) -> Path:
 @pytest.fixture(scope="session")
 def kitti_object() -> Path:
     return require_shared(KITTI_OBJECT)
+
+
+@pytest.fixture(scope="session")
+def kitti_city_drive() -> Path:
+    return require_shared(KITTI_CITY_DRIVE)
 
 
 @pytest.fixture(scope="session")

@@ -91,7 +91,7 @@ def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_c
     from conftest import REPO, smoke_config
 
     from gvdepth_core.checkpoint import read_checkpoint
-    from gvdepth_core.train import TrainConfig, finetune_config
+    from gvdepth_core.training import TrainConfig, finetune_config
     from gvdepth_ros.cli import bag_spec
     from gvdepth_ros.settings import tool_settings
 

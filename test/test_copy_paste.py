@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from gvdepth_core.copy_paste import CopyPasteConfig, Placement, cut_objects, paste, paste_random, pasted_points, place
+from gvdepth_core.training.copy_paste import CopyPasteConfig, Placement, cut_objects, paste, paste_random, pasted_points, place
 from gvdepth_core.data.base import ObjectBox, Sample
 from gvdepth_core.geometry import Camera, ground_depth
 

@@ -115,7 +115,7 @@ def test_generic_folder_reader_round_trips_npy_and_png_depth(tmp_path):
 
 def test_one_registry_names_every_reader_for_configs_and_the_cli():
     from gvdepth_core.data import dataset_formats, open_format
-    from gvdepth_core.train import build_dataset
+    from gvdepth_core.training import build_dataset
     from gvdepth_ros.bags import frames
     from gvdepth_ros.cli import data_format_names
 

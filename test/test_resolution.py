@@ -7,7 +7,7 @@ from gvdepth_core.resolution import MIN_ROWS, InferenceHeight, ResolutionBand, n
 
 
 def test_the_band_checks_its_heights_and_the_training_config_uses_it():
-    from gvdepth_core.train import TrainConfig
+    from gvdepth_core.training import TrainConfig
 
     assert ResolutionBand((96, 384), 192).contains(96) and not ResolutionBand((96, 384), 192).contains(385)
     for heights, preferred in (((16, 96), 64), ((96, 64), 64), ((96, 384), 16)):

@@ -8,13 +8,14 @@ import pytest
 import torch
 import yaml
 
-from gvdepth_core.augment import consistency_grid, random_view
+from gvdepth_core.training.augment import consistency_grid, random_view
 from gvdepth_core.checkpoint import read_checkpoint
 from gvdepth_core.data.synthetic import SyntheticWorld
 from gvdepth_core.geometry import project_points
-from gvdepth_core.losses import consistency_loss, silog_loss, uncertainty_l1_loss
+from gvdepth_core.training.losses import consistency_loss, silog_loss, uncertainty_l1_loss
 from gvdepth_core.model import REPRESENTATIONS
-from gvdepth_core.train import TrainConfig, cosine_lr, train
+from gvdepth_core.training import TrainConfig, train
+from gvdepth_core.training.loop import cosine_lr
 
 
 def config(tmp_path, **overrides):
@@ -85,6 +86,38 @@ def test_resume_continues_from_the_saved_step_and_weights(tmp_path):
     changed = [k for k, v in resumed.model.state_dict().items()
                if v.is_floating_point() and not torch.equal(v, saved["state_dict"][k])]
     assert changed, "the resumed run trained on"
+
+
+def test_a_resumed_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path):
+    """Optimizer, schedule, random state and data order all continue: 2 + 2 steps give the 4-step run's weights."""
+    data = [{"format": "synthetic", "preset": "kitti", "count": 4, "width": 96}]
+    run = dict(steps=4, data=data, flip=True, photometric={}, checkpoint_every=4)
+    whole = train(config(tmp_path, **run, out_dir=str(tmp_path / "whole")), progress=False)
+    part = train(config(tmp_path, **run, out_dir=str(tmp_path / "part")), progress=False, stop_at_step=2)
+    assert part.step == 2 and read_checkpoint(part.checkpoint)["extra"]["step"] == 2  # saved where it stopped
+    resumed = train(config(tmp_path, **run, out_dir=str(tmp_path / "part")), resume=part.checkpoint, progress=False)
+    assert resumed.step == 4
+    for name, value in whole.model.state_dict().items():
+        assert torch.equal(value, resumed.model.state_dict()[name]), name
+    with pytest.raises(ValueError, match="differs from the run it resumes in lr"):
+        train(config(tmp_path, **{**run, "lr": 1e-3}), resume=part.checkpoint, progress=False)
+    stopped = train(config(tmp_path, **run, out_dir=str(tmp_path / "timed")), progress=False, stop_after_s=0.0)
+    assert stopped.step == 1  # a time budget stops after the step that spent it, and saves
+
+
+def test_a_compact_state_is_half_the_size_and_resumes(tmp_path):
+    """fp16 weights and bfloat16 moments (what a long run keeps in git): the moments keep float32's range."""
+    full = train(config(tmp_path, steps=2, out_dir=str(tmp_path / "full")), progress=False)
+    compact = train(config(tmp_path, steps=2, state_precision="compact", out_dir=str(tmp_path / "compact")),
+                    progress=False)
+    assert compact.checkpoint.stat().st_size < 0.6 * full.checkpoint.stat().st_size
+    moments = read_checkpoint(compact.checkpoint)["extra"]["optimizer"]["state"]
+    assert all(entry["exp_avg_sq"].dtype == torch.bfloat16 for entry in moments.values())
+    resumed = train(config(tmp_path, steps=3, state_precision="compact", out_dir=str(tmp_path / "compact")),
+                    resume=compact.checkpoint, progress=False)
+    assert resumed.step == 3 and all(math.isfinite(v) for v in resumed.last_losses.values())
+    with pytest.raises(ValueError, match="state_precision"):
+        config(tmp_path, state_precision="half")
 
 
 def test_config_names_unknown_keys():
@@ -203,7 +236,7 @@ def test_checkpoints_record_the_training_band_and_its_preferred_height(tmp_path)
 
 
 def test_datasets_mix_by_weight_and_frame_ranges_split_by_time():
-    from gvdepth_core.train import CachedSamples, build_dataset
+    from gvdepth_core.training import CachedSamples, build_dataset
 
     early = build_dataset({"format": "synthetic", "preset": "kitti", "count": 10, "width": 64, "frames": [0, 5]})
     late = build_dataset({"format": "synthetic", "preset": "kitti", "count": 10, "width": 64, "frames": [7, 9],
@@ -229,7 +262,7 @@ def test_datasets_mix_by_weight_and_frame_ranges_split_by_time():
 
 
 def test_a_flip_mirrors_c_x_so_every_point_projects_onto_its_mirrored_pixel():
-    from gvdepth_core.augment import mirrored
+    from gvdepth_core.training.augment import mirrored
 
     sample = SyntheticWorld("kitti", count=1, width=96).load("kitti_0_00000")
     flipped = mirrored(sample)
@@ -248,7 +281,7 @@ def test_a_flip_mirrors_c_x_so_every_point_projects_onto_its_mirrored_pixel():
 
 
 def test_photometric_augmentation_changes_colour_only_and_validates_its_ranges():
-    from gvdepth_core.augment import PhotometricConfig, photometric
+    from gvdepth_core.training.augment import PhotometricConfig, photometric
 
     rgb = np.random.default_rng(0).random((40, 60, 3)).astype(np.float32)
     cfg = PhotometricConfig(probability=1.0, blur_probability=1.0, jpeg_probability=1.0)
@@ -264,7 +297,7 @@ def test_photometric_augmentation_changes_colour_only_and_validates_its_ranges()
 
 
 def test_the_sky_loss_pushes_sky_beyond_the_published_range_and_is_zero_there():
-    from gvdepth_core.losses import sky_loss
+    from gvdepth_core.training.losses import sky_loss
 
     sky = torch.tensor([[True, True, False]]).reshape(1, 1, 1, 3)
     near = torch.tensor([10.0, 50.0, 5.0]).reshape(1, 1, 1, 3).requires_grad_()
@@ -280,7 +313,7 @@ def test_the_sky_loss_pushes_sky_beyond_the_published_range_and_is_zero_there():
 
 def test_training_on_synthetic_sky_and_a_pixel_budget_runs(tmp_path):
     """The sky term appears in the losses when weighted; a pixel budget shrinks the micro-batch at large sizes."""
-    from gvdepth_core.train import CachedSamples, _batch, build_dataset
+    from gvdepth_core.training.data import CachedSamples, build_dataset, micro_batch
 
     result = train(config(tmp_path, steps=1, flip=True, photometric={}, encoder_lr_scale=0.5,
                           loss_weights={"silog": 1.0, "unc": 0.5, "con": 0.1, "sky": 0.2}), progress=False)
@@ -288,12 +321,13 @@ def test_training_on_synthetic_sky_and_a_pixel_budget_runs(tmp_path):
     samples = CachedSamples([build_dataset(config(tmp_path).data[0])])
     width = round(64 * samples[0].image.shape[1] / samples[0].image.shape[0])
     cfg = config(tmp_path, batch_size=4, height_range=(64, 64), pixels_per_batch=int(64 * width * 2.5))
-    (images, _), _, gt, _, _, sky = _batch(samples, cfg, np.random.default_rng(0))
-    assert images.shape[0] == 2 and images.shape[2] == 64 and sky.shape == gt.shape and sky.any()
+    batch = micro_batch(samples, cfg, np.random.default_rng(0))
+    assert batch.images.shape[0] == 2 and batch.images.shape[2] == 64 and batch.sky.shape == batch.gt.shape
+    assert batch.sky.any() and not batch.video  # no video sources, no photometric targets
 
 
 def test_the_obstacle_term_scores_only_pixels_above_the_ground_plane():
-    from gvdepth_core.losses import total_loss
+    from gvdepth_core.training.losses import total_loss
 
     gt = torch.tensor([10.0, 20.0, 5.0, 8.0]).reshape(1, 1, 1, 4)
     mask = torch.ones_like(gt, dtype=torch.bool)
@@ -317,7 +351,7 @@ def test_the_obstacle_term_scores_only_pixels_above_the_ground_plane():
 
 def test_the_ground_term_is_the_vertical_cues_offset_from_each_ground_pixels_own_row():
     from gvdepth_core import geometry
-    from gvdepth_core.losses import ground_loss, total_loss
+    from gvdepth_core.training.losses import ground_loss, total_loss
 
     cam = torch.tensor([[200.0, 200.0, 32.0, 16.0, 1.65, 0.0]])
     analytic = geometry.ground_depth_map(cam, 32, 64)  # rows 17-31 see the ground
@@ -343,7 +377,7 @@ def test_the_ground_term_is_the_vertical_cues_offset_from_each_ground_pixels_own
 
 
 def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout_prior(tmp_path, kitti_object):
-    from gvdepth_core.train import CachedSamples, build_dataset, label_real_sky
+    from gvdepth_core.training.data import CachedSamples, build_dataset, label_real_sky
 
     spec = {"format": "kitti-object", "root": str(kitti_object.parent)}
     samples = CachedSamples([build_dataset(spec)], prepare=label_real_sky)
@@ -352,11 +386,11 @@ def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout
     synthetic = SyntheticWorld("kitti", 1, width=96, seed=0)[0]
     assert label_real_sky(synthetic) is synthetic  # the synthetic world keeps its own sky
     # sky replacement adds to the no-return label of the same real frames (it once skipped every labelled frame)
-    from gvdepth_core.train import _batch
+    from gvdepth_core.training.data import micro_batch
 
     views = dict(height_range=(64, 64), crop_range=(1.0, 1.0), batch_size=1, real_sky=True)
-    *_, plain = _batch(samples, config(tmp_path, **views), np.random.default_rng(0))
-    *_, painted = _batch(samples, config(tmp_path, sky_replacement=1.0, **views), np.random.default_rng(0))
+    plain = micro_batch(samples, config(tmp_path, **views), np.random.default_rng(0)).sky
+    painted = micro_batch(samples, config(tmp_path, sky_replacement=1.0, **views), np.random.default_rng(0)).sky
     assert painted.sum() > 2 * plain.sum() and (painted | plain).sum() == painted.sum()
     result = train(config(tmp_path, steps=1, real_sky=True, data=[{**spec, "frames": [0, 1]}],
                           loss_weights={"silog": 1.0, "unc": 0.5, "sky": 0.5, "obstacle": 1.0,
@@ -370,7 +404,7 @@ def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout
 
 
 def test_copy_paste_trains_on_labelled_frames_and_says_when_there_are_none(tmp_path, kitti_object):
-    from gvdepth_core.train import CachedSamples, build_dataset, object_bank
+    from gvdepth_core.training.data import CachedSamples, build_dataset, object_bank
 
     spec = {"format": "kitti-object", "root": str(kitti_object.parent), "frames": [2, 4]}
     bank = object_bank(CachedSamples([build_dataset(spec)]))
@@ -392,3 +426,30 @@ def test_every_shipped_training_config_parses_and_validates(path):
     assert cfg.data and cfg.steps > 0
     with pytest.raises(ValueError):
         TrainConfig.from_dict({**yaml.safe_load(path.read_text()), "copy_paste": {"max_truncated": 1.5}})
+
+
+def test_video_frames_train_with_the_photometric_terms_and_flips_keep_the_motion_consistent(tmp_path, kitti_city_drive):
+    """A drive with ego-motion trains with ``photo`` and ``smooth``; a mirrored frame's mirrored motion still warps
+    its LiDAR depth onto its mirrored neighbour (better than no motion)."""
+    from gvdepth_core.data.base import VideoFrames
+    from gvdepth_core.data.kitti import KittiRaw
+    from gvdepth_core.training.augment import mirrored
+    from gvdepth_core.training.warp import synthesize
+
+    spec = {"format": "kitti-raw", "drive": str(kitti_city_drive), "frames": [0, 3], "video": [-1, 1]}
+    result = train(config(tmp_path, steps=1, data=[spec], flip=True, copy_paste=None,
+                          loss_weights={"silog": 1.0, "unc": 0.5, "photo": 1.0, "smooth": 0.001}), progress=False)
+    assert {"photo", "smooth"} <= set(result.last_losses) and all(math.isfinite(v) for v in result.last_losses.values())
+    flipped = mirrored(VideoFrames(KittiRaw(kitti_city_drive), (1,))[20])
+    source = flipped.sources[0]
+    as_tensor = (lambda rgb: torch.from_numpy(rgb.transpose(2, 0, 1)[None].astype(np.float32) / 255))
+    target, image = as_tensor(flipped.image), as_tensor(source.image)
+    depth, cam = torch.from_numpy(flipped.depth)[None, None], flipped.camera.tensor()[None]
+
+    def error(motion):
+        warped, valid = synthesize(image, depth, cam, torch.from_numpy(motion).float()[None], source.camera.tensor()[None])
+        ok = valid & torch.isfinite(depth)
+        return float((warped - target).abs().mean(1, keepdim=True)[ok].median())
+    assert error(source.source_from_target) < 0.8 * error(np.eye(4))
+    with pytest.raises(ValueError, match="loss_weights"):
+        config(tmp_path, loss_weights={"photometric": 1.0})

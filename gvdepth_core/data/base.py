@@ -42,6 +42,8 @@ class Sample:
     frames: dict[str, str] = field(default_factory=lambda: {"camera": "camera_optical", "lidar": "lidar"})
     sky: np.ndarray | None = None
     boxes: list[ObjectBox] | None = None
+    #: neighbouring frames of a video with the known motion to them (:class:`VideoFrames`), for view synthesis
+    sources: list["SourceFrame"] | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -51,6 +53,18 @@ class Sample:
         if self.lidar is None or self.lidar_to_camera is None:
             raise ValueError(f"{self.name} has no LiDAR scan")
         return transform_points(self.lidar_to_camera, self.lidar)
+
+
+@dataclass
+class SourceFrame:
+    """A neighbouring frame of a video: its RGB image and camera, how many frames away it is, and
+    ``source_from_target`` (4x4: target-camera points to this frame's camera, metres)."""
+
+    image: np.ndarray
+    camera: Camera
+    source_from_target: np.ndarray
+    offset: int
+    name: str = ""
 
 
 class DepthDataset(Sequence[Sample]):
@@ -74,6 +88,11 @@ class DepthDataset(Sequence[Sample]):
 
     def load(self, name: str) -> Sample:
         raise NotImplementedError
+
+    def ego_motion(self):
+        """The camera's :class:`~gvdepth_core.data.egomotion.PoseTrack` over this dataset's stamps, or None where the
+        dataset records no ego-motion."""
+        return None
 
     @classmethod
     def recognise(cls, folder: Path) -> Path | None:
@@ -101,6 +120,9 @@ class FrameRange(DepthDataset):
     def load(self, name: str) -> Sample:
         return self.dataset.load(name)
 
+    def ego_motion(self):
+        return self.dataset.ego_motion()
+
     def __iter__(self) -> Iterator[Sample]:
         if not self.sequential:
             yield from super().__iter__()
@@ -109,6 +131,50 @@ class FrameRange(DepthDataset):
         for sample in self.dataset:
             if sample.name in wanted:
                 yield sample
+
+
+class VideoFrames(DepthDataset):
+    """A dataset with ego-motion whose samples carry their neighbours at ``offsets`` (frames away, e.g. (-1, 1)) as
+    :class:`SourceFrame` s, for view synthesis. Neighbours come from the wrapped dataset only, so a
+    :class:`FrameRange` of training frames never reaches a validation frame; a frame at the range's end has fewer
+    sources."""
+
+    def __init__(self, dataset: DepthDataset, offsets: Sequence[int] = (-1, 1)):
+        offsets = tuple(int(o) for o in offsets)
+        if not offsets or 0 in offsets:
+            raise ValueError(f"video offsets must be non-zero frame counts, got {list(offsets)}")
+        self.track = dataset.ego_motion()
+        if self.track is None:
+            raise ValueError(f"{type(dataset).__name__} records no ego-motion: view synthesis needs one "
+                             "(KITTI raw oxts/, a bag's /tf or odometry)")
+        self.dataset, self.offsets = dataset, offsets
+        self.format_name = dataset.format_name
+        self.names = list(dataset.names)
+        self._position = {name: i for i, name in enumerate(self.names)}
+
+    def ego_motion(self):
+        return self.track
+
+    def load(self, name: str) -> Sample:
+        sample = self.dataset.load(name)
+        i, sources = self._position[name], []
+        for offset in self.offsets:
+            if 0 <= i + offset < len(self.names):
+                other = self.dataset.load(self.names[i + offset])
+                motion = self.track.motion(sample.stamp_ns, other.stamp_ns)
+                sources.append(SourceFrame(other.image, other.camera, motion, offset, other.name))
+        sample.sources = sources or None
+        return sample
+
+
+def with_neighbours(dataset: DepthDataset, offsets: Sequence[int] = (-1, 1)) -> DepthDataset:
+    """``dataset`` as :class:`VideoFrames` where it records ego-motion (scored on video then), else as it is."""
+    if isinstance(dataset, VideoFrames):
+        return dataset
+    try:
+        return VideoFrames(dataset, offsets) if dataset.ego_motion() is not None else dataset
+    except ValueError:  # an unreadable ego-motion record: scored without video, as a dataset without one
+        return dataset
 
 
 def parse_frame_range(text: str) -> tuple[int, int | None]:

@@ -158,6 +158,21 @@ class KittiRaw(DepthDataset):
         if not self.names:
             raise FileNotFoundError(f"no frame of {drive} has both an image and a scan")
         self._stamps = self._read_stamps(drive / "image_02" / "timestamps.txt")
+        self.drive, self.calib_dir = drive, Path(calib_dir or drive.parent)
+        self._track = None
+
+    def ego_motion(self):
+        """The camera's OXTS track (``oxts/data/*.txt`` and the date's ``calib_imu_to_velo.txt``), or None where the
+        drive has no ``oxts/``."""
+        if self._track is None and (self.drive / "oxts" / "data").is_dir():
+            from .egomotion import oxts_camera_track, read_kitti_transform
+
+            velo_from_imu = read_kitti_transform(self.calib_dir / "calib_imu_to_velo.txt")
+            files = sorted((self.drive / "oxts" / "data").glob("*.txt"))
+            stamps = [self._stamps[i] if i < len(self._stamps) else (i + 1) * 100_000_000 for i in range(len(files))]
+            self._track = oxts_camera_track(self.drive / "oxts" / "data", self.calib.velo_to_camera() @ velo_from_imu,
+                                            stamps)
+        return self._track
 
     def _read_stamps(self, path: Path) -> list[int]:
         if not path.is_file():

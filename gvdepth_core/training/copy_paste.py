@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 import torch
 
-from .data.base import ObjectBox, Sample
-from .geometry import height_map, row_for_ground_ratio
+from ..data.base import ObjectBox, Sample
+from ..geometry import height_map, row_for_ground_ratio
 
 
 @dataclass

@@ -3,7 +3,13 @@ obstacle term: SIlog and uncertainty L1 again over the GT pixels that stand abov
 few percent of a LiDAR frame's pixels, so in the image-wide terms the ground outvotes them; the obstacle term
 gives them a say of their own. And a ground term: on GT pixels that lie on the ground plane, the vertical cue's
 relative offset from the pixel's own ground row, so the head learns to call the ground ground (its depth is then
-snapped to the exact analytic one) instead of settling, under the σ-weighted L1, on a contact a few rows lower."""
+snapped to the exact analytic one) instead of settling, under the σ-weighted L1, on a contact a few rows lower.
+
+Self-supervision from video (Monodepth2's terms, metric through the known ego-motion, :mod:`.warp`): the
+photometric error ``0.85 (1 - SSIM) / 2 + 0.15 L1`` of each source frame warped into the target, its per-pixel
+minimum over sources, auto-masking (pixels a source explains better unwarped: static scenes, objects moving with
+the camera), and an edge-aware smoothness of the mean-normalised inverse depth. It reaches every pixel, above the
+LiDAR's top row too."""
 from __future__ import annotations
 
 import torch
@@ -70,6 +76,74 @@ def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, vali
     if not ok.any():
         return depth_1.sum() * 0.0
     return torch.abs(warped[ok] - depth_2.detach()[ok]).mean()
+
+
+def ssim(x: Tensor, y: Tensor) -> Tensor:
+    """Per-pixel SSIM of images [B, C, H, W] over 3x3 windows (reflection-padded), as Monodepth2 computes it."""
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    x, y = F.pad(x, (1, 1, 1, 1), mode="reflect"), F.pad(y, (1, 1, 1, 1), mode="reflect")
+    mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
+    sigma_x = F.avg_pool2d(x * x, 3, 1) - mu_x ** 2
+    sigma_y = F.avg_pool2d(y * y, 3, 1) - mu_y ** 2
+    sigma_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    return ((2 * mu_x * mu_y + c1) * (2 * sigma_xy + c2)) / ((mu_x ** 2 + mu_y ** 2 + c1) * (sigma_x + sigma_y + c2))
+
+
+def photometric_error(predicted: Tensor, target: Tensor) -> Tensor:
+    """``0.85 (1 - SSIM) / 2 + 0.15 |a - b|``, averaged over channels: [B, 1, H, W]."""
+    l1 = (predicted - target).abs().mean(1, keepdim=True)
+    structural = ((1 - ssim(predicted, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    return 0.85 * structural + 0.15 * l1
+
+
+def smoothness_loss(depth: Tensor, image: Tensor) -> Tensor:
+    """Edge-aware smoothness of the mean-normalised inverse depth: ``|∂x d*| e^{-|∂x I|} + |∂y d*| e^{-|∂y I|}``."""
+    disparity = 1.0 / depth.clamp_min(1e-3)
+    disparity = disparity / disparity.mean((2, 3), keepdim=True).clamp_min(1e-6)
+    dx, dy = (disparity[..., :, 1:] - disparity[..., :, :-1]).abs(), (disparity[..., 1:, :] - disparity[..., :-1, :]).abs()
+    ix = (image[..., :, 1:] - image[..., :, :-1]).abs().mean(1, keepdim=True)
+    iy = (image[..., 1:, :] - image[..., :-1, :]).abs().mean(1, keepdim=True)
+    return (dx * torch.exp(-ix)).mean() + (dy * torch.exp(-iy)).mean()
+
+
+#: the error given to a pixel a source frame does not see, so the per-pixel minimum never picks it
+UNSEEN_ERROR = 10.0
+
+
+def reprojection_errors(depth: Tensor, target: Tensor, target_camera: Tensor,
+                        sources: list[tuple[Tensor, Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
+    """The per-pixel minimum over ``sources`` of the photometric error of each source warped into the target at
+    ``depth``, and the minimum of the unwarped (identity-motion) errors, both [B, 1, H, W]. A source is (image
+    [B, 3, Hs, Ws], camera [B, 6], source_from_target [B, 4, 4]); pixels a source does not see get
+    :data:`UNSEEN_ERROR` from it."""
+    from .warp import synthesize
+
+    warped_errors, identity_errors = [], []
+    identity = torch.eye(4, dtype=depth.dtype, device=depth.device).expand(depth.shape[0], 4, 4)
+    for image, camera, motion in sources:
+        warped, seen = synthesize(image, depth, target_camera, motion, camera)
+        warped_errors.append(torch.where(seen, photometric_error(warped, target), torch.full_like(depth, UNSEEN_ERROR)))
+        with torch.no_grad():  # the source at the target's own pixels: what a static camera would see
+            still, inside = synthesize(image, torch.ones_like(depth), target_camera, identity, camera)
+            identity_errors.append(torch.where(inside, photometric_error(still, target), torch.full_like(depth, UNSEEN_ERROR)))
+    return torch.cat(warped_errors, 1).min(1, keepdim=True)[0], torch.cat(identity_errors, 1).min(1, keepdim=True)[0]
+
+
+def view_synthesis_loss(depth: Tensor, target: Tensor, target_camera: Tensor,
+                        sources: list[tuple[Tensor, Tensor, Tensor]], keep: Tensor | None = None,
+                        automask: bool = True) -> tuple[Tensor, Tensor]:
+    """The photometric self-supervision of ``depth`` [B, 1, H, W]: the minimum reprojection error over the pixels
+    that some source sees, that ``keep`` allows (pixels the augmentation changed are not in the neighbours) and,
+    with ``automask``, where warping explains the pixel better than no motion. Returns (loss, the mask used)."""
+    error, still = reprojection_errors(depth, target, target_camera, sources)
+    used = torch.isfinite(error) & (error < UNSEEN_ERROR)
+    if keep is not None:
+        used = used & keep
+    if automask:
+        used = used & (error < still)
+    if not used.any():
+        return depth.nan_to_num(0.0).sum() * 0.0, used
+    return error[used].mean(), used
 
 
 def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Tensor, mask: Tensor,

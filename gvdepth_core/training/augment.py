@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import torch
 
-from .data.base import Sample
-from .geometry import Camera
+from ..data.base import Sample
+from ..geometry import Camera
 
 
 @dataclass
@@ -57,12 +57,40 @@ def random_view(sample: Sample, size: tuple[int, int], crop_range: tuple[float, 
     return View(rgb, gt, sky, camera, left, top, out_w / crop_w, out_h / crop_h)
 
 
+def view_of(view: View, array: np.ndarray) -> np.ndarray:
+    """An H x W map of the view's sample (a mask, say) cropped and resized as the view was (nearest neighbours)."""
+    out_h, out_w = view.image.shape[:2]
+    crop_w, crop_h = round(out_w / view.scale_x), round(out_h / view.scale_y)
+    crop = array[view.top:view.top + crop_h, view.left:view.left + crop_w]
+    dtype = array.dtype
+    resized = cv2.resize(crop.astype(np.uint8) if dtype == bool else crop, (out_w, out_h), interpolation=cv2.INTER_NEAREST)
+    return resized.astype(dtype)
+
+
+#: mirrors x in an optical frame: a motion seen in flipped images is ``FLIP_X · T · FLIP_X``
+FLIP_X = np.diag([-1.0, 1.0, 1.0, 1.0])
+
+
 def mirrored(sample: Sample) -> Sample:
-    """The sample flipped left-right, with c_x mirrored exactly (LiDAR scans are dropped: they would need the
-    flip too, and training does not use them)."""
+    """The sample flipped left-right, with c_x mirrored exactly, its video sources too (their motion mirrored);
+    LiDAR scans are dropped: they would need the flip too, and training does not use them."""
+    from ..data.base import SourceFrame
+
     flip = (lambda a: None if a is None else np.ascontiguousarray(a[:, ::-1]))
+    sources = None if sample.sources is None else [
+        SourceFrame(flip(s.image), s.camera.mirrored(), FLIP_X @ s.source_from_target @ FLIP_X, s.offset, s.name)
+        for s in sample.sources]
     return replace(sample, image=flip(sample.image), depth=flip(sample.depth), sky=flip(sample.sky),
-                   camera=sample.camera.mirrored(), lidar=None, lidar_to_camera=None)
+                   camera=sample.camera.mirrored(), lidar=None, lidar_to_camera=None, sources=sources)
+
+
+def source_at_view_scale(source, view: View) -> tuple[np.ndarray, Camera]:
+    """A video source's whole image resized by the view's scale (not cropped: a target pixel may come from outside
+    the view's crop), float32 RGB in [0, 1], and its camera."""
+    H, W = source.image.shape[:2]
+    width, height = max(2, round(W * view.scale_x)), max(2, round(H * view.scale_y))
+    image = cv2.resize(source.image, (width, height), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+    return image, source.camera.resize(width, height)
 
 
 @dataclass

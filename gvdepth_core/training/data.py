@@ -1,0 +1,177 @@
+"""The data mix of a training run: datasets built from config entries, samples cached and drawn by weight, and
+micro-batches of random crop/resize views (with copy-paste, sky replacement, flips and colour changes)."""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..data import open_format
+from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
+from ..sky import replace_sky
+from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view, source_at_view_scale, view_of
+from .config import TrainConfig
+from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
+
+
+def build_dataset(spec: dict[str, Any]) -> DepthDataset:
+    """A dataset from a config entry: ``{format: synthetic, preset: kitti, count: 200, width: 320, seed: 0}``,
+    ``{format: kitti-object, path: ...}``, ``{format: ddad, path: ...}`` or ``{format: bag, paths: ...}``; ``frames:
+    [first, last]`` keeps a time range, ``video: [-1, 1]`` gives each frame its neighbours at those offsets (within
+    the range) for view synthesis."""
+    spec = dict(spec)
+    spec.pop("weight", None)  # the sampler's, not the reader's
+    offsets = spec.pop("video", None)
+    if offsets is not None:  # neighbours within the frame range only
+        return VideoFrames(build_dataset(spec), offsets)
+    frames = spec.pop("frames", None)
+    if frames is not None:
+        if len(frames) != 2:
+            raise ValueError(f"'frames' must be [first, last] (last null: to the end), got {frames}")
+        return FrameRange(build_dataset(spec), int(frames[0]), None if frames[1] is None else int(frames[1]))
+    return open_format(spec.pop("format"), **spec)
+
+
+class CachedSamples:
+    """Samples of several datasets, loaded (rendered) once and kept: synthetic frames take ~0.1-1 s each.
+
+    ``weights`` (one per dataset) set how often :meth:`draw` picks each dataset; None draws uniformly over all
+    samples."""
+
+    def __init__(self, datasets: list[DepthDataset], weights: list[float] | None = None,
+                 prepare: Callable[[Sample], Sample] | None = None):
+        self.prepare = prepare or (lambda sample: sample)
+        self.index = [(d, i) for d in datasets for i in range(len(d))]
+        if weights is not None and len(weights) != len(datasets):
+            raise ValueError(f"{len(weights)} weights for {len(datasets)} datasets")
+        sizes = np.array([len(d) for d in datasets], dtype=np.int64)
+        self._starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self._sizes = sizes
+        w = np.asarray(weights if weights is not None else sizes, dtype=np.float64) * (sizes > 0)
+        self._p = w / w.sum()
+        self._cache: dict[int, Sample] = {}
+        start = 0
+        for dataset in datasets:  # a stream (a bag) is read once, in order, rather than up to each random index
+            if getattr(dataset, "sequential", False):
+                self._cache.update((start + i, self.prepare(sample)) for i, sample in enumerate(dataset))
+            start += len(dataset)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def draw(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """``count`` sample indices: a dataset by weight, then a frame of it uniformly."""
+        which = rng.choice(len(self._p), size=count, p=self._p)
+        return self._starts[which] + (rng.random(count) * self._sizes[which]).astype(np.int64)
+
+    def __getitem__(self, i: int) -> Sample:
+        if i not in self._cache:
+            dataset, j = self.index[i]
+            self._cache[i] = self.prepare(dataset[j])
+        return self._cache[i]
+
+
+def label_real_sky(sample: Sample) -> Sample:
+    """A real LiDAR frame (no sky of its own) with the no-return sky labelled (:func:`~gvdepth_core.sky.no_return_sky`)."""
+    if sample.sky is not None or sample.lidar is None:
+        return sample
+    from dataclasses import replace
+
+    from ..sky import no_return_sky
+
+    return replace(sample, sky=no_return_sky(sample.image, sample.depth, sample.camera))
+
+
+def object_bank(samples: CachedSamples) -> list[ObjectCrop]:
+    """Every labelled object of the training frames that is fit to paste (:func:`cut_objects`)."""
+    bank = [crop for i in range(len(samples)) if samples[i].boxes for crop in cut_objects(samples[i])]
+    if not bank:
+        raise ValueError("copy_paste: no training frame has labelled objects to cut (e.g. kitti-object label_2/)")
+    return bank
+
+
+
+@dataclass
+class VideoTarget:
+    """A batch element with video sources: the un-augmented target view, the pixels its augmentation left as the
+    neighbours saw them, and the sources as (image [1, 3, Hs, Ws], camera [1, 6], source_from_target [1, 4, 4])."""
+
+    index: int
+    image: torch.Tensor
+    camera: torch.Tensor
+    keep: torch.Tensor
+    sources: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+
+
+@dataclass
+class MicroBatch:
+    """Two views of each sample (images [B, 3, H, W], cameras [B, 6]), the first's GT depth and sky [B, 1, H, W],
+    where each first-view pixel lies in the second (grid, overlap) and the elements with video sources."""
+
+    images: torch.Tensor
+    cameras: torch.Tensor
+    second_images: torch.Tensor
+    second_cameras: torch.Tensor
+    gt: torch.Tensor
+    grid: torch.Tensor
+    overlap: torch.Tensor
+    sky: torch.Tensor
+    video: list[VideoTarget] = field(default_factory=list)
+
+
+def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator,
+                bank: list[ObjectCrop] | None = None) -> MicroBatch:
+    """One micro-batch: views of one random size, the aspect ratio of its first sample's image; objects of
+    ``bank`` pasted per ``cfg.copy_paste``. Samples with video sources are never sky-replaced (the photometric
+    loss teaches their top), and pixels a paste changed are kept out of their photometric loss."""
+    height = int(rng.integers(cfg.height_range[0], cfg.height_range[1] + 1))
+    indices = samples.draw(rng, cfg.batch_size)
+    first_image = samples[int(indices[0])].image
+    size = (height, max(32, round(height * first_image.shape[1] / first_image.shape[0])))
+    if cfg.pixels_per_batch:
+        indices = indices[:max(1, min(cfg.batch_size, cfg.pixels_per_batch // (size[0] * size[1])))]
+    colour = PhotometricConfig(**cfg.photometric) if cfg.photometric is not None else None
+    pasting = CopyPasteConfig(**cfg.copy_paste) if cfg.copy_paste is not None and bank else None
+    use_video = cfg.loss_weights.get("photo", 0.0) > 0
+    firsts, seconds, grids, overlaps, video = [], [], [], [], []
+    for b, index in enumerate(indices):
+        sample = samples[int(index)]
+        has_video = use_video and bool(sample.sources)
+        if cfg.sky_replacement > 0 and not has_video:
+            sample = replace_sky(sample, rng, cfg.sky_replacement)
+        original = sample.image
+        if pasting is not None:
+            sample = paste_random(sample, bank, pasting, rng)
+        unchanged = np.all(sample.image == original, axis=-1) if has_video else None
+        if cfg.flip and rng.random() < 0.5:
+            sample = mirrored(sample)
+            unchanged = None if unchanged is None else np.ascontiguousarray(unchanged[:, ::-1])
+        first, second = random_view(sample, size, cfg.crop_range, rng), random_view(sample, size, cfg.crop_range, rng)
+        if has_video:
+            sources = []
+            for source in sample.sources:
+                image, camera = source_at_view_scale(source, first)
+                sources.append((torch.from_numpy(image.transpose(2, 0, 1))[None], camera.tensor()[None],
+                                torch.from_numpy(source.source_from_target).float()[None]))
+            video.append(VideoTarget(b, torch.from_numpy(first.image.transpose(2, 0, 1).copy())[None], first.camera.tensor()[None],
+                                     torch.from_numpy(view_of(first, unchanged))[None, None], sources))
+        if colour is not None:
+            first.image, second.image = photometric(first.image, colour, rng), photometric(second.image, colour, rng)
+        grid, overlap = consistency_grid(first, second)
+        firsts.append(first)
+        seconds.append(second)
+        grids.append(grid)
+        overlaps.append(overlap)
+
+    def stack(views):
+        images = torch.from_numpy(np.stack([v.image.transpose(2, 0, 1) for v in views]))
+        cams = torch.stack([v.camera.tensor() for v in views])
+        return images, cams
+    gt = torch.from_numpy(np.stack([v.depth for v in firsts]))[:, None]
+    sky = torch.from_numpy(np.stack([v.sky if v.sky is not None else np.zeros(v.depth.shape, bool) for v in firsts]))[:, None]
+    (images, cameras), (second_images, second_cameras) = stack(firsts), stack(seconds)
+    return MicroBatch(images, cameras, second_images, second_cameras, gt, torch.cat(grids), torch.cat(overlaps), sky,
+                      video)
