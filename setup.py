@@ -17,6 +17,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/params", sorted(glob("params/*.yaml") + glob("params/*.xml"))),
+        (f"share/{PACKAGE}/launch", sorted(glob("launch/*.launch.py"))),
     ],
     # Python dependencies are pinned in requirements.txt (torch must come from the local CPU build);
     # in a ROS install, package.xml names the system ones.
@@ -28,5 +29,6 @@ setup(
         "gvdepth = gvdepth_ros.cli:main",
         "gvdepth-node = gvdepth_ros.node:main",
         "gvdepth_node = gvdepth_ros.node:main",  # the name `ros2 run gvdepth gvdepth_node` looks for
+        "gvdepth_lifecycle_node = gvdepth_ros.node:lifecycle_main",  # the managed node (launch: use_lifecycle)
     ]},
 )

@@ -125,6 +125,8 @@ class ScanScore:
     missed: int
     phantoms: int
     compared: int
+    #: near bearings the prediction leaves without any obstacle (NaN, +inf or -inf): A.Rel is over the others
+    missed_not_found: int = 0
 
     @property
     def missed_share(self) -> float:
@@ -151,4 +153,37 @@ def score_scan(predicted: Scan, reference: Scan, near_m: float = 20.0, missed_fa
     missed = int(np.sum(near & ~(np.isfinite(p) & (p <= missed_factor * r))))
     known = ~np.isnan(r) & ~np.isnan(p)  # bearings both scans describe (an obstacle or free space)
     phantom = known & np.isfinite(p) & (p > 0) & (np.isposinf(r) | (np.isfinite(r) & (p < 0.5 * r)))
-    return ScanScore(int(near.sum()), abs_rel, missed, int(phantom.sum()), int(known.sum()))
+    return ScanScore(int(near.sum()), abs_rel, missed, int(phantom.sum()), int(known.sum()), int((near & ~found).sum()))
+
+
+class ScanTally:
+    """Scan scores of many frames pooled by bearing (the bearings of every frame count alike), mergeable across a
+    fleet's shards."""
+
+    def __init__(self) -> None:
+        self.frames = self.bearings = self.missed = self.phantoms = self.compared = 0
+        self.abs_rel_sum, self.found = 0.0, 0
+
+    def add(self, score: ScanScore) -> None:
+        self.frames += 1
+        self.bearings += score.bearings
+        self.missed += score.missed
+        self.phantoms += score.phantoms
+        self.compared += score.compared
+        if math.isfinite(score.abs_rel):
+            found = score.bearings - score.missed_not_found
+            self.abs_rel_sum += score.abs_rel * found
+            self.found += found
+
+    def merge(self, other: "ScanTally") -> None:
+        for name in ("frames", "bearings", "missed", "phantoms", "compared", "abs_rel_sum", "found"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
+    def summary(self) -> dict[str, float]:
+        """``scan`` in metrics.json (empty when no frame was scored with a scan)."""
+        if not self.frames:
+            return {}
+        return {"frames": self.frames, "near_bearings": self.bearings,
+                "abs_rel": self.abs_rel_sum / self.found if self.found else math.nan,
+                "missed": self.missed, "missed_share": self.missed / self.bearings if self.bearings else math.nan,
+                "phantoms": self.phantoms, "phantom_share": self.phantoms / self.compared if self.compared else math.nan}

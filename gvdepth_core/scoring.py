@@ -18,6 +18,7 @@ import numpy as np
 from .metrics import (FIXED_POINT_SCALE, METRIC_NAMES, PixelHistogram, binned_sparsification,
                       compute_metrics, fixed_point_sums)
 from .predictor import Prediction
+from .scan import ScanTally
 
 CUES = {"fused": "depth", "focal": "depth_focal", "vertical": "depth_vertical"}
 DEPTH_BINS_M = (0.0, 10.0, 20.0, 40.0, 80.0)
@@ -208,6 +209,8 @@ class ScoreBoard:
         #: ground / obstacle pixels pooled per cue, for frames scored with their camera
         self.regions = RegionPool(split or RegionSplit())
         self.previews: list[tuple[np.ndarray, ...]] = []  # (RGB, fused depth, GT, σ/D)
+        #: the obstacle scan of the published depth against the LiDAR's (replay), pooled by bearing
+        self.scans = ScanTally()
         self._lock = threading.Lock()
 
     def score(self, pred: Prediction, gt: np.ndarray, mask: np.ndarray, rgb: np.ndarray | None = None,
@@ -276,7 +279,8 @@ class ScoreBoard:
     def state(self) -> dict[str, Any]:
         """The pools and previews (picklable, a few hundred kB however many frames): what a shard sends back."""
         with self._lock:
-            return {"pools": dict(self.pools), "previews": list(self.previews), "regions": self.regions}
+            return {"pools": dict(self.pools), "previews": list(self.previews), "regions": self.regions,
+                    "scans": self.scans}
 
     def add_state(self, state: dict[str, Any]) -> None:
         """Pool another board's :meth:`state` (previews: the first ``preview_frames``)."""
@@ -285,6 +289,8 @@ class ScoreBoard:
                 self._pool(cue).add(pool)
             if "regions" in state:
                 self.regions.add(state["regions"])
+            if "scans" in state:
+                self.scans.merge(state["scans"])
             self.previews += state["previews"][: max(0, self.preview_frames - len(self.previews))]
 
     @staticmethod
@@ -382,6 +388,14 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
             lines += ["", "What each σ/D gate keeps per region (share of the region's pixels):", "",
                       "| region | " + " | ".join(f"≤ {t:g}" for t in thresholds) + " |", "|---|" + "---|" * len(thresholds)]
             lines += [f"| {region} | " + " | ".join(f"{r['kept']:.1%}" for r in rows) + " |" for region, rows in kept.items()]
+    scan = summary.get("scan") or {}
+    if scan:
+        lines += ["", f"Obstacle scan (the published depth's against the LiDAR's, {scan['frames']} frames; bearings with a "
+                  "LiDAR obstacle nearer than 20 m; missed: more than 1.5x too far or none; phantom: under half the "
+                  "LiDAR's range, or an obstacle where it saw free space):", "",
+                  "| near bearings | range A.Rel | missed | phantoms |", "|---|---|---|---|",
+                  f"| {scan['near_bearings']} | {scan['abs_rel']:.3f} | {scan['missed_share']:.1%} | "
+                  f"{scan['phantom_share']:.1%} |"]
     video = summary.get("video") or {}
     if video:
         def cell(key, digits=4):

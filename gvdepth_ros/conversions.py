@@ -245,3 +245,39 @@ def prediction_points(pred: Any, array: np.ndarray, encoding: str, *, stride: in
         colour = image_to_rgb8(array[::stride, ::stride], encoding).astype(np.uint32)
         points["rgb"] = ((colour[..., 0] << 16) | (colour[..., 1] << 8) | colour[..., 2]).view(np.float32)
     return points if organized else points[valid]
+
+
+#: the obstacle scan's topic
+SCAN_TOPIC = "obstacle_scan"
+#: the scan frame's name when ``scan_frame_id`` is empty: the image's optical frame with this suffix
+SCAN_FRAME_SUFFIX = "_ground"
+
+
+def scan_frame_name(optical_frame: str, scan_frame_id: str = "") -> str:
+    """The ground-aligned frame the scan is published in (:func:`gvdepth_core.scan.ground_from_optical`)."""
+    return scan_frame_id or f"{optical_frame or 'camera'}{SCAN_FRAME_SUFFIX}"
+
+
+def laser_scan_fields(scan: Any, scan_time_s: float = 0.0) -> dict[str, Any]:
+    """sensor_msgs/LaserScan fields (all but the header) of a :class:`gvdepth_core.scan.Scan`, for rclpy and
+    rosbags messages alike. A camera sees every bearing at once: time_increment is 0."""
+    return {"angle_min": float(scan.angle_min), "angle_max": float(scan.angle_max),
+            "angle_increment": float(scan.angle_increment), "time_increment": 0.0, "scan_time": float(scan_time_s),
+            "range_min": float(scan.range_min), "range_max": float(scan.range_max),
+            "ranges": np.asarray(scan.ranges, np.float32), "intensities": np.zeros(0, np.float32)}
+
+
+def static_transform_message(header: Any, child: str, transform: np.ndarray):
+    """A tf2_msgs/TFMessage (rclpy) with one transform: ``child``'s pose in ``header.frame_id`` (4x4 maps child points
+    into the parent). Only where tf2_msgs is installed (a ROS install; not rclpy's PyPI wheels)."""
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    from gvdepth_core.geometry import quaternion_from_matrix
+
+    stamped = TransformStamped()
+    stamped.header.stamp, stamped.header.frame_id, stamped.child_frame_id = header.stamp, header.frame_id, child
+    t = stamped.transform
+    t.translation.x, t.translation.y, t.translation.z = (float(v) for v in transform[:3, 3])
+    t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w = quaternion_from_matrix(transform[:3, :3])
+    return TFMessage(transforms=[stamped])

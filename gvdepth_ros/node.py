@@ -23,22 +23,25 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
 
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
 from gvdepth_core.gate import applied_gate
 from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor,
                                     responsive_gil)
 from gvdepth_core.preview import colorize_depth
+from gvdepth_core.scan import ground_from_optical, obstacle_scan
 
 from .cdr import image_bytes, serialize_pointcloud2
-from .conversions import (DEPTH_TOPICS, POINTS_TOPIC, CameraInfoMismatch, depth_topic_map, frame_camera,
-                          image_to_array, pointcloud2_fields, prediction_points)
+from .conversions import (DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, CameraInfoMismatch, depth_topic_map, frame_camera,
+                          image_to_array, laser_scan_fields, pointcloud2_fields, prediction_points, scan_frame_name,
+                          static_transform_message)
 from .odometry import PitchHistory
-from .settings import PARAMETERS, SPECS, NodeSettings, validate
+from .settings import PARAMETERS, SPECS, NodeSettings, scan_config, validate
 from .stats import FrameStats
 from .sync import StampSync, stamp_to_ns
 from .workers import WorkerPool
@@ -74,40 +77,72 @@ def _descriptor(spec) -> ParameterDescriptor:
     return desc
 
 
-class DepthNode(Node):
-    def __init__(self, **kwargs: Any):
-        super().__init__(NODE_NAME, **kwargs)
+class DepthPipeline:
+    """What the plain and the managed node share, as the steps of a lifecycle: :meth:`_load` (parameters validated,
+    the model loaded) and :meth:`_open_outputs` (publishers, diagnostics, the worker and publisher threads) configure;
+    :meth:`_open_inputs` (the subscriptions) activates; :meth:`_close_inputs` deactivates; :meth:`_close_outputs`
+    cleans up. The plain node runs the first three at construction."""
+
+    def _declare(self) -> None:
         self.stats = FrameStats()
+        self._settings: NodeSettings | None = None
+        self._predictor: Predictor | None = None
+        self._lock = threading.Lock()  # guards settings/predictor swaps, the sync and odometry state
+        self._last_log: dict[str, tuple[float, int]] = {}
+        self._inputs: list = []
+        self._outputs: list = []
+        self._workers = None
+        self._active = False
+        self._scan_tf = "off"
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        self.add_pre_set_parameters_callback(self._count_bad_parameters)
+        self.add_on_set_parameters_callback(self._on_parameters)
+
+    def _load(self) -> None:
+        """Validate the parameters and load the model: a bad checkpoint or value fails here, with the reason."""
         values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
         problems = [reason for name, value in values.items() if (reason := validate(name, value))]
+        settings = NodeSettings(**{k: float(v) if SPECS[k].kind is float else v for k, v in values.items()}) \
+            if not problems else None
+        if settings is not None:
+            try:
+                scan_config(settings)
+            except ValueError as err:
+                problems.append(str(err))
         if problems:
             raise ValueError("invalid parameters: " + "; ".join(problems))
-        self._settings = NodeSettings(**{k: float(v) if SPECS[k].kind is float else v for k, v in values.items()})
-        self._predictor = build_predictor(self._settings, self.get_logger().warning)  # a bad checkpoint fails here, at start-up
-        self._lock = threading.Lock()  # guards settings/predictor swaps, the sync and odometry state
-        self._sync = self._make_sync(self._settings)
-        self._odometry = self._make_odometry(self._settings)
-        self._pose = (self._settings.camera_height, self._settings.camera_pitch, "parameter")
-        self._last_log: dict[str, tuple[float, int]] = {}
+        predictor = build_predictor(settings, self.get_logger().warning)
+        with self._lock:
+            self._settings, self._predictor = settings, predictor
+            self._sync = self._make_sync(settings)
+            self._odometry = self._make_odometry(settings)
+            self._pose = (settings.camera_height, settings.camera_pitch, "parameter")
 
+    def _open_outputs(self) -> None:
         s = self._settings
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.qos_depth,
-                         reliability=ReliabilityPolicy.BEST_EFFORT if s.qos_reliability == "best_effort"
-                         else ReliabilityPolicy.RELIABLE)
-        self.create_subscription(Image, "image", self._on_image, qos)
-        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
-        if s.use_odometry_pitch:
-            self.create_subscription(Odometry, "odom", self._on_odometry, qos)
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self._depth_pubs = {topic: self.create_publisher(Image, topic, out_qos) for topic in DEPTH_TOPICS}
         self._points_pub = self.create_publisher(PointCloud2, POINTS_TOPIC, out_qos)
         self._preview_pub = self.create_publisher(Image, "depth_preview", out_qos)
+        self._scan_pub = self.create_publisher(LaserScan, SCAN_TOPIC, out_qos)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_timer(s.diagnostics_period, self._publish_diagnostics)
-        self.add_pre_set_parameters_callback(self._count_bad_parameters)
-        self.add_on_set_parameters_callback(self._on_parameters)
+        self._outputs = [*self._depth_pubs.values(), self._points_pub, self._preview_pub, self._scan_pub, self._diag_pub]
+        self._tf_pub = None
+        self._scan_tf = "off"
+        if s.publish_scan_tf:
+            try:
+                from tf2_msgs.msg import TFMessage
+            except ImportError:  # rclpy from PyPI wheels has no tf2_msgs: the user publishes the transform
+                self._scan_tf = "not published: tf2_msgs is not installed (publish it yourself, docs/node.md)"
+            else:
+                latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                self._tf_pub = self.create_publisher(TFMessage, "/tf_static", latched)
+                self._outputs.append(self._tf_pub)
+                self._scan_tf = "on the first frame"
+        self._diag_timer = self.create_timer(s.diagnostics_period, self._publish_diagnostics)
+        self._scan_frames: set[tuple[str, float, float]] = set()
 
         # Two stages: workers run inference and publish `depth` at once; the publisher resamples and
         # publishes the other outputs while the workers already run the next frames. The one-slot hand-off
@@ -119,11 +154,40 @@ class DepthNode(Node):
         self._publisher = threading.Thread(target=self._publish_outputs, name="gvdepth-publisher", daemon=True)
         self._publisher.start()
         self._workers = WorkerPool(s.inference_workers, self._process, self._failed, self._drop)
+
+    def _open_inputs(self) -> None:
+        s = self._settings
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.qos_depth,
+                         reliability=ReliabilityPolicy.BEST_EFFORT if s.qos_reliability == "best_effort"
+                         else ReliabilityPolicy.RELIABLE)
+        self._inputs = [self.create_subscription(Image, "image", self._on_image, qos),
+                        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)]
+        if s.use_odometry_pitch:
+            self._inputs.append(self.create_subscription(Odometry, "odom", self._on_odometry, qos))
+        self._active = True
         self.get_logger().info(
-            f"ready: {s.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
+            f"active: {s.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
             f"inference height {self._predictor.inference_height.describe(self._predictor.band)}"
             f"{' (the model’s)' if s.inference_height == -1 else ''}, "
             f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
+
+    def _close_inputs(self) -> None:
+        """No new frames: subscriptions go, and frames still in flight are dropped as ``inactive`` (counted)."""
+        self._active = False
+        for subscription in self._inputs:
+            self.destroy_subscription(subscription)
+        self._inputs = []
+
+    def _close_outputs(self) -> None:
+        self.stop()
+        if getattr(self, "_diag_timer", None) is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        for publisher in self._outputs:
+            self.destroy_publisher(publisher)
+        self._outputs = []
+        with self._lock:
+            self._predictor = None
 
     # ---- parameters -----------------------------------------------------------------------------
     @staticmethod
@@ -138,7 +202,7 @@ class DepthNode(Node):
         # Runs before rclpy applies the descriptors' ranges, so that every rejected value is counted.
         for p in params:
             reason = validate(p.name, p.value) if p.name in SPECS else None
-            if reason is None and p.name in SPECS and SPECS[p.name].read_only:
+            if reason is None and p.name in SPECS and SPECS[p.name].read_only and self._settings is not None:
                 reason = f"{p.name} is read-only: set it at start-up"
             if reason:
                 self.stats.reject("parameter", reason)
@@ -151,13 +215,18 @@ class DepthNode(Node):
             if p.name not in SPECS:
                 continue
             reason = validate(p.name, p.value) or (f"{p.name} is read-only: set it at start-up"
-                                                   if SPECS[p.name].read_only else None)
+                                                   if SPECS[p.name].read_only and self._settings is not None else None)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             changes[p.name] = float(p.value) if SPECS[p.name].kind is float else p.value
-        if not changes:
+        if not changes or self._settings is None:  # unconfigured: configure reads the parameters
             return SetParametersResult(successful=True)
         new = self._settings.changed(**changes)
+        try:
+            scan_config(new)
+        except ValueError as err:
+            self.stats.reject("parameter", str(err))
+            return SetParametersResult(successful=False, reason=str(err))
         predictor = self._predictor
         if new.predictor_key() != self._settings.predictor_key() or new.max_depth != self._settings.max_depth:
             try:
@@ -241,6 +310,8 @@ class DepthNode(Node):
         msg, info, ready = frame
         with self._lock:
             s, predictor = self._settings, self._predictor
+        if not self._active or predictor is None:
+            raise FrameRejected("inactive", "the node was deactivated while the frame waited")
         if msg.encoding not in INPUT_ENCODINGS:
             raise FrameRejected("unsupported_encoding", f"encoding {msg.encoding!r} is not one of {', '.join(INPUT_ENCODINGS)}")
         if msg.width < 2 or msg.height < 2 or msg.width * msg.height > s.max_image_pixels:
@@ -263,7 +334,8 @@ class DepthNode(Node):
         wanted = [t for t, pub in self._depth_pubs.items() if pub.get_subscription_count()]
         want_points = self._points_pub.get_subscription_count() > 0
         want_preview = self._preview_pub.get_subscription_count() > 0
-        if not (wanted or want_points or want_preview):
+        want_scan = self._scan_pub.get_subscription_count() > 0 or self._tf_pub is not None and not self._scan_frames
+        if not (wanted or want_points or want_preview or want_scan):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
         gate = applied_gate(s.depth_max_relative_uncertainty, predictor.recommended_gate)
@@ -277,11 +349,11 @@ class DepthNode(Node):
             latency_ms = (time.perf_counter() - ready) * 1000.0
             points_gate = applied_gate(s.points_max_relative_uncertainty, predictor.recommended_gate)
             self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
-                              points_gate, want_preview, latency_ms))
+                              points_gate, want_preview, want_scan, latency_ms))
 
     def _publish_outputs(self) -> None:
         while (job := self._outbox.get()) is not None:
-            msg, pred, array, encoding, s, topics, want_points, points_gate, want_preview, latency_ms = job
+            msg, pred, array, encoding, s, topics, want_points, points_gate, want_preview, want_scan, latency_ms = job
             try:
                 for topic in topics:
                     self._depth_pubs[topic].publish(image_bytes(msg.header, depth_topic_map(pred, topic), "32FC1"))
@@ -290,6 +362,8 @@ class DepthNode(Node):
                 if want_preview:
                     preview = colorize_depth(pred.depth, max_depth=s.max_depth)
                     self._preview_pub.publish(image_bytes(msg.header, preview, "bgr8"))
+                if want_scan:
+                    self._publish_scan(msg, pred, s)
             except Exception as err:  # counted like any failed frame; the next one is published as usual
                 self._drop("publish_error", f"{type(err).__name__}: {err}")
                 continue
@@ -303,6 +377,24 @@ class DepthNode(Node):
                                    organized=s.points_organized)
         return serialize_pointcloud2(msg.header, pointcloud2_fields(points, copy=False))
 
+    def _publish_scan(self, msg: Image, pred: Prediction, s: NodeSettings) -> None:
+        """``obstacle_scan`` from the published (gated) depth, in the ground frame under the camera, stamped as the
+        image; its frame's transform from the optical frame goes on /tf_static (once per frame name and pose)."""
+        frame = scan_frame_name(msg.header.frame_id, s.scan_frame_id)
+        if self._tf_pub is not None:
+            key = (frame, s.camera_height, s.camera_pitch)
+            if key not in self._scan_frames:  # the configured mounting; a latched message per change
+                mounting = pred.camera.with_pose(s.camera_height, s.camera_pitch)
+                self._tf_pub.publish(static_transform_message(msg.header, frame, np.linalg.inv(ground_from_optical(mounting))))
+                self._scan_frames.add(key)
+                self._scan_tf = f"{msg.header.frame_id} -> {frame} on /tf_static"
+        if self._scan_pub.get_subscription_count() == 0:
+            return
+        scan = obstacle_scan(pred.depth, pred.camera, scan_config(s), stride=s.scan_stride)
+        out = LaserScan(**laser_scan_fields(scan))
+        out.header.stamp, out.header.frame_id = msg.header.stamp, frame
+        self._scan_pub.publish(out)
+
     # ---- diagnostics and shutdown ----------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
         with self._lock:
@@ -312,8 +404,11 @@ class DepthNode(Node):
         height_m, pitch_rad, source = self._pose
         s = self._settings
         values.update(camera_height=f"{height_m:.4f}", camera_pitch=f"{pitch_rad:.6f}", pose_source=source,
-                      backend=s.backend, queue_policy=s.queue_policy)
+                      backend=s.backend, queue_policy=s.queue_policy, scan_frame_tf=self._scan_tf,
+                      active=str(self._active).lower())
         predictor = self._predictor
+        if predictor is None:
+            return
         values["inference_height"] = predictor.inference_height.describe(predictor.band)
         if predictor.band is not None:
             values["model_band"] = "{}-{}".format(*predictor.band.train_heights)
@@ -334,16 +429,66 @@ class DepthNode(Node):
         self._diag_pub.publish(array)
 
     def stop(self) -> None:
+        """End the worker and publisher threads (what they hold is published first); idempotent."""
+        if self._workers is None:
+            return
         self._workers.stop()
         with contextlib.suppress(queue.Full):  # the publisher drains what the worker handed over, then ends
             self._outbox.put(None, timeout=10.0)
         self._publisher.join(timeout=10.0)
+        self._workers = None
 
 
-def main(argv: list[str] | None = None) -> int:
+class DepthNode(DepthPipeline, Node):
+    """The plain node: configured and active from construction to shutdown."""
+
+    def __init__(self, **kwargs: Any):
+        Node.__init__(self, NODE_NAME, **kwargs)
+        self._declare()
+        self._load()
+        self._open_outputs()
+        self._open_inputs()
+
+
+class LifecycleDepthNode(DepthPipeline, LifecycleNode):
+    """The managed node (Nav2's lifecycle): configure loads the model and creates the outputs, activate subscribes,
+    deactivate unsubscribes, cleanup releases everything; outputs only while active."""
+
+    def __init__(self, **kwargs: Any):
+        LifecycleNode.__init__(self, NODE_NAME, **kwargs)
+        self._declare()
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._load()
+            self._open_outputs()
+        except Exception as err:  # a bad checkpoint or parameter: the transition fails, the node stays unconfigured
+            self.get_logger().error(f"configure failed: {err}")
+            self._close_outputs()
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._open_inputs()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close_inputs()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close_inputs()
+        self._close_outputs()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self.on_cleanup(state)
+
+
+def main(argv: list[str] | None = None, lifecycle: bool = False) -> int:
     rclpy.init(args=argv if argv is not None else sys.argv)
     try:
-        node = DepthNode()
+        node = LifecycleDepthNode() if lifecycle else DepthNode()
     except Exception as err:  # bad checkpoint or parameters: one clear line, non-zero exit
         print(f"gvdepth_node: cannot start: {err}", file=sys.stderr)
         rclpy.try_shutdown()
@@ -369,6 +514,11 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def lifecycle_main(argv: list[str] | None = None) -> int:
+    """gvdepth_lifecycle_node: the managed node, unconfigured until a lifecycle manager configures it."""
+    return main(argv, lifecycle=True)
 
 
 if __name__ == "__main__":

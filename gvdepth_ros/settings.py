@@ -64,6 +64,18 @@ PARAMETERS: tuple[Spec, ...] = (
          "recommended gate (none: publish all), 0 = publish all", -1.0, 100.0),
     Spec("points_organized", False, "keep the strided image grid in 'points' (invalid points become NaN)"),
     Spec("points_rgb", False, "add an rgb field (packed float32, PCL convention) to 'points'"),
+    Spec("scan_min_height", 0.2, "'obstacle_scan': lowest height above the h/θ ground plane (m) of a point that is an "
+         "obstacle", 0.0, 10.0),
+    Spec("scan_max_height", 2.0, "'obstacle_scan': highest such height (m); above it (overhangs, tree tops) is clear", 0.01, 20.0),
+    Spec("scan_angle_increment", math.radians(0.25), "'obstacle_scan' bearing step (rad)", 1e-4, 0.5),
+    Spec("scan_range_min", 0.3, "'obstacle_scan' range_min (m); nearer obstacles are -inf (REP-117)", 0.0, 10.0),
+    Spec("scan_range_max", 40.0, "'obstacle_scan' range_max (m); a bearing with depth but no obstacle within it is "
+         "+inf, one without valid depth NaN", 0.5, 1000.0),
+    Spec("scan_stride", 2, "'obstacle_scan' reads every n-th pixel in each direction", 1, 16),
+    Spec("scan_frame_id", "", "the scan's ground-aligned frame (x forward, z up, origin on the ground under the "
+         "camera); empty = '<image frame_id>_ground'"),
+    Spec("publish_scan_tf", True, "publish the optical frame -> scan frame transform on /tf_static (needs tf2_msgs; "
+         "without it, publish that transform yourself: docs/node.md)", read_only=True),
     Spec("sync_slop", 0.0, "largest image/CameraInfo stamp difference that still pairs (s); 0 = exact", 0.0, 1.0),
     Spec("camera_info_wait", 0.5, "how long (s, in stamps) an image waits for its CameraInfo before it is dropped",
          0.0, 10.0),
@@ -92,6 +104,15 @@ def _predictor_key(self) -> tuple:
 #: One immutable object holding every parameter's current value (fields and defaults from PARAMETERS).
 NodeSettings = make_dataclass("NodeSettings", [(s.name, s.kind, s.default) for s in PARAMETERS], frozen=True,
                               namespace={"changed": _changed, "predictor_key": _predictor_key})
+
+
+def scan_config(settings):
+    """The :class:`~gvdepth_core.scan.ScanConfig` of the ``scan_*`` parameters (ValueError for an inconsistent pair,
+    such as scan_min_height >= scan_max_height)."""
+    from gvdepth_core.scan import ScanConfig
+
+    return ScanConfig(settings.scan_min_height, settings.scan_max_height, settings.scan_angle_increment,
+                      settings.scan_range_min, settings.scan_range_max)
 
 
 #: the σ/D gates: -1 (the model's recommended gate), 0 (off) or a positive σ/D
@@ -172,7 +193,9 @@ CAMERA_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix")
 #: The node's parameters the offline tools (replay, evaluate, calibrate, train --bag) also apply, each settable
 #: by a params file and overridden by a flag of the same name (``--camera-height`` for ``camera_height``).
 TOOL_PARAMETERS = CAMERA_PARAMETERS + ("odometry_timeout", "odometry_rest_pitch", "odometry_rest_from_first",
-                                       "odometry_max_pitch_change", "sync_slop", "depth_max_relative_uncertainty")
+                                       "odometry_max_pitch_change", "sync_slop", "depth_max_relative_uncertainty",
+                                       "scan_min_height", "scan_max_height", "scan_angle_increment", "scan_range_min",
+                                       "scan_range_max", "scan_frame_id")
 
 
 def tool_settings(params_file: str | Path | None = None, **flags: Any):

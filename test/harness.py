@@ -28,7 +28,7 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
 
 from gvdepth_core.geometry import Camera
 
@@ -36,7 +36,8 @@ from gvdepth_ros.conversions import array_to_image_fields, camera_info_fields
 
 FASTDDS_PROFILE = Path(__file__).resolve().parents[1] / "params" / "fastdds.xml"
 OUTPUT_TOPICS = {"depth": Image, "depth_focal": Image, "depth_vertical": Image, "uncertainty_focal": Image,
-                 "uncertainty_vertical": Image, "points": PointCloud2, "depth_preview": Image}
+                 "uncertainty_vertical": Image, "points": PointCloud2, "depth_preview": Image,
+                 "obstacle_scan": LaserScan}
 _domains = itertools.count((os.getpid() * 7) % 100)
 
 
@@ -92,9 +93,12 @@ def odometry_message(pitch_nose_up_rad: float, stamp_ns: int) -> Odometry:
 class NodeProcess:
     """gvdepth_node in a subprocess: ``NodeProcess(domain, checkpoint=..., camera_height=1.65, ...)``."""
 
-    def __init__(self, domain_id: int, params_file: str | Path | None = None, **parameters: Any):
+    def __init__(self, domain_id: int, params_file: str | Path | None = None, lifecycle: bool = False,
+                 **parameters: Any):
         self.log = tempfile.NamedTemporaryFile("w+", prefix="gvdepth_node_", suffix=".log", delete=False)
-        args = [sys.executable, "-m", "gvdepth_ros.node", "--ros-args"]
+        entry = "lifecycle_main" if lifecycle else "main"  # the two executables, gvdepth_node and gvdepth_lifecycle_node
+        args = [sys.executable, "-c", f"import sys; from gvdepth_ros.node import {entry}; sys.exit({entry}())",
+                "--ros-args"]
         if params_file is not None:
             args += ["--params-file", str(params_file)]
         for name, value in parameters.items():
@@ -244,6 +248,35 @@ class Peer:
                 raise TimeoutError("set_parameters did not answer")
             time.sleep(0.01)
         return future.result().results
+
+    def lifecycle(self, transition: str, node_name: str = "gvdepth_node", timeout: float = 60.0) -> str:
+        """Trigger a lifecycle transition (configure, activate, deactivate, cleanup, shutdown) through the node's
+        lifecycle services; returns the state it is in afterwards (e.g. "inactive")."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState, GetState
+
+        ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
+               "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP,
+               "shutdown": Transition.TRANSITION_UNCONFIGURED_SHUTDOWN}
+        if not hasattr(self, "_lifecycle_clients"):
+            self._lifecycle_clients = (self.node.create_client(ChangeState, f"/{node_name}/change_state"),
+                                       self.node.create_client(GetState, f"/{node_name}/get_state"))
+        change, get = self._lifecycle_clients
+        self.wait_for(lambda: change.service_is_ready() and get.service_is_ready(), timeout, "the lifecycle services")
+
+        def call(client, request):
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout
+            while not future.done():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"{transition} did not answer")
+                time.sleep(0.01)
+            return future.result()
+        if transition != "get":
+            request = ChangeState.Request()
+            request.transition.id = ids[transition]
+            call(change, request)
+        return call(get, GetState.Request()).current_state.label
 
     def close(self) -> None:
         self._stop.set()

@@ -46,6 +46,9 @@ def test_convert_then_replay_scores_every_frame_in_every_format(tmp_path, sample
     # the projected GT is the dataset's own LiDAR depth image, pixel for pixel
     assert [f["gt_points"] for f in summary["per_frame"]] == [int(s.valid.sum()) for s in samples]
     assert [f["lidar_offset_ms"] for f in summary["per_frame"]] == [-10.0] * 3
+    # the obstacle scan, scored against the LiDAR's own scan on the same frames
+    assert summary["scan"]["frames"] == 3 and summary["scan"]["near_bearings"] > 0
+    assert 0 <= summary["scan"]["missed_share"] <= 1 and summary["scan"] == pytest.approx(reference["scan"])
     for cue in ("fused", "focal", "vertical"):
         for name, value in summary["metrics"][cue].items():
             assert value == pytest.approx(reference["metrics"][cue][name], rel=1e-6), (storage, cue, name)
@@ -271,9 +274,30 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     with BagReader([path]) as given, BagReader([tmp_path / "plain"]) as written:
         source = BagContext.read(given, None, "/tf_static").tree
         copied = BagContext.read(written, None, "/tf_static").tree
-    assert source.transforms() and len(copied.transforms()) == len(source.transforms())
+    assert source.transforms() and len(copied.transforms()) == len(source.transforms()) + 1  # and the scan's frame
     for parent, child, transform in source.transforms():
         np.testing.assert_allclose(copied.lookup(parent, child), transform, atol=1e-9)
+    # the obstacle scan the node would publish, in the ground frame under the camera, its transform beside it
+    from gvdepth_core.scan import ground_from_optical, obstacle_scan
+
+    with open(sorted(Path(tmp_path / "plain").glob("*.mcap"))[0], "rb") as f:
+        scans = [m for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+            topics=["/gvdepth/obstacle_scan"])]
+    optical = scans[0].header.frame_id.removesuffix("_ground")
+    assert len(scans) == 2 and scans[0].header.frame_id.endswith("_ground")
+    with BagReader([path]) as given:
+        first_camera = None
+        for item in given.messages():
+            if item.message is not None and "CameraInfo" in type(item.message).__name__:
+                first_camera = item.message
+                break
+    from gvdepth_ros.conversions import frame_camera
+
+    camera = frame_camera(first_camera, first_camera.width, first_camera.height, height_m=1.65, pitch_rad=0.0)
+    np.testing.assert_allclose(copied.lookup(optical, scans[0].header.frame_id), np.linalg.inv(ground_from_optical(camera)),
+                               atol=1e-9)
+    expected = obstacle_scan(maps(tmp_path / "plain", "/gvdepth/depth")[0], camera)
+    np.testing.assert_array_equal(np.asarray(scans[0].ranges, np.float32), expected.ranges)
     assert len(plain_clouds) == 2 and all(0 < len(g) < len(p) for p, g in zip(plain_clouds, gated_clouds))
     depth = maps(tmp_path / "plain", "/gvdepth/depth")[0]
     assert len(plain_clouds[0]) == int(np.isfinite(depth[::2, ::2]).sum())  # every 2nd pixel with a depth

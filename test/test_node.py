@@ -92,7 +92,8 @@ def test_kitti_frame_gives_every_output_with_the_input_header(ros, kitti_frame, 
     stamp_ns = 1_700_000_000 * SEC + 123_456_789
     peer.send(image_message(image, "bgr8", stamp_ns), camera_info_message(camera, stamp_ns))
     peer.wait_for(lambda: all(peer.count(t) for t in ("depth", "depth_focal", "depth_vertical", "uncertainty_focal",
-                                                       "uncertainty_vertical", "points", "depth_preview")),
+                                                       "uncertainty_vertical", "points", "depth_preview",
+                                                       "obstacle_scan")),
                   30, "all outputs")
     for topic in ("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical", "depth_preview"):
         msg = peer.received[topic][0]
@@ -120,6 +121,61 @@ def test_kitti_frame_gives_every_output_with_the_input_header(ros, kitti_frame, 
     assert np.abs(u - cols).max() < 1e-2 and np.abs(v - rows).max() < 1e-2, "points back-project onto pixel centres"
     assert (cols % 4 == 0).all() and (rows % 4 == 0).all(), "points_stride=4 keeps every 4th pixel"
     np.testing.assert_allclose(z, depth[rows, cols], rtol=1e-5)
+
+    # the obstacle scan: the published depth's, in the ground frame under the camera, stamped as the image
+    from gvdepth_core.scan import ScanConfig, obstacle_scan
+
+    scan = peer.received["obstacle_scan"][0]
+    assert scan.header.frame_id == "camera_optical_ground"
+    assert (scan.header.stamp.sec, scan.header.stamp.nanosec) == (1_700_000_000, 123_456_789)
+    reference_scan = obstacle_scan(depth, camera.with_pose(height_m=1.65, pitch_rad=-0.01), ScanConfig(), stride=2)
+    assert scan.angle_min == pytest.approx(reference_scan.angle_min) and scan.range_max == pytest.approx(40.0)
+    np.testing.assert_allclose(np.asarray(scan.ranges), reference_scan.ranges, rtol=1e-5)
+    # without tf2_msgs (rclpy's PyPI wheels) the node says the transform is the user's to publish
+    tf = peer.wait_diagnostics(lambda d: "scan_frame_tf" in d)["scan_frame_tf"]
+    try:
+        import tf2_msgs  # noqa: F401
+        assert "/tf_static" in tf
+    except ImportError:
+        assert tf.startswith("not published: tf2_msgs")
+
+
+def test_the_lifecycle_node_publishes_only_while_active(ros, kitti_frame, tiny_checkpoint):
+    """configure loads the model (a bad parameter fails the transition), activate subscribes, deactivate stops the
+    outputs, cleanup releases the publishers; the same frames give the plain node's depth."""
+    image, camera = kitti_frame
+    domain = next_domain_id()
+    node = NodeProcess(domain, lifecycle=True, checkpoint=str(tiny_checkpoint), **BASE_PARAMS)
+    peer = Peer(domain)
+    try:
+        assert peer.lifecycle("get") == "unconfigured"
+        assert peer.set_parameters(camera_height=1.65, scan_min_height=3.0)[0].successful  # validated at configure
+        assert peer.lifecycle("configure") == "unconfigured", "scan_min_height above scan_max_height must fail"
+        assert "configure failed" in node.output() and "scan heights" in node.output()
+        assert peer.set_parameters(scan_min_height=0.2)[0].successful
+        assert peer.lifecycle("configure") == "inactive"
+        peer.wait_for(lambda: peer.subscriptions["depth"].get_publisher_count() > 0, 30, "the outputs")
+        assert peer.image_pub.get_subscription_count() == 0  # no input while inactive
+        peer.send(image_message(image, "bgr8", 1 * SEC), camera_info_message(camera, 1 * SEC))
+        assert peer.lifecycle("activate") == "active"
+        peer.wait_connected()
+        depth = depth_of(send_and_wait(peer, image, camera, 2 * SEC))
+        reference = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01)
+        np.testing.assert_allclose(depth, reference.depth, rtol=1e-5, equal_nan=True)
+        assert all(m.header.stamp.sec != 1 for m in peer.received["depth"])  # the frame sent while inactive: never
+        assert peer.lifecycle("deactivate") == "inactive"
+        peer.wait_for(lambda: peer.image_pub.get_subscription_count() == 0, 30, "the input to go")
+        before = peer.count("depth")
+        peer.send(image_message(image, "bgr8", 3 * SEC), camera_info_message(camera, 3 * SEC))
+        diagnostics = peer.wait_diagnostics(lambda d: d.get("active") == "false")
+        assert peer.count("depth") == before and int(diagnostics["frames_out"]) == 1
+        assert peer.lifecycle("cleanup") == "unconfigured"
+        peer.wait_for(lambda: peer.subscriptions["depth"].get_publisher_count() == 0, 30, "the outputs to go")
+        assert peer.lifecycle("shutdown") == "finalized"
+    finally:
+        peer.close()
+        node.stop()
+        print(node.output())
 
 
 def test_camera_height_at_run_time_scales_the_vertical_cue_and_bad_values_are_rejected(ros, kitti_frame):

@@ -223,6 +223,14 @@ class BagWriter:
         self.write(topic, "sensor_msgs/msg/PointCloud2",
                    self._type("sensor_msgs/msg/PointCloud2")(header=self.header(stamp_ns, frame_id), **fields), stamp_ns)
 
+    def laser_scan(self, topic: str, scan, stamp_ns: int, frame_id: str) -> None:
+        """A sensor_msgs/LaserScan of a :class:`gvdepth_core.scan.Scan`."""
+        from ..conversions import laser_scan_fields
+
+        self.write(topic, "sensor_msgs/msg/LaserScan",
+                   self._type("sensor_msgs/msg/LaserScan")(header=self.header(stamp_ns, frame_id), **laser_scan_fields(scan)),
+                   stamp_ns)
+
     def static_transform(self, topic: str, parent: str, child: str, transform: np.ndarray, stamp_ns: int) -> None:
         """A tf2_msgs/TFMessage with one transform that maps ``child`` points into ``parent``."""
         T = self._type

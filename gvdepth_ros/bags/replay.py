@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from gvdepth_core.geometry import sparse_depth, transform_points
+from gvdepth_core.scan import ScanConfig, ground_from_optical, obstacle_scan, score_scan
 from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
 from gvdepth_core.scoring import CUES, ScoreBoard, format_report, skipped_reasons
 from gvdepth_core.gate import MODEL_GATE, applied_gate
@@ -27,7 +28,9 @@ from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_r
 
 from ..odometry import PitchHistory
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
-from ..conversions import DEPTH_TOPICS, POINTS_TOPIC, depth_topic_map, frame_camera, image_to_array, prediction_points
+from ..conversions import (DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, depth_topic_map, frame_camera, image_to_array,
+                           prediction_points, scan_frame_name)
+from ..settings import scan_config
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
 from .io import BagReader, BagWriter
@@ -64,6 +67,10 @@ class ReplayOptions:
     #: recommended gate), as the node's depth_max_relative_uncertainty; scoring stays on the ungated depth, and
     #: the report's gate table says what each threshold keeps and removes
     depth_max_relative_uncertainty: float = MODEL_GATE
+    #: the obstacle scan (the node's ``scan_*`` parameters): built from the published depth, scored against the
+    #: same scan of the LiDAR and written to the output bag in ``scan_frame_id`` (empty: ``<optical frame>_ground``)
+    scan: ScanConfig = field(default_factory=ScanConfig)
+    scan_frame_id: str = ""
 
     @classmethod
     def from_settings(cls, settings, **options: Any) -> "ReplayOptions":
@@ -73,7 +80,8 @@ class ReplayOptions:
                    use_projection=settings.use_projection_matrix, odometry_timeout_s=settings.odometry_timeout,
                    odometry_rest_pitch=None if settings.odometry_rest_from_first else settings.odometry_rest_pitch,
                    odometry_max_pitch_change=settings.odometry_max_pitch_change, sync_slop=settings.sync_slop,
-                   depth_max_relative_uncertainty=settings.depth_max_relative_uncertainty, **options)
+                   depth_max_relative_uncertainty=settings.depth_max_relative_uncertainty,
+                   scan=scan_config(settings), scan_frame_id=settings.scan_frame_id, **options)
 
 
 @dataclass
@@ -112,6 +120,7 @@ class Replay:
         self.read_errors: list[str] = []
         self.board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m)
         self.odometry = PitchHistory(self.options.odometry_rest_pitch, self.options.odometry_max_pitch_change, size=None)
+        self._scan_frame: tuple[str, Any] | None = None  # the first written frame's optical frame and camera
 
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
@@ -210,7 +219,8 @@ class Replay:
             return
         if writer is not None:
             self._write_outputs(writer, pair, array, encoding, pred,
-                                applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate))
+                                applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate),
+                                opts)
         if not has_lidar:
             result.reason = "no LiDAR scan in the bag"
             return
@@ -244,17 +254,26 @@ class Replay:
         result.status = "scored"
         result.metrics = self.board.score(pred, gt, mask, image_to_rgb8(array, encoding), camera,
                                           self.predictor.layout_prior)
+        # the scan the node would publish (gated depth) against the same scan of the LiDAR's returns
+        gate = applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate)
+        published = obstacle_scan(depth_topic_map(pred, "depth", gate), camera, opts.scan)
+        self.board.scans.add(score_scan(published, obstacle_scan(np.where(mask, gt, np.nan), camera, opts.scan)))
 
     def _write_static_tf(self, writer: BagWriter) -> None:
         """The input's static transforms, so that a viewer can place the points (stamped at the first frame)."""
         stamp = min((f.stamp_ns for f in self.frames), default=0)
         for parent, child, transform in self._context.tree.transforms():
             writer.static_transform("/tf_static", parent, child, transform, stamp)
+        if self._scan_frame is not None:  # where the scan is: the ground-aligned frame under the camera
+            optical, camera = self._scan_frame
+            writer.static_transform("/tf_static", optical, scan_frame_name(optical, self.options.scan_frame_id),
+                                    np.linalg.inv(ground_from_optical(camera)), stamp)
 
-    @staticmethod
-    def _write_outputs(writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction,
-                       max_relative_uncertainty: float = 0.0) -> None:
+    def _write_outputs(self, writer: BagWriter, pair, array: np.ndarray, encoding: str, pred: Prediction,
+                       max_relative_uncertainty: float, opts: ReplayOptions) -> None:
         frame, stamp = pair.image.header.frame_id, pair.stamp_ns
+        if self._scan_frame is None:
+            self._scan_frame = (frame, pred.camera)
         writer.image("/camera/image", array, encoding, stamp, frame)
         writer.camera_info("/camera/camera_info", pred.camera, stamp, frame)
         for topic in DEPTH_TOPICS:  # every output the node publishes, under the node's topic names
@@ -263,6 +282,8 @@ class Replay:
         # the node's default points (every 2nd pixel, to 80 m), gated as the depth is
         writer.point_cloud(f"{OUTPUT_NAMESPACE}/{POINTS_TOPIC}", prediction_points(
             pred, array, encoding, max_relative_uncertainty=max_relative_uncertainty), stamp, frame)
+        scan = obstacle_scan(depth_topic_map(pred, "depth", max_relative_uncertainty), pred.camera, opts.scan)
+        writer.laser_scan(f"{OUTPUT_NAMESPACE}/{SCAN_TOPIC}", scan, stamp, scan_frame_name(frame, opts.scan_frame_id))
 
     # ---- results --------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
@@ -284,7 +305,8 @@ def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors
             "frames_skipped": len(frames) - len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "read_errors": list(dict.fromkeys(read_errors)),
             "metrics": board.mean_metrics([f.metrics for f in scored]), "depth_bins": board.depth_bins(),
-            "uncertainty": board.uncertainty(), "regions": board.region_table(), "per_frame": per_frame}
+            "uncertainty": board.uncertainty(), "regions": board.region_table(), "scan": board.scans.summary(),
+            "per_frame": per_frame}
 
 
 def write_replay_reports(summary: dict[str, Any], frames: Sequence[FrameResult], board: ScoreBoard,
