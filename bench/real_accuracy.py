@@ -16,10 +16,15 @@ default setting against the baseline's; and the issue's targets, met or by how m
 Validation sets (none of their frames is in either model's training data), then the training-fit sets (frames
 both models trained on, marked train:):
 - kitti_raw_later: frames 60-76 of the shared 77-frame drive (training used frames 0-54: 0.5 s gap, later in time)
+- kitti_city_later: frames 90-109 of the city drive 0005 (a model trained on it used frames 0-89; v2 never saw it)
 - kitti_depth_gt: 3 frames of other KITTI drives, semi-dense annotated depth
 - ddad_scene_01: 3 frames of a DDAD-format scene (another camera, zero-shot), with its own h / θ
 - synthetic:<preset>: frames of the five synthetic setups rendered with a seed no training config uses
-- train:kitti_raw_0-54, train:kitti_object: the training frames (the fit, not accuracy)
+- train:kitti_raw_0-54, train:kitti_object, train:kitti_city_0-89: the training frames (the fit, not accuracy)
+
+On sets with ego-motion (the city drive's OXTS) also the photometric error of view synthesis (whole image and
+above the LiDAR's top row) and the TAE; on every real set the obstacle scan of the published (gated) depth against
+the LiDAR's (range A.Rel, missed and phantom bearings).
 """
 from __future__ import annotations
 
@@ -45,6 +50,7 @@ from gvdepth_core.sky import RealSkyCheck, SkyCheck
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 DRIVE = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_sfnd_sync"
+CITY = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0005_sync"
 #: the model this one replaces (`make baseline-model` restores it from git history; else no baseline)
 BASELINE_MODEL = REPO / "out" / "baseline" / "gvdepth_lite0_kitti_v1.pt"
 HEIGHTS = ("128", "192", "256", "native")
@@ -70,6 +76,8 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
     sets = [
         ValidationSet("kitti_raw_later", "KITTI raw drive, frames 60-76 (later than every training frame)", True,
                       lambda: FrameRange(KittiRaw(DRIVE), 60, 76), DRIVE),
+        ValidationSet("kitti_city_later", "KITTI raw city drive 0005, frames 90-109 (later than every training frame)",
+                      True, lambda: FrameRange(KittiRaw(CITY), 90, 109), CITY),
         ValidationSet("kitti_depth_gt", "KITTI depth GT, 3 frames of other drives", True,
                       lambda: KittiDepth(SHARED / "kitti_depth_gt"), SHARED / "kitti_depth_gt"),
         ValidationSet("ddad_scene_01", "DDAD-format scene_01, 3 frames, h 1.459 m / θ -0.519° (zero-shot)", True,
@@ -82,7 +90,10 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
     sets += [ValidationSet("train:kitti_raw_0-54", "training frames: the KITTI raw drive, frames 0-54", True,
                            lambda: FrameRange(KittiRaw(DRIVE), 0, 54), DRIVE, training=True),
              ValidationSet("train:kitti_object", "training frames: the 12 kitti_object frames", True,
-                           lambda: KittiObject(SHARED / "kitti_object"), SHARED / "kitti_object", training=True)]
+                           lambda: KittiObject(SHARED / "kitti_object"), SHARED / "kitti_object", training=True),
+             ValidationSet("train:kitti_city_0-89", "training frames of a model trained on the city drive: frames "
+                           "0-89 (v2 never saw them)", True, lambda: FrameRange(KittiRaw(CITY), 0, 89), CITY,
+                           training=True)]
     return [s for s in sets if s.path is None or s.path.exists()]
 
 
@@ -114,15 +125,39 @@ def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, data
                           warn=lambda message: None)
     predictor.layout_prior = layout_prior(checkpoint)
     sky = RealSkyCheck() if vset.real else SkyCheck()
+    scans = ScanCheck(predictor.recommended_gate)
+
+    def on_frame(sample, pred, mask):
+        sky(sample, pred, mask)
+        if vset.real:
+            scans(sample, pred, mask)
     start = time.perf_counter()
-    summary, _ = evaluate(predictor, dataset, on_frame=sky)
+    summary, _ = evaluate(predictor, dataset, on_frame=on_frame)
     fused = summary["uncertainty"].get("fused", {})
     regions = summary["regions"]
     return {"set": vset.name, "height": height, "frames": summary["frames_scored"], "real": vset.real,
             "training": vset.training,
             **cue_row(summary), "regions": regions,
             "sky": {k: v for k, v in sky.summary().items() if k != "per_frame"}, "gate": fused.get("gate", []),
+            "video": summary.get("video", {}), "scan": scans.tally.summary(),
             "out_of_band": predictor.out_of_band, "seconds": time.perf_counter() - start}
+
+
+class ScanCheck:
+    """The obstacle scan the node publishes by default (the model's σ/D gate) against the scan of the LiDAR's
+    returns, per frame, pooled by bearing."""
+
+    def __init__(self, gate: float | None):
+        from gvdepth_core.scan import ScanTally
+
+        self.gate, self.tally = gate, ScanTally()
+
+    def __call__(self, sample, pred, mask) -> None:
+        from gvdepth_core.scan import obstacle_scan, score_scan
+
+        published = pred.gated_depth(self.gate) if self.gate else pred.depth
+        reference = np.where(mask, sample.depth, np.nan)
+        self.tally.add(score_scan(obstacle_scan(published, sample.camera), obstacle_scan(reference, sample.camera)))
 
 
 def region(row: dict[str, Any], name: str, cue: str, metric: str = "abs_rel") -> float:
@@ -163,11 +198,20 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
         fused, obstacles = r["fused"]["abs_rel"], region(r, "obstacles", "fused")
         add(f"training fit: fused / obstacles, {r['set']}", f"{fused:.3f} / {obstacles:.3f}", "≤ 0.08 / ≤ 0.12",
             fused <= 0.08 and obstacles <= 0.12)
-    r = at.get(("kitti_depth_gt", default_height))
-    if r:
-        values = (r["fused"]["abs_rel"], region(r, "obstacles", "fused"), region(r, "near_obstacles", "fused"))
-        add("kitti_depth_gt fused / obstacles / near obstacles", " / ".join(f"{v:.3f}" for v in values),
-            "≤ 0.10 / ≤ 0.15 / ≤ 0.15", values[0] <= 0.10 and values[1] <= 0.15 and values[2] <= 0.15)
+    # issue 23's targets
+    for name, limits in (("kitti_city_later", (0.12, 0.20, 0.20)), ("kitti_depth_gt", (0.09, 0.14, 0.14))):
+        r = at.get((name, default_height))
+        if r:
+            values = (r["fused"]["abs_rel"], region(r, "obstacles", "fused"), region(r, "near_obstacles", "fused"))
+            add(f"{name} fused / obstacles / near obstacles", " / ".join(f"{v:.3f}" for v in values),
+                " / ".join(f"≤ {x:.2f}" for x in limits), all(v <= x for v, x in zip(values, limits)))
+        if r and r["regions"].get("gate_kept", {}).get("near_obstacles"):
+            kept = {g["max_relative_uncertainty"]: g["kept"] for g in r["regions"]["gate_kept"]["near_obstacles"]}
+            add(f"near-obstacle pixels kept at σ/D 0.2 (v2's gate), {name}", f"{kept.get(0.2, math.nan):.1%}", "≥ 95%",
+                kept.get(0.2, 0) >= 0.95)
+        if r and r.get("scan"):
+            add(f"obstacle scan: near bearings missed, {name}", f"{r['scan']['missed_share']:.1%}", "≤ 10%",
+                r["scan"]["missed_share"] <= 0.10)
     later = at.get(("kitti_raw_later", default_height))
     if later:
         add("kitti_raw_later (frames 60-76) fused, δ1", f"{later['fused']['abs_rel']:.3f}, {later['fused']['a1']:.3f}",
@@ -325,6 +369,21 @@ def markdown(report: dict[str, Any]) -> str:
                 near = " / ".join(f"{region(r, 'near_obstacles', c):.3f}" for c in ("fused", "focal", "vertical", "prior"))
                 sky = f"{r['sky']['published_fused']:.1%}" if r["sky"].get("sky_pixels") else "-"
                 lines.append(f"| {r['set']} | {r['height']} | {ground} | {obstacles} | {near} | {sky} |")
+        extra = [r for r in real if r["height"] == str(report["default_height"]) and (r.get("video") or r.get("scan"))]
+        if extra:
+            lines += ["", "On video and as a scan, at the default height: the photometric error (minimum reprojection, "
+                      "0.85 (1 - SSIM) / 2 + 0.15 L1, of the neighbouring frames warped by the OXTS ego-motion; whole "
+                      "image and above the LiDAR's top row, where no return supervises), the TAE (each depth map warped "
+                      "into the next, A.Rel, both ways), and the obstacle scan of the published depth (the model's gate) "
+                      "against the LiDAR's on bearings with an obstacle nearer than 20 m.", "",
+                      "| set | photometric, all | photometric, above LiDAR | TAE | scan bearings | scan range A.Rel | "
+                      "missed | phantoms |", "|---|---|---|---|---|---|---|---|"]
+            for r in extra:
+                v, sc = r.get("video") or {}, r.get("scan") or {}
+                cells = [f"{v[k]:.4f}" if k in v else "-" for k in ("photometric", "photometric_above_lidar", "tae")]
+                cells += [str(sc.get("near_bearings", "-")), f"{sc['abs_rel']:.3f}" if sc else "-",
+                          f"{sc['missed_share']:.1%}" if sc else "-", f"{sc['phantom_share']:.1%}" if sc else "-"]
+                lines.append(f"| {r['set']} | " + " | ".join(cells) + " |")
         sky = [r for r in rows if not r["real"] and r["sky"].get("sky_pixels")]
         if sky:
             lines += ["", "Synthetic sky pixels published nearer than max_depth (fused / focal / vertical):", "",

@@ -42,8 +42,8 @@ def photometric_errors(sample: Sample, depth: np.ndarray, max_depth_m: float = 8
     sources = [(_image(s.image), s.camera.tensor()[None], torch.from_numpy(s.source_from_target).float()[None])
                for s in sample.sources]
     with torch.no_grad():
-        error, _ = reprojection_errors(_depth(depth, max_depth_m), _image(sample.image), sample.camera.tensor()[None],
-                                       sources)
+        error = reprojection_errors(_depth(depth, max_depth_m), _image(sample.image), sample.camera.tensor()[None],
+                                    sources)
     error = error[0, 0].numpy()
     seen = error < UNSEEN_ERROR
     out = {"photometric": float(error[seen].mean()) if seen.any() else None, "photometric_above_lidar": None}

@@ -23,7 +23,7 @@ from ..model import GVDepthModel, ModelConfig
 from ..model.widen import needs_widening, widened
 from .config import TrainConfig
 from .data import CachedSamples, build_dataset, label_real_sky, micro_batch, object_bank
-from .losses import smoothness_loss, total_loss, view_synthesis_loss
+from .losses import smoothness_loss, still_errors, total_loss, view_synthesis_loss
 
 
 def cosine_lr(step: int, total: int, start: float, end: float) -> float:
@@ -181,8 +181,9 @@ def video_losses(outputs: dict[str, torch.Tensor], video: list, weights: dict[st
     photo, smooth, count = 0.0, 0.0, 0
     for target in video:
         i = target.index
+        still = still_errors(target.image, target.camera, target.sources)  # one auto-mask reference for all cues
         terms = [view_synthesis_loss(outputs[name][i:i + 1], target.image, target.camera, target.sources,
-                                     target.keep)[0]
+                                     target.keep, still=still)[0]
                  for name in ("depth", "depth_focal", "depth_vertical") if torch.isfinite(outputs[name][i]).all()]
         photo = photo + sum(terms) / max(len(terms), 1)
         smooth = smooth + smoothness_loss(outputs["depth"][i:i + 1], target.image)

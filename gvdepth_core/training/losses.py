@@ -110,37 +110,48 @@ def smoothness_loss(depth: Tensor, image: Tensor) -> Tensor:
 UNSEEN_ERROR = 10.0
 
 
-def reprojection_errors(depth: Tensor, target: Tensor, target_camera: Tensor,
-                        sources: list[tuple[Tensor, Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
-    """The per-pixel minimum over ``sources`` of the photometric error of each source warped into the target at
-    ``depth``, and the minimum of the unwarped (identity-motion) errors, both [B, 1, H, W]. A source is (image
-    [B, 3, Hs, Ws], camera [B, 6], source_from_target [B, 4, 4]); pixels a source does not see get
-    :data:`UNSEEN_ERROR` from it."""
+def still_errors(target: Tensor, target_camera: Tensor, sources: list[tuple[Tensor, Tensor, Tensor]]) -> Tensor:
+    """The per-pixel minimum over ``sources`` of the photometric error of each source unwarped (an identity
+    motion: what a camera that did not move would see), [B, 1, H, W]: auto-masking's reference. No gradient."""
     from .warp import synthesize
 
-    warped_errors, identity_errors = [], []
-    identity = torch.eye(4, dtype=depth.dtype, device=depth.device).expand(depth.shape[0], 4, 4)
+    errors = []
+    with torch.no_grad():
+        ones = torch.ones_like(target[:, :1])
+        identity = torch.eye(4, dtype=target.dtype, device=target.device).expand(target.shape[0], 4, 4)
+        for image, camera, _ in sources:
+            still, inside = synthesize(image, ones, target_camera, identity, camera)
+            errors.append(torch.where(inside, photometric_error(still, target), torch.full_like(ones, UNSEEN_ERROR)))
+    return torch.cat(errors, 1).min(1, keepdim=True)[0]
+
+
+def reprojection_errors(depth: Tensor, target: Tensor, target_camera: Tensor,
+                        sources: list[tuple[Tensor, Tensor, Tensor]]) -> Tensor:
+    """The per-pixel minimum over ``sources`` of the photometric error of each source warped into the target at
+    ``depth``, [B, 1, H, W]. A source is (image [B, 3, Hs, Ws], camera [B, 6], source_from_target [B, 4, 4]); pixels
+    a source does not see get :data:`UNSEEN_ERROR` from it."""
+    from .warp import synthesize
+
+    errors = []
     for image, camera, motion in sources:
         warped, seen = synthesize(image, depth, target_camera, motion, camera)
-        warped_errors.append(torch.where(seen, photometric_error(warped, target), torch.full_like(depth, UNSEEN_ERROR)))
-        with torch.no_grad():  # the source at the target's own pixels: what a static camera would see
-            still, inside = synthesize(image, torch.ones_like(depth), target_camera, identity, camera)
-            identity_errors.append(torch.where(inside, photometric_error(still, target), torch.full_like(depth, UNSEEN_ERROR)))
-    return torch.cat(warped_errors, 1).min(1, keepdim=True)[0], torch.cat(identity_errors, 1).min(1, keepdim=True)[0]
+        errors.append(torch.where(seen, photometric_error(warped, target), torch.full_like(depth, UNSEEN_ERROR)))
+    return torch.cat(errors, 1).min(1, keepdim=True)[0]
 
 
 def view_synthesis_loss(depth: Tensor, target: Tensor, target_camera: Tensor,
                         sources: list[tuple[Tensor, Tensor, Tensor]], keep: Tensor | None = None,
-                        automask: bool = True) -> tuple[Tensor, Tensor]:
+                        automask: bool = True, still: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """The photometric self-supervision of ``depth`` [B, 1, H, W]: the minimum reprojection error over the pixels
     that some source sees, that ``keep`` allows (pixels the augmentation changed are not in the neighbours) and,
-    with ``automask``, where warping explains the pixel better than no motion. Returns (loss, the mask used)."""
-    error, still = reprojection_errors(depth, target, target_camera, sources)
+    with ``automask``, where warping explains the pixel better than no motion (``still``: :func:`still_errors`,
+    computed here when not given). Returns (loss, the mask used)."""
+    error = reprojection_errors(depth, target, target_camera, sources)
     used = torch.isfinite(error) & (error < UNSEEN_ERROR)
     if keep is not None:
         used = used & keep
     if automask:
-        used = used & (error < still)
+        used = used & (error < (still if still is not None else still_errors(target, target_camera, sources)))
     if not used.any():
         return depth.nan_to_num(0.0).sum() * 0.0, used
     return error[used].mean(), used
