@@ -150,21 +150,44 @@ class VideoFrames(DepthDataset):
         self.dataset, self.offsets = dataset, offsets
         self.format_name = dataset.format_name
         self.names = list(dataset.names)
+        self.sequential = getattr(dataset, "sequential", False)
         self._position = {name: i for i, name in enumerate(self.names)}
 
     def ego_motion(self):
         return self.track
 
-    def load(self, name: str) -> Sample:
-        sample = self.dataset.load(name)
-        i, sources = self._position[name], []
+    def _with_sources(self, sample: Sample, neighbour) -> Sample:
+        i, sources = self._position[sample.name], []
         for offset in self.offsets:
-            if 0 <= i + offset < len(self.names):
-                other = self.dataset.load(self.names[i + offset])
+            other = neighbour(i + offset) if 0 <= i + offset < len(self.names) else None
+            if other is not None:
                 motion = self.track.motion(sample.stamp_ns, other.stamp_ns)
                 sources.append(SourceFrame(other.image, other.camera, motion, offset, other.name))
         sample.sources = sources or None
         return sample
+
+    def load(self, name: str) -> Sample:
+        return self._with_sources(self.dataset.load(name), lambda j: self.dataset.load(self.names[j]))
+
+    def __iter__(self) -> Iterator[Sample]:
+        if not self.sequential:
+            yield from super().__iter__()
+            return
+        # a stream (a bag) is read once: each frame waits in a window until its last neighbour has been read
+        behind, ahead = max(0, -min(self.offsets)), max(0, max(self.offsets))
+        window: dict[int, Sample] = {}
+        pending: list[int] = []
+        for sample in self.dataset:
+            position = self._position[sample.name]
+            window[position] = sample
+            pending.append(position)
+            while pending and pending[0] + ahead <= position:
+                yield self._with_sources(window[pending[0]], window.get)
+                pending.pop(0)
+            for old in [p for p in window if p < position - behind - ahead]:
+                del window[old]
+        for position in pending:
+            yield self._with_sources(window[position], window.get)
 
 
 def with_neighbours(dataset: DepthDataset, offsets: Sequence[int] = (-1, 1)) -> DepthDataset:

@@ -144,23 +144,30 @@ class BagSamples(DepthDataset):
     def __init__(self, paths: str | Path | Sequence[str | Path], *, height_m: float = DEFAULT_CAMERA_HEIGHT_M, pitch_rad: float = 0.0,
                  image_topic: str | None = None, camera_info_topic: str | None = None, lidar_topic: str | None = None,
                  lidar_to_camera: np.ndarray | None = None, max_lidar_offset_s: float = 0.1,
-                 use_projection: bool = False, span: tuple[int, int] | None = None):
+                 use_projection: bool = False, span: tuple[int, int] | None = None, lidar: bool = True,
+                 odom_topic: str | None = None):
+        """``lidar=False``: a camera-only bag (depth all NaN: for view synthesis). The camera's ego-motion
+        (:meth:`ego_motion`) comes from ``odom_topic`` where given, else from the bag's ``/tf``."""
         self.paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
         #: [start, stop) receive ns: only the images received in it (a fleet's shard), as in Replay
         self.span = span
         self.height_m, self.pitch_rad, self.use_projection = height_m, pitch_rad, use_projection
         self.lidar_to_camera, self.max_lidar_offset_s = lidar_to_camera, max_lidar_offset_s
         self.skipped: list[tuple[str, str]] = []
+        self.lidar, self.odom_topic, self._track = lidar, odom_topic, None
         with BagReader(self.paths) as reader:
+            self.topics = dict(reader.topics)
             self.image_topic = pick_topic(reader.topics, "image", image_topic)
             self.info_topic = pick_topic(reader.topics, "camera_info", camera_info_topic)
-            lidar = pick_topic(reader.topics, "lidar", lidar_topic)
+            if odom_topic and odom_topic not in reader.topics:
+                raise BagError(f"--odom-topic {odom_topic} is not in the bag; topics: {', '.join(sorted(reader.topics))}")
+            lidar_name = pick_topic(reader.topics, "lidar", lidar_topic) if lidar else None
             window = None if span is None else widen(span, SHARD_MARGIN_NS + int(max_lidar_offset_s * 1e9))
-            self.context = BagContext.read(reader, lidar, "/tf_static" if "/tf_static" in reader.topics else None,
+            self.context = BagContext.read(reader, lidar_name, "/tf_static" if "/tf_static" in reader.topics else None,
                                            window=window)
-        if not self.context.scans:
-            raise BagError(f"no readable {TYPES['lidar']} on {lidar}" + (f" ({self.context.errors[0]})"
-                                                                         if self.context.errors else ""))
+        if lidar and not self.context.scans:
+            raise BagError(f"no readable {TYPES['lidar']} on {lidar_name}" + (f" ({self.context.errors[0]})"
+                                                                              if self.context.errors else ""))
         # index pass: pairing, camera, scan and TF checks, without converting images or projecting scans
         self.names = []
         for pair in self._pairs():
@@ -192,6 +199,8 @@ class BagSamples(DepthDataset):
         image, encoding = image_to_array(pair.image)
         camera = frame_camera(pair.info, image.shape[1], image.shape[0], height_m=self.height_m,
                               pitch_rad=self.pitch_rad, use_projection=self.use_projection)
+        if not self.lidar:
+            return image, encoding, camera, None, None
         scan, offset_ms = self.context.nearest_scan(pair.stamp_ns)
         if abs(offset_ms) > self.max_lidar_offset_s * 1e3:
             raise InputError(f"nearest LiDAR scan is {offset_ms:.0f} ms away (max {self.max_lidar_offset_s * 1e3:.0f})")
@@ -206,11 +215,37 @@ class BagSamples(DepthDataset):
             if name not in wanted:
                 continue
             image, encoding, camera, scan, transform = self._parts(pair)
-            yield lidar_sample(name, np.ascontiguousarray(image_to_rgb8(image, encoding)), camera, scan.xyz, transform,
-                               pair.stamp_ns, {"camera": pair.image.header.frame_id, "lidar": scan.frame_id})
+            rgb = np.ascontiguousarray(image_to_rgb8(image, encoding))
+            if scan is None:  # camera only: no depth, the neighbours teach it
+                yield Sample(name, rgb, camera, np.full(rgb.shape[:2], np.nan, np.float32), pair.stamp_ns,
+                             frames={"camera": pair.image.header.frame_id, "lidar": ""})
+                continue
+            yield lidar_sample(name, rgb, camera, scan.xyz, transform, pair.stamp_ns,
+                               {"camera": pair.image.header.frame_id, "lidar": scan.frame_id})
 
     def __iter__(self) -> Iterator[Sample]:
         return self._stream()
+
+    def ego_motion(self):
+        """The camera's pose track at the frames' stamps: from ``odom_topic``, else ``/tf`` (with ``/tf_static``
+        down to the camera); None where the bag has neither. An unusable source raises EgoMotionError naming it."""
+        from .egomotion import TF_TOPIC, odometry_camera_track, read_dynamic_tf, tf_camera_track
+
+        if self._track is not None or not self.names:
+            return self._track
+        camera_frame = self._camera_frame()
+        with BagReader(self.paths) as reader:
+            if self.odom_topic:
+                self._track = odometry_camera_track(reader, self.odom_topic, self.context.tree, camera_frame)
+            elif TF_TOPIC in reader.topics:
+                self._track = tf_camera_track(read_dynamic_tf(reader), self.context.tree, camera_frame,
+                                              [int(n) for n in self.names])
+        return self._track
+
+    def _camera_frame(self) -> str:
+        for pair in self._pairs():
+            return pair.image.header.frame_id
+        return ""
 
     def load(self, name: str) -> Sample:
         for sample in self._stream():

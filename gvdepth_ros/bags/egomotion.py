@@ -1,0 +1,86 @@
+"""A bag's ego-motion as the camera's pose track (:class:`gvdepth_core.data.egomotion.PoseTrack`), from ``/tf`` (the
+dynamic chain above the camera, e.g. odom -> base_link, composed with ``/tf_static`` down to the optical frame) or
+from an odometry topic (nav_msgs/Odometry: the child frame's pose, then ``/tf_static`` to the camera).
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
+from gvdepth_core.geometry import rigid_transform
+
+from ..sync import stamp_to_ns
+from .io import BagReader
+from .tf import StaticTfTree, TfError
+
+#: the dynamic transforms topic
+TF_TOPIC = "/tf"
+
+
+def _pose(position, orientation) -> np.ndarray:
+    return rigid_transform((position.x, position.y, position.z), (orientation.x, orientation.y, orientation.z, orientation.w))
+
+
+def read_dynamic_tf(reader: BagReader, topic: str = TF_TOPIC) -> dict[tuple[str, str], PoseTrack]:
+    """Every dynamic edge (parent, child) of a bag's ``/tf`` as a track of ``T_parent_child`` by header stamp."""
+    edges: dict[tuple[str, str], dict[int, np.ndarray]] = {}
+    for item in reader.messages([topic]):
+        if item.message is None:
+            continue
+        for stamped in item.message.transforms:
+            t = stamped.transform
+            key = (stamped.header.frame_id.lstrip("/"), stamped.child_frame_id.lstrip("/"))
+            edges.setdefault(key, {})[stamp_to_ns(stamped.header.stamp)] = _pose(t.translation, t.rotation)
+    return {key: PoseTrack(tuple(sorted(poses)), tuple(poses[s] for s in sorted(poses)), f"{topic} {key[0]} -> {key[1]}")
+            for key, poses in edges.items()}
+
+
+def tf_camera_track(dynamic: dict[tuple[str, str], PoseTrack], static: StaticTfTree, camera_frame: str,
+                    stamps_ns: Sequence[int]) -> PoseTrack:
+    """``world_from_camera`` at each image stamp: from the camera up through the static transforms to the first
+    frame a dynamic edge moves, then up the dynamic chain to its root (the world: odom, map, ...)."""
+    camera_frame = camera_frame.lstrip("/")
+    parent_of = {child: (parent, track) for (parent, child), track in dynamic.items()}
+    moved, mount = (camera_frame, np.eye(4)) if camera_frame in parent_of else (None, None)
+    for frame in (f for f in static.frames if f in parent_of and moved is None):
+        try:
+            moved, mount = frame, static.lookup(frame, camera_frame)  # T_moved_camera
+        except TfError:
+            continue
+    if moved is None:
+        raise EgoMotionError(f"{TF_TOPIC} moves no frame that /tf_static connects to {camera_frame!r} (it moves: "
+                             f"{', '.join(sorted(parent_of)) or 'nothing'})")
+    poses = []
+    for stamp in stamps_ns:
+        pose, frame, seen = mount, moved, set()
+        while frame in parent_of and frame not in seen:
+            seen.add(frame)
+            parent, track = parent_of[frame]
+            pose = track.at(stamp) @ pose
+            frame = parent
+        poses.append(pose)
+    return PoseTrack(tuple(int(s) for s in stamps_ns), tuple(poses), f"{TF_TOPIC} ({frame} -> {camera_frame})")
+
+
+def odometry_camera_track(reader: BagReader, topic: str, static: StaticTfTree, camera_frame: str) -> PoseTrack:
+    """``world_from_camera`` from nav_msgs/Odometry on ``topic``: its pose of ``child_frame_id`` in its header frame,
+    times the static mount of the camera on that child frame."""
+    stamps, poses, child = [], [], None
+    for item in reader.messages([topic]):
+        if item.message is None:
+            continue
+        msg = item.message
+        child = child or msg.child_frame_id.lstrip("/")
+        stamps.append(stamp_to_ns(msg.header.stamp))
+        poses.append(_pose(msg.pose.pose.position, msg.pose.pose.orientation))
+    if not stamps:
+        raise EgoMotionError(f"{topic}: no readable odometry message")
+    try:
+        mount = static.lookup(child, camera_frame) if child else np.eye(4)
+    except TfError as err:
+        raise EgoMotionError(f"{topic} gives the pose of {child!r}, but {err}") from err
+    order = np.argsort(stamps, kind="stable")
+    unique = [i for k, i in enumerate(order) if k == 0 or stamps[i] != stamps[order[k - 1]]]
+    return PoseTrack(tuple(stamps[i] for i in unique), tuple(poses[i] @ mount for i in unique), f"odometry {topic}")
