@@ -39,7 +39,7 @@ def evaluation_summary(per_frame: list[dict[str, Any]], board: ScoreBoard) -> di
     return {"frames_total": len(per_frame), "frames_scored": len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "metrics": board.mean_metrics([{c: f[c] for c in CUES if f.get(c)} for f in scored]),
             "depth_bins": board.depth_bins(), "uncertainty": board.uncertainty(), "regions": board.region_table(),
-            "video": video_summary(scored), "per_frame": per_frame}
+            "video": video_summary(per_frame), "per_frame": per_frame}  # video: camera-only frames too
 
 
 def evaluate(predictor: Predictor, dataset: DepthDataset, *, garg_crop: bool = False, min_depth_m: float = 1e-3,

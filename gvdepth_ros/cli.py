@@ -25,6 +25,7 @@ EXAMPLES = {
     "convert": "gvdepth convert kitti-object:../shared/data/kitti_object out/kitti.mcap",
     "train": "gvdepth train --config configs/smoke.yaml  |  gvdepth train --bag drive.mcap --params mine.yaml "
              "--frames 0:400 --steps 300",
+    "adapt": "gvdepth adapt robot.mcap --params params/mine.yaml --out-dir out/adapt",
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
 }
 
@@ -356,6 +357,41 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_adapt(args: argparse.Namespace) -> int:
+    """Adapt the bundled model to a camera-only bag (view synthesis with the bag's ego-motion), report on its later
+    frames."""
+    import gvdepth_ros.bags  # noqa: F401  (registers the bag format)
+    from gvdepth_core.adapt import AdaptError, adapt
+    from gvdepth_core.data.egomotion import EgoMotionError
+    from gvdepth_core.training import build_dataset
+
+    from .bags.egomotion import TF_TOPIC
+    from .bags.frames import BagError
+
+    spec = {**bag_spec(args.bags, _settings(args), args.frames), "lidar": False, "odom_topic": args.odom_topic,
+            "image_topic": args.image_topic, "camera_info_topic": args.camera_info_topic}
+    try:
+        frames = build_dataset(spec)
+        track = frames.ego_motion()
+    except (BagError, EgoMotionError) as err:
+        raise SystemExit(f"gvdepth adapt: {err}") from err
+    if track is None:
+        topics = ", ".join(sorted(getattr(getattr(frames, "dataset", frames), "topics", {}))) or "none"
+        raise SystemExit(f"gvdepth adapt: {', '.join(args.bags)} has no ego-motion: no {TF_TOPIC} (a TF chain from "
+                         "odom or map down to the camera's frame) and no --odom-topic (nav_msgs/Odometry with /tf_static "
+                         f"from its child frame to the camera); its topics: {topics}")
+    try:
+        result = adapt(spec, len(frames), args.out_dir, steps=args.steps, share=args.adapt_share)
+    except AdaptError as err:
+        raise SystemExit(f"gvdepth adapt: {err}") from err
+    before, after = result.report["before"], result.report["after"]
+    print(f"photometric error on frames {result.report['report_frames'][0]}-{result.report['report_frames'][1]}: "
+          f"{before.get('photometric', float('nan')):.4f} -> {after.get('photometric', float('nan')):.4f} "
+          f"(TAE {before.get('tae', float('nan')):.4f} -> {after.get('tae', float('nan')):.4f})")
+    print(f"checkpoint: {result.checkpoint}\ncard: {result.card}")
+    return 0
+
+
 def bag_spec(bags: list[str], settings, frames: str | None) -> dict:
     """The training-config data entry of ``bags``, with the camera settings (h, θ, intrinsics source) the node
     would use (a params file from `gvdepth calibrate --write-params`, or flags)."""
@@ -403,10 +439,21 @@ def cmd_make_sample_bag(args: argparse.Namespace) -> int:
 def cmd_convert(args: argparse.Namespace) -> int:
     from gvdepth_ros.bags.convert import write_samples
 
+    import numpy as np
+
     dataset = frame_range(open_dataset(args.source), args.frames)
+    track, mount = None, None
+    if args.tf:
+        track = dataset.ego_motion()
+        if track is None:
+            raise SystemExit(f"gvdepth convert --tf: {args.source} records no ego-motion (KITTI raw needs oxts/)")
+        reader = getattr(dataset, "dataset", dataset)  # a frame range's reader
+        if hasattr(reader, "camera_from_imu"):
+            mount = np.linalg.inv(reader.camera_from_imu())
     bar, update = _progress(len(dataset), "frame")
     count = write_samples(dataset, args.output, args.storage, progress=update,
-                          pitch_change=getattr(dataset, "pitch_change", None))
+                          pitch_change=getattr(dataset, "pitch_change", None), lidar=not args.no_lidar,
+                          ego_motion=track, camera_mount=mount)
     bar.close()
     print(f"wrote {count} frames to {args.output} ({args.storage})")
     return 0
@@ -552,6 +599,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = dataset_command("convert", "a dataset to a bag (Image, CameraInfo, PointCloud2, /tf_static)")
     p.add_argument("output", help="output bag (a folder for rosbag2, a .bag file for rosbag1)")
     p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3", "rosbag1"))
+    p.add_argument("--no-lidar", action="store_true", help="leave the LiDAR out: a camera-only bag")
+    p.add_argument("--tf", action="store_true", help="write the dataset's ego-motion (KITTI raw: OXTS) as /tf "
+                                                     "odom -> base_link, with base_link -> camera on /tf_static")
     p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("train", help="train a model from a YAML config", epilog=f"example: {EXAMPLES['train']}")
@@ -572,6 +622,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="override the config's steps")
     p.add_argument("--out-dir", help="override the config's out_dir")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("adapt", help="adapt the bundled model to a camera-only bag (no LiDAR: view synthesis with the "
+                                     "bag's ego-motion)", epilog=f"example: {EXAMPLES['adapt']}")
+    p.add_argument("bags", nargs="+", help="bags with Image + CameraInfo and ego-motion (/tf with /tf_static, or "
+                                           "--odom-topic); read as one recording")
+    camera_options(p)
+    p.add_argument("--out-dir", default="out/adapt", help="where last.pt, MODEL_CARD.md and adapt.json go "
+                                                          "(default: %(default)s)")
+    p.add_argument("--odom-topic", help="nav_msgs/Odometry for the ego-motion (default: the bag's /tf)")
+    p.add_argument("--image-topic")
+    p.add_argument("--camera-info-topic")
+    p.add_argument("--frames", metavar="FIRST:LAST", help="use these frames only")
+    p.add_argument("--steps", type=int, default=200, help="adaptation steps (default: %(default)s; ~3 s each here)")
+    p.add_argument("--adapt-share", type=float, default=0.8, help="the first share of the frames adapted on; the rest "
+                                                                   "is reported on (default: %(default)s)")
+    p.set_defaults(func=cmd_adapt)
 
     p = sub.add_parser("evaluate", help="score a checkpoint on a dataset", epilog=f"example: {EXAMPLES['evaluate']}")
     model_options(p)

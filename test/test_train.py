@@ -91,12 +91,20 @@ def test_resume_continues_from_the_saved_step_and_weights(tmp_path):
 def test_a_resumed_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path):
     """Optimizer, schedule, random state and data order all continue: 2 + 2 steps give the 4-step run's weights."""
     data = [{"format": "synthetic", "preset": "kitti", "count": 4, "width": 96}]
-    run = dict(steps=4, data=data, flip=True, photometric={}, checkpoint_every=4)
+    # an init whose architecture differs from the defaults in fields the config does not name (as v2's does)
+    from gvdepth_core.checkpoint import save_checkpoint
+    from gvdepth_core.model import build_model
+
+    torch.manual_seed(1)
+    init = save_checkpoint(tmp_path / "init.pt", build_model(backbone="tiny", encoder_weights=None, focal_canonical=500.0,
+                                                             max_depth_m=150.0))
+    run = dict(steps=4, data=data, flip=True, photometric={}, checkpoint_every=4, init=str(init), model={})
     whole = train(config(tmp_path, **run, out_dir=str(tmp_path / "whole")), progress=False)
     part = train(config(tmp_path, **run, out_dir=str(tmp_path / "part")), progress=False, stop_at_step=2)
     assert part.step == 2 and read_checkpoint(part.checkpoint)["extra"]["step"] == 2  # saved where it stopped
     resumed = train(config(tmp_path, **run, out_dir=str(tmp_path / "part")), resume=part.checkpoint, progress=False)
-    assert resumed.step == 4
+    assert resumed.step == 4 and resumed.model.config == whole.model.config
+    assert resumed.model.config.focal_canonical == 500.0
     for name, value in whole.model.state_dict().items():
         assert torch.equal(value, resumed.model.state_dict()[name]), name
     with pytest.raises(ValueError, match="differs from the run it resumes in lr"):

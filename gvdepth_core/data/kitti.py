@@ -165,14 +165,18 @@ class KittiRaw(DepthDataset):
         """The camera's OXTS track (``oxts/data/*.txt`` and the date's ``calib_imu_to_velo.txt``), or None where the
         drive has no ``oxts/``."""
         if self._track is None and (self.drive / "oxts" / "data").is_dir():
-            from .egomotion import oxts_camera_track, read_kitti_transform
+            from .egomotion import oxts_camera_track
 
-            velo_from_imu = read_kitti_transform(self.calib_dir / "calib_imu_to_velo.txt")
             files = sorted((self.drive / "oxts" / "data").glob("*.txt"))
             stamps = [self._stamps[i] if i < len(self._stamps) else (i + 1) * 100_000_000 for i in range(len(files))]
-            self._track = oxts_camera_track(self.drive / "oxts" / "data", self.calib.velo_to_camera() @ velo_from_imu,
-                                            stamps)
+            self._track = oxts_camera_track(self.drive / "oxts" / "data", self.camera_from_imu(), stamps)
         return self._track
+
+    def camera_from_imu(self) -> np.ndarray:
+        """4x4 from the OXTS IMU frame to camera 2's optical frame (the date's ``calib_imu_to_velo.txt``)."""
+        from .egomotion import read_kitti_transform
+
+        return self.calib.velo_to_camera() @ read_kitti_transform(self.calib_dir / "calib_imu_to_velo.txt")
 
     def _read_stamps(self, path: Path) -> list[int]:
         if not path.is_file():

@@ -142,6 +142,30 @@ def bundled_recipe() -> TrainConfig:
     return TrainConfig.from_dict(recipe)
 
 
+#: the self-supervised terms an adaptation adds to the recipe (Monodepth2's smoothness weight)
+ADAPT_LOSS_WEIGHTS = {"photo": 1.0, "smooth": 0.001}
+
+
+def adapt_config(recipe: TrainConfig, video: dict[str, Any], steps: int = 200, out_dir: str = "out/adapt") -> TrainConfig:
+    """``recipe`` turned into a LiDAR-free adaptation of the bundled model to a camera's video: the data entry
+    ``video`` (a camera-only bag with ego-motion and ``video`` offsets) at the recipe's real-frame share, beside its
+    synthetic frames (they keep the sky and the metric LiDAR terms alive), view synthesis added to its losses, a
+    gentle schedule, one checkpoint at the end."""
+    from dataclasses import replace
+
+    from ..checkpoint import bundled_checkpoint
+
+    if "video" not in video:
+        raise ValueError(f"adapt: the data entry {video} has no 'video' offsets")
+    share = sum(float(d.get("weight", 1.0)) for d in recipe.data if d["format"] != "synthetic")
+    synthetic = [d for d in recipe.data if d["format"] == "synthetic"]
+    bundled = bundled_checkpoint()
+    return replace(recipe, data=[{**video, "weight": share or 1.0}] + synthetic, init=str(bundled) if bundled else None,
+                   model={}, out_dir=out_dir, copy_paste=None, validation=[], steps=int(steps), lr=5e-5, lr_end=1e-6,
+                   loss_weights={**recipe.loss_weights, **ADAPT_LOSS_WEIGHTS}, checkpoint_every=int(steps),
+                   state_precision="full", threads=2)
+
+
 def resumed_config(path: str | Path) -> TrainConfig:
     """The config of the run whose state ``path`` holds (it travels in every checkpoint the loop writes)."""
     recipe = (read_checkpoint(path).get("extra") or {}).get("train_config")

@@ -18,7 +18,8 @@ import numpy as np
 import torch
 
 from .. import geometry
-from ..checkpoint import checkpoint_layout_prior, checkpoint_model_config, float_state, read_checkpoint, save_checkpoint
+from ..checkpoint import (checkpoint_layout_prior, checkpoint_model_config, checkpoint_recommended_gate, float_state,
+                          read_checkpoint, save_checkpoint)
 from ..model import GVDepthModel, ModelConfig
 from ..model.widen import needs_widening, widened
 from .config import TrainConfig
@@ -56,7 +57,11 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     init = read_checkpoint(cfg.init) if cfg.init and not resume else None
-    model = GVDepthModel(ModelConfig.from_dict({**checkpoint_model_config(init), **cfg.model} if init else cfg.model))
+    resumed = read_checkpoint(resume) if resume else None
+    # the architecture of the run: its init's (or, resumed, its own checkpoint's) with the config's model keys on top;
+    # fields the config leaves out (focal_canonical, max_depth_m, ...) must come from there, not from the defaults
+    source = resumed if resumed is not None else init
+    model = GVDepthModel(ModelConfig.from_dict({**checkpoint_model_config(source), **cfg.model} if source else cfg.model))
     model.resolution = cfg.band()
     if init is not None:
         init_config = ModelConfig.from_dict(checkpoint_model_config(init))
@@ -74,10 +79,9 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     groups = [{"params": encoder, "lr_scale": cfg.encoder_lr_scale},
               {"params": [p for p in model.parameters() if id(p) not in encoder_ids], "lr_scale": 1.0}]
     optimizer = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step, resumed, curve, trained_s = 0, None, [], 0.0
+    step, curve, trained_s = 0, [], 0.0
     rng = np.random.default_rng([cfg.seed, rank, step])  # each rank sees other samples
     if resume:
-        resumed = read_checkpoint(resume)
         check_resumable(cfg, resumed, resume)
         _load_weights(model, resumed, resume)
         model.layout_prior = checkpoint_layout_prior(resumed, resume)
@@ -100,7 +104,10 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
                             [float(spec.get("weight", 1.0)) for spec in cfg.data],
                             label_real_sky if cfg.real_sky else None)
     if rank == 0 and not resume:
-        model.layout_prior = _layout_prior(samples)
+        # the run's own real frames give its layout prior; a run without LiDAR frames (a camera-only adaptation)
+        # keeps its init's. The init's recommended σ/D gate carries over (bench/model_card.py --gate re-derives it)
+        model.layout_prior = _layout_prior(samples) or (checkpoint_layout_prior(init, cfg.init) if init else None)
+        model.recommended_gate = checkpoint_recommended_gate(init, cfg.init) if init else None
     bank = object_bank(samples) if cfg.copy_paste is not None else None
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -256,7 +263,10 @@ def _layout_prior(samples: CachedSamples):
     from ..layout_prior import LayoutPrior
 
     real = [i for i, (dataset, _) in enumerate(samples.index) if dataset.format_name != "synthetic"]
-    return LayoutPrior.fit(samples[i] for i in real) if real else None
+    try:
+        return LayoutPrior.fit(samples[i] for i in real) if real else None
+    except ValueError:  # recorded frames without depth (camera only)
+        return None
 
 
 def _load_weights(model: GVDepthModel, data: dict[str, Any], path: str | Path) -> None:

@@ -232,7 +232,8 @@ class BagWriter:
                    stamp_ns)
 
     def static_transform(self, topic: str, parent: str, child: str, transform: np.ndarray, stamp_ns: int) -> None:
-        """A tf2_msgs/TFMessage with one transform that maps ``child`` points into ``parent``."""
+        """A tf2_msgs/TFMessage with one transform that maps ``child`` points into ``parent`` (on /tf_static, or on
+        /tf for a moving frame, one message per stamp)."""
         T = self._type
         x, y, z, w = quaternion_from_matrix(transform[:3, :3])
         t = transform[:3, 3]
@@ -244,13 +245,17 @@ class BagWriter:
         self.write(topic, "tf2_msgs/msg/TFMessage", T("tf2_msgs/msg/TFMessage")(transforms=[stamped]), stamp_ns)
 
     def odometry(self, topic: str, pitch_nose_up_rad: float, stamp_ns: int, frame_id: str = "odom",
-                 child_frame_id: str = "base_link") -> None:
-        """nav_msgs/Odometry with a pure-pitch orientation (REP-103: rotation about +y is nose down)."""
+                 child_frame_id: str = "base_link", pose: np.ndarray | None = None) -> None:
+        """nav_msgs/Odometry with a pure-pitch orientation (REP-103: rotation about +y is nose down), or with the
+        full 4x4 ``pose`` of ``child_frame_id`` in ``frame_id`` where given."""
         T = self._type
-        half = -pitch_nose_up_rad / 2.0
-        pose = T("geometry_msgs/msg/Pose")(position=T("geometry_msgs/msg/Point")(x=0.0, y=0.0, z=0.0),
-                                           orientation=T("geometry_msgs/msg/Quaternion")(x=0.0, y=math.sin(half), z=0.0,
-                                                                                         w=math.cos(half)))
+        if pose is None:
+            half = -pitch_nose_up_rad / 2.0
+            position, (qx, qy, qz, qw) = (0.0, 0.0, 0.0), (0.0, math.sin(half), 0.0, math.cos(half))
+        else:
+            position, (qx, qy, qz, qw) = tuple(float(v) for v in pose[:3, 3]), quaternion_from_matrix(pose[:3, :3])
+        pose = T("geometry_msgs/msg/Pose")(position=T("geometry_msgs/msg/Point")(x=position[0], y=position[1], z=position[2]),
+                                           orientation=T("geometry_msgs/msg/Quaternion")(x=qx, y=qy, z=qz, w=qw))
         zero = T("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0)
         msg = T("nav_msgs/msg/Odometry")(
             header=self.header(stamp_ns, frame_id), child_frame_id=child_frame_id,
