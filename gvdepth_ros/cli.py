@@ -493,8 +493,9 @@ def node_options(p: argparse.ArgumentParser, names: tuple[str, ...]) -> None:
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
                            help=f"{spec.description} (node default: {spec.default})")
         else:
+            default = f"{spec.default:g}" if isinstance(spec.default, float) else repr(spec.default)
             p.add_argument(flag, type=spec.kind, metavar=spec.kind.__name__.upper(),
-                           help=f"{spec.description} (node default: {spec.default:g})")
+                           help=f"{spec.description.replace('%', '%%')} (node default: {default})")
 
 
 def camera_options(p: argparse.ArgumentParser, odometry: bool = False) -> None:
@@ -574,6 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs (several bags: a folder "
                                        "with one output bag per input bag)")
     node_options(p, ("depth_max_relative_uncertainty",))  # the output bag's depth; scoring stays ungated
+    node_options(p, ("scan_min_height", "scan_max_height", "scan_angle_increment", "scan_range_min", "scan_range_max",
+                     "scan_frame_id"))  # the output bag's obstacle scan and its score
     p.set_defaults(func=cmd_replay)
 
     def dataset_command(name: str, help: str, many: bool = False) -> argparse.ArgumentParser:

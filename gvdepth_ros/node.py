@@ -345,15 +345,18 @@ class DepthPipeline:
         with self._workers.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
                 self._depth_pubs["depth"].publish(depth)
-            # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms
+            # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms; and from
+            # the image's stamp (ROS time), what the depth's consumer sees
             latency_ms = (time.perf_counter() - ready) * 1000.0
+            stamp_latency_ms = (self.get_clock().now().nanoseconds - stamp) / 1e6
             points_gate = applied_gate(s.points_max_relative_uncertainty, predictor.recommended_gate)
             self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
-                              points_gate, want_preview, want_scan, latency_ms))
+                              points_gate, want_preview, want_scan, latency_ms, stamp_latency_ms))
 
     def _publish_outputs(self) -> None:
         while (job := self._outbox.get()) is not None:
-            msg, pred, array, encoding, s, topics, want_points, points_gate, want_preview, want_scan, latency_ms = job
+            (msg, pred, array, encoding, s, topics, want_points, points_gate, want_preview, want_scan, latency_ms,
+             stamp_latency_ms) = job
             try:
                 for topic in topics:
                     self._depth_pubs[topic].publish(image_bytes(msg.header, depth_topic_map(pred, topic), "32FC1"))
@@ -367,7 +370,7 @@ class DepthPipeline:
             except Exception as err:  # counted like any failed frame; the next one is published as usual
                 self._drop("publish_error", f"{type(err).__name__}: {err}")
                 continue
-            self.stats.frame_out(pred.inference_ms, latency_ms)
+            self.stats.frame_out(pred.inference_ms, latency_ms, stamp_latency_ms)
 
     @staticmethod
     def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings,

@@ -136,7 +136,11 @@ TOOL_CASES = {"camera_height": (1.7, 2.1, "height_m"), "camera_pitch": (-0.01, 0
               "use_projection_matrix": (True, False, "use_projection"), "odometry_timeout": (0.8, 0.2, "odometry_timeout_s"),
               "odometry_rest_pitch": (0.03, -0.04, "odometry_rest_pitch"),
               "odometry_rest_from_first": (False, True, None), "odometry_max_pitch_change": (0.1, 0.3, "odometry_max_pitch_change"),
-              "sync_slop": (0.01, 0.05, "sync_slop"), "depth_max_relative_uncertainty": (0.3, 0.5, "depth_max_relative_uncertainty")}
+              "sync_slop": (0.01, 0.05, "sync_slop"), "depth_max_relative_uncertainty": (0.3, 0.5, "depth_max_relative_uncertainty"),
+              # the obstacle scan's settings: ReplayOptions.scan (a ScanConfig) and scan_frame_id
+              "scan_min_height": (0.3, 0.25, None), "scan_max_height": (2.5, 1.5, None),
+              "scan_angle_increment": (0.005, 0.01, None), "scan_range_min": (0.5, 0.4, None),
+              "scan_range_max": (30.0, 50.0, None), "scan_frame_id": ("ground", "base_scan", "scan_frame_id")}
 
 
 def flag_args(name: str, value) -> list[str]:
