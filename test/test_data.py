@@ -148,3 +148,33 @@ def test_each_reader_recognises_its_own_folder_layout_and_no_other(tmp_path, kit
         assert found is reader and len(reader(root)) > 0, folder
         assert [cls for cls in (KittiObject, KittiRaw, DDADScene) if cls.recognise(folder) is not None] == [reader]
     assert recognise_folder(tmp_path) is None
+
+
+def test_kitti_raw_tracklets_label_the_city_drive_where_its_lidar_sees_them(kitti_city_drive, tmp_path):
+    """tracklet_labels.xml (3D boxes in the LiDAR frame) as image boxes: a van's box holds LiDAR returns at about
+    its bottom centre's depth; the boxes feed copy-paste like kitti-object's labels."""
+    from gvdepth_core.data.kitti import KittiRaw
+    from gvdepth_core.training.copy_paste import cut_objects
+
+    drive = KittiRaw(kitti_city_drive, tracklets=True)
+    assert KittiRaw(kitti_city_drive)[0].boxes is None  # opt-in: a run's data do not change under it
+    vans = 0
+    for index in (0, 30, 60, 95):
+        sample = drive[index]
+        assert sample.boxes and all(0 <= b.truncated < 1 for b in sample.boxes)
+        for box in sample.boxes:
+            left, top, right, bottom = box.box
+            assert 0 <= left < right <= sample.camera.width - 1 and 0 <= top < bottom <= sample.camera.height - 1
+            if box.kind == "Van" and box.truncated == 0:
+                patch = sample.depth[int(top):int(bottom) + 1, int(left):int(right) + 1]
+                assert abs(np.nanmedian(patch) - box.depth_m) < 2.5, (index, box)
+                vans += 1
+    assert vans >= 4
+    assert cut_objects(drive[30])  # objects to paste
+    import shutil
+
+    for sub, name in (("image_02/data", "0000000000.png"), ("velodyne_points/data", "0000000000.bin")):
+        (tmp_path / sub).mkdir(parents=True)
+        shutil.copy(kitti_city_drive / sub / name, tmp_path / sub / name)
+    with pytest.raises(FileNotFoundError, match="tracklet_labels.xml"):
+        KittiRaw(tmp_path, tracklets=True, calib_dir=kitti_city_drive.parent)

@@ -135,6 +135,65 @@ def read_label(path: str | Path) -> list[ObjectBox]:
     return boxes
 
 
+#: tracklet classes (KITTI raw ``tracklet_labels.xml``) as label_2 names
+TRACKLET_CLASSES = {"Person (sitting)": "Person_sitting", "Person_sitting": "Person_sitting"}
+
+
+def read_tracklets(path: str | Path) -> dict[int, list[tuple[str, np.ndarray, np.ndarray, int]]]:
+    """A drive's ``tracklet_labels.xml`` by frame: (class, 8 box corners [8, 3] in the LiDAR frame, the box's bottom
+    centre [3], occlusion) per labelled object, for the classes that stand on the ground (:data:`LABELLED_OBJECTS`).
+    Poses are the bottom centre (tx, ty, tz) and yaw rz, as the KITTI raw devkit reads them."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise ValueError(f"{path}: not a tracklet file: {err}") from err
+    frames: dict[int, list] = {}
+    for item in root.iter("item"):
+        kind = item.findtext("objectType")
+        if kind is None:  # a pose entry, not a tracklet
+            continue
+        kind = TRACKLET_CLASSES.get(kind, kind)
+        if kind not in LABELLED_OBJECTS:
+            continue
+        h, w, l = (float(item.findtext(k)) for k in ("h", "w", "l"))
+        first = int(item.findtext("first_frame"))
+        x = np.array([l, l, -l, -l, l, l, -l, -l]) / 2
+        y = np.array([w, -w, -w, w, w, -w, -w, w]) / 2
+        z = np.array([0, 0, 0, 0, h, h, h, h], float)
+        poses = item.find("poses")
+        for offset, pose in enumerate(p for p in poses.iter("item") if p.find("tx") is not None):
+            t = np.array([float(pose.findtext(k)) for k in ("tx", "ty", "tz")])
+            yaw = float(pose.findtext("rz"))
+            rotation = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+            corners = (rotation @ np.stack([x, y, z])).T + t
+            frames.setdefault(first + offset, []).append((kind, corners, t, int(pose.findtext("occlusion") or 0)))
+    return frames
+
+
+def tracklet_boxes(objects, velo_to_camera: np.ndarray, camera: Camera) -> list[ObjectBox]:
+    """The image boxes of a frame's tracklets (:func:`read_tracklets`): the projected corners' extent clipped to the
+    image, the bottom centre's depth, and the share of the projected box outside the image as its truncation.
+    Objects behind the camera or wholly outside the image are left out."""
+    from ..geometry import project_points, transform_points
+
+    boxes = []
+    for kind, corners, bottom, occlusion in objects:
+        u, v, z = project_points(transform_points(velo_to_camera, corners), camera)
+        if (z <= 0.5).any():
+            continue
+        full = (u.min(), v.min(), u.max(), v.max())
+        clipped = (max(full[0], 0.0), max(full[1], 0.0), min(full[2], camera.width - 1.0), min(full[3], camera.height - 1.0))
+        if clipped[2] <= clipped[0] or clipped[3] <= clipped[1]:
+            continue
+        area = (full[2] - full[0]) * (full[3] - full[1])
+        inside = (clipped[2] - clipped[0]) * (clipped[3] - clipped[1])
+        depth = float(transform_points(velo_to_camera, bottom[None])[0, 2])
+        boxes.append(ObjectBox(kind, tuple(float(c) for c in clipped), depth, float(1.0 - inside / area), occlusion))
+    return boxes
+
+
 class KittiRaw(DepthDataset):
     """One synced KITTI raw drive (``<date>_drive_<n>_sync/`` with ``image_02/data`` and
     ``velodyne_points/data``), calibrated from the ``calib_*.txt`` of its date folder (the drive's parent)."""
@@ -146,7 +205,9 @@ class KittiRaw(DepthDataset):
         return folder if (folder / "image_02" / "data").is_dir() else None
 
     def __init__(self, drive: str | Path, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0,
-                 calib_dir: str | Path | None = None):
+                 calib_dir: str | Path | None = None, tracklets: bool = False):
+        """``tracklets``: label each frame with the drive's ``tracklet_labels.xml`` (``Sample.boxes``, as
+        kitti-object's label_2; what copy-paste cuts)."""
         drive = Path(drive)
         self.images, self.scans = drive / "image_02" / "data", drive / "velodyne_points" / "data"
         for folder in (self.images, self.scans):
@@ -160,6 +221,12 @@ class KittiRaw(DepthDataset):
         self._stamps = self._read_stamps(drive / "image_02" / "timestamps.txt")
         self.drive, self.calib_dir = drive, Path(calib_dir or drive.parent)
         self._track = None
+        self._tracklets = None
+        if tracklets:
+            path = drive / "tracklet_labels.xml"
+            if not path.is_file():
+                raise FileNotFoundError(f"tracklets: {path} is missing")
+            self._tracklets = read_tracklets(path)
 
     def ego_motion(self):
         """The camera's OXTS track (``oxts/data/*.txt`` and the date's ``calib_imu_to_velo.txt``), or None where the
@@ -199,5 +266,8 @@ class KittiRaw(DepthDataset):
         camera = self.calib.camera(bgr.shape[1], bgr.shape[0], self.height_m, self.pitch_rad)
         index = int(name)
         stamp = self._stamps[index] if index < len(self._stamps) else (index + 1) * 100_000_000
-        return lidar_sample(name, bgr[..., ::-1].copy(), camera, read_velodyne(self.scans / f"{name}.bin"),
-                            self.calib.velo_to_camera(), stamp, {"camera": "camera2_optical", "lidar": "velodyne"})
+        sample = lidar_sample(name, bgr[..., ::-1].copy(), camera, read_velodyne(self.scans / f"{name}.bin"),
+                              self.calib.velo_to_camera(), stamp, {"camera": "camera2_optical", "lidar": "velodyne"})
+        if self._tracklets is not None:
+            sample.boxes = tracklet_boxes(self._tracklets.get(index, []), self.calib.velo_to_camera(), camera)
+        return sample
