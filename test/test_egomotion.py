@@ -110,3 +110,45 @@ def test_oxts_motion_warps_the_lidar_depth_onto_the_next_frame(kitti_city_drive)
     scaled = {k: error(np.vstack([np.hstack([source.source_from_target[:3, :3], k * source.source_from_target[:3, 3:]]),
                                   [[0, 0, 0, 1]]])) for k in (0.5, 0.75, 1.0, 1.5)}
     assert min(scaled, key=scaled.get) in (0.75, 1.0), scaled
+
+
+def _short_drive(drive, frames):
+    """A KITTI raw drive of a few of ``drive``'s frames (links), timestamps kept."""
+    import tempfile
+    from pathlib import Path
+
+    root = Path(tempfile.mkdtemp()) / drive.name
+    for sub, ext in (("image_02/data", "png"), ("velodyne_points/data", "bin")):
+        (root / sub).mkdir(parents=True)
+        for i in frames:
+            (root / sub / f"{i:010d}.{ext}").symlink_to(drive / sub / f"{i:010d}.{ext}")
+    (root / "image_02" / "timestamps.txt").symlink_to(drive / "image_02" / "timestamps.txt")
+    return root
+
+
+def test_lidar_scan_registration_agrees_with_oxts_on_the_city_drive(kitti_city_drive):
+    """Point-to-plane ICP of consecutive scans, for drives without OXTS: within 6 cm and 0.2° of the OXTS motion a
+    frame (the car moves ~0.4 m), and the track it builds warps like the OXTS one."""
+    from gvdepth_core.data.base import FrameRange
+    from gvdepth_core.data.egomotion import register_scans
+    from gvdepth_core.data.kitti import KittiRaw, read_velodyne
+
+    drive = KittiRaw(kitti_city_drive)
+    oxts = drive.ego_motion()
+    camera_from_lidar = drive.calib.velo_to_camera()
+    for i in (20, 70):
+        previous, current = (read_velodyne(drive.scans / f"{drive.names[j]}.bin") for j in (i, i + 1))
+        lidar_motion, residual = register_scans(current, previous)
+        motion = camera_from_lidar @ lidar_motion @ np.linalg.inv(camera_from_lidar)
+        expected = oxts.motion(drive._stamp(drive.names[i + 1]), drive._stamp(drive.names[i]))
+        assert np.linalg.norm(motion[:3, 3] - expected[:3, 3]) < 0.06 and residual < 0.05
+        cos = (np.trace(motion[:3, :3].T @ expected[:3, :3]) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 0.2
+    short = _short_drive(kitti_city_drive, range(40, 43))  # a whole drive registers ~3 s a pair
+    registered = KittiRaw(short, ego_motion="lidar", calib_dir=kitti_city_drive.parent)
+    video = VideoFrames(registered, (1,))
+    assert "ICP" in video.track.source and len(video[0].sources) == 1
+    np.testing.assert_allclose(video[0].sources[0].source_from_target[:3, 3],
+                               oxts.motion(drive._stamp("0000000040"), drive._stamp("0000000041"))[:3, 3], atol=0.06)
+    with pytest.raises(ValueError, match="ego_motion"):
+        KittiRaw(kitti_city_drive, ego_motion="gps")

@@ -142,3 +142,81 @@ def oxts_camera_track(oxts_dir: str | Path, camera_from_imu: np.ndarray, stamps_
     imu_from_camera = np.linalg.inv(camera_from_imu)
     poses = [p @ imu_from_camera for p in oxts_imu_poses([read_oxts(f) for f in files])]
     return PoseTrack(tuple(int(s) for s in stamps_ns), tuple(poses), f"OXTS {oxts_dir}")
+
+
+# ---- LiDAR scan registration (a drive with neither OXTS nor odometry) -----------------------------------------------
+class _Neighbours:
+    """Nearest neighbours in a fixed cloud (cv2's FLANN k-d trees, built once: no SciPy here)."""
+
+    def __init__(self, reference: np.ndarray):
+        import cv2
+
+        self._data = np.ascontiguousarray(reference, np.float32)  # FLANN keeps a pointer to it
+        self._index = cv2.flann_Index(self._data, {"algorithm": 1, "trees": 4})
+
+    def query(self, points: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Indices [N, k] of each point's k nearest neighbours and their squared distances."""
+        indices, distances = self._index.knnSearch(np.ascontiguousarray(points, np.float32), k, params={"checks": 32})
+        return indices.astype(np.int64), distances
+
+
+def _normals(points: np.ndarray, tree: _Neighbours, k: int = 10) -> np.ndarray:
+    """Unit surface normals of a cloud [N, 3] from its k nearest neighbours (the covariance's least eigenvector)."""
+    neighbours, _ = tree.query(points, k)
+    local = points[neighbours] - points[neighbours].mean(axis=1, keepdims=True)
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
+    return vectors[:, :, 0]
+
+
+def register_scans(source: np.ndarray, target: np.ndarray, initial: np.ndarray | None = None, iterations: int = 20,
+                   max_distance_m: float = 1.0, max_range_m: float = 40.0, source_points: int = 6000) -> tuple[np.ndarray, float]:
+    """``target_from_source`` (4x4) aligning scan ``source`` onto scan ``target`` (both [N, >=3], one sensor frame) by
+    point-to-plane ICP, and the RMS point-to-plane residual (m) of the inliers. Points beyond ``max_range_m`` and
+    pairs farther apart than ``max_distance_m`` (shrinking to a fifth of it) are left out; ``source_points`` of the
+    source's points (evenly spaced) are aligned onto the whole target."""
+    def near(cloud):
+        cloud = np.asarray(cloud, np.float64)[:, :3]
+        return cloud[np.linalg.norm(cloud, axis=1) < max_range_m]
+    src, tgt = near(source), near(target)
+    src = src[:: max(1, len(src) // source_points)]
+    if len(src) < 100 or len(tgt) < 100:
+        raise EgoMotionError(f"scan registration needs at least 100 points within {max_range_m:g} m per scan")
+    tree = _Neighbours(tgt)
+    normals = _normals(tgt, tree)
+    transform = np.eye(4) if initial is None else np.asarray(initial, np.float64).copy()
+    residual = math.nan
+    for i in range(iterations):
+        gate = max_distance_m * (1.0 - 0.8 * i / max(iterations - 1, 1))
+        moved = src @ transform[:3, :3].T + transform[:3, 3]
+        index, distance = tree.query(moved)
+        keep = distance[:, 0] < gate * gate
+        if keep.sum() < 50:
+            raise EgoMotionError("scan registration lost its correspondences (the scans do not overlap)")
+        p, q, n = moved[keep], tgt[index[keep, 0]], normals[index[keep, 0]]
+        a = np.hstack([np.cross(p, n), n])  # linearised: (p + ω×p + t - q)·n = 0
+        b = -np.einsum("ij,ij->i", p - q, n)
+        step, *_ = np.linalg.lstsq(a, b, rcond=None)
+        wx, wy, wz, tx, ty, tz = step
+        rotation = rigid_transform([0, 0, 0], [wx / 2, wy / 2, wz / 2, 1.0])[:3, :3]
+        delta = np.eye(4)
+        delta[:3, :3], delta[:3, 3] = rotation, [tx, ty, tz]
+        transform = delta @ transform
+        residual = float(np.sqrt(np.mean((a @ step - b) ** 2)))
+        if np.linalg.norm(step) < 1e-6:
+            break
+    return transform, residual
+
+
+def lidar_camera_track(scans: Sequence[np.ndarray], lidar_to_camera: np.ndarray, stamps_ns: Sequence[int]) -> PoseTrack:
+    """The camera's track from consecutive LiDAR scans registered to each other (each pair started from the previous
+    pair's motion: a constant-velocity guess), in the first camera's frame."""
+    if len(scans) != len(stamps_ns) or len(scans) < 2:
+        raise EgoMotionError(f"scan registration needs 2 or more scans, one per stamp ({len(scans)} for {len(stamps_ns)})")
+    camera_from_lidar = np.asarray(lidar_to_camera, np.float64)
+    lidar_from_camera = np.linalg.inv(camera_from_lidar)
+    poses, guess = [np.eye(4)], np.eye(4)
+    for previous, current in zip(scans, scans[1:]):
+        previous_from_current, _ = register_scans(current, previous, guess)  # lidar_{t-1} from lidar_t
+        guess = previous_from_current
+        poses.append(poses[-1] @ camera_from_lidar @ previous_from_current @ lidar_from_camera)
+    return PoseTrack(tuple(int(s) for s in stamps_ns), tuple(poses), "LiDAR scan registration (point-to-plane ICP)")

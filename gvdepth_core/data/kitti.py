@@ -205,9 +205,14 @@ class KittiRaw(DepthDataset):
         return folder if (folder / "image_02" / "data").is_dir() else None
 
     def __init__(self, drive: str | Path, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0,
-                 calib_dir: str | Path | None = None, tracklets: bool = False):
+                 calib_dir: str | Path | None = None, tracklets: bool = False, ego_motion: str = "oxts"):
         """``tracklets``: label each frame with the drive's ``tracklet_labels.xml`` (``Sample.boxes``, as
-        kitti-object's label_2; what copy-paste cuts)."""
+        kitti-object's label_2; what copy-paste cuts). ``ego_motion``: ``oxts`` (the drive's ``oxts/``, where it has
+        one), ``lidar`` (consecutive scans registered by point-to-plane ICP, ~3 s a pair here: for a drive without
+        OXTS) or ``none``."""
+        if ego_motion not in ("oxts", "lidar", "none"):
+            raise ValueError(f"ego_motion must be oxts, lidar or none, got {ego_motion!r}")
+        self.ego_motion_source = ego_motion
         drive = Path(drive)
         self.images, self.scans = drive / "image_02" / "data", drive / "velodyne_points" / "data"
         for folder in (self.images, self.scans):
@@ -228,10 +233,19 @@ class KittiRaw(DepthDataset):
                 raise FileNotFoundError(f"tracklets: {path} is missing")
             self._tracklets = read_tracklets(path)
 
+    def _stamp(self, name: str) -> int:
+        index = int(name)
+        return self._stamps[index] if index < len(self._stamps) else (index + 1) * 100_000_000
+
     def ego_motion(self):
-        """The camera's OXTS track (``oxts/data/*.txt`` and the date's ``calib_imu_to_velo.txt``), or None where the
-        drive has no ``oxts/``."""
-        if self._track is None and (self.drive / "oxts" / "data").is_dir():
+        """The camera's track: OXTS (``oxts/data/*.txt`` and the date's ``calib_imu_to_velo.txt``; None where the drive
+        has no ``oxts/``) or LiDAR scan registration, as ``ego_motion`` says."""
+        if self._track is None and self.ego_motion_source == "lidar":
+            from .egomotion import lidar_camera_track
+
+            self._track = lidar_camera_track([read_velodyne(self.scans / f"{n}.bin") for n in self.names],
+                                             self.calib.velo_to_camera(), [self._stamp(n) for n in self.names])
+        if self._track is None and self.ego_motion_source == "oxts" and (self.drive / "oxts" / "data").is_dir():
             from .egomotion import oxts_camera_track
 
             files = sorted((self.drive / "oxts" / "data").glob("*.txt"))
@@ -264,8 +278,7 @@ class KittiRaw(DepthDataset):
         if bgr is None:
             raise OSError(f"cannot read {self.images / name}.png")
         camera = self.calib.camera(bgr.shape[1], bgr.shape[0], self.height_m, self.pitch_rad)
-        index = int(name)
-        stamp = self._stamps[index] if index < len(self._stamps) else (index + 1) * 100_000_000
+        index, stamp = int(name), self._stamp(name)
         sample = lidar_sample(name, bgr[..., ::-1].copy(), camera, read_velodyne(self.scans / f"{name}.bin"),
                               self.calib.velo_to_camera(), stamp, {"camera": "camera2_optical", "lidar": "velodyne"})
         if self._tracklets is not None:
