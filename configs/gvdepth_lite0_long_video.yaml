@@ -1,7 +1,9 @@
 # Issue 23: the long, resumable run. v2's recipe (configs/gvdepth_lite0_kitti_wide_mixed.yaml) fine-tuned from the
 # bundled v2 with the city drive 0005 added: its LiDAR on frames 0-89 and view synthesis from its neighbours
 # (t-1, t+1, OXTS ego-motion: photometric SSIM + L1, per-pixel minimum, auto-masking, edge-aware smoothness), the
-# signal that reaches above the LiDAR's top row. Frames 90-109 of that drive are never trained on (validation).
+# signal that reaches above the LiDAR's top row, applied there only (photo_region: above_lidar: where the LiDAR
+# looks, it teaches; the 300-step probe with the photometric term on every pixel lost on every held-out set,
+# docs/results/video_probe.md). Frames 90-109 of that drive are never trained on (validation).
 # 6000 steps at 1 thread is about 6 h of this CPU, across sessions:
 #   gvdepth train --config configs/gvdepth_lite0_long_video.yaml --for-minutes 100       # the first session
 #   gvdepth train --resume runs/gvdepth_lite0_long_video/state.pt --for-minutes 100      # every later one
@@ -36,6 +38,7 @@ steps: 6000
 lr: 1.0e-4
 lr_end: 1.0e-6
 loss_weights: {silog: 1.0, unc: 0.5, con: 0.1, sky: 1.0, obstacle: 1.0, ground: 2.0, photo: 1.0, smooth: 0.001}
+photo_region: above_lidar
 obstacle_height_m: 0.3
 checkpoint_every: 100
 state_precision: compact

@@ -461,3 +461,16 @@ def test_video_frames_train_with_the_photometric_terms_and_flips_keep_the_motion
     assert error(source.source_from_target) < 0.8 * error(np.eye(4))
     with pytest.raises(ValueError, match="loss_weights"):
         config(tmp_path, loss_weights={"photometric": 1.0})
+    # photo_region: above_lidar keeps the photometric term to the rows above the scan's top row
+    from gvdepth_core.sky import scan_top_row
+    from gvdepth_core.training.data import CachedSamples, build_dataset, micro_batch
+
+    samples = CachedSamples([build_dataset(spec)])
+    views = dict(height_range=(64, 64), crop_range=(1.0, 1.0), batch_size=1, loss_weights={"silog": 1.0, "photo": 1.0})
+    everywhere = micro_batch(samples, config(tmp_path, **views), np.random.default_rng(0))
+    above = micro_batch(samples, config(tmp_path, photo_region="above_lidar", **views), np.random.default_rng(0))
+    top = scan_top_row(np.isfinite(above.gt[0, 0].numpy()))
+    keep = above.video[0].keep[0, 0].numpy()
+    assert everywhere.video[0].keep.all() and keep[:int(top)].all() and not keep[int(np.ceil(top)):].any()
+    with pytest.raises(ValueError, match="photo_region"):
+        config(tmp_path, photo_region="sky")

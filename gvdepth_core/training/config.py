@@ -68,6 +68,9 @@ class TrainConfig:
     #: per real LiDAR sample, the probability of painting a labelled sky over the top of the image that no return
     #: describes (:func:`~gvdepth_core.sky.replace_sky`); 0 for never
     sky_replacement: float = 0.0
+    #: where the ``photo`` loss applies on frames with LiDAR: ``all`` pixels, or ``above_lidar`` (the rows above the
+    #: scan's top row, which no return supervises; frames without LiDAR are taught everywhere either way)
+    photo_region: str = "all"
     #: held-out sets (data entries, with an optional ``name``) scored every ``validate_every`` steps: the learning
     #: curve, kept in the checkpoint (so it survives a resume) and in ``out_dir/curve.jsonl``
     validation: list[dict[str, Any]] = field(default_factory=list)
@@ -106,6 +109,8 @@ class TrainConfig:
             raise ValueError(f"need 0 < ground_band_m < obstacle_height_m, got {cfg.ground_band_m}, {cfg.obstacle_height_m}")
         if not 0.0 <= cfg.sky_replacement <= 1.0:
             raise ValueError(f"sky_replacement must be a probability in [0, 1], got {cfg.sky_replacement}")
+        if cfg.photo_region not in ("all", "above_lidar"):
+            raise ValueError(f"photo_region must be all or above_lidar, got {cfg.photo_region!r}")
         if cfg.state_precision not in ("full", "compact"):
             raise ValueError(f"state_precision must be full or compact, got {cfg.state_precision!r}")
         if cfg.validate_every < 1 or cfg.checkpoint_every < 1:

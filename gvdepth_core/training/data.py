@@ -11,7 +11,7 @@ import torch
 
 from ..data import open_format
 from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
-from ..sky import replace_sky
+from ..sky import replace_sky, scan_top_row
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view, source_at_view_scale, view_of
 from .config import TrainConfig
 from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
@@ -156,8 +156,12 @@ def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generat
                 image, camera = source_at_view_scale(source, first)
                 sources.append((torch.from_numpy(image.transpose(2, 0, 1))[None], camera.tensor()[None],
                                 torch.from_numpy(source.source_from_target).float()[None]))
+            keep = view_of(first, unchanged)
+            returned = np.isfinite(first.depth) & (first.depth > 0)
+            if cfg.photo_region == "above_lidar" and returned.any():  # LiDAR teaches the rest
+                keep &= (np.arange(keep.shape[0]) < scan_top_row(returned))[:, None]
             video.append(VideoTarget(b, torch.from_numpy(first.image.transpose(2, 0, 1).copy())[None], first.camera.tensor()[None],
-                                     torch.from_numpy(view_of(first, unchanged))[None, None], sources))
+                                     torch.from_numpy(keep)[None, None], sources))
         if colour is not None:
             first.image, second.image = photometric(first.image, colour, rng), photometric(second.image, colour, rng)
         grid, overlap = consistency_grid(first, second)
