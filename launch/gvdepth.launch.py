@@ -8,7 +8,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler, SetEnvironmentVariable
 from launch.conditions import IfCondition, UnlessCondition
 from launch.events import matches_action
-from launch.substitutions import AndSubstitution, LaunchConfiguration, PathJoinSubstitution
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
@@ -44,7 +44,8 @@ def generate_launch_description():
                               ("odom", LaunchConfiguration("odom"))])
     plain = Node(executable="gvdepth_node", condition=UnlessCondition(use_lifecycle), **common)
     managed = LifecycleNode(executable="gvdepth_lifecycle_node", condition=IfCondition(use_lifecycle), **common)
-    autostart = AndSubstitution(use_lifecycle, LaunchConfiguration("autostart"))
+    autostart = PythonExpression(["'", use_lifecycle, "'.lower() == 'true' and '", LaunchConfiguration("autostart"),
+                                  "'.lower() == 'true'"])
     configure = EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(managed),
                                             transition_id=Transition.TRANSITION_CONFIGURE),
                           condition=IfCondition(autostart))
