@@ -96,8 +96,9 @@ def test_a_resumed_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path):
     from gvdepth_core.model import build_model
 
     torch.manual_seed(1)
-    init = save_checkpoint(tmp_path / "init.pt", build_model(backbone="tiny", encoder_weights=None, focal_canonical=500.0,
-                                                             max_depth_m=150.0))
+    init_model = build_model(backbone="tiny", encoder_weights=None, focal_canonical=500.0, max_depth_m=150.0)
+    init_model.recommended_gate = 0.3
+    init = save_checkpoint(tmp_path / "init.pt", init_model)
     run = dict(steps=4, data=data, flip=True, photometric={}, checkpoint_every=4, init=str(init), model={})
     whole = train(config(tmp_path, **run, out_dir=str(tmp_path / "whole")), progress=False)
     part = train(config(tmp_path, **run, out_dir=str(tmp_path / "part")), progress=False, stop_at_step=2)
@@ -105,6 +106,7 @@ def test_a_resumed_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path):
     resumed = train(config(tmp_path, **run, out_dir=str(tmp_path / "part")), resume=part.checkpoint, progress=False)
     assert resumed.step == 4 and resumed.model.config == whole.model.config
     assert resumed.model.config.focal_canonical == 500.0
+    assert resumed.model.recommended_gate == whole.model.recommended_gate == 0.3  # the init's gate carries over
     for name, value in whole.model.state_dict().items():
         assert torch.equal(value, resumed.model.state_dict()[name]), name
     with pytest.raises(ValueError, match="differs from the run it resumes in lr"):

@@ -85,6 +85,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         check_resumable(cfg, resumed, resume)
         _load_weights(model, resumed, resume)
         model.layout_prior = checkpoint_layout_prior(resumed, resume)
+        model.recommended_gate = checkpoint_recommended_gate(resumed, resume)
         optimizer.load_state_dict(resumed["extra"]["optimizer"])
         step = int(resumed["extra"]["step"])
         curve = list(resumed["extra"].get("curve", []))
