@@ -4,11 +4,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import torch
+from typing import TYPE_CHECKING
 
 from . import __version__
-from .model import GVDepthModel, ModelConfig
 from .resolution import ResolutionBand
+
+if TYPE_CHECKING:  # torch and the model load on first use: the cached-graph inference path needs neither
+    from .model import GVDepthModel
 
 FORMAT = "gvdepth-checkpoint"
 FORMAT_VERSION = 1
@@ -43,6 +45,8 @@ def save_checkpoint(path: str | Path, model: GVDepthModel, *, half: bool = False
     """Write ``model`` with its config and resolution band (``resolution``, else the model's own).
     ``half`` stores float weights as fp16 (for the bundled model); ``extra`` holds training state (optimizer,
     step, ...) and metadata."""
+    import torch
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
@@ -59,6 +63,8 @@ def save_checkpoint(path: str | Path, model: GVDepthModel, *, half: bool = False
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The checkpoint's contents, validated for format and version (weights not yet applied)."""
+    import torch
+
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
@@ -80,6 +86,8 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
     ``expect`` optionally names config values the caller needs (e.g. ``{"representation": "fusion"}``);
     a mismatch, or weights that do not fit the described architecture, raise :class:`CheckpointError`.
     """
+    from .model import GVDepthModel, ModelConfig
+
     data = read_checkpoint(path)
     try:
         config = ModelConfig.from_dict(checkpoint_model_config(data))

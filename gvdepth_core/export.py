@@ -9,10 +9,14 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
-import torch
+from typing import TYPE_CHECKING
 
 from . import DEFAULT_CAMERA_HEIGHT_M
-from .model import OUTPUT_NAMES, GVDepthModel, OnnxWrapper
+
+if TYPE_CHECKING:
+    import torch
+
+    from .model import GVDepthModel
 
 ONNX_OPSET = 17
 ONNX_INPUTS = ("image", "camera")
@@ -26,6 +30,8 @@ def export_onnx(model: GVDepthModel, path: str | Path | None = None, *, sample_h
     (fx, fy, cx, cy, height_m, pitch_rad); B, H and W are dynamic. Outputs: :data:`OUTPUT_NAMES`.
     The sample size only traces the graph; padding to the encoder stride is computed in the graph.
     """
+    from .model import OUTPUT_NAMES, OnnxWrapper
+
     return export_graph(OnnxWrapper(model), OUTPUT_NAMES, path, sample_height=sample_height, sample_width=sample_width)
 
 
@@ -37,6 +43,8 @@ def export_graph(module: torch.nn.Module, output_names: tuple[str, ...], path: s
     # flag, which would leave a wrapped eval-mode model training (BatchNorm on batch statistics).
     modes = [(m, m.training) for m in module.modules()]
     module.eval()
+    import torch
+
     image = torch.rand(1, 3, sample_height, sample_width)
     camera = torch.tensor([[sample_width * 1.1, sample_width * 1.1, sample_width / 2, sample_height / 2, DEFAULT_CAMERA_HEIGHT_M, -0.01]])
     dynamic = {"image": {0: "batch", 2: "height", 3: "width"}, "camera": {0: "batch"}}
@@ -78,6 +86,7 @@ def graph_key(module: torch.nn.Module, output_names: tuple[str, ...], *settings:
     and the torch / onnx / onnxruntime versions."""
     import onnx
     import onnxruntime
+    import torch
 
     digest = hashlib.blake2b(digest_size=16)
     state = module.state_dict()
@@ -91,6 +100,70 @@ def graph_key(module: torch.nn.Module, output_names: tuple[str, ...], *settings:
     digest.update(repr((output_names, settings, ONNX_OPSET, torch.__version__, onnx.__version__,
                         onnxruntime.__version__)).encode())
     return digest.hexdigest()
+
+
+def checkpoint_graph_key(checkpoint: str | Path, *settings: object) -> str:
+    """What the predictor's graph of a checkpoint file depends on, known without torch: the file's bytes, the code
+    that builds the graph, ``settings`` and the installed torch / onnx / onnxruntime versions (read from the
+    package metadata, not imported)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "none"
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(Path(checkpoint).read_bytes())
+    here = Path(__file__).resolve().parent
+    for source in _GRAPH_SOURCES + ("model/graph.py",):
+        digest.update((here / source).read_bytes())
+    digest.update(repr((settings, ONNX_OPSET, installed("torch"), installed("onnx"), installed("onnxruntime"))).encode())
+    return "checkpoint-" + digest.hexdigest()
+
+
+def cached_checkpoint_graph(checkpoint: str | Path, max_depth_m: float, load: Callable[[bytes], object],
+                            directory: Path | None = None) -> tuple[object, dict] | None:
+    """``load(graph bytes)`` of the predictor's exported graph of ``checkpoint`` and the facts it needs beside it
+    (resolution band, σ/D gate, layout prior), from the cache; None when not kept yet, or when the kept graph does
+    not load (with a log line: the caller exports it again). What lets a start skip torch."""
+    import json
+
+    path = Path(checkpoint)
+    if not path.is_file():
+        return None
+    base = (directory or cache_dir()) / checkpoint_graph_key(path, "maps", float(max_depth_m))
+    try:
+        graph, facts = base.with_suffix(".onnx").read_bytes(), json.loads(base.with_suffix(".json").read_text())
+    except (OSError, ValueError):
+        return None
+    try:
+        return load(graph), facts
+    except Exception as err:  # onnxruntime raises its own types for a truncated or corrupt graph
+        _log.warning("cached ONNX graph %s does not load (%s); exporting it again", base.with_suffix(".onnx"), err)
+        return None
+
+
+def keep_checkpoint_graph(checkpoint: str | Path, max_depth_m: float, graph: bytes, model: GVDepthModel,
+                          directory: Path | None = None) -> None:
+    """Keep ``graph`` (the predictor's graph of ``model``, loaded from ``checkpoint``) under the checkpoint's key, with
+    the model's facts, for :func:`cached_checkpoint_graph`; a cache that cannot be written is skipped with a log line."""
+    import json
+
+    directory = directory or cache_dir()
+    base = directory / checkpoint_graph_key(checkpoint, "maps", float(max_depth_m))
+    band, prior = model.resolution, getattr(model, "layout_prior", None)
+    facts = {"resolution": {**band.to_dict(), "source": band.source} if band is not None else None,
+             "recommended_gate": getattr(model, "recommended_gate", None),
+             "layout_prior": prior.to_dict() if prior is not None else None}
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        for suffix, data in ((".onnx", graph), (".json", json.dumps(facts).encode())):
+            partial = base.with_suffix(f".{os.getpid()}.partial")
+            partial.write_bytes(data)
+            partial.replace(base.with_suffix(suffix))  # atomic; the .json last, so a reader never sees facts alone
+    except OSError as err:
+        _log.warning("cannot keep the exported ONNX graph in %s (%s)", directory, err)
 
 
 def cached_graph(module: torch.nn.Module, output_names: tuple[str, ...], load: Callable[[bytes], object],

@@ -14,20 +14,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
+from typing import TYPE_CHECKING, Any
+
 import cv2
 import numpy as np
-import torch
 
-from .checkpoint import load_checkpoint
-from .geometry import Camera
-from .model import GVDepthModel
-from .resolution import InferenceHeight, network_size
+from .camera import Camera
+from .resolution import InferenceHeight, ResolutionBand, network_size
+
+if TYPE_CHECKING:  # torch loads only where a model runs in it or a graph is exported: a cached graph needs neither
+    from .model import GVDepthModel
 
 #: Image encodings :meth:`Predictor.predict` accepts (sensor_msgs/Image names). 16-bit mono is scaled
 #: by 1/65535; cameras that put 12 bits in a 16-bit container should be rescaled by the caller.
 SUPPORTED_ENCODINGS = ("rgb8", "bgr8", "mono8", "mono16")
 BACKENDS = ("torch", "onnxruntime")
-#: Maps resampled back to the input resolution, in this order.
+#: Maps resampled back to the input resolution, in this order (the graph's outputs: model/graph.py).
 PREDICTION_MAPS = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")
 DEPTH_MAPS = ("depth", "depth_focal", "depth_vertical")
 MAX_IMAGE_PIXELS = 8192 * 8192
@@ -188,31 +190,6 @@ def image_to_rgb8(image: np.ndarray, encoding: str) -> np.ndarray:
     return np.repeat(mono.reshape(mono.shape[0], mono.shape[1], 1), 3, axis=2)
 
 
-class PredictionGraph(torch.nn.Module):
-    """What a Predictor runs: the model's :data:`PREDICTION_MAPS` as one [B, 5, H, W] output, NaN where a
-    value is not in (0, upper]: ``max_depth_m`` for depths, the float32 maximum for Σ (non-finite fails
-    both comparisons).
-
-    Masking in the graph (onnxruntime or torch) leaves predict() one array and no per-map numpy work. In the
-    node every numpy call retakes the GIL, which the publisher thread holds through each ~1 ms DDS write:
-    with a thread holding the GIL in 0.7 ms slices, predict() took 37% longer with masking in numpy per
-    map, 25% with one stacked array. The canonical maps are not outputs, so onnxruntime skips their
-    upsampling.
-    """
-
-    def __init__(self, model: GVDepthModel, max_depth_m: float):
-        super().__init__()
-        self.model = model
-        upper = [max_depth_m if name in DEPTH_MAPS else float(np.finfo(np.float32).max) for name in PREDICTION_MAPS]
-        self.register_buffer("upper", torch.tensor(upper, dtype=torch.float32).view(1, -1, 1, 1), persistent=False)
-
-    def forward(self, image: torch.Tensor, camera: torch.Tensor) -> torch.Tensor:
-        out = self.model(image, camera)
-        maps = torch.cat([out[name] for name in PREDICTION_MAPS], dim=1)
-        # invalid at the network's resolution stays invalid (NaN) through the bilinear upsampling to the input
-        return maps.masked_fill(~((maps > 0) & (maps <= self.upper)), math.nan)
-
-
 class Predictor:
     """Runs a GVDepth model on single frames.
 
@@ -234,43 +211,97 @@ class Predictor:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if device not in ("cpu", "cuda"):
             raise ValueError(f"device must be cpu or cuda, got {device!r}")
-        if device == "cuda" and not torch.cuda.is_available():
-            raise RuntimeError("device=cuda was asked for, but torch sees no CUDA device")
+        if device == "cuda":
+            import torch
+
+            if not torch.cuda.is_available():
+                raise RuntimeError("device=cuda was asked for, but torch sees no CUDA device")
         #: the requested height (resolved per image by :meth:`inference_camera`)
         self.inference_height = InferenceHeight.parse(inference_height)
-        self.model = load_checkpoint(model) if isinstance(model, (str, Path)) else model.eval()
         self.backend, self.device = backend, device
-        #: the model's resolution band (None for a model that records none)
-        self.band = self.model.resolution
-        #: the layout prior of the model's real training frames, the baseline of the region tables (None: none)
-        self.layout_prior = getattr(self.model, "layout_prior", None)
-        #: the σ/D gate the model recommends (None: none); gate.applied_gate resolves the settings' -1 to it
-        self.recommended_gate = getattr(self.model, "recommended_gate", None)
         #: set (once) when the network first runs at a height outside the model's training band
         self.out_of_band: str | None = None
         self._warn = warn or _log.warning
         self.max_depth_m = float(max_depth_m)
         self.threads = threads
+        self._layout_prior: Any = None
+        self._layout_prior_data: dict | None = None
+        self.model: GVDepthModel | None = None
+        self._graph = None
+        self._session = None
+        cached = None
+        if backend == "onnxruntime" and device == "cpu" and isinstance(model, (str, Path)):
+            from .export import cached_checkpoint_graph
+
+            cached = cached_checkpoint_graph(model, self.max_depth_m, self._make_session)  # no torch, once exported
+        if cached is not None:
+            self._session, facts = cached
+            band = facts.get("resolution")
+            self.band = ResolutionBand(tuple(band["train_heights"]), band["inference_height"], band["source"]) \
+                if band else None
+            self.recommended_gate = facts.get("recommended_gate")
+            self._layout_prior_data = facts.get("layout_prior")
+        else:
+            self._load(model)
         if threads is not None:
-            torch.set_num_threads(int(threads))
             limit_blas_threads(1)
-        self.model.to(device)
-        self._graph = PredictionGraph(self.model, self.max_depth_m).to(device).eval()
-        self._session = self._make_session() if backend == "onnxruntime" else None
 
-    def _make_session(self):
+    def _load(self, model: "GVDepthModel | str | Path") -> None:
+        """The model in torch: run there, or exported once (and cached by the checkpoint's bytes) for onnxruntime."""
+        import torch
+
+        from .checkpoint import load_checkpoint
+        from .model.graph import PredictionGraph
+
+        path = model if isinstance(model, (str, Path)) else None
+        self.model = load_checkpoint(model) if path is not None else model.eval()
+        #: the model's resolution band (None for a model that records none)
+        self.band = self.model.resolution
+        #: the σ/D gate the model recommends (None: none); gate.applied_gate resolves the settings' -1 to it
+        self.recommended_gate = getattr(self.model, "recommended_gate", None)
+        self._layout_prior = getattr(self.model, "layout_prior", None)
+        if self.threads is not None:
+            torch.set_num_threads(int(self.threads))
+        self.model.to(self.device)
+        self._graph = PredictionGraph(self.model, self.max_depth_m).to(self.device).eval()
+        if self.backend != "onnxruntime":
+            return
+        from .export import cached_graph, export_graph, keep_checkpoint_graph
+
+        if path is not None and self.device == "cpu":  # kept by the file's bytes, with the facts a later start needs
+            graph = export_graph(self._graph.cpu(), ("maps",))
+            keep_checkpoint_graph(path, self.max_depth_m, graph, self.model)
+        else:  # a model in memory: kept by its weights
+            graph = cached_graph(self._graph.cpu(), ("maps",), lambda data: data)
+        self._session = self._make_session(graph)
+
+    @property
+    def layout_prior(self):
+        """The layout prior of the model's real training frames, the baseline of the region tables (None: none)."""
+        if self._layout_prior is None and self._layout_prior_data:
+            from .layout_prior import LayoutPrior
+
+            self._layout_prior = LayoutPrior.from_dict(self._layout_prior_data)
+        return self._layout_prior
+
+    @layout_prior.setter
+    def layout_prior(self, prior) -> None:
+        self._layout_prior, self._layout_prior_data = prior, None
+
+    @property
+    def uses_torch(self) -> bool:
+        """Whether this predictor loaded the model in torch (False: a cached graph, torch never imported for it)."""
+        return self.model is not None
+
+    def _make_session(self, graph: bytes):
         import onnxruntime as ort
-
-        from .export import cached_graph
 
         options = ort.SessionOptions()
         if self.threads is not None:
             options.intra_op_num_threads = int(self.threads)
             options.inter_op_num_threads = 1
         providers = ["CUDAExecutionProvider", "CPUExecutionProvider"] if self.device == "cuda" else ["CPUExecutionProvider"]
-        # exported once per checkpoint, code and runtime versions, and kept on disk: a second start skips the export
-        return cached_graph(self._graph.cpu(), ("maps",),
-                            lambda graph: ort.InferenceSession(graph, options, providers=providers))
+        return ort.InferenceSession(graph, options, providers=providers)
 
     # ---------------------------------------------------------------------------------------------
     def inference_camera(self, camera: Camera) -> Camera:
@@ -288,11 +319,14 @@ class Predictor:
         """:class:`PredictionGraph`'s maps (5 x H x W float32, masked) for an RGB float image already at the
         camera's size."""
         image = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None])
-        cam = camera.tensor()[None]
         if self._session is not None:
-            return self._session.run(None, {"image": image, "camera": cam.numpy()})[0][0]
+            cam = np.array([[camera.fx, camera.fy, camera.cx, camera.cy, camera.height_m, camera.pitch_rad]], np.float32)
+            return self._session.run(None, {"image": image, "camera": cam})[0][0]
+        import torch
+
         with torch.inference_mode():
-            return self._graph(torch.from_numpy(image).to(self.device), cam.to(self.device))[0].float().cpu().numpy()
+            return self._graph(torch.from_numpy(image).to(self.device),
+                               camera.tensor()[None].to(self.device))[0].float().cpu().numpy()
 
     def predict(self, image: np.ndarray, camera: Camera, encoding: str = "rgb8") -> Prediction:
         """Depth and per-cue uncertainties for one image (see :data:`SUPPORTED_ENCODINGS`)."""
@@ -329,7 +363,11 @@ class PredictorSpec:
         found = self.checkpoint or bundled_checkpoint()
         return str(found) if found else None
 
-    def load_model(self, warn: Callable[[str], None] | None = None) -> GVDepthModel:
+    def load_model(self, warn: Callable[[str], None] | None = None) -> "GVDepthModel":
+        import torch
+
+        from .checkpoint import load_checkpoint
+
         checkpoint = self.resolved_checkpoint()
         if checkpoint:
             return load_checkpoint(checkpoint)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Camera
+from .camera import Camera
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from gvdepth_core.geometry import Camera, CameraError
+from gvdepth_core.camera import Camera, CameraError
 from gvdepth_core.predictor import InputError
 
 #: bytes per pixel and numpy dtype / channel count per sensor_msgs/Image encoding this package reads or writes.

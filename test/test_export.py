@@ -42,7 +42,8 @@ def test_the_exported_graph_is_cached_by_content_and_a_corrupt_cache_is_rebuilt(
     image = np.random.default_rng(0).integers(0, 256, (48, 160, 3), dtype=np.uint8)
     camera = Camera(150.0, 150.0, 80.0, 24.0, 160, 48, 1.65, 0.0)
     first = Predictor(tiny_checkpoint, backend="onnxruntime", inference_height=0).predict(image, camera).depth
-    [cached] = list((tmp_path / "cache").glob("*.onnx"))
+    [cached] = list((tmp_path / "cache").glob("*.onnx"))  # kept by the checkpoint's bytes, its facts beside it
+    assert cached.with_suffix(".json").is_file()
 
     def no_export(*args, **kwargs):
         raise AssertionError("exported again although the cache holds the graph")

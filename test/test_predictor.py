@@ -187,3 +187,33 @@ def test_fused_sigma_lies_below_both_cues_and_gating_masks_by_relative_uncertain
     assert 0.4 < kept.sum() / valid.sum() < 0.6
     assert (pred.relative_uncertainty[kept] <= threshold).all()
     np.testing.assert_array_equal(pred.gated_depth(0.0), pred.depth)
+
+
+def test_a_cached_graph_runs_without_importing_torch(tmp_path, tiny_checkpoint):
+    """Once a checkpoint's graph is exported, a new process predicts (and builds the node's modules) without
+    torch or timm, with the checkpoint's band and gate, and the same depth as the first start."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    script = f"""
+import json, sys
+import numpy as np
+import gvdepth_ros.node  # everything the node imports
+from gvdepth_core.camera import Camera
+from gvdepth_core.predictor import Predictor
+p = Predictor({str(tiny_checkpoint)!r}, backend="onnxruntime", inference_height=64)
+image = np.random.default_rng(0).integers(0, 256, (96, 320, 3), dtype=np.uint8)
+depth = p.predict(image, Camera(300.0, 300.0, 160.0, 48.0, 320, 96, 1.65, 0.0)).depth
+print(json.dumps({{"torch": "torch" in sys.modules, "timm": "timm" in sys.modules, "uses_torch": p.uses_torch,
+                  "band": list(p.band.train_heights) if p.band else None, "depth": float(np.nanmean(depth))}}))
+"""
+    env = {**os.environ, "GVDEPTH_CACHE_DIR": str(tmp_path / "cache")}
+    runs = [json.loads(subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                                      check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
+    first, second = runs
+    assert first["uses_torch"] and first["torch"]  # the first start exports the graph
+    assert not second["uses_torch"] and not second["torch"] and not second["timm"]
+    assert second["band"] == first["band"] and second["depth"] == pytest.approx(first["depth"], rel=1e-6)
+    assert len(list((tmp_path / "cache").glob("checkpoint-*.json"))) == 1
