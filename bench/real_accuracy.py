@@ -155,9 +155,9 @@ class ScanCheck:
     def __call__(self, sample, pred, mask) -> None:
         from gvdepth_core.scan import obstacle_scan, score_scan
 
-        published = pred.gated_depth(self.gate) if self.gate else pred.depth
+        published = pred.network_gated_depth(self.gate or 0.0)  # what the node reads
         reference = np.where(mask, sample.depth, np.nan)
-        self.tally.add(score_scan(obstacle_scan(published, sample.camera), obstacle_scan(reference, sample.camera)))
+        self.tally.add(score_scan(obstacle_scan(published, pred.network_camera), obstacle_scan(reference, sample.camera)))
 
 
 def region(row: dict[str, Any], name: str, cue: str, metric: str = "abs_rel") -> float:

@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
 #: the held-out stretches (later than every training frame of the long run and of v2)
 SETS = {"sfnd 60-76": (RAW / "2011_09_26_drive_sfnd_sync", 60, 76), "city 90-109": (RAW / "2011_09_26_drive_0005_sync", 90, 109)}
-STRIDES = (1, 2, 3, 4)
+STRIDES = (1, 2, 3)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,14 +52,14 @@ def main(argv: list[str] | None = None) -> int:
         set_tallies = {stride: ScanTally() for stride in STRIDES}
         for sample in tqdm(FrameRange(KittiRaw(drive), first, last), desc=name, unit="frame"):
             pred = predictor.predict(sample.image, sample.camera)
-            published = pred.gated_depth(gate) if gate else pred.depth
+            published = pred.network_gated_depth(gate or 0.0)  # what the node reads: the network's resolution
             reference = obstacle_scan(sample.depth, sample.camera, config)
             for stride in STRIDES:
-                score = score_scan(obstacle_scan(published, sample.camera, config, stride), reference)
+                score = score_scan(obstacle_scan(published, pred.network_camera, config, stride), reference)
                 set_tallies[stride].add(score)
                 tallies[stride].add(score)
             if timing_depth is None:
-                timing_depth, timing_camera = published, sample.camera
+                timing_depth, timing_camera = published, pred.network_camera
         per_set[name] = {stride: t.summary() for stride, t in set_tallies.items()}
     if timing_depth is None:
         print("no KITTI raw drive under ../shared/data: nothing to measure")
@@ -80,16 +80,17 @@ def main(argv: list[str] | None = None) -> int:
              f"at its default height and σ/D gate ({gate}); heights {config.min_height_m}-{config.max_height_m} m, "
              f"{np.degrees(config.angle_increment_rad):.2f}° bearings, to {config.range_max_m:g} m. Frames: "
              + ", ".join(f"{n} ({last - first + 1} frames)" for n, (_, first, last) in SETS.items())
-             + ", none trained on. Cost: median of "
-             f"{args.repeats} interleaved calls on one 1242×375 frame (numpy, one thread).", "",
+             + ", none trained on. The scan reads the published depth at the network's resolution "
+             f"({timing_camera.width}×{timing_camera.height} for a KITTI frame at 192 rows), as the node does. Cost: median "
+             f"of {args.repeats} interleaved calls on one frame (numpy, one thread).", "",
              "| stride (`scan_stride`) | ms per frame | near bearings | range A.Rel | missed | phantoms |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {r['stride']} | {r['ms_median']:.2f} | {r['near_bearings']} | {r['abs_rel']:.3f} | "
               f"{r['missed_share']:.1%} | {r['phantom_share']:.1%} |" for r in rows]
-    lines += ["", "Per set (stride 2, the node's default):", "", "| set | near bearings | range A.Rel | missed | phantoms |",
+    lines += ["", "Per set (stride 1, the node's default):", "", "| set | near bearings | range A.Rel | missed | phantoms |",
               "|---|---|---|---|---|"]
-    lines += [f"| {n} | {t[2]['near_bearings']} | {t[2]['abs_rel']:.3f} | {t[2]['missed_share']:.1%} | "
-              f"{t[2]['phantom_share']:.1%} |" for n, t in per_set.items()]
+    lines += [f"| {n} | {t[1]['near_bearings']} | {t[1]['abs_rel']:.3f} | {t[1]['missed_share']:.1%} | "
+              f"{t[1]['phantom_share']:.1%} |" for n, t in per_set.items()]
     out = Path(args.out)
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")

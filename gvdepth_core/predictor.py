@@ -143,6 +143,16 @@ class Prediction:
         with np.errstate(invalid="ignore"):
             return np.where(self.relative_uncertainty <= max_relative_uncertainty, self.depth, np.float32(np.nan))
 
+    def network_gated_depth(self, max_relative_uncertainty: float) -> np.ndarray:
+        """The fused depth at the network's resolution (``network_camera``), NaN where σ/D exceeds
+        ``max_relative_uncertainty`` (0 or less: ungated): what the obstacle scan reads, without resampling."""
+        depth = self._low["depth"]
+        if max_relative_uncertainty <= 0:
+            return depth
+        with np.errstate(invalid="ignore", divide="ignore"):
+            relative = fused_sigma(self._low["sigma_focal"], self._low["sigma_vertical"]) / depth
+            return np.where(relative <= max_relative_uncertainty, depth, np.float32(np.nan))
+
     depth = property(*_map_accessors("depth"))
     depth_focal = property(*_map_accessors("depth_focal"))
     depth_vertical = property(*_map_accessors("depth_vertical"))

@@ -351,12 +351,12 @@ class DepthPipeline:
             stamp_latency_ms = (self.get_clock().now().nanoseconds - stamp) / 1e6
             points_gate = applied_gate(s.points_max_relative_uncertainty, predictor.recommended_gate)
             self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
-                              points_gate, want_preview, want_scan, latency_ms, stamp_latency_ms))
+                              points_gate, want_preview, want_scan, gate, latency_ms, stamp_latency_ms))
 
     def _publish_outputs(self) -> None:
         while (job := self._outbox.get()) is not None:
-            (msg, pred, array, encoding, s, topics, want_points, points_gate, want_preview, want_scan, latency_ms,
-             stamp_latency_ms) = job
+            (msg, pred, array, encoding, s, topics, want_points, points_gate, want_preview, want_scan, depth_gate,
+             latency_ms, stamp_latency_ms) = job
             try:
                 for topic in topics:
                     self._depth_pubs[topic].publish(image_bytes(msg.header, depth_topic_map(pred, topic), "32FC1"))
@@ -366,7 +366,7 @@ class DepthPipeline:
                     preview = colorize_depth(pred.depth, max_depth=s.max_depth)
                     self._preview_pub.publish(image_bytes(msg.header, preview, "bgr8"))
                 if want_scan:
-                    self._publish_scan(msg, pred, s)
+                    self._publish_scan(msg, pred, s, depth_gate)
             except Exception as err:  # counted like any failed frame; the next one is published as usual
                 self._drop("publish_error", f"{type(err).__name__}: {err}")
                 continue
@@ -380,9 +380,10 @@ class DepthPipeline:
                                    organized=s.points_organized)
         return serialize_pointcloud2(msg.header, pointcloud2_fields(points, copy=False))
 
-    def _publish_scan(self, msg: Image, pred: Prediction, s: NodeSettings) -> None:
-        """``obstacle_scan`` from the published (gated) depth, in the ground frame under the camera, stamped as the
-        image; its frame's transform from the optical frame goes on /tf_static (once per frame name and pose)."""
+    def _publish_scan(self, msg: Image, pred: Prediction, s: NodeSettings, gate: float) -> None:
+        """``obstacle_scan`` from the published depth (gated as it is) at the network's resolution, in the ground frame
+        under the camera, stamped as the image; its frame's transform from the optical frame goes on /tf_static
+        (once per frame name and pose)."""
         frame = scan_frame_name(msg.header.frame_id, s.scan_frame_id)
         if self._tf_pub is not None:
             key = (frame, s.camera_height, s.camera_pitch)
@@ -393,7 +394,7 @@ class DepthPipeline:
                 self._scan_tf = f"{msg.header.frame_id} -> {frame} on /tf_static"
         if self._scan_pub.get_subscription_count() == 0:
             return
-        scan = obstacle_scan(pred.depth, pred.camera, scan_config(s), stride=s.scan_stride)
+        scan = obstacle_scan(pred.network_gated_depth(gate), pred.network_camera, scan_config(s), stride=s.scan_stride)
         out = LaserScan(**laser_scan_fields(scan))
         out.header.stamp, out.header.frame_id = msg.header.stamp, frame
         self._scan_pub.publish(out)

@@ -71,7 +71,8 @@ PARAMETERS: tuple[Spec, ...] = (
     Spec("scan_range_min", 0.3, "'obstacle_scan' range_min (m); nearer obstacles are -inf (REP-117)", 0.0, 10.0),
     Spec("scan_range_max", 40.0, "'obstacle_scan' range_max (m); a bearing with depth but no obstacle within it is "
          "+inf, one without valid depth NaN", 0.5, 1000.0),
-    Spec("scan_stride", 2, "'obstacle_scan' reads every n-th pixel in each direction", 1, 16),
+    Spec("scan_stride", 1, "'obstacle_scan' reads every n-th pixel in each direction of the network-resolution depth",
+         1, 16),
     Spec("scan_frame_id", "", "the scan's ground-aligned frame (x forward, z up, origin on the ground under the "
          "camera); empty = '<image frame_id>_ground'"),
     Spec("publish_scan_tf", True, "publish the optical frame -> scan frame transform on /tf_static (needs tf2_msgs; "

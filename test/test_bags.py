@@ -296,8 +296,10 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     camera = frame_camera(first_camera, first_camera.width, first_camera.height, height_m=1.65, pitch_rad=0.0)
     np.testing.assert_allclose(copied.lookup(optical, scans[0].header.frame_id), np.linalg.inv(ground_from_optical(camera)),
                                atol=1e-9)
-    expected = obstacle_scan(maps(tmp_path / "plain", "/gvdepth/depth")[0], camera)
-    np.testing.assert_array_equal(np.asarray(scans[0].ranges, np.float32), expected.ranges)
+    image = maps(tmp_path / "plain", "/camera/image")[0]  # the scan reads the network-resolution depth, as the node
+    pred = predictor.predict(image, camera)
+    expected = obstacle_scan(pred.network_gated_depth(0.0), pred.network_camera)
+    np.testing.assert_allclose(np.asarray(scans[0].ranges, np.float32), expected.ranges, rtol=1e-5)
     assert len(plain_clouds) == 2 and all(0 < len(g) < len(p) for p, g in zip(plain_clouds, gated_clouds))
     depth = maps(tmp_path / "plain", "/gvdepth/depth")[0]
     assert len(plain_clouds[0]) == int(np.isfinite(depth[::2, ::2]).sum())  # every 2nd pixel with a depth

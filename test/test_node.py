@@ -128,7 +128,8 @@ def test_kitti_frame_gives_every_output_with_the_input_header(ros, kitti_frame, 
     scan = peer.received["obstacle_scan"][0]
     assert scan.header.frame_id == "camera_optical_ground"
     assert (scan.header.stamp.sec, scan.header.stamp.nanosec) == (1_700_000_000, 123_456_789)
-    reference_scan = obstacle_scan(depth, camera.with_pose(height_m=1.65, pitch_rad=-0.01), ScanConfig(), stride=2)
+    gated = reference.network_gated_depth(0.0)  # the tiny model recommends no gate: the published depth is ungated
+    reference_scan = obstacle_scan(gated, reference.network_camera, ScanConfig())
     assert scan.angle_min == pytest.approx(reference_scan.angle_min) and scan.range_max == pytest.approx(40.0)
     np.testing.assert_allclose(np.asarray(scan.ranges), reference_scan.ranges, rtol=1e-5)
     # without tf2_msgs (rclpy's PyPI wheels) the node says the transform is the user's to publish

@@ -256,7 +256,7 @@ class Replay:
                                           self.predictor.layout_prior)
         # the scan the node would publish (gated depth) against the same scan of the LiDAR's returns
         gate = applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate)
-        published = obstacle_scan(depth_topic_map(pred, "depth", gate), camera, opts.scan)
+        published = obstacle_scan(pred.network_gated_depth(gate), pred.network_camera, opts.scan)
         self.board.scans.add(score_scan(published, obstacle_scan(np.where(mask, gt, np.nan), camera, opts.scan)))
 
     def _write_static_tf(self, writer: BagWriter) -> None:
@@ -282,7 +282,7 @@ class Replay:
         # the node's default points (every 2nd pixel, to 80 m), gated as the depth is
         writer.point_cloud(f"{OUTPUT_NAMESPACE}/{POINTS_TOPIC}", prediction_points(
             pred, array, encoding, max_relative_uncertainty=max_relative_uncertainty), stamp, frame)
-        scan = obstacle_scan(depth_topic_map(pred, "depth", max_relative_uncertainty), pred.camera, opts.scan)
+        scan = obstacle_scan(pred.network_gated_depth(max_relative_uncertainty), pred.network_camera, opts.scan)
         writer.laser_scan(f"{OUTPUT_NAMESPACE}/{SCAN_TOPIC}", scan, stamp, scan_frame_name(frame, opts.scan_frame_id))
 
     # ---- results --------------------------------------------------------------------------------------
