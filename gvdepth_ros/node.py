@@ -489,7 +489,26 @@ class LifecycleDepthNode(DepthPipeline, LifecycleNode):
         return self.on_cleanup(state)
 
 
+def limit_heap_growth() -> None:
+    """glibc's heap, set as a long-running multi-threaded process of megabyte arrays wants it: blocks from 128 kB are
+    mapped and unmapped (the default threshold grows to 32 MB, so freed maps stay in the heap, fragmented) and two
+    arenas instead of eight per core. Measured on the node (docs/results/node_startup.md): 90-100 MB less RSS after
+    5 s at 10 Hz. Environment variables MALLOC_MMAP_THRESHOLD_ / MALLOC_ARENA_MAX still win; no-op off glibc."""
+    import ctypes
+    import os
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return
+    if "MALLOC_MMAP_THRESHOLD_" not in os.environ:
+        libc.mallopt(-3, 128 * 1024)  # M_MMAP_THRESHOLD
+    if "MALLOC_ARENA_MAX" not in os.environ:
+        libc.mallopt(-8, 2)  # M_ARENA_MAX
+
+
 def main(argv: list[str] | None = None, lifecycle: bool = False) -> int:
+    limit_heap_growth()
     rclpy.init(args=argv if argv is not None else sys.argv)
     try:
         node = LifecycleDepthNode() if lifecycle else DepthNode()
