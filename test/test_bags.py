@@ -303,3 +303,23 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     assert len(plain_clouds) == 2 and all(0 < len(g) < len(p) for p, g in zip(plain_clouds, gated_clouds))
     depth = maps(tmp_path / "plain", "/gvdepth/depth")[0]
     assert len(plain_clouds[0]) == int(np.isfinite(depth[::2, ::2]).sum())  # every 2nd pixel with a depth
+
+
+def test_replay_of_a_drive_with_ego_motion_reports_the_photometric_error_and_tae(tmp_path, predictor, kitti_city_drive):
+    """A bag with /tf (the city drive's OXTS): every frame gets the photometric error of its neighbours (above the
+    LiDAR's top row too) and every frame after the first the TAE; a bag without ego-motion reports none."""
+    from gvdepth_core.data.base import FrameRange
+    from gvdepth_core.data.kitti import KittiRaw
+
+    drive = KittiRaw(kitti_city_drive)
+    path = tmp_path / "city"
+    write_samples(FrameRange(drive, 30, 33), path, ego_motion=drive.ego_motion(),
+                  camera_mount=np.linalg.inv(drive.camera_from_imu()))
+    summary = Replay([path], predictor).run().summary()
+    video = summary["video"]
+    assert video["photometric_frames"] == 4 and video["photometric_above_lidar_frames"] == 4 and video["tae_frames"] == 3
+    assert 0 < video["photometric"] < 1 and 0 < video["tae"] < 1
+    assert all(f["video"]["photometric"] is not None for f in summary["per_frame"])
+    plain = tmp_path / "plain"
+    write_samples(FrameRange(drive, 30, 31), plain)
+    assert Replay([plain], predictor).run().summary()["video"] == {}

@@ -21,6 +21,7 @@ import numpy as np
 
 from gvdepth_core.geometry import sparse_depth, transform_points
 from gvdepth_core.scan import ScanConfig, ground_from_optical, obstacle_scan, score_scan
+from gvdepth_core.video_metrics import SequenceScorer, video_summary
 from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
 from gvdepth_core.scoring import CUES, ScoreBoard, format_report, skipped_reasons
 from gvdepth_core.gate import MODEL_GATE, applied_gate
@@ -34,7 +35,7 @@ from ..settings import scan_config
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
 from .io import BagReader, BagWriter
-from .tf import TfError
+from .tf import StaticTfTree, TfError
 
 #: the namespace of the node's outputs in an output bag (/gvdepth/depth, /gvdepth/points, ...)
 OUTPUT_NAMESPACE = "/gvdepth"
@@ -95,6 +96,8 @@ class FrameResult:
     pose_source: str = "parameter"
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
     bag: str = ""  # the source it came from: frames of two bags with the same stamps stay apart
+    #: on a bag with ego-motion: the photometric error and TAE (gvdepth_core.video_metrics), else empty
+    video: dict[str, float | None] = field(default_factory=dict)
 
     def row(self) -> dict[str, Any]:
         out = {"bag": self.bag, "stamp": self.stamp_ns, "status": self.status, "reason": self.reason, "gt_points": self.gt_points,
@@ -121,6 +124,11 @@ class Replay:
         self.board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m)
         self.odometry = PitchHistory(self.options.odometry_rest_pitch, self.options.odometry_max_pitch_change, size=None)
         self._scan_frame: tuple[str, Any] | None = None  # the first written frame's optical frame and camera
+        self._motion = None  # the camera's pose by (frame, stamp) where the bag has ego-motion
+        self._video_window: list = []
+        self._first_scored = False
+        self._gt: dict[int, np.ndarray] = {}
+        self._sequence = SequenceScorer(self.options.max_depth_m)
 
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
@@ -147,6 +155,7 @@ class Replay:
                 self._read_context(lidar_topic, tf_topic, opts.odom_topic)
             else:  # the scoring thread reads LiDAR and TF while the first frames are predicted
                 self._pending.append(self._scorer.submit(self._read_context, lidar_topic, tf_topic, None))
+            self._motion = self._ego_motion(reader)
             sync = StampSync(slop_ns=int(opts.sync_slop * 1e9), wait_ns=int(1e18), max_images=1000)
             writer = BagWriter(write_bag, "mcap") if write_bag else None
             start, stop = self.span or (None, None)
@@ -172,6 +181,7 @@ class Replay:
                             progress(len(self.frames))
                 for pair in sync.flush():
                     self._frame(pair, lidar_topic is not None, writer)
+                self._queue_video(None)  # the last frame, with the frame before it only
                 for future in self._pending:
                     future.result()
                 if writer is not None and self._context is not None:
@@ -217,6 +227,8 @@ class Replay:
         except InputError as err:
             result.reason = str(err)
             return
+        if self._motion is not None:
+            self._queue_video((result, pair.image.header.frame_id, image_to_rgb8(array, encoding), camera, pred.depth))
         if writer is not None:
             self._write_outputs(writer, pair, array, encoding, pred,
                                 applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate),
@@ -244,6 +256,7 @@ class Replay:
             result.reason = f"LiDAR to camera: {err}; pass --lidar-to-camera"
             return
         gt = sparse_depth(transform_points(transform, nearest.xyz), camera)
+        self._gt[result.stamp_ns] = gt  # for the video metrics above the LiDAR's top row
         mask = np.isfinite(gt) & (gt >= opts.min_depth_m) & (gt <= opts.max_depth_m)
         if opts.garg_crop:
             mask &= garg_crop_mask(*gt.shape)
@@ -258,6 +271,65 @@ class Replay:
         gate = applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate)
         published = obstacle_scan(pred.network_gated_depth(gate), pred.network_camera, opts.scan)
         self.board.scans.add(score_scan(published, obstacle_scan(np.where(mask, gt, np.nan), camera, opts.scan)))
+
+    # ---- on video: a frame is scored once its next frame has been predicted --------------------------------------
+    def _ego_motion(self, reader: BagReader):
+        """``pose_at(frame_id, stamp)`` of the camera (the bag's /tf, or --odom-topic with /tf_static), or None."""
+        from .egomotion import TF_TOPIC, odometry_camera_track, read_dynamic_tf, tf_camera_track
+
+        if not (self.options.odom_topic or TF_TOPIC in reader.topics):
+            return None
+        with BagReader(self.paths) as own:
+            static = StaticTfTree()
+            if "/tf_static" in own.topics:
+                for item in own.messages(["/tf_static"]):
+                    if item.message is not None:
+                        static.add_message(item.message)
+            dynamic = read_dynamic_tf(own) if not self.options.odom_topic else None
+            odometry = {}
+
+            def pose_at(frame_id: str, stamp: int):
+                if dynamic is not None:
+                    return tf_camera_track(dynamic, static, frame_id, [stamp]).at(stamp)
+                if frame_id not in odometry:
+                    with BagReader(self.paths) as again:
+                        odometry[frame_id] = odometry_camera_track(again, self.options.odom_topic, static, frame_id)
+                return odometry[frame_id].at(stamp)
+        return pose_at
+
+    def _queue_video(self, frame) -> None:
+        """Keep the last three predicted frames and score each once its next one is in (the last at the end, ``frame``
+        None), on the scoring thread, in order, so that each frame's TAE sees the frame before it."""
+        window = self._video_window
+        if frame is None:  # the end: the last frame, with the one before it only
+            if len(window) >= 2:
+                self._pending.append(self._scorer.submit(self._score_video, window[-1], window[-2], None))
+            return
+        window.append(frame)
+        if len(window) == 2 and not self._first_scored:  # the first frame: the next one only
+            self._first_scored = True
+            self._pending.append(self._scorer.submit(self._score_video, window[0], None, window[1]))
+        elif len(window) == 3:
+            self._pending.append(self._scorer.submit(self._score_video, window[1], window[0], window[2]))
+            window.pop(0)
+
+    def _score_video(self, current, before, after) -> None:
+        from gvdepth_core.data.base import Sample, SourceFrame
+        from gvdepth_core.data.egomotion import EgoMotionError, relative_motion
+
+        result, frame_id, rgb, camera, depth = current
+        try:
+            pose = self._motion(frame_id, result.stamp_ns)
+            sources = [SourceFrame(n[2], n[3], relative_motion(pose, self._motion(n[1], n[0].stamp_ns)), offset,
+                                   str(n[0].stamp_ns))
+                       for n, offset in ((before, -1), (after, 1)) if n is not None]
+        except (EgoMotionError, TfError) as err:
+            self.read_errors.append(f"ego-motion at {result.stamp_ns}: {err}")
+            return
+        gt = self._gt.pop(result.stamp_ns, None)
+        sample = Sample(str(result.stamp_ns), rgb, camera, gt if gt is not None else np.full(depth.shape, np.nan, np.float32),
+                        result.stamp_ns, sources=sources)
+        result.video = self._sequence.score(sample, depth)
 
     def _write_static_tf(self, writer: BagWriter) -> None:
         """The input's static transforms, so that a viewer can place the points (stamped at the first frame)."""
@@ -300,12 +372,14 @@ def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors
     per_frame = [{"bag": f.bag, "stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
                   "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
                   "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
-                  **{cue: f.metrics.get(cue) for cue in CUES}} for f in frames]
+                  **{cue: f.metrics.get(cue) for cue in CUES}, **({"video": f.video} if f.video else {})}
+                 for f in frames]
     return {"frames_total": len(frames), "frames_scored": len(scored),
             "frames_skipped": len(frames) - len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "read_errors": list(dict.fromkeys(read_errors)),
             "metrics": board.mean_metrics([f.metrics for f in scored]), "depth_bins": board.depth_bins(),
             "uncertainty": board.uncertainty(), "regions": board.region_table(), "scan": board.scans.summary(),
+            "video": video_summary(per_frame),
             "per_frame": per_frame}
 
 
