@@ -2,8 +2,9 @@
 # bundled v2 with the city drive 0005 added: its LiDAR on frames 0-89 and view synthesis from its neighbours
 # (t-1, t+1, OXTS ego-motion: photometric SSIM + L1, per-pixel minimum, auto-masking, edge-aware smoothness), the
 # signal that reaches above the LiDAR's top row, applied there only (photo_region: above_lidar: where the LiDAR
-# looks, it teaches; the 300-step probe with the photometric term on every pixel lost on every held-out set,
-# docs/results/video_probe.md). Frames 90-109 of that drive are never trained on (validation).
+# looks, it teaches; at 300 steps the photometric term on every pixel was behind the run without it on the LiDAR's
+# pixels, by no more than each run moved between checkpoints: docs/results/video_probe.md). Frames 90-109 of that
+# drive are never trained on (validation).
 # 6000 steps at 1 thread is about 6 h of this CPU, across sessions:
 #   gvdepth train --config configs/gvdepth_lite0_long_video.yaml --for-minutes 100       # the first session
 #   gvdepth train --resume runs/gvdepth_lite0_long_video/state.pt --for-minutes 100      # every later one
