@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run clean
 
 venv: $(STAMP)
 
@@ -54,6 +54,17 @@ candidate-model: venv baseline-model
 	$(VENV)/bin/gvdepth train --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
 	$(PY) bench/model_card.py out/train_fit_mixed/last.pt --bundle out/candidate/gvdepth_lite0_kitti_fit_mixed.pt \
 		--card out/candidate/MODEL_CARD.md --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
+
+# One session of the long run (configs/gvdepth_lite0_long_video.yaml, issue 23): resumes the committed state where
+# there is one (exactly: optimizer, schedule, random state, data order), trains MINUTES, and replaces the state, to be
+# committed (one file, compact, ~26 MB; at most twice a session: git keeps every version).
+LONG_RUN_STATE = runs/gvdepth_lite0_long_video/state.pt
+MINUTES ?= 100
+long-run: venv
+	$(VENV)/bin/gvdepth train $(if $(wildcard $(LONG_RUN_STATE)),--resume $(LONG_RUN_STATE),--config configs/gvdepth_lite0_long_video.yaml) \
+		--for-minutes $(MINUTES) --out-dir out/train_long_video
+	mkdir -p $(dir $(LONG_RUN_STATE)) && cp out/train_long_video/last.pt $(LONG_RUN_STATE)
+	$(PY) bench/learning_curve.py $(LONG_RUN_STATE) --name long_video
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json
