@@ -17,7 +17,8 @@ def test_package_xml_is_format_3_ament_python_with_the_runtime_dependencies():
     assert root.get("format") == "3" and root.findtext("name") == "gvdepth"
     assert root.find("export/build_type").text == "ament_python"
     deps = {e.text for e in root.findall("exec_depend")}
-    assert {"rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_msgs", "diagnostic_msgs"} <= deps
+    assert {"rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_msgs", "diagnostic_msgs", "lifecycle_msgs",
+            "tf2_msgs", "launch", "launch_ros"} <= deps
 
 
 def test_core_imports_nothing_from_ros():
@@ -45,7 +46,8 @@ def test_colcon_build_installs_scripts_package_xml_and_params(tmp_path):
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "gvdepth").is_file()
     params = {p.name for p in (install / "share" / "gvdepth" / "params").iterdir()}
     assert "kitti.yaml" in params and "template.yaml" in params
-    for name in ("gvdepth", "gvdepth_node", "gvdepth-node"):  # `ros2 run gvdepth gvdepth_node` looks in lib/gvdepth
+    assert (install / "share" / "gvdepth" / "launch" / "gvdepth.launch.py").is_file()  # `ros2 launch gvdepth ...`
+    for name in ("gvdepth", "gvdepth_node", "gvdepth-node", "gvdepth_lifecycle_node"):  # `ros2 run` looks in lib/gvdepth
         assert os.access(install / "lib" / "gvdepth" / name, os.X_OK), name
     script = install / "lib" / "gvdepth" / "gvdepth"
     site = next(install.glob("lib/python3*/site-packages"))
