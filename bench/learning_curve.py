@@ -5,7 +5,8 @@ kept across resumed sessions), as a table and a plot; writes docs/results/learni
     python bench/learning_curve.py runs/gvdepth_lite0_long_video/state.pt [--compare out/probe/last.pt:name]
 
 Each point: fused A.Rel overall and on ground / obstacles / near obstacles per validation set, at the run's
-inference height; none of those frames is trained on.
+inference height, and on sets with ego-motion the photometric error above the LiDAR's top row (recorded from this
+commit on); none of those frames is trained on.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from pathlib import Path
 from gvdepth_core.checkpoint import read_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
-COLUMNS = ("abs_rel", "ground", "obstacles", "near_obstacles")
+COLUMNS = ("abs_rel", "ground", "obstacles", "near_obstacles", "photometric_above_lidar")
 
 
 def curve_of(path: str | Path) -> tuple[list[dict], dict]:
@@ -45,7 +46,9 @@ def plot(curves: dict[str, list[dict]], out: Path) -> Path:
                 if steps:
                     ax.plot(steps, values, marker="o", ms=3, color=f"C{i}", linestyle="-" if run == 0 else "--",
                             label=f"{vset}" + (f" ({name})" if len(curves) > 1 else ""))
-        ax.set(title=f"fused A.Rel: {metric.replace('_', ' ') if metric != 'abs_rel' else 'all'}", xlabel="step")
+        title = "photometric error above the LiDAR" if metric == "photometric_above_lidar" else \
+            f"fused A.Rel: {metric.replace('_', ' ') if metric != 'abs_rel' else 'all'}"
+        ax.set(title=title, xlabel="step")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         if not curve:
             lines += ["(no validation point yet)", ""]
             continue
-        lines += ["| step | " + " | ".join(f"{s}: all / ground / obstacles / near" for s in sets) + " |",
+        lines += ["| step | " + " | ".join(f"{s}: all / ground / obstacles / near / photometric above LiDAR" for s in sets) + " |",
                   "|---|" + "---|" * len(sets)]
         for p in curve:
             cells = [" / ".join(f"{p[s][m]:.3f}" if p.get(s, {}).get(m) is not None else "-" for m in COLUMNS) for s in sets]

@@ -1,4 +1,5 @@
 import math
+import json
 import os
 import socket
 from pathlib import Path
@@ -476,3 +477,22 @@ def test_video_frames_train_with_the_photometric_terms_and_flips_keep_the_motion
     assert everywhere.video[0].keep.all() and keep[:int(top)].all() and not keep[int(np.ceil(top)):].any()
     with pytest.raises(ValueError, match="photo_region"):
         config(tmp_path, photo_region="sky")
+
+
+def test_validation_points_make_a_learning_curve_that_survives_a_resume_and_leaves_training_alone(tmp_path):
+    data = [{"format": "synthetic", "preset": "kitti", "count": 3, "width": 96}]
+    validation = [{"name": "held_out", "format": "synthetic", "preset": "kitti", "count": 2, "width": 96, "seed": 7}]
+    run = dict(steps=4, data=data, checkpoint_every=4, validate_every=2)
+    plain = train(config(tmp_path, **run, out_dir=str(tmp_path / "plain")), progress=False)
+    part = train(config(tmp_path, **run, validation=validation, out_dir=str(tmp_path / "curve")), progress=False,
+                 stop_at_step=2)
+    whole = train(config(tmp_path, **run, validation=validation, out_dir=str(tmp_path / "curve")),
+                  resume=part.checkpoint, progress=False)
+    curve = read_checkpoint(whole.checkpoint)["extra"]["curve"]
+    assert [p["step"] for p in curve] == [2, 4] and all(0 < p["held_out"]["abs_rel"] < 10 for p in curve)
+    lines = (tmp_path / "curve" / "curve.jsonl").read_text().splitlines()
+    assert [json.loads(line)["step"] for line in lines] == [2, 4]
+    for name, value in plain.model.state_dict().items():  # scoring the held-out set touches no weight or draw
+        assert torch.equal(value, whole.model.state_dict()[name]), name
+    with pytest.raises(ValueError, match="validation entry"):
+        config(tmp_path, validation=[{"name": "x"}])

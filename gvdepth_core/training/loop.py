@@ -244,8 +244,10 @@ def validate(model: GVDepthModel, validation: list, cfg: TrainConfig, step: int)
             summary, _ = evaluate(predictor, dataset)
             fused = summary["metrics"].get("fused", {})
             regions = summary.get("regions") or {}
+            video = summary.get("video") or {}  # sets with ego-motion: the photometric error (above the LiDAR) and TAE
             point[name] = {"abs_rel": fused.get("abs_rel"), "delta1": fused.get("a1"),
-                           **{region: (regions.get(region) or {}).get("fused", {}).get("abs_rel") for region in REGIONS}}
+                           **{region: (regions.get(region) or {}).get("fused", {}).get("abs_rel") for region in REGIONS},
+                           **{k: video[k] for k in ("photometric_above_lidar", "tae") if k in video}}
     finally:
         model.train()
         torch.set_num_threads(threads)
