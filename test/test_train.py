@@ -112,6 +112,14 @@ def test_a_resumed_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path):
         assert torch.equal(value, resumed.model.state_dict()[name]), name
     with pytest.raises(ValueError, match="differs from the run it resumes in lr"):
         train(config(tmp_path, **{**run, "lr": 1e-3}), resume=part.checkpoint, progress=False)
+    # a run recorded before a config field existed resumes while that field keeps its default
+    from gvdepth_core.training.loop import check_resumable
+
+    old = read_checkpoint(part.checkpoint)
+    del old["extra"]["train_config"]["photo_region"]
+    check_resumable(config(tmp_path, **run), old, "old.pt")
+    with pytest.raises(ValueError, match="photo_region"):
+        check_resumable(config(tmp_path, **run, photo_region="above_lidar"), old, "old.pt")
     stopped = train(config(tmp_path, **run, out_dir=str(tmp_path / "timed")), progress=False, stop_after_s=0.0)
     assert stopped.step == 1  # a time budget stops after the step that spent it, and saves
 

@@ -221,7 +221,9 @@ def check_resumable(cfg: TrainConfig, data: dict[str, Any], path: str | Path) ->
         raise ValueError(f"{path}: not a training state (no step and optimizer): use it as init, not resume")
     if recorded is None:
         return
-    now = _plain(asdict(cfg))
+    now, defaults = _plain(asdict(cfg)), _plain(asdict(TrainConfig()))
+    # a field added since the run started is the run's as long as it keeps its default
+    recorded = {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded}
     differing = sorted(k for k in set(now) | set(recorded) if k not in RESUMABLE_CHANGES and now.get(k) != recorded.get(k))
     if differing:
         raise ValueError(f"{path}: this config differs from the run it resumes in {', '.join(differing)}; resume with "
