@@ -36,15 +36,17 @@ def plot(curves: dict[str, list[dict]], out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     sets = sorted({k for c in curves.values() for p in c for k in p if k != "step"})
-    fig, axes = plt.subplots(1, len(COLUMNS), figsize=(4.5 * len(COLUMNS), 3.6), squeeze=False)
-    for column, metric in enumerate(COLUMNS):
+    columns = [m for m in COLUMNS if any(p.get(s, {}).get(m) is not None for c in curves.values() for p in c for s in sets)]
+    styles = ("-", "--", ":", "-.")
+    fig, axes = plt.subplots(1, len(columns), figsize=(4.5 * len(columns), 3.6), squeeze=False)
+    for column, metric in enumerate(columns):
         ax = axes[0, column]
         for run, (name, curve) in enumerate(curves.items()):
             for i, vset in enumerate(sets):
                 steps = [p["step"] for p in curve if vset in p and p[vset].get(metric) is not None]
                 values = [p[vset][metric] for p in curve if vset in p and p[vset].get(metric) is not None]
                 if steps:
-                    ax.plot(steps, values, marker="o", ms=3, color=f"C{i}", linestyle="-" if run == 0 else "--",
+                    ax.plot(steps, values, marker="o", ms=3, color=f"C{i}", linestyle=styles[run % len(styles)],
                             label=f"{vset}" + (f" ({name})" if len(curves) > 1 else ""))
         title = "photometric error above the LiDAR" if metric == "photometric_above_lidar" else \
             f"fused A.Rel: {metric.replace('_', ' ') if metric != 'abs_rel' else 'all'}"
