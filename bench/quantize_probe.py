@@ -5,7 +5,7 @@ far each variant's fused depth moves from fp32's on a held-out frame; writes doc
 
     python bench/quantize_probe.py [--checkpoint PATH] [--rounds 8]
 
-Calibration: 8 frames of the city drive 0005 (frames 0-88, MinMax, per-channel s8 weights, u8 activations); the
+Calibration: 8 frames of the city drive 0005 (frames 0-88, MinMax unless said, per-channel s8 weights, u8 activations); the
 frame compared is frame 100 (held out). The graph is the one the Predictor exports (192 x 636 for KITTI).
 """
 from __future__ import annotations
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import onnx
     import onnxruntime as ort
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     from gvdepth_core.data.kitti import KittiRaw
@@ -74,14 +74,17 @@ def main(argv: list[str] | None = None) -> int:
     not_encoder = {c for c in convs if "/encoder/" not in c}
     prepared = work / "prepared.onnx"
     quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
-    variants = {"onnxruntime-int8 QOperator, every conv": (QuantFormat.QOperator, set()),
-                "onnxruntime-int8 QOperator, depthwise in fp32": (QuantFormat.QOperator, depthwise),
-                "onnxruntime-int8 QDQ, depthwise in fp32": (QuantFormat.QDQ, depthwise),
-                "onnxruntime-int8 QOperator, encoder only": (QuantFormat.QOperator, not_encoder)}
+    minmax, percentile = CalibrationMethod.MinMax, CalibrationMethod.Percentile
+    variants = {"onnxruntime-int8 QOperator, every conv": (QuantFormat.QOperator, set(), minmax),
+                "onnxruntime-int8 QOperator, depthwise in fp32": (QuantFormat.QOperator, depthwise, minmax),
+                "onnxruntime-int8 QDQ, depthwise in fp32": (QuantFormat.QDQ, depthwise, minmax),
+                "onnxruntime-int8 QOperator, encoder only": (QuantFormat.QOperator, not_encoder, minmax),
+                "onnxruntime-int8 QDQ, depthwise in fp32, percentile calibration": (QuantFormat.QDQ, depthwise, percentile),
+                "onnxruntime-int8 QDQ, decoder and UNets only": (QuantFormat.QDQ, set(convs) - not_encoder, minmax)}
     paths = {"onnxruntime fp32": fp32}
-    for name, (fmt, excluded) in variants.items():
+    for name, (fmt, excluded, method) in variants.items():
         path = work / f"{len(paths)}.onnx"
-        quantize_static(str(prepared), str(path), Reader(), quant_format=fmt, per_channel=True,
+        quantize_static(str(prepared), str(path), Reader(), quant_format=fmt, per_channel=True, calibrate_method=method,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, op_types_to_quantize=["Conv"],
                         nodes_to_exclude=sorted(excluded))
         paths[name] = path
