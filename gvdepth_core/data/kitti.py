@@ -39,17 +39,18 @@ class KittiCalib:
     @classmethod
     def read_raw(cls, date_dir: str | Path) -> "KittiCalib":
         """KITTI raw calibration (calib_cam_to_cam.txt + calib_velo_to_cam.txt of one recording date)."""
+        from .egomotion import read_kitti_transform
+
         date_dir = Path(date_dir)
-        values: dict[str, np.ndarray] = {}
         for name in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt"):
-            path = date_dir / name
-            if not path.is_file():
-                raise FileNotFoundError(f"KITTI raw calibration {path} is missing")
-            for line in path.read_text().splitlines():
-                key, sep, rest = line.partition(":")
-                if sep and key != "calib_time":
-                    values[key.strip()] = np.array([float(x) for x in rest.split()])
-        velo = np.hstack([values["R"].reshape(3, 3), values["T"].reshape(3, 1)])
+            if not (date_dir / name).is_file():
+                raise FileNotFoundError(f"KITTI raw calibration {date_dir / name} is missing")
+        values: dict[str, np.ndarray] = {}
+        for line in (date_dir / "calib_cam_to_cam.txt").read_text().splitlines():
+            key, sep, rest = line.partition(":")
+            if sep and key != "calib_time":
+                values[key.strip()] = np.array([float(x) for x in rest.split()])
+        velo = read_kitti_transform(date_dir / "calib_velo_to_cam.txt")[:3]  # its R: and T: lines
         return cls(values["P_rect_02"].reshape(3, 4), values["R_rect_00"].reshape(3, 3), velo)
 
     def velo_to_camera(self) -> np.ndarray:
