@@ -11,6 +11,11 @@ as the node serializes depth. That is the DDS round trip of the two messages, a 
 end-to-end latency that no node code can remove; e2e minus echo is what the node itself adds.
 
     python bench/node_latency.py --json out/node_latency.json [--rate 10 --duration 30] [--threads 1] [--repeats 3]
+    python bench/node_latency.py --soak 300 --json out/node_soak.json     # the node at its defaults, 10 Hz for 300 s
+
+--soak: one long phase at --rate with every output subscribed and the node at its own defaults (backend, workers,
+queue policy, QoS) unless flags say otherwise: frames in and out, output Hz, e2e p50/p95, the node's own
+/diagnostics (stamp -> depth sent p50/p95, drops by reason) and its RSS (start and end).
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ from gvdepth_core.demo import kitti_like_camera, make_demo_frame
 from gvdepth_core.model import build_model
 from gvdepth_core.predictor import Predictor
 from gvdepth_ros.cdr import image_bytes
+from gvdepth_ros.settings import SPECS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the node's DDS test peer
 from harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id, ros_environment  # noqa: E402
@@ -62,7 +68,8 @@ def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duratio
     return {"rate_hz": rate_hz, "duration_s": duration_s, "frames_sent": len(sent), "frames_received": len(stamps),
             "output_hz": (len(arrivals) - 1) / span if len(arrivals) > 1 else 0.0,
             "latency_ms_p50": float(np.percentile(latencies, 50)) if latencies else float("nan"),
-            "latency_ms_p90": float(np.percentile(latencies, 90)) if latencies else float("nan")}
+            "latency_ms_p90": float(np.percentile(latencies, 90)) if latencies else float("nan"),
+            "latency_ms_p95": float(np.percentile(latencies, 95)) if latencies else float("nan")}
 
 
 def run_echo(domain_id: int) -> int:
@@ -117,12 +124,60 @@ class Echo:
         self.process.wait(10)
 
 
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def soak(args: argparse.Namespace) -> int:
+    """The node at its defaults (the flags given aside), one phase of ``args.soak`` s at ``args.rate`` Hz."""
+    checkpoint = args.checkpoint or bundled_checkpoint()
+    camera = kitti_like_camera()
+    image = np.ascontiguousarray(make_demo_frame(camera)[..., ::-1])
+    given = {"backend": args.backend, "threads": args.threads, "inference_workers": args.workers}
+    domain = next_domain_id()
+    node = NodeProcess(domain, checkpoint=str(checkpoint), **given)
+    peer = Peer(domain, count_only=("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
+                                    "points", "depth_preview", "obstacle_scan"))
+    try:
+        peer.wait_connected(timeout=120)
+        publish_phase(peer, image, camera, 5.0, 3.0, 1 * SEC)  # warm-up
+        rss_start = rss_mb(node.process.pid)
+        before = peer.diagnostics()
+        phase = publish_phase(peer, image, camera, args.rate, args.soak, 1000 * SEC)
+        time.sleep(1.2)
+        after = peer.diagnostics()
+        rss_end = rss_mb(node.process.pid)
+    finally:
+        peer.close()
+        node.stop()
+    report = {"soak_s": args.soak, "rate_hz": args.rate, **given, "checkpoint": str(checkpoint), **phase,
+              "frames_lost": phase["frames_sent"] - phase["frames_received"],
+              "node_rss_mb_start": rss_start, "node_rss_mb_end": rss_end,
+              "diagnostics_before": before, "diagnostics_after": after}
+    lines = [f"soak {args.soak:.0f} s at {args.rate:g} Hz, backend {args.backend}, {args.workers} worker(s) x "
+             f"{args.threads} thread(s)",
+             f"frames in {phase['frames_sent']}, depth out {phase['frames_received']} ({phase['output_hz']:.2f} Hz)",
+             f"e2e publish -> depth received: p50 {phase['latency_ms_p50']:.1f} ms, p95 {phase['latency_ms_p95']:.1f} ms",
+             f"node: stamp -> depth sent p50 {after.get('stamp_latency_ms_p50')} ms, p95 "
+             f"{after.get('stamp_latency_ms_p95')} ms; inference p50 {after.get('inference_ms_p50')} ms",
+             f"node RSS {rss_start:.0f} -> {rss_end:.0f} MB",
+             "drops: " + (", ".join(f"{k}={v}" for k, v in after.items() if k.startswith("dropped")) or "none")]
+    print("\n".join(lines))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", help="default: the bundled model, else the default (untrained) architecture")
-    parser.add_argument("--backend", default="onnxruntime", choices=("onnxruntime", "torch"))
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--workers", type=int, default=2, help="the node's inference_workers")
+    parser.add_argument("--backend", default=SPECS["backend"].default, choices=SPECS["backend"].choices)
+    parser.add_argument("--threads", type=int, default=SPECS["threads"].default)
+    parser.add_argument("--workers", type=int, default=SPECS["inference_workers"].default, help="the node's inference_workers")
     parser.add_argument("--inference-height", type=int, default=192)
     parser.add_argument("--rate", type=float, default=10.0, help="publish rate of the latency phase (Hz)")
     parser.add_argument("--duration", type=float, default=30.0, help="length of the latency phase (s)")
@@ -131,10 +186,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="rounds of bare predictor + both phases")
     parser.add_argument("--echo-duration", type=float, default=10.0, help="length of each round's echo phase (s)")
     parser.add_argument("--echo-domain", type=int, help=argparse.SUPPRESS)  # internal: run as the echo process
+    parser.add_argument("--soak", type=float, metavar="SECONDS", help="one phase of this length at --rate instead")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
     if args.echo_domain is not None:
         return run_echo(args.echo_domain)
+    if args.soak:
+        return soak(args)
 
     checkpoint = args.checkpoint or bundled_checkpoint()
     if checkpoint is None:

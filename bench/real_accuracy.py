@@ -120,8 +120,9 @@ def layout_prior(checkpoint: Path) -> LayoutPrior:
     return _PRIORS[checkpoint]
 
 
-def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, dataset: DepthDataset) -> dict[str, Any]:
-    predictor = Predictor(checkpoint, threads=threads, inference_height=height,
+def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, dataset: DepthDataset,
+          backend: str = "torch") -> dict[str, Any]:
+    predictor = Predictor(checkpoint, backend=backend, threads=threads, inference_height=height,
                           warn=lambda message: None)
     predictor.layout_prior = layout_prior(checkpoint)
     sky = RealSkyCheck() if vset.real else SkyCheck()

@@ -22,7 +22,8 @@ from .model import GVDepthModel, OnnxWrapper
 
 DEFAULT_RESOLUTIONS = ((96, 320), (192, 640), (384, 1280))
 DEFAULT_BACKENDS = ("eager", "torchscript", "onnxruntime")
-ALL_BACKENDS = ("eager", "torchscript", "compile", "onnxruntime")
+#: onnxruntime and onnxruntime-int8 time the Predictor's graph (PredictionGraph), the INT8 one from a calibration
+ALL_BACKENDS = ("eager", "torchscript", "compile", "onnxruntime", "onnxruntime-int8")
 
 
 def _time(fn: Callable[[], Any], runs: int, warmup: int = 2) -> list[float]:
@@ -60,7 +61,7 @@ def count_gflops(model: GVDepthModel, image: torch.Tensor, camera: torch.Tensor)
 
 
 def _runner(backend: str, model: GVDepthModel, image: torch.Tensor, camera: torch.Tensor,
-            threads: int) -> Callable[[], Any]:
+            threads: int, calibration: dict | None = None) -> Callable[[], Any]:
     if backend == "eager":
         return lambda: model(image, camera)
     if backend == "torchscript":
@@ -72,16 +73,18 @@ def _runner(backend: str, model: GVDepthModel, image: torch.Tensor, camera: torc
     if backend == "compile":
         compiled = torch.compile(model, dynamic=False)
         return lambda: compiled(image, camera)
-    if backend == "onnxruntime":
+    if backend in ("onnxruntime", "onnxruntime-int8"):  # the graph the Predictor runs, as it runs it
         import onnxruntime as ort
 
-        from .export import export_onnx
+        from .export import export_predictor_graph
 
+        if backend == "onnxruntime-int8" and calibration is None:
+            raise ValueError("onnxruntime-int8 is timed with the checkpoint's INT8 calibration (gvdepth quantize)")
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
-        session = ort.InferenceSession(export_onnx(model, sample_height=image.shape[2], sample_width=image.shape[3]),
-                                       options, providers=["CPUExecutionProvider"])
+        graph = export_predictor_graph(model, calibration=calibration if backend == "onnxruntime-int8" else None)
+        session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
         feeds = {"image": image.numpy(), "camera": camera.numpy()}
         return lambda: session.run(None, feeds)
     raise ValueError(f"unknown backend {backend!r}; choose from {ALL_BACKENDS}")
@@ -89,8 +92,10 @@ def _runner(backend: str, model: GVDepthModel, image: torch.Tensor, camera: torc
 
 def run_model_benchmark(model: GVDepthModel, *, resolutions: Sequence[tuple[int, int]] = DEFAULT_RESOLUTIONS,
                         backends: Sequence[str] = DEFAULT_BACKENDS, runs: int = 10, threads: int = 2,
+                        calibration: dict | None = None,
                         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Time ``model`` at each resolution on each backend. Returns the JSON-ready result."""
+    """Time ``model`` at each resolution on each backend (``calibration``: the model's INT8 calibration record, for
+    onnxruntime-int8). Returns the JSON-ready result."""
     for backend in backends:
         if backend not in ALL_BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; choose from {ALL_BACKENDS}")
@@ -106,7 +111,7 @@ def run_model_benchmark(model: GVDepthModel, *, resolutions: Sequence[tuple[int,
             if progress:
                 progress(f"{height}x{width} {backend}")
             with torch.inference_mode():
-                fn = _runner(backend, model, image, camera, threads)
+                fn = _runner(backend, model, image, camera, threads, calibration)
                 times = _time(fn, runs)
             median = float(np.median(times))
             results.append({"height": height, "width": width, "backend": backend, "median_ms": median,
@@ -132,31 +137,34 @@ def format_table(report: dict[str, Any]) -> str:
 
 def compare_latency(models: dict[str, GVDepthModel], *, height: int = 192, width: int = 640, threads: int = 2,
                     rounds: int = 5, runs: int = 10, reference: str | None = None,
-                    sizes: dict[str, tuple[int, int]] | None = None,
+                    sizes: dict[str, tuple[int, int]] | None = None, calibrations: dict[str, dict] | None = None,
                     progress: Callable[[str], None] | None = None) -> dict[str, dict[str, float]]:
     """onnxruntime latency of several models side by side: each round times every model in turn (``runs`` calls,
     their median), so a load change on a shared machine hits all of them alike; the ratio to ``reference`` (default:
     the first) is taken within each round. ``sizes``: a model's own input (rows, columns) where it is not
-    ``height`` x ``width`` (a model run at a lower inference height). Returns name -> median ms, ratio (medians over
-    rounds), GFLOPs, params and the input size."""
+    ``height`` x ``width`` (a model run at a lower inference height); ``calibrations``: the models timed in INT8
+    (onnxruntime-int8, from these calibration records). Returns name -> median ms, ratio (medians over rounds),
+    GFLOPs, params, the input size and the backend."""
     if not models:
         raise ValueError("no models to compare")
     reference = reference or next(iter(models))
     if reference not in models:
         raise ValueError(f"reference {reference!r} is not among the models {list(models)}")
-    unknown = set(sizes or {}) - set(models)
+    unknown = (set(sizes or {}) | set(calibrations or {})) - set(models)
     if unknown:
-        raise ValueError(f"sizes for models not compared: {sorted(unknown)}")
+        raise ValueError(f"sizes or calibrations for models not compared: {sorted(unknown)}")
     torch.set_num_threads(threads)
     runners, out = {}, {}
     for name, model in models.items():
         model = model.eval()
         rows, cols = (sizes or {}).get(name, (height, width))
         image, camera = _inputs(rows, cols)
+        calibration = (calibrations or {}).get(name)
+        backend = "onnxruntime-int8" if calibration is not None else "onnxruntime"
         out[name] = {"gflops": count_gflops(model, image, camera), "params": sum(p.numel() for p in model.parameters()),
-                     "height": rows, "width": cols}
+                     "height": rows, "width": cols, "backend": backend}
         with torch.inference_mode():
-            runners[name] = _runner("onnxruntime", model, image, camera, threads)
+            runners[name] = _runner(backend, model, image, camera, threads, calibration)
     medians: dict[str, list[float]] = {name: [] for name in models}
     for index in range(rounds):
         if progress:

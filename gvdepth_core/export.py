@@ -66,9 +66,22 @@ def export_graph(module: torch.nn.Module, output_names: tuple[str, ...], path: s
     return data
 
 
+def export_predictor_graph(model: GVDepthModel, max_depth_m: float = 80.0, calibration: dict | None = None) -> bytes:
+    """The graph a :class:`~gvdepth_core.predictor.Predictor` runs (model/graph.py's PredictionGraph), quantized to
+    INT8 from ``calibration`` (a record of :func:`gvdepth_core.quantize.read_calibration`) when one is given."""
+    from .model.graph import PredictionGraph
+
+    graph = export_graph(PredictionGraph(model, max_depth_m).cpu(), ("maps",))
+    if calibration is None:
+        return graph
+    from .quantize import quantize_graph
+
+    return quantize_graph(graph, calibration)
+
+
 _log = logging.getLogger("gvdepth.export")
 #: the sources whose code shapes an exported graph: a change to any of them changes the cache key
-_GRAPH_SOURCES = ("model/network.py", "model/encoders.py", "geometry.py", "predictor.py", "export.py")
+_GRAPH_SOURCES = ("model/network.py", "model/encoders.py", "geometry.py", "predictor.py", "export.py", "quantize.py")
 
 
 def cache_dir() -> Path:
@@ -123,16 +136,17 @@ def checkpoint_graph_key(checkpoint: str | Path, *settings: object) -> str:
 
 
 def cached_checkpoint_graph(checkpoint: str | Path, max_depth_m: float, load: Callable[[bytes], object],
-                            directory: Path | None = None) -> tuple[object, dict] | None:
+                            directory: Path | None = None, variant: tuple = ()) -> tuple[object, dict] | None:
     """``load(graph bytes)`` of the predictor's exported graph of ``checkpoint`` and the facts it needs beside it
     (resolution band, σ/D gate, layout prior), from the cache; None when not kept yet, or when the kept graph does
-    not load (with a log line: the caller exports it again). What lets a start skip torch."""
+    not load (with a log line: the caller exports it again). What lets a start skip torch. ``variant``: what else made
+    the graph (e.g. INT8 and its calibration's digest), part of the key."""
     import json
 
     path = Path(checkpoint)
     if not path.is_file():
         return None
-    base = (directory or cache_dir()) / checkpoint_graph_key(path, "maps", float(max_depth_m))
+    base = (directory or cache_dir()) / checkpoint_graph_key(path, "maps", float(max_depth_m), *variant)
     try:
         graph, facts = base.with_suffix(".onnx").read_bytes(), json.loads(base.with_suffix(".json").read_text())
     except (OSError, ValueError):
@@ -145,13 +159,13 @@ def cached_checkpoint_graph(checkpoint: str | Path, max_depth_m: float, load: Ca
 
 
 def keep_checkpoint_graph(checkpoint: str | Path, max_depth_m: float, graph: bytes, model: GVDepthModel,
-                          directory: Path | None = None) -> None:
+                          directory: Path | None = None, variant: tuple = ()) -> None:
     """Keep ``graph`` (the predictor's graph of ``model``, loaded from ``checkpoint``) under the checkpoint's key, with
     the model's facts, for :func:`cached_checkpoint_graph`; a cache that cannot be written is skipped with a log line."""
     import json
 
     directory = directory or cache_dir()
-    base = directory / checkpoint_graph_key(checkpoint, "maps", float(max_depth_m))
+    base = directory / checkpoint_graph_key(checkpoint, "maps", float(max_depth_m), *variant)
     band, prior = model.resolution, getattr(model, "layout_prior", None)
     facts = {"resolution": {**band.to_dict(), "source": band.source} if band is not None else None,
              "recommended_gate": getattr(model, "recommended_gate", None),

@@ -28,7 +28,10 @@ if TYPE_CHECKING:  # torch loads only where a model runs in it or a graph is exp
 #: Image encodings :meth:`Predictor.predict` accepts (sensor_msgs/Image names). 16-bit mono is scaled
 #: by 1/65535; cameras that put 12 bits in a 16-bit container should be rescaled by the caller.
 SUPPORTED_ENCODINGS = ("rgb8", "bgr8", "mono8", "mono16")
-BACKENDS = ("torch", "onnxruntime")
+#: ``onnxruntime-int8``: the decoder and cue UNets in INT8, the encoder in fp32, from the calibration kept beside the
+#: checkpoint (quantize.py; docs/results/speed.md for what it costs and saves)
+BACKENDS = ("torch", "onnxruntime", "onnxruntime-int8")
+ONNX_BACKENDS = ("onnxruntime", "onnxruntime-int8")
 #: Maps resampled back to the input resolution, in this order (the graph's outputs: model/graph.py).
 PREDICTION_MAPS = ("depth", "depth_focal", "depth_vertical", "sigma_focal", "sigma_vertical")
 DEPTH_MAPS = ("depth", "depth_focal", "depth_vertical")
@@ -72,6 +75,22 @@ def limit_blas_threads(threads: int = 1) -> None:
     except ImportError:  # a ROS install without python3-threadpoolctl: keep numpy's default
         return
     threadpool_limits(limits=int(threads), user_api="blas")
+
+
+def usable_backend(backend: str, checkpoint: str | Path | None, warn: Callable[[str], None] | None = None) -> str:
+    """``backend``, except that ``onnxruntime-int8`` becomes ``onnxruntime`` (said through ``warn``) for a checkpoint
+    without a calibration of its own (a model trained here and not yet ``gvdepth quantize``-d), so that the node's INT8
+    default runs any checkpoint; the Predictor itself refuses instead."""
+    if backend != "onnxruntime-int8" or checkpoint is None:
+        return backend
+    from .quantize import CalibrationError, read_calibration
+
+    try:
+        read_calibration(checkpoint)
+    except CalibrationError as err:
+        (warn or _log.warning)(f"{err}; running onnxruntime (fp32) meanwhile")
+        return "onnxruntime"
+    return backend
 
 
 class InputError(ValueError):
@@ -203,8 +222,9 @@ def image_to_rgb8(image: np.ndarray, encoding: str) -> np.ndarray:
 class Predictor:
     """Runs a GVDepth model on single frames.
 
-    ``model``: a :class:`GVDepthModel` or a checkpoint path. ``backend``: ``torch`` or ``onnxruntime``
-    (the model is exported once at start-up, with the camera as a graph input). ``inference_height``
+    ``model``: a :class:`GVDepthModel` or a checkpoint path. ``backend``: ``torch``, ``onnxruntime`` (the model is
+    exported once, with the camera as a graph input, and cached) or ``onnxruntime-int8`` (that graph quantized from
+    the checkpoint's INT8 calibration, which must lie beside it: a checkpoint path only, CPU only). ``inference_height``
     (:class:`~gvdepth_core.resolution.InferenceHeight`: -1, the default, the height the checkpoint's resolution
     band recommends; 0 native size; else rows): resize the image to it (width keeps the aspect ratio), with the
     intrinsics mapped exactly, and resample the outputs back.
@@ -221,6 +241,9 @@ class Predictor:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if device not in ("cpu", "cuda"):
             raise ValueError(f"device must be cpu or cuda, got {device!r}")
+        if backend == "onnxruntime-int8" and (device != "cpu" or not isinstance(model, (str, Path))):
+            raise ValueError("backend onnxruntime-int8 runs on the CPU from a checkpoint path (its INT8 calibration "
+                             f"lies beside the file); got device={device!r} and a {type(model).__name__}")
         if device == "cuda":
             import torch
 
@@ -239,11 +262,20 @@ class Predictor:
         self.model: GVDepthModel | None = None
         self._graph = None
         self._session = None
+        #: the INT8 calibration record (backend onnxruntime-int8), read and checked before anything loads
+        self.calibration: dict | None = None
+        self._variant: tuple = ()
+        if backend == "onnxruntime-int8":
+            from .quantize import calibration_path, file_blake2b, read_calibration
+
+            self.calibration = read_calibration(model)
+            self._variant = ("int8", file_blake2b(calibration_path(model)))
         cached = None
-        if backend == "onnxruntime" and device == "cpu" and isinstance(model, (str, Path)):
+        if backend in ONNX_BACKENDS and device == "cpu" and isinstance(model, (str, Path)):
             from .export import cached_checkpoint_graph
 
-            cached = cached_checkpoint_graph(model, self.max_depth_m, self._make_session)  # no torch, once exported
+            # no torch, once exported
+            cached = cached_checkpoint_graph(model, self.max_depth_m, self._make_session, variant=self._variant)
         if cached is not None:
             self._session, facts = cached
             band = facts.get("resolution")
@@ -274,13 +306,13 @@ class Predictor:
             torch.set_num_threads(int(self.threads))
         self.model.to(self.device)
         self._graph = PredictionGraph(self.model, self.max_depth_m).to(self.device).eval()
-        if self.backend != "onnxruntime":
+        if self.backend not in ONNX_BACKENDS:
             return
-        from .export import cached_graph, export_graph, keep_checkpoint_graph
+        from .export import cached_graph, export_predictor_graph, keep_checkpoint_graph
 
         if path is not None and self.device == "cpu":  # kept by the file's bytes, with the facts a later start needs
-            graph = export_graph(self._graph.cpu(), ("maps",))
-            keep_checkpoint_graph(path, self.max_depth_m, graph, self.model)
+            graph = export_predictor_graph(self.model.cpu(), self.max_depth_m, self.calibration)
+            keep_checkpoint_graph(path, self.max_depth_m, graph, self.model, variant=self._variant)
         else:  # a model in memory: kept by its weights
             graph = cached_graph(self._graph.cpu(), ("maps",), lambda data: data)
         self._session = self._make_session(graph)
@@ -392,8 +424,12 @@ class PredictorSpec:
         return build_model(backbone=self.backbone,
                            encoder_weights="imagenet" if self.backbone in LITE_IMAGENET else None)
 
-    def build(self) -> "Predictor":
-        return Predictor(self.load_model(), backend=self.backend, threads=self.threads,
+    def build(self, warn: Callable[[str], None] | None = None) -> "Predictor":
+        checkpoint = self.resolved_checkpoint()
+        backend = usable_backend(self.backend, checkpoint, warn)
+        # a path, where there is one, lets an ONNX backend start from the cached graph without torch
+        model = checkpoint if checkpoint and backend in ONNX_BACKENDS else self.load_model(warn)
+        return Predictor(model, backend=backend, threads=self.threads,
                          inference_height=self.inference_height, max_depth_m=self.max_depth_m)
 
     def identity(self) -> dict:

@@ -27,6 +27,7 @@ EXAMPLES = {
              "--frames 0:400 --steps 300",
     "adapt": "gvdepth adapt robot.mcap --params params/mine.yaml --out-dir out/adapt",
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
+    "quantize": "gvdepth quantize out/train/last.pt  |  gvdepth quantize mine.pt --data robot.mcap --params mine.yaml",
 }
 
 def _settings(args: argparse.Namespace):
@@ -96,6 +97,7 @@ def _model_from_args(args: argparse.Namespace):
 
 def cmd_bench_model(args: argparse.Namespace) -> int:
     from gvdepth_core.benchmark import format_table, run_model_benchmark
+    from gvdepth_core.predictor import PredictorSpec
 
     model = _model_from_args(args)
     if args.resolutions:
@@ -105,8 +107,17 @@ def cmd_bench_model(args: argparse.Namespace) -> int:
 
         preferred = InferenceHeight.parse(args.inference_height).rows(model.resolution, KITTI_ROWS)
         resolutions = list(dict.fromkeys([(preferred, round(preferred * 1242 / 375)), (96, 320), (384, 1280)]))
-    report = run_model_benchmark(model, resolutions=resolutions,
-                                 backends=args.backends.split(","), runs=args.runs, threads=args.threads or 2,
+    backends = args.backends.split(",")
+    calibration = None
+    if "onnxruntime-int8" in backends:
+        from gvdepth_core.quantize import read_calibration
+
+        checkpoint = PredictorSpec(checkpoint=args.checkpoint).resolved_checkpoint()
+        if checkpoint is None:
+            raise ValueError("onnxruntime-int8 is timed from a checkpoint's INT8 calibration: give --checkpoint")
+        calibration = read_calibration(checkpoint)
+    report = run_model_benchmark(model, resolutions=resolutions, calibration=calibration,
+                                 backends=backends, runs=args.runs, threads=args.threads or 2,
                                  progress=lambda msg: print(f"  timing {msg}", file=sys.stderr))
     print(format_table(report))
     if args.json:
@@ -120,13 +131,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import cv2
 
     from gvdepth_core.demo import kitti_like_camera, make_demo_frame
-    from gvdepth_core.predictor import Predictor
+    from gvdepth_core.predictor import PredictorSpec
     from gvdepth_core.preview import colorize_depth, side_by_side
 
     camera = kitti_like_camera()
     frame = make_demo_frame(camera)
-    predictor = Predictor(_model_from_args(args), backend=args.backend, threads=args.threads or 2,
-                          inference_height=args.inference_height)
+    predictor = PredictorSpec(checkpoint=args.checkpoint, backbone=args.backbone, backend=args.backend,
+                              threads=args.threads or 2, inference_height=args.inference_height).build(
+        warn=lambda message: print(f"note: {message}", file=sys.stderr))
     pred = predictor.predict(frame, camera, "rgb8")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -134,7 +146,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                            colorize_depth(pred.depth_vertical))
     cv2.imwrite(str(out / "demo_preview.png"), preview)
     valid = pred.depth[~(pred.depth != pred.depth)]
-    print(f"frame {camera.width}x{camera.height}, inference {pred.inference_ms:.0f} ms ({args.backend}), "
+    print(f"frame {camera.width}x{camera.height}, inference {pred.inference_ms:.0f} ms ({predictor.backend}), "
           f"depth {valid.min():.1f}-{valid.max():.1f} m over {valid.size} valid pixels")
     print(f"preview (image | fused | focal cue | vertical cue): {out / 'demo_preview.png'}")
     return 0
@@ -429,6 +441,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return _exit_code(run, summary["frames_scored"])
 
 
+def cmd_quantize(args: argparse.Namespace) -> int:
+    from gvdepth_core.checkpoint import bundled_checkpoint
+    from gvdepth_core.quantize import calibrate, spread_frames, training_frames
+
+    checkpoint = args.checkpoint or bundled_checkpoint()
+    if checkpoint is None or not Path(checkpoint).is_file():
+        raise FileNotFoundError(f"no checkpoint {args.checkpoint or '(bundled)'} to quantize")
+    if args.data:
+        from .settings import camera_values
+
+        params = camera_values(_settings(args))
+        samples, described = spread_frames([open_dataset(s, params) for s in args.data], args.count, args.data)
+    else:
+        samples, described = training_frames(checkpoint, args.count)
+    print(f"calibrating on {len(samples)} frames: {', '.join(described)}", file=sys.stderr)
+    out = calibrate(checkpoint, samples, rows=args.rows, described=described, out=args.out)
+    print(f"wrote {out} (use it with --backend onnxruntime-int8, or the node's backend: onnxruntime-int8)")
+    return 0
+
+
 def cmd_make_sample_bag(args: argparse.Namespace) -> int:
     from gvdepth_ros.bags.sample import write_sample_bag
 
@@ -517,7 +549,13 @@ def height_option(p: argparse.ArgumentParser) -> None:
 
 
 def inference_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--backend", default="onnxruntime", choices=("torch", "onnxruntime"))
+    from gvdepth_core.predictor import BACKENDS
+
+    from .settings import SPECS
+
+    p.add_argument("--backend", default=SPECS["backend"].default, choices=BACKENDS,
+                   help="as the node's `backend` (default: %(default)s; onnxruntime-int8 runs from the checkpoint's "
+                        "INT8 calibration, `gvdepth quantize`, and is fp32 onnxruntime for a checkpoint without one)")
     height_option(p)
 
 
@@ -541,7 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolutions", help="HxW list (default: the model's recommended height at KITTI's aspect "
                                          "ratio, 96x320, 384x1280)")
     p.add_argument("--backends", default="eager,torchscript,onnxruntime",
-                   help="comma list of eager, torchscript, compile, onnxruntime (default: %(default)s)")
+                   help="comma list of eager, torchscript, compile, onnxruntime, onnxruntime-int8 (the checkpoint's "
+                        "INT8 calibration) (default: %(default)s)")
     p.add_argument("--runs", type=int, default=10, help="timed runs per case (default: %(default)s)")
     height_option(p)
     p.add_argument("--json", help="write the report as JSON here")
@@ -655,6 +694,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write metrics.json here")
     p.add_argument("--out", help="folder for metrics.json, report.md and plots")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("quantize", help="measure a checkpoint's INT8 calibration, for backend onnxruntime-int8",
+                       epilog=f"example: {EXAMPLES['quantize']}")
+    p.add_argument("checkpoint", nargs="?", help="checkpoint (default: the bundled model)")
+    p.add_argument("--data", nargs="+", help="calibration sources, FORMAT:PATH or bags (default: the real sets of the "
+                                             "checkpoint's own training recipe)")
+    p.add_argument("--count", type=int, default=12, help="frames, spread evenly over the sources (default: %(default)s)")
+    p.add_argument("--rows", type=int, help="network rows to calibrate at (default: the checkpoint's recommended height)")
+    p.add_argument("--out", help="calibration file (default: beside the checkpoint, NAME.int8.json)")
+    camera_options(p)
+    p.set_defaults(func=cmd_quantize)
 
     p = sub.add_parser("make-sample-bag", help="regenerate the synthetic sample bag of bags/",
                        epilog="example: gvdepth make-sample-bag bags/sample_synthetic")

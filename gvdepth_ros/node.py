@@ -31,7 +31,7 @@ from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
 
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
 from gvdepth_core.gate import applied_gate
-from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor,
+from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, usable_backend,
                                     responsive_gil)
 from gvdepth_core.preview import colorize_depth
 from gvdepth_core.scan import ground_from_optical, obstacle_scan
@@ -61,7 +61,8 @@ def build_predictor(settings: NodeSettings, warn=None) -> Predictor:
     checkpoint = settings.checkpoint or bundled_checkpoint()
     if not checkpoint:
         raise CheckpointError("no checkpoint given and no bundled model is installed; set the 'checkpoint' parameter")
-    return Predictor(checkpoint, backend=settings.backend, device=settings.device, threads=settings.threads,
+    backend = usable_backend(settings.backend, checkpoint, warn) if settings.device == "cpu" else settings.backend
+    return Predictor(checkpoint, backend=backend, device=settings.device, threads=settings.threads,
                      inference_height=settings.inference_height, max_depth_m=settings.max_depth,
                      warn=warn)
 
@@ -166,7 +167,7 @@ class DepthPipeline:
             self._inputs.append(self.create_subscription(Odometry, "odom", self._on_odometry, qos))
         self._active = True
         self.get_logger().info(
-            f"active: {s.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
+            f"active: {self._predictor.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
             f"inference height {self._predictor.inference_height.describe(self._predictor.band)}"
             f"{' (the model’s)' if s.inference_height == -1 else ''}, "
             f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
@@ -408,7 +409,7 @@ class DepthPipeline:
         height_m, pitch_rad, source = self._pose
         s = self._settings
         values.update(camera_height=f"{height_m:.4f}", camera_pitch=f"{pitch_rad:.6f}", pose_source=source,
-                      backend=s.backend, queue_policy=s.queue_policy, scan_frame_tf=self._scan_tf,
+                      backend=(self._predictor or s).backend, queue_policy=s.queue_policy, scan_frame_tf=self._scan_tf,
                       active=str(self._active).lower())
         predictor = self._predictor
         if predictor is None:

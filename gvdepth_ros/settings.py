@@ -34,8 +34,10 @@ class Spec:
 
 PARAMETERS: tuple[Spec, ...] = (
     Spec("checkpoint", "", "GVDepth checkpoint path; empty = the bundled model", rebuilds_predictor=True),
-    Spec("backend", "onnxruntime", "inference backend (onnxruntime is ~1.9x faster on a CPU, see docs/results/speed.md)",
-         choices=("onnxruntime", "torch"), rebuilds_predictor=True),
+    Spec("backend", "onnxruntime-int8", "inference backend: onnxruntime-int8 (the decoder and UNets in INT8 from the "
+         "checkpoint's calibration, `gvdepth quantize`; fp32 onnxruntime, with a warning, for a checkpoint without one "
+         "or on cuda), onnxruntime (fp32, ~2x torch on a CPU) or torch; see docs/results/speed.md",
+         choices=("onnxruntime-int8", "onnxruntime", "torch"), rebuilds_predictor=True),
     Spec("device", "cpu", "inference device", choices=("cpu", "cuda"), rebuilds_predictor=True),
     Spec("threads", 1, "intra-op threads for inference", 1, 64, rebuilds_predictor=True),
     Spec("inference_workers", 2, "frames predicted at once, each on its own thread with `threads` intra-op "

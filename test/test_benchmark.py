@@ -35,3 +35,24 @@ def test_pareto_front_keeps_exactly_the_undominated_points():
               "best_and_slowest": (40.0, 0.10)}
     assert pareto_front(points) == ["fast", "slow_better", "best_and_slowest"]
     assert pareto_front({"a": (1.0, 1.0), "b": (1.0, 1.0)}) == ["a", "b"], "equal points do not dominate each other"
+
+
+def test_compare_latency_times_a_calibrated_model_in_int8(tmp_path, tiny_checkpoint):
+    """An INT8 row runs the quantized graph (and says so); asking for INT8 without a calibration is refused."""
+    import shutil
+
+    from gvdepth_core.benchmark import run_model_benchmark
+    from gvdepth_core.checkpoint import load_checkpoint
+    from gvdepth_core.data import open_format
+    from gvdepth_core.quantize import calibrate, read_calibration
+
+    checkpoint = shutil.copy(tiny_checkpoint, tmp_path / "tiny.pt")
+    calibrate(checkpoint, list(open_format("synthetic", preset="kitti", count=2, width=256, seed=2)), rows=64)
+    model = load_checkpoint(checkpoint)
+    models = {"fp32": model, "int8": model}
+    report = compare_latency(models, height=64, width=128, calibrations={"int8": read_calibration(checkpoint)},
+                             threads=1, rounds=1, runs=1)
+    assert report["fp32"]["backend"] == "onnxruntime" and report["int8"]["backend"] == "onnxruntime-int8"
+    assert report["int8"]["median_ms"] > 0
+    with pytest.raises(ValueError, match="calibration"):
+        run_model_benchmark(model, resolutions=[(64, 128)], backends=["onnxruntime-int8"], runs=1, threads=1)

@@ -10,7 +10,8 @@ from gvdepth_ros.cli import main
 
 def test_help_lists_every_subcommand():
     out = subprocess.run([sys.executable, "-m", "gvdepth_ros.cli", "--help"], capture_output=True, text=True, check=True).stdout
-    commands = ("info", "bench-model", "demo", "replay", "calibrate", "convert", "train", "evaluate", "make-sample-bag")
+    commands = ("info", "bench-model", "demo", "replay", "calibrate", "convert", "train", "evaluate", "quantize",
+                "make-sample-bag")
     for command in commands:
         assert command in out
     for command in commands:

@@ -189,21 +189,29 @@ def test_fused_sigma_lies_below_both_cues_and_gating_masks_by_relative_uncertain
     np.testing.assert_array_equal(pred.gated_depth(0.0), pred.depth)
 
 
-def test_a_cached_graph_runs_without_importing_torch(tmp_path, tiny_checkpoint):
-    """Once a checkpoint's graph is exported, a new process predicts (and builds the node's modules) without
-    torch or timm, with the checkpoint's band and gate, and the same depth as the first start."""
+@pytest.mark.parametrize("backend", ["onnxruntime", "onnxruntime-int8"])
+def test_a_cached_graph_runs_without_importing_torch(tmp_path, tiny_checkpoint, backend):
+    """Once a checkpoint's graph is exported (and quantized, for INT8), a new process predicts (and builds the node's
+    modules) without torch or timm, with the checkpoint's band and gate, and the same depth as the first start."""
     import json
     import os
+    import shutil
     import subprocess
     import sys
 
+    if backend == "onnxruntime-int8":
+        from gvdepth_core.data import open_format
+        from gvdepth_core.quantize import calibrate
+
+        tiny_checkpoint = shutil.copy(tiny_checkpoint, tmp_path / "tiny.pt")
+        calibrate(tiny_checkpoint, list(open_format("synthetic", preset="kitti", count=2, width=320, seed=1)), rows=64)
     script = f"""
 import json, sys
 import numpy as np
 import gvdepth_ros.node  # everything the node imports
 from gvdepth_core.camera import Camera
 from gvdepth_core.predictor import Predictor
-p = Predictor({str(tiny_checkpoint)!r}, backend="onnxruntime", inference_height=64)
+p = Predictor({str(tiny_checkpoint)!r}, backend={backend!r}, inference_height=64)
 image = np.random.default_rng(0).integers(0, 256, (96, 320, 3), dtype=np.uint8)
 depth = p.predict(image, Camera(300.0, 300.0, 160.0, 48.0, 320, 96, 1.65, 0.0)).depth
 print(json.dumps({{"torch": "torch" in sys.modules, "timm": "timm" in sys.modules, "uses_torch": p.uses_torch,

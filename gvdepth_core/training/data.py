@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,13 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
             raise ValueError(f"'frames' must be [first, last] (last null: to the end), got {frames}")
         return FrameRange(build_dataset(spec), int(frames[0]), None if frames[1] is None else int(frames[1]))
     return open_format(spec.pop("format"), **spec)
+
+
+def spec_name(spec: dict[str, Any]) -> str:
+    """A short name of a data entry: its folder (or preset) and frame range."""
+    where = spec.get("drive") or spec.get("root") or spec.get("path") or spec.get("preset") or spec["format"]
+    frames = spec.get("frames")
+    return Path(str(where)).name + (f"[{frames[0]}:{frames[1]}]" if frames else "")
 
 
 class CachedSamples:

@@ -23,7 +23,7 @@ from ..checkpoint import (checkpoint_layout_prior, checkpoint_model_config, chec
 from ..model import GVDepthModel, ModelConfig
 from ..model.widen import needs_widening, widened
 from .config import TrainConfig
-from .data import CachedSamples, build_dataset, label_real_sky, micro_batch, object_bank
+from .data import CachedSamples, build_dataset, label_real_sky, micro_batch, object_bank, spec_name
 from .losses import smoothness_loss, still_errors, total_loss, view_synthesis_loss
 
 
@@ -112,7 +112,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     bank = object_bank(samples) if cfg.copy_paste is not None else None
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    validation = [(spec.get("name") or _spec_name(spec), build_dataset({k: v for k, v in spec.items() if k != "name"}))
+    validation = [(spec.get("name") or spec_name(spec), build_dataset({k: v for k, v in spec.items() if k != "name"}))
                   for spec in cfg.validation] if rank == 0 else []
     bar = None
     if progress and rank == 0:
@@ -254,12 +254,6 @@ def validate(model: GVDepthModel, validation: list, cfg: TrainConfig, step: int)
         model.train()
         torch.set_num_threads(threads)
     return point
-
-
-def _spec_name(spec: dict[str, Any]) -> str:
-    where = spec.get("drive") or spec.get("root") or spec.get("path") or spec.get("preset") or spec["format"]
-    frames = spec.get("frames")
-    return Path(str(where)).name + (f"[{frames[0]}:{frames[1]}]" if frames else "")
 
 
 def _layout_prior(samples: CachedSamples):
