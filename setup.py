@@ -12,7 +12,7 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(include=["gvdepth_core", "gvdepth_core.*", "gvdepth_ros", "gvdepth_ros.*"]),
-    package_data={"gvdepth_core": ["models/*.pt", "models/*.md"]},
+    package_data={"gvdepth_core": ["models/*.pt", "models/*.int8.json", "models/*.md"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

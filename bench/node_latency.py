@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -124,11 +125,18 @@ class Echo:
         self.process.wait(10)
 
 
-def rss_mb(pid: int) -> float:
+def rss_mb(pid: int, field: str = "VmRSS") -> float:
+    """A process's resident memory (MB): VmRSS, or its part RssAnon / RssFile / RssShmem (DDS shared memory)."""
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith(field + ":"):
             return int(line.split()[1]) / 1024
     return float("nan")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process, all its threads."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def soak(args: argparse.Namespace) -> int:
@@ -146,16 +154,22 @@ def soak(args: argparse.Namespace) -> int:
         publish_phase(peer, image, camera, 5.0, 3.0, 1 * SEC)  # warm-up
         rss_start = rss_mb(node.process.pid)
         before = peer.diagnostics()
-        phase = publish_phase(peer, image, camera, args.rate, args.soak, 1000 * SEC)
+        cpu = (cpu_s(node.process.pid), cpu_s(os.getpid()), time.perf_counter())
+        # stamped with the wall clock, so that the node's stamp -> depth sent latency means what it says
+        phase = publish_phase(peer, image, camera, args.rate, args.soak, time.time_ns())
+        elapsed = time.perf_counter() - cpu[2]
+        node_cores, bench_cores = (cpu_s(node.process.pid) - cpu[0]) / elapsed, (cpu_s(os.getpid()) - cpu[1]) / elapsed
         time.sleep(1.2)
         after = peer.diagnostics()
         rss_end = rss_mb(node.process.pid)
+        rss_parts = {part: rss_mb(node.process.pid, part) for part in ("RssAnon", "RssFile", "RssShmem")}
     finally:
         peer.close()
         node.stop()
-    report = {"soak_s": args.soak, "rate_hz": args.rate, **given, "checkpoint": str(checkpoint), **phase,
+    report = {"node_rss_parts_mb_end": rss_parts, "soak_s": args.soak, "rate_hz": args.rate, **given, "checkpoint": str(checkpoint), **phase,
               "frames_lost": phase["frames_sent"] - phase["frames_received"],
-              "node_rss_mb_start": rss_start, "node_rss_mb_end": rss_end,
+              "node_rss_mb_start": rss_start, "node_rss_mb_end": rss_end, "node_cores": node_cores,
+              "benchmark_cores": bench_cores, "cpus": os.cpu_count(),
               "diagnostics_before": before, "diagnostics_after": after}
     lines = [f"soak {args.soak:.0f} s at {args.rate:g} Hz, backend {args.backend}, {args.workers} worker(s) x "
              f"{args.threads} thread(s)",
@@ -163,7 +177,9 @@ def soak(args: argparse.Namespace) -> int:
              f"e2e publish -> depth received: p50 {phase['latency_ms_p50']:.1f} ms, p95 {phase['latency_ms_p95']:.1f} ms",
              f"node: stamp -> depth sent p50 {after.get('stamp_latency_ms_p50')} ms, p95 "
              f"{after.get('stamp_latency_ms_p95')} ms; inference p50 {after.get('inference_ms_p50')} ms",
-             f"node RSS {rss_start:.0f} -> {rss_end:.0f} MB",
+             f"node RSS {rss_start:.0f} -> {rss_end:.0f} MB ("
+             + ", ".join(f"{k[3:].lower()} {v:.0f}" for k, v in rss_parts.items()) + f"); CPU: the node {node_cores:.2f} cores, this benchmark "
+             f"(publisher and every subscriber) {bench_cores:.2f}, of {os.cpu_count()}",
              "drops: " + (", ".join(f"{k}={v}" for k, v in after.items() if k.startswith("dropped")) or "none")]
     print("\n".join(lines))
     if args.json:

@@ -117,6 +117,17 @@ class Camera:
         return torch.tensor([self.fx, self.fy, self.cx, self.cy, self.height_m, self.pitch_rad],
                             dtype=dtype if dtype is not None else torch.float32, device=device)
 
+    def backproject(self, depth: np.ndarray) -> np.ndarray:
+        """An H x W depth image of this camera -> its optical-frame points [3, H, W] (x, y, z), in numpy: what the
+        node's point cloud needs per frame without torch (geometry.backproject is the same formula on batches)."""
+        depth = np.asarray(depth)
+        if depth.shape != (self.height, self.width):
+            raise CameraError(f"depth is {depth.shape[1]}x{depth.shape[0]} but the camera is {self.width}x{self.height}")
+        dtype = depth.dtype if depth.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+        u = (np.arange(self.width, dtype=dtype) - dtype.type(self.cx)) / dtype.type(self.fx)
+        v = (np.arange(self.height, dtype=dtype) - dtype.type(self.cy)) / dtype.type(self.fy)
+        return np.stack([u[None, :] * depth, v[:, None] * depth, depth.astype(dtype, copy=False)])
+
     @property
     def horizon_row(self) -> float:
         return self.cy + self.fy * math.tan(self.pitch_rad)

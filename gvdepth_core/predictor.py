@@ -99,7 +99,11 @@ class InputError(ValueError):
 
 def _map_accessors(name: str):
     """Getter and setter of one full-resolution map (a setter, so that a caller can substitute a map)."""
-    return (lambda self: self.map(name)), (lambda self, value: self._full.__setitem__(name, value))
+    def substitute(self, value):
+        self._full[name] = value
+        if name.startswith("sigma_"):
+            self._sigma = None  # the fused Σ is kept, and derives from the cues' Σ
+    return (lambda self: self.map(name)), substitute
 
 
 def fused_sigma(sigma_focal: np.ndarray, sigma_vertical: np.ndarray) -> np.ndarray:
@@ -119,11 +123,11 @@ class Prediction:
     it touches the rest, and replay resamples on its scoring thread.
     """
 
-    __slots__ = ("camera", "inference_ms", "network_camera", "_low", "_full")
+    __slots__ = ("camera", "inference_ms", "network_camera", "_low", "_full", "_sigma")
 
     def __init__(self, low_res: dict[str, np.ndarray], camera: Camera, network_camera: Camera, inference_ms: float):
         self.camera, self.network_camera, self.inference_ms = camera, network_camera, inference_ms
-        self._low, self._full = low_res, {}
+        self._low, self._full, self._sigma = low_res, {}, None
 
     def map(self, name: str) -> np.ndarray:
         """One of :data:`PREDICTION_MAPS` at the input resolution."""
@@ -146,8 +150,11 @@ class Prediction:
 
     @property
     def sigma(self) -> np.ndarray:
-        """Σ of the fused depth (m), from the cues' Σ by :func:`fused_sigma`."""
-        return fused_sigma(self.sigma_focal, self.sigma_vertical)
+        """Σ of the fused depth (m), from the cues' Σ by :func:`fused_sigma`; computed once (the node's depth and
+        points gates both read it: it was 9% of the node's CPU at 10 Hz computed twice)."""
+        if self._sigma is None:
+            self._sigma = fused_sigma(self.sigma_focal, self.sigma_vertical)
+        return self._sigma
 
     @property
     def relative_uncertainty(self) -> np.ndarray:
@@ -342,6 +349,9 @@ class Predictor:
         if self.threads is not None:
             options.intra_op_num_threads = int(self.threads)
             options.inter_op_num_threads = 1
+        import os
+        if os.environ.get("GVDEPTH_NOSPIN"):
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         providers = ["CUDAExecutionProvider", "CPUExecutionProvider"] if self.device == "cuda" else ["CPUExecutionProvider"]
         return ort.InferenceSession(graph, options, providers=providers)
 

@@ -225,14 +225,10 @@ def prediction_points(pred: Any, array: np.ndarray, encoding: str, *, stride: in
     ``rgb`` packed float32 with ``rgb``): every ``stride``-th pixel of the fused depth, up to ``max_range`` and,
     with ``max_relative_uncertainty`` > 0, at most that σ/D. ``organized`` keeps the strided grid (invalid points
     NaN); else only the valid points, in row order. The node and replay's output bags share it."""
-    import torch
-
-    from gvdepth_core.geometry import backproject
     from gvdepth_core.predictor import image_to_rgb8
 
     depth = pred.depth[::stride, ::stride]
-    camera = pred.camera.subsample(stride)
-    xyz = backproject(torch.from_numpy(np.ascontiguousarray(depth))[None, None], camera.tensor()[None])[0].numpy()
+    xyz = pred.camera.subsample(stride).backproject(depth)
     valid = np.isfinite(depth) & (depth <= max_range)
     if max_relative_uncertainty > 0:
         with np.errstate(invalid="ignore"):
@@ -273,7 +269,7 @@ def static_transform_message(header: Any, child: str, transform: np.ndarray):
     from geometry_msgs.msg import TransformStamped
     from tf2_msgs.msg import TFMessage
 
-    from gvdepth_core.geometry import quaternion_from_matrix
+    from gvdepth_core.transforms import quaternion_from_matrix
 
     stamped = TransformStamped()
     stamped.header.stamp, stamped.header.frame_id, stamped.child_frame_id = header.stamp, header.frame_id, child

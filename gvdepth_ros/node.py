@@ -490,11 +490,24 @@ class LifecycleDepthNode(DepthPipeline, LifecycleNode):
         return self.on_cleanup(state)
 
 
-def limit_heap_growth() -> None:
-    """glibc's heap, set as a long-running multi-threaded process of megabyte arrays wants it: blocks from 128 kB are
-    mapped and unmapped (the default threshold grows to 32 MB, so freed maps stay in the heap, fragmented) and two
-    arenas instead of eight per core. Measured on the node (docs/results/node_startup.md): 90-100 MB less RSS after
-    5 s at 10 Hz. Environment variables MALLOC_MMAP_THRESHOLD_ / MALLOC_ARENA_MAX still win; no-op off glibc."""
+#: glibc mallopt parameters
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8
+#: blocks below this come from the heap, which keeps its pages: every per-frame array (a 1.4 MB image, 1.9 MB maps)
+HEAP_MMAP_THRESHOLD = 32 * 1024 * 1024
+#: the heap gives memory back above this much free at its top
+HEAP_TRIM_THRESHOLD = 64 * 1024 * 1024
+
+
+def tune_heap() -> None:
+    """glibc's heap, set for a long-running multi-threaded process of megabyte arrays: every block below 32 MB from
+    the heap, which keeps its pages (trimmed only beyond 64 MB free), and two arenas instead of eight per core.
+
+    Why: a mapped block is unmapped when freed, so each of the ~40 megabyte arrays a frame allocates (maps,
+    serialized messages, the received image) faulted its pages in again. Measured on the 2-core VM at 10 Hz with every
+    output subscribed (docs/results/node_benchmark.md): the node took 1.60 cores and published 9.4-9.9 Hz with
+    stamp -> depth p95 ~310 ms when blocks from 128 kB were mapped; 1.1 cores, 10.0 Hz and p95 ~115 ms with this,
+    for ~70 MB more RSS (340 -> 410 MB). Environment variables MALLOC_MMAP_THRESHOLD_, MALLOC_TRIM_THRESHOLD_ and
+    MALLOC_ARENA_MAX still win; a no-op off glibc."""
     import ctypes
     import os
 
@@ -502,14 +515,15 @@ def limit_heap_growth() -> None:
         libc = ctypes.CDLL("libc.so.6")
     except OSError:
         return
-    if "MALLOC_MMAP_THRESHOLD_" not in os.environ:
-        libc.mallopt(-3, 128 * 1024)  # M_MMAP_THRESHOLD
-    if "MALLOC_ARENA_MAX" not in os.environ:
-        libc.mallopt(-8, 2)  # M_ARENA_MAX
+    for name, parameter, value in (("MALLOC_MMAP_THRESHOLD_", _M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD),
+                                   ("MALLOC_TRIM_THRESHOLD_", _M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD),
+                                   ("MALLOC_ARENA_MAX", _M_ARENA_MAX, 2)):
+        if name not in os.environ:
+            libc.mallopt(parameter, value)
 
 
 def main(argv: list[str] | None = None, lifecycle: bool = False) -> int:
-    limit_heap_growth()
+    tune_heap()
     rclpy.init(args=argv if argv is not None else sys.argv)
     try:
         node = LifecycleDepthNode() if lifecycle else DepthNode()

@@ -275,3 +275,15 @@ def test_ground_depth_map_is_the_ground_depth_of_each_row():
     assert torch.isinf(depth[0]).all(), "above the horizon"
     assert float(depth[374, 0]) == pytest.approx(float(g.ground_depth(torch.tensor([[[[374.0]]]], dtype=DT), t)))
     assert torch.equal(depth[300], depth[300, :1].expand(1242)), "constant along a row"
+
+
+def test_camera_backproject_in_numpy_is_geometry_backproject():
+    """The node's torch-free point cloud (Camera.backproject) and the batched tensor formula agree."""
+    cam = Camera(721.5, 710.0, 609.6, 172.9, 62, 19, 1.65, -0.02)
+    depth = np.random.default_rng(0).uniform(1, 80, (19, 62)).astype(np.float32)
+    expected = g.backproject(torch.from_numpy(depth)[None, None], cam.tensor()[None])[0].numpy()
+    got = cam.backproject(depth)
+    assert got.dtype == np.float32 and got.shape == (3, 19, 62)
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-5)
+    with pytest.raises(CameraError, match="62x19"):
+        cam.backproject(depth[:, :-1])

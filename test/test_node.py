@@ -6,6 +6,7 @@ comes from the same Predictor run in-process, so these tests check the ROS layer
 from __future__ import annotations
 
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -422,3 +423,26 @@ def test_an_inference_height_outside_the_models_band_is_reported_once(ros, kitti
     assert "192 rows is outside the model's training band 64-128" in diag["resolution_warning"]
     assert diag["inference_height"] == "192"
     assert node.output().count("outside the model's training band") == 1
+
+
+def test_the_node_keeps_megabyte_arrays_on_the_heap():
+    """tune_heap(): a 2 MB array (a frame's map) comes from the heap, not from a fresh mapping whose pages fault in
+    again on every frame (glibc's default maps blocks from 128 kB at first). Run in a subprocess, with and without."""
+    import subprocess
+    import sys
+
+    script = """
+import sys
+from gvdepth_ros.node import tune_heap
+if sys.argv[1] == "tuned":
+    tune_heap()
+def mappings():
+    return sum(1 for _ in open("/proc/self/maps"))
+before = mappings()
+block = bytearray(2 * 1024 * 1024)
+print(mappings() - before)
+"""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    new = {mode: int(subprocess.run([sys.executable, "-c", script, mode], capture_output=True, text=True, env=env,
+                                    check=True).stdout.split()[-1]) for mode in ("tuned", "default")}
+    assert new["default"] >= 1 and new["tuned"] == 0, new

@@ -51,6 +51,9 @@ def test_colcon_build_installs_scripts_package_xml_and_params(tmp_path):
         assert os.access(install / "lib" / "gvdepth" / name, os.X_OK), name
     script = install / "lib" / "gvdepth" / "gvdepth"
     site = next(install.glob("lib/python3*/site-packages"))
+    if (REPO / "gvdepth_core" / "models" / "gvdepth_lite0_kitti.pt").is_file():  # the node's INT8 default needs both
+        models = site / "gvdepth_core" / "models"
+        assert (models / "gvdepth_lite0_kitti.pt").is_file() and (models / "gvdepth_lite0_kitti.int8.json").is_file()
     out = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True,
                          env={**env, "PYTHONPATH": str(site)})
     assert out.returncode == 0 and "bench-model" in out.stdout, out.stderr

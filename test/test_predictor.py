@@ -192,7 +192,8 @@ def test_fused_sigma_lies_below_both_cues_and_gating_masks_by_relative_uncertain
 @pytest.mark.parametrize("backend", ["onnxruntime", "onnxruntime-int8"])
 def test_a_cached_graph_runs_without_importing_torch(tmp_path, tiny_checkpoint, backend):
     """Once a checkpoint's graph is exported (and quantized, for INT8), a new process predicts (and builds the node's
-    modules) without torch or timm, with the checkpoint's band and gate, and the same depth as the first start."""
+    modules and every per-frame output) without torch or timm, with the checkpoint's band and gate, and the same depth
+    as the first start."""
     import json
     import os
     import shutil
@@ -213,7 +214,17 @@ from gvdepth_core.camera import Camera
 from gvdepth_core.predictor import Predictor
 p = Predictor({str(tiny_checkpoint)!r}, backend={backend!r}, inference_height=64)
 image = np.random.default_rng(0).integers(0, 256, (96, 320, 3), dtype=np.uint8)
-depth = p.predict(image, Camera(300.0, 300.0, 160.0, 48.0, 320, 96, 1.65, 0.0)).depth
+pred = p.predict(image, Camera(300.0, 300.0, 160.0, 48.0, 320, 96, 1.65, 0.0))
+depth = pred.depth
+# every per-frame output the node makes: points (gated), the scan, the preview, the scan frame's transform
+from gvdepth_core.preview import colorize_depth
+from gvdepth_core.scan import ScanConfig, ground_from_optical, obstacle_scan
+from gvdepth_core.transforms import quaternion_from_matrix
+from gvdepth_ros.conversions import prediction_points
+prediction_points(pred, image, "rgb8", max_relative_uncertainty=0.2, rgb=True)
+obstacle_scan(pred.network_gated_depth(0.2), pred.network_camera, ScanConfig())
+colorize_depth(depth)
+quaternion_from_matrix(ground_from_optical(pred.camera)[:3, :3])
 print(json.dumps({{"torch": "torch" in sys.modules, "timm": "timm" in sys.modules, "uses_torch": p.uses_torch,
                   "band": list(p.band.train_heights) if p.band else None, "depth": float(np.nanmean(depth))}}))
 """
@@ -225,3 +236,20 @@ print(json.dumps({{"torch": "torch" in sys.modules, "timm": "timm" in sys.module
     assert not second["uses_torch"] and not second["torch"] and not second["timm"]
     assert second["band"] == first["band"] and second["depth"] == pytest.approx(first["depth"], rel=1e-6)
     assert len(list((tmp_path / "cache").glob("checkpoint-*.json"))) == 1
+
+
+def test_the_fused_sigma_is_kept_until_a_cue_sigma_is_substituted():
+    from gvdepth_core.camera import Camera
+    from gvdepth_core.predictor import Prediction
+
+    camera = Camera(100.0, 100.0, 4.0, 3.0, 8, 6, 1.65, 0.0)
+    maps = {name: np.full((6, 8), value, np.float32) for name, value in
+            (("depth", 10.0), ("depth_focal", 10.0), ("depth_vertical", 10.0), ("sigma_focal", 1.0), ("sigma_vertical", 1.0))}
+    pred = Prediction(maps, camera, camera, 1.0)
+    first = pred.sigma
+    assert pred.sigma is first and np.allclose(first, 0.5)
+    np.testing.assert_allclose(pred.relative_uncertainty, 0.05)
+    pred.sigma_vertical = np.full((6, 8), 3.0, np.float32)
+    np.testing.assert_allclose(pred.sigma, 0.75)
+    pred.depth = np.full((6, 8), np.nan, np.float32)  # a substituted depth changes σ/D, not Σ
+    assert np.isnan(pred.relative_uncertainty).all() and np.allclose(pred.sigma, 0.75)
