@@ -27,6 +27,7 @@ sys.path.insert(0, str(REPO / "test"))
 from harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id  # noqa: E402
 
 from gvdepth_core.camera import Camera  # noqa: E402
+from gvdepth_ros.settings import SPECS  # noqa: E402
 
 
 def rss_mb(pid: int, field: str = "VmRSS") -> float:
@@ -73,6 +74,8 @@ def one_start(cache: Path, timeout: float = 120.0) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--conditions", default="on the 2-core machine with nothing else running",
+                        help="how the machine was, for the report")
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "node_startup"))
     args = parser.parse_args(argv)
     cache = Path(tempfile.mkdtemp(prefix="gvdepth_cache_"))
@@ -84,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
                                                                                      "rss_mb_after_5s", "shmem_mb_after_5s")}}
     lines = ["# The node's start-up", "",
              f"Made by `python bench/node_startup.py` at commit {commit} ({result['date']}): the bundled model, the "
-             "node's defaults (onnxruntime, 2 workers of 1 thread), a 1242×375 frame sent every 0.1 s from the node's "
+             f"node's defaults ({SPECS['backend'].default}, {SPECS['inference_workers'].default} workers of "
+             f"{SPECS['threads'].default} thread), a 1242×375 frame sent every 0.1 s from the node's "
              "launch; seconds from the launch to the first `depth` received, and the node's RSS then and after 5 s more "
              "at 10 Hz.", "",
              "| start | first depth (s) | RSS at first depth / after 5 s (MB) | of which shared memory (DDS) |",
@@ -94,8 +98,8 @@ def main(argv: list[str] | None = None) -> int:
              f"| later (the cached graph: no torch, no timm), median of {len(warm)} | "
              f"{result['warm_median']['first_depth_s']:.2f} | {result['warm_median']['rss_mb']:.0f} / "
              f"{result['warm_median']['rss_mb_after_5s']:.0f} | {result['warm_median']['shmem_mb_after_5s']:.0f} |", "",
-             "Measured beside a training run on the same 2 cores (the issue's targets: first depth ≤ 3 s with the graph "
-             "cached, RSS ≤ 500 MB).", ""]
+             f"Measured {args.conditions} (the issue's targets: first depth ≤ 3 s with the graph cached, RSS ≤ 500 MB).",
+             ""]
     out = Path(args.out)
     out.with_suffix(".json").write_text(json.dumps(result, indent=1))
     out.with_suffix(".md").write_text("\n".join(lines))
