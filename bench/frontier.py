@@ -152,7 +152,8 @@ def write_markdown(out: Path, report: dict) -> str:
              + " | frontier |", "|---|---|---|---|---|---|---|---|" + "---|" * len(HELD_OUT) + "---|"]
     for name, r in rows.items():
         cells = [" / ".join(f(v) for v in r["sets"][s].values()) if s in r["sets"] else "not trained" for s in HELD_OUT]
-        lines.append(f"| {name} | {r['architecture']} | {r.get('backend', 'onnxruntime')} | {r['height']}x{r['width']} | "
+        lines.append(f"| {name} | {r['architecture']} | {r.get('backend', 'onnxruntime')} | "
+                     f"{r['height']}x{r['width']} | "
                      f"{r['params'] / 1e6:.2f} | {r['gflops']:.2f} | "
                      f"{r['median_ms']:.1f} | {r['ratio']:.2f} | " + " | ".join(cells)
                      + f" | {'yes' if name in front else ''} |")
@@ -162,7 +163,8 @@ def write_markdown(out: Path, report: dict) -> str:
         lines += ["", f"Against `{ref}` (time in-round; the rule: fused and near-obstacle A.Rel within {tol:.0%} "
                   "(relative) of it on every held-out set):", "", "| model | backend | time × " + ref + " | within "
                   f"{tol:.0%} |", "|---|---|---|---|"]
-        lines += [f"| {name} | {r['backend']} | {r['time_vs_reference']:.3f} | {'yes' if r['within_tolerance'] else 'no'} |"
+        lines += [f"| {name} | {r['backend']} | {r['time_vs_reference']:.3f} | "
+                  f"{'yes' if r['within_tolerance'] else 'no'} |"
                   for name, r in rows.items() if "time_vs_reference" in r]
     notes = out.with_name(f"{out.name}_notes.txt")
     if notes.is_file():

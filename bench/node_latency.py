@@ -166,7 +166,8 @@ def soak(args: argparse.Namespace) -> int:
     finally:
         peer.close()
         node.stop()
-    report = {"node_rss_parts_mb_end": rss_parts, "soak_s": args.soak, "rate_hz": args.rate, **given, "checkpoint": str(checkpoint), **phase,
+    report = {"node_rss_parts_mb_end": rss_parts, "soak_s": args.soak, "rate_hz": args.rate, **given,
+              "checkpoint": str(checkpoint), **phase,
               "frames_lost": phase["frames_sent"] - phase["frames_received"],
               "node_rss_mb_start": rss_start, "node_rss_mb_end": rss_end, "node_cores": node_cores,
               "benchmark_cores": bench_cores, "cpus": os.cpu_count(),
@@ -174,11 +175,13 @@ def soak(args: argparse.Namespace) -> int:
     lines = [f"soak {args.soak:.0f} s at {args.rate:g} Hz, backend {args.backend}, {args.workers} worker(s) x "
              f"{args.threads} thread(s)",
              f"frames in {phase['frames_sent']}, depth out {phase['frames_received']} ({phase['output_hz']:.2f} Hz)",
-             f"e2e publish -> depth received: p50 {phase['latency_ms_p50']:.1f} ms, p95 {phase['latency_ms_p95']:.1f} ms",
+             f"e2e publish -> depth received: p50 {phase['latency_ms_p50']:.1f} ms, "
+             f"p95 {phase['latency_ms_p95']:.1f} ms",
              f"node: stamp -> depth sent p50 {after.get('stamp_latency_ms_p50')} ms, p95 "
              f"{after.get('stamp_latency_ms_p95')} ms; inference p50 {after.get('inference_ms_p50')} ms",
              f"node RSS {rss_start:.0f} -> {rss_end:.0f} MB ("
-             + ", ".join(f"{k[3:].lower()} {v:.0f}" for k, v in rss_parts.items()) + f"); CPU: the node {node_cores:.2f} cores, this benchmark "
+             + ", ".join(f"{k[3:].lower()} {v:.0f}" for k, v in rss_parts.items())
+             + f"); CPU: the node {node_cores:.2f} cores, this benchmark "
              f"(publisher and every subscriber) {bench_cores:.2f}, of {os.cpu_count()}",
              "drops: " + (", ".join(f"{k}={v}" for k, v in after.items() if k.startswith("dropped")) or "none")]
     print("\n".join(lines))
@@ -193,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", help="default: the bundled model, else the default (untrained) architecture")
     parser.add_argument("--backend", default=SPECS["backend"].default, choices=SPECS["backend"].choices)
     parser.add_argument("--threads", type=int, default=SPECS["threads"].default)
-    parser.add_argument("--workers", type=int, default=SPECS["inference_workers"].default, help="the node's inference_workers")
+    parser.add_argument("--workers", type=int, default=SPECS["inference_workers"].default,
+                        help="the node's inference_workers")
     parser.add_argument("--inference-height", type=int, default=192)
     parser.add_argument("--rate", type=float, default=10.0, help="publish rate of the latency phase (Hz)")
     parser.add_argument("--duration", type=float, default=30.0, help="length of the latency phase (s)")
