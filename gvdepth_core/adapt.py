@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from .data.base import DepthDataset
+from .quantize import DEFAULT_CALIBRATION_FRAMES, calibrate, spread_frames
 
 #: the share of the frames (the first, in time) adapted on; the rest is reported on
 ADAPT_SHARE = 0.8
@@ -65,7 +66,11 @@ def adapt(video: dict[str, Any], count: int, out_dir: str | Path, steps: int = 2
     cfg = adapt_config(bundled_recipe(), {**entry, "frames": [a0, a1]}, steps, str(out_dir))
     result = train(cfg, progress=progress)
     after = video_metrics(result.checkpoint, report_set)
-    report = {"source": {k: v for k, v in video.items() if k != "weight"}, "frames": count,
+    # the node's default backend (INT8) runs the adapted model only with a calibration of its own: its frames'
+    frames, described = spread_frames([build_dataset({**video, "frames": [a0, a1]})], DEFAULT_CALIBRATION_FRAMES,
+                                      ["adapted frames"])
+    calibration = calibrate(result.checkpoint, frames, described=described)
+    report = {"int8_calibration": str(calibration), "source": {k: v for k, v in video.items() if k != "weight"}, "frames": count,
               "adapted_frames": [a0, a1], "report_frames": [r0, r1], "steps": result.step, "init": str(bundled),
               "ego_motion": report_set.ego_motion().source, "before": before, "after": after,
               "seconds": time.monotonic() - started, "last_losses": result.last_losses}
@@ -97,4 +102,6 @@ def adapt_card(report: dict[str, Any]) -> str:
         row("photometric_above_lidar", "photometric error, above the LiDAR's top row (where the bag has LiDAR)"),
         row("tae", "TAE"), "",
         f"With a LiDAR in the same recording, score it on the report frames: `gvdepth evaluate --checkpoint last.pt "
-        f"--data BAG --frames {r0}:{r1}`.", ""])
+        f"--data BAG --frames {r0}:{r1}`.", "",
+        f"INT8 calibration (the node's default backend, onnxruntime-int8): `{Path(report['int8_calibration']).name}` "
+        f"beside it, measured on {DEFAULT_CALIBRATION_FRAMES} of the adapted frames.", ""])

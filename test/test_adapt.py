@@ -64,6 +64,12 @@ def test_adapt_trains_on_the_first_frames_and_reports_the_rest_before_and_after(
 
     state = read_checkpoint(tmp_path / "out" / "last.pt")
     assert state["extra"]["train_config"]["loss_weights"]["photo"] > 0
+    from gvdepth_core.quantize import read_calibration
+
+    # the node's INT8 default runs the adapted model: its calibration is its own, from the adapted frames
+    calibration = read_calibration(tmp_path / "out" / "last.pt")
+    assert len(calibration["frames"]) == 4 and report["int8_calibration"].endswith("last.int8.json")
+    assert "INT8 calibration" in card
     assert "photometric error on frames" in capsys.readouterr().out
 
 
