@@ -58,3 +58,39 @@ def test_only_the_decoder_and_cue_widths_may_grow():
         check_widening(narrow.config, build_model({**narrow.config.to_dict(), "unet_channels": (8, 8, 4, 16)}).config)
     with pytest.raises(ValueError, match="backbone differs"):
         check_widening(narrow.config, build_model(**WIDE, encoder_weights=None).config)
+
+
+def test_narrowing_a_widened_model_gives_the_narrow_model_back():
+    """narrowed() keeps the leading channels: for a model just widened, the narrow one exactly (its outputs too)."""
+    from gvdepth_core.model.widen import narrowed
+
+    narrow = narrow_model()
+    wide = wide_model(narrow)
+    torch.manual_seed(5)
+    student = build_model(narrow.config.to_dict())
+    student.load_state_dict(narrowed(wide.state_dict(), wide.config, student))
+    for key, tensor in narrow.state_dict().items():
+        torch.testing.assert_close(student.state_dict()[key], tensor, msg=key)
+    image = torch.rand(1, 3, 40, 96)
+    with torch.no_grad():
+        a, b = narrow.eval()(image, CAMERA), student.eval()(image, CAMERA)
+    torch.testing.assert_close(b["depth"], a["depth"], rtol=1e-5, atol=1e-5, equal_nan=True)
+    with pytest.raises(ValueError, match="narrower"):  # "narrowing" to a wider model is widening's job
+        narrowed(narrow.state_dict(), narrow.config, wide)
+
+
+def test_training_starts_a_narrower_model_from_a_wider_init(tmp_path):
+    """A config with narrower widths than its init prunes the init (the student of a wider model)."""
+    from gvdepth_core.checkpoint import load_checkpoint, save_checkpoint
+    from gvdepth_core.training import TrainConfig, train
+
+    narrow = narrow_model()
+    init = save_checkpoint(tmp_path / "wide.pt", wide_model(narrow))
+    cfg = TrainConfig(model={"backbone": "tiny", "encoder_weights": None, **NARROW}, init=str(init),
+                      data=[{"format": "synthetic", "preset": "kitti", "count": 2, "width": 96, "seed": 0}],
+                      height_range=(32, 40), batch_size=1, accumulate=1, steps=1, lr=0.0, out_dir=str(tmp_path / "run"))
+    result = train(cfg, progress=False)
+    student = load_checkpoint(result.checkpoint)
+    assert tuple(student.config.decoder_channels) == NARROW["decoder_channels"]
+    conv = student.decoder.blocks[0][0].weight
+    torch.testing.assert_close(conv, narrow.decoder.blocks[0][0].weight.to(conv.dtype), rtol=1e-3, atol=1e-3)

@@ -7,6 +7,10 @@ The wide model then computes exactly what the narrow one did, and training moves
 outgoing weights see its activations from the first step, so they leave zero at once.
 
 Only the decoder and cue-UNet widths may grow; the encoder, the representation and everything else must match.
+
+:func:`narrowed` is the inverse: a narrower model keeps the leading channels of a widened one (for a model just
+widened, exactly the narrow model again; after training, what its narrow lineage became, a warm start for pruning
+the widened layers back).
 """
 from __future__ import annotations
 
@@ -30,6 +34,12 @@ def check_widening(narrow: ModelConfig, wide: ModelConfig) -> None:
         a, b = getattr(narrow, name), getattr(wide, name)
         if any(w < n for n, w in zip(a, b)):
             raise ValueError(f"cannot widen: {name} {list(b)} is narrower than the initial model's {list(a)} somewhere")
+
+
+def is_wider(config: ModelConfig, than: ModelConfig) -> bool:
+    """Whether ``config``'s decoder and cue-UNet widths are each at least ``than``'s."""
+    return all(w >= n for name in ("decoder_channels", "unet_channels")
+               for n, w in zip(getattr(than, name), getattr(config, name)))
 
 
 def needs_widening(narrow: ModelConfig, wide: ModelConfig) -> bool:
@@ -105,3 +115,35 @@ def _plan(narrow: ModelConfig, wide: ModelConfig, encoder_channels: list[int]) -
 def widened(narrow_state: dict[str, Tensor], narrow: ModelConfig, model: torch.nn.Module) -> dict[str, Tensor]:
     """The state dict that makes ``model`` (built with the wide config) compute what the narrow weights did."""
     return widen_state(narrow_state, narrow, model.state_dict(), model.config, list(model.encoder.channels))
+
+
+def narrow_state(wide_state: dict[str, Tensor], wide: ModelConfig, narrow_fresh: dict[str, Tensor],
+                 narrow: ModelConfig, encoder_channels: list[int]) -> dict[str, Tensor]:
+    """The narrow model's state dict from a wide one: each width-dependent tensor keeps its leading output channels
+    and, for a conv, the leading channels of each input segment (where :func:`widen_state` put the narrow ones)."""
+    check_widening(narrow, wide)
+    plan = _plan(narrow, wide, encoder_channels)
+    out: dict[str, Tensor] = {}
+    for key, fresh in narrow_fresh.items():
+        old = wide_state.get(key)
+        if old is None:
+            raise ValueError(f"cannot narrow: the initial model has no {key}")
+        module = key.rpartition(".")[0]
+        if module in plan and fresh.ndim > 0:
+            kept = old[:fresh.shape[0]]
+            if fresh.ndim == 4:
+                starts = [0]
+                for _, w in plan[module][:-1]:
+                    starts.append(starts[-1] + w)
+                kept = torch.cat([kept[:, start:start + n] for start, (n, _) in zip(starts, plan[module])], dim=1)
+            out[key] = kept.clone()
+        elif old.shape != fresh.shape:
+            raise ValueError(f"cannot narrow: {key} is {tuple(old.shape)} here, {tuple(fresh.shape)} narrow")
+        else:
+            out[key] = old.clone()
+    return out
+
+
+def narrowed(wide_state: dict[str, Tensor], wide: ModelConfig, model: torch.nn.Module) -> dict[str, Tensor]:
+    """The state dict that starts ``model`` (built with the narrow config) from the wide weights' leading channels."""
+    return narrow_state(wide_state, wide, model.state_dict(), model.config, list(model.encoder.channels))

@@ -21,7 +21,7 @@ from .. import geometry
 from ..checkpoint import (checkpoint_layout_prior, checkpoint_model_config, checkpoint_recommended_gate, float_state,
                           read_checkpoint, save_checkpoint)
 from ..model import GVDepthModel, ModelConfig
-from ..model.widen import needs_widening, widened
+from ..model.widen import is_wider, narrowed, needs_widening, widened
 from .config import TrainConfig
 from .data import CachedSamples, build_dataset, label_real_sky, micro_batch, object_bank, spec_name
 from .losses import smoothness_loss, still_errors, total_loss, view_synthesis_loss
@@ -65,9 +65,12 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     model.resolution = cfg.band()
     if init is not None:
         init_config = ModelConfig.from_dict(checkpoint_model_config(init))
-        if needs_widening(init_config, model.config):  # a wider decoder or cue UNets: start as the init computes
+        if needs_widening(init_config, model.config):  # other decoder or cue-UNet widths than the init's
             try:
-                model.load_state_dict(widened(float_state(init), init_config, model))
+                if is_wider(model.config, init_config):  # start as the init computes
+                    model.load_state_dict(widened(float_state(init), init_config, model))
+                else:  # a student pruned from the init: its leading channels
+                    model.load_state_dict(narrowed(float_state(init), init_config, model))
             except ValueError as err:
                 raise ValueError(f"{cfg.init}: {err}") from err
         else:
