@@ -26,18 +26,6 @@ REPO = Path(__file__).resolve().parents[1]
 CITY = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0005_sync"
 
 
-def feed(sample, rows: int = 192):
-    import cv2
-
-    from gvdepth_core.resolution import network_size
-
-    _, cols = network_size(rows, sample.camera.height, sample.camera.width)
-    cam = sample.camera.resize(cols, rows)
-    image = cv2.resize(sample.image, (cols, rows), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-    return {"image": np.ascontiguousarray(image.transpose(2, 0, 1)[None]),
-            "camera": np.array([[cam.fx, cam.fy, cam.cx, cam.cy, cam.height_m, cam.pitch_rad]], np.float32)}
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=str(BUNDLED_CHECKPOINT))
@@ -53,13 +41,14 @@ def main(argv: list[str] | None = None) -> int:
     from gvdepth_core.export import export_graph
     from gvdepth_core.checkpoint import load_checkpoint
     from gvdepth_core.model.graph import PredictionGraph
+    from gvdepth_core.quantize import network_feed
 
     work = Path(tempfile.mkdtemp(prefix="gvdepth_int8_"))
     fp32 = work / "fp32.onnx"
     fp32.write_bytes(export_graph(PredictionGraph(load_checkpoint(args.checkpoint), 80.0), ("maps",)))
     drive = KittiRaw(CITY)
-    calibration = [feed(drive[i]) for i in (0, 15, 30, 45, 60, 75, 85, 88)]
-    held_out = feed(drive[100])
+    calibration = [network_feed(drive[i], 192) for i in (0, 15, 30, 45, 60, 75, 85, 88)]
+    held_out = network_feed(drive[100], 192)
 
     class Reader(CalibrationDataReader):
         def __init__(self):

@@ -6,7 +6,6 @@ model or the geometry directly.
 from __future__ import annotations
 
 import logging
-import math
 import sys
 import time
 from contextlib import contextmanager

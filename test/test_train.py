@@ -10,7 +10,7 @@ import torch
 import yaml
 
 from gvdepth_core.training.augment import consistency_grid, random_view
-from gvdepth_core.checkpoint import read_checkpoint
+from gvdepth_core.checkpoint import load_checkpoint, read_checkpoint
 from gvdepth_core.data.synthetic import SyntheticWorld
 from gvdepth_core.geometry import project_points
 from gvdepth_core.training.losses import consistency_loss, silog_loss, uncertainty_l1_loss
@@ -242,8 +242,13 @@ def test_init_into_a_wider_decoder_starts_computing_what_the_init_did(tmp_path):
         wide.model.load_state_dict(state)
         a, b = first.model(image, camera), wide.model(image, camera)
     torch.testing.assert_close(b["depth"], a["depth"], rtol=1e-5, atol=1e-5)
-    with pytest.raises(ValueError, match="narrower than the initial model"):
-        train(config(tmp_path / "c", init=str(wide.checkpoint), model={"unet_channels": [8, 8, 8, 8]}), progress=False)
+    # narrower everywhere: a student pruned from it; wider here and narrower there: neither, refused
+    pruned = train(config(tmp_path / "c", init=str(wide.checkpoint), model={"unet_channels": [8, 8, 8, 8]}),
+                   progress=False)
+    assert tuple(load_checkpoint(pruned.checkpoint).config.unet_channels) == (8, 8, 8, 8)
+    with pytest.raises(ValueError, match="all grow .widening. or all shrink"):
+        train(config(tmp_path / "d", init=str(wide.checkpoint), model={"unet_channels": [16, 8, 8, 8]}),
+              progress=False)
 
 
 def test_checkpoints_record_the_training_band_and_its_preferred_height(tmp_path):
@@ -416,8 +421,6 @@ def test_training_labels_the_no_return_sky_of_real_frames_and_records_the_layout
                                         "ground": 1.0}), progress=False)
     assert {"sky", "obstacle", "ground"} <= set(result.last_losses)
     assert all(math.isfinite(v) for v in result.last_losses.values())
-    from gvdepth_core.checkpoint import load_checkpoint
-
     prior = load_checkpoint(result.checkpoint).layout_prior
     assert prior is not None and prior.frames == 2
 

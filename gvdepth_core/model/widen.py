@@ -52,17 +52,23 @@ def widen_state(narrow_state: dict[str, Tensor], narrow: ModelConfig, wide_state
 
     ``encoder_channels`` are the encoder's output widths at strides 2-32 (the same for both models)."""
     check_widening(narrow, wide)
-    plan = _plan(narrow, wide, encoder_channels)
+    return _transfer(narrow_state, wide_state, _plan(narrow, wide, encoder_channels), _embed, "widen")
+
+
+def _transfer(source: dict[str, Tensor], fresh_state: dict[str, Tensor], plan: dict[str, Segments], move,
+              verb: str) -> dict[str, Tensor]:
+    """``fresh_state``'s keys filled from ``source``: width-dependent tensors through ``move(old, fresh, segments)``
+    (segments None for per-channel tensors), every other tensor copied, of the same shape."""
     out: dict[str, Tensor] = {}
-    for key, fresh in wide_state.items():
-        old = narrow_state.get(key)
+    for key, fresh in fresh_state.items():
+        old = source.get(key)
         if old is None:
-            raise ValueError(f"cannot widen: the initial model has no {key}")
+            raise ValueError(f"cannot {verb}: the initial model has no {key}")
         module = key.rpartition(".")[0]
         if module in plan and fresh.ndim > 0:
-            out[key] = _embed(old, fresh, plan[module] if fresh.ndim == 4 else None)
+            out[key] = move(old, fresh, plan[module] if fresh.ndim == 4 else None)
         elif old.shape != fresh.shape:
-            raise ValueError(f"cannot widen: {key} is {tuple(old.shape)} here, {tuple(fresh.shape)} wide")
+            raise ValueError(f"cannot {verb}: {key} is {tuple(old.shape)} here, {tuple(fresh.shape)} in the new model")
         else:
             out[key] = old.clone()
     return out
@@ -122,26 +128,18 @@ def narrow_state(wide_state: dict[str, Tensor], wide: ModelConfig, narrow_fresh:
     """The narrow model's state dict from a wide one: each width-dependent tensor keeps its leading output channels
     and, for a conv, the leading channels of each input segment (where :func:`widen_state` put the narrow ones)."""
     check_widening(narrow, wide)
-    plan = _plan(narrow, wide, encoder_channels)
-    out: dict[str, Tensor] = {}
-    for key, fresh in narrow_fresh.items():
-        old = wide_state.get(key)
-        if old is None:
-            raise ValueError(f"cannot narrow: the initial model has no {key}")
-        module = key.rpartition(".")[0]
-        if module in plan and fresh.ndim > 0:
-            kept = old[:fresh.shape[0]]
-            if fresh.ndim == 4:
-                starts = [0]
-                for _, w in plan[module][:-1]:
-                    starts.append(starts[-1] + w)
-                kept = torch.cat([kept[:, start:start + n] for start, (n, _) in zip(starts, plan[module])], dim=1)
-            out[key] = kept.clone()
-        elif old.shape != fresh.shape:
-            raise ValueError(f"cannot narrow: {key} is {tuple(old.shape)} here, {tuple(fresh.shape)} narrow")
-        else:
-            out[key] = old.clone()
-    return out
+    return _transfer(wide_state, narrow_fresh, _plan(narrow, wide, encoder_channels), _leading, "narrow")
+
+
+def _leading(old: Tensor, fresh: Tensor, inputs: Segments | None) -> Tensor:
+    """The leading output channels of ``old`` and, for a conv weight, the leading channels of each input segment."""
+    kept = old[:fresh.shape[0]]
+    if inputs is not None:
+        starts = [0]
+        for _, w in inputs[:-1]:
+            starts.append(starts[-1] + w)
+        kept = torch.cat([kept[:, start:start + n] for start, (n, _) in zip(starts, inputs)], dim=1)
+    return kept.clone()
 
 
 def narrowed(wide_state: dict[str, Tensor], wide: ModelConfig, model: torch.nn.Module) -> dict[str, Tensor]:

@@ -69,8 +69,12 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             try:
                 if is_wider(model.config, init_config):  # start as the init computes
                     model.load_state_dict(widened(float_state(init), init_config, model))
-                else:  # a student pruned from the init: its leading channels
+                elif is_wider(init_config, model.config):  # a student pruned from the init: its leading channels
                     model.load_state_dict(narrowed(float_state(init), init_config, model))
+                else:
+                    raise ValueError("the decoder and cue-UNet widths must all grow (widening) or all shrink (pruning) "
+                                     f"from the init's {list(init_config.decoder_channels)} / "
+                                     f"{list(init_config.unet_channels)}")
             except ValueError as err:
                 raise ValueError(f"{cfg.init}: {err}") from err
         else:
