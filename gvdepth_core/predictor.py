@@ -272,10 +272,11 @@ class Predictor:
         self.calibration: dict | None = None
         self._variant: tuple = ()
         if backend == "onnxruntime-int8":
-            from .quantize import calibration_path, file_blake2b, read_calibration
+            from .fleet import file_digest
+            from .quantize import calibration_path, read_calibration
 
             self.calibration = read_calibration(model)
-            self._variant = ("int8", file_blake2b(calibration_path(model)))
+            self._variant = ("int8", file_digest([calibration_path(model)]))
         cached = None
         if backend in ONNX_BACKENDS and device == "cpu" and isinstance(model, (str, Path)):
             from .export import cached_checkpoint_graph

@@ -10,7 +10,6 @@ with no frames, and the result is cached like the fp32 graph (export.py).
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -18,6 +17,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from .fleet import file_digest
 
 if TYPE_CHECKING:
     import onnx
@@ -39,10 +40,6 @@ def calibration_path(checkpoint: str | Path) -> Path:
     """Where the INT8 calibration of ``checkpoint`` is kept: beside it, ``<name>.int8.json``."""
     path = Path(checkpoint)
     return path.with_name(path.stem + CALIBRATION_SUFFIX)
-
-
-def file_blake2b(path: str | Path) -> str:
-    return hashlib.blake2b(Path(path).read_bytes(), digest_size=16).hexdigest()
 
 
 def int8_nodes(graph: onnx.ModelProto) -> tuple[list[str], list[str]]:
@@ -151,7 +148,7 @@ def calibrate(checkpoint: str | Path, samples: Iterable[Sample], *, rows: int | 
         _quantize(prepared, work / "int8.onnx", work / "ranges.json", Reader())
         ranges = json.loads((work / "ranges.json").read_text())
     record = {"version": CALIBRATION_VERSION, "checkpoint": Path(checkpoint).name,
-              "checkpoint_blake2b": file_blake2b(checkpoint), "rows": rows, "frames": list(described) or len(feeds),
+              "checkpoint_blake2b": file_digest([checkpoint]), "rows": rows, "frames": list(described) or len(feeds),
               "method": "MinMax, per-channel s8 weights, u8 activations, QDQ; encoder convolutions in fp32",
               "ranges": ranges}
     out = Path(out) if out else calibration_path(checkpoint)
@@ -172,7 +169,7 @@ def read_calibration(checkpoint: str | Path, path: str | Path | None = None) -> 
     if record.get("version") != CALIBRATION_VERSION or "ranges" not in record:
         raise CalibrationError(f"{path} is a calibration of another format (version {record.get('version')}, this "
                                f"code reads {CALIBRATION_VERSION}): make it again with `gvdepth quantize {checkpoint}`")
-    if record.get("checkpoint_blake2b") != file_blake2b(checkpoint):
+    if record.get("checkpoint_blake2b") != file_digest([checkpoint]):
         raise CalibrationError(f"{path} was measured on another checkpoint ({record.get('checkpoint')}, a different "
                                f"file from {checkpoint}): make it again with `gvdepth quantize {checkpoint}`")
     return record
