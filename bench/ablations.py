@@ -10,6 +10,10 @@ Suites (configs as data: a base config and, per variant, what changes):
 - ``candidates`` -> docs/results/recipe_candidates.{md,json}: base configs/gvdepth_lite0_kitti_obstacles.yaml
 - ``fit`` -> docs/results/recipe_fit.{md,json}: base configs/gvdepth_lite0_kitti_fit.yaml (the fit recipe)
 - ``ablations`` -> docs/results/ablations.{md,json}: base configs/gvdepth_lite0_kitti_real.yaml (the v1 recipe)
+- ``video`` -> docs/results/video_ablations.{md,json}: base configs/gvdepth_lite0_long_video.yaml (the long run's
+  recipe, from v2): what each part of the view-synthesis loss buys, scored on the city drive's held-out frames
+  90-109 with their photometric error (whole image, above the LiDAR's top row) and TAE. The switches do not change
+  the random draws, so these variants see the very same batches
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -51,6 +55,10 @@ def wide(config: dict) -> dict:
 
 def with_losses(config: dict, **weights: float) -> dict:
     return {**config, "loss_weights": {**config["loss_weights"], **weights}}
+
+
+def with_view_synthesis(config: dict, **switches) -> dict:
+    return {**config, "view_synthesis": {**(config.get("view_synthesis") or {}), **switches}}
 
 
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
@@ -106,10 +114,26 @@ SUITES = {
         "narrow_band": ("the old band: 96-160 rows, crops 0.6-1.0", lambda c: {**c, "height_range": [96, 160],
                                                                                "crop_range": [0.6, 1.0]}),
     }),
+    "video": (REPO / "configs" / "gvdepth_lite0_long_video.yaml", "video_ablations", {
+        "full": ("the long run's recipe: photo (SSIM + L1, per-pixel minimum over t±1, auto-masking) above the LiDAR's "
+                 "top row, smoothness 0.001", lambda c: c),
+        "no_video": ("no view synthesis (photo 0, smooth 0): the LiDAR terms alone", lambda c: with_losses(c, photo=0.0, smooth=0.0)),
+        "no_automask": ("no auto-masking (pixels a neighbour explains unwarped are kept)",
+                        lambda c: with_view_synthesis(c, automask=False)),
+        "mean_over_sources": ("the mean over t-1 and t+1 instead of the per-pixel minimum",
+                              lambda c: with_view_synthesis(c, minimum=False)),
+        "l1_only": ("L1 alone (no SSIM)", lambda c: with_view_synthesis(c, ssim_weight=0.0)),
+        "no_smooth": ("no edge-aware smoothness", lambda c: with_losses(c, smooth=0.0)),
+        "photo_everywhere": ("the photometric term on every pixel, not only above the LiDAR",
+                             lambda c: {**c, "photo_region": "all"}),
+    }),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
 TRAINING = ("train:kitti_raw_0-54", "train:kitti_object")
+#: a suite's own held-out and training sets where they are not the defaults above (the first: the video columns')
+SUITE_SETS = {"video": (("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01"),
+                        ("train:kitti_city_0-89",))}
 
 
 def summarise(row: dict) -> dict:
@@ -117,7 +141,12 @@ def summarise(row: dict) -> dict:
     return {"fused": row["fused"]["abs_rel"], "a1": row["fused"]["a1"], "vertical": row["vertical"]["abs_rel"],
             **{f"{r}_{c}": region(row, r, c) for r in ("ground", "obstacles", "near_obstacles")
                for c in ("fused", "analytic", "prior")},
-            "sky": row["sky"].get("published_fused", float("nan"))}
+            "sky": row["sky"].get("published_fused", float("nan")),
+            **{k: v for k, v in (row.get("video") or {}).items() if k in VIDEO_COLUMNS}}
+
+
+#: the video metrics a table shows where its first held-out set has them (photometric error, above the LiDAR, TAE)
+VIDEO_COLUMNS = ("photometric", "photometric_above_lidar", "tae")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=250)
     parser.add_argument("--only", help="comma list of variants (default: all)")
     parser.add_argument("--height", default="192")
+    parser.add_argument("--threads", type=int, default=2, help="scoring threads (default: %(default)s)")
     parser.add_argument("--work", default=str(REPO / "out" / "ablations"))
     parser.add_argument("--out", help="output path without suffix (default: docs/results/<the suite's name>)")
     parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
@@ -147,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         args.steps = next(iter(stored["variants"].values()))["steps"]
         write(stored["variants"], base, base_path, args, stored["commit"])
         return 0
-    sets = [s for s in validation_sets(1) if s.name in HELD_OUT + TRAINING]
+    held_out, training = SUITE_SETS.get(args.suite, (HELD_OUT, TRAINING))
+    sets = [s for s in validation_sets(1) if s.name in held_out + training]
     datasets = {s.name: s.build() for s in sets}
     out_json = Path(args.out).with_suffix(".json")
     stored = json.loads(out_json.read_text()) if out_json.is_file() else {}
@@ -156,7 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         describe, change = variants[name]
         cfg = change(copy.deepcopy(base))
-        cfg.update(steps=args.steps, out_dir=str(Path(args.work) / args.suite / name), checkpoint_every=args.steps)
+        # scored below on more sets than a recipe's learning curve, so the loop's own validation is left out
+        cfg.update(steps=args.steps, out_dir=str(Path(args.work) / args.suite / name), checkpoint_every=args.steps,
+                   validation=[])
         start = time.monotonic()
         if args.rescore:
             checkpoint = Path(cfg["out_dir"]) / "last.pt"
@@ -167,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"== {name}: {describe} ({args.steps} steps)", flush=True)
             checkpoint = train(TrainConfig.from_dict(cfg), progress=True).checkpoint
             minutes = (time.monotonic() - start) / 60
-        rows = {s.name: summarise(score(checkpoint, s, args.height, 2, datasets[s.name])) for s in sets}
+        rows = {s.name: summarise(score(checkpoint, s, args.height, args.threads, datasets[s.name])) for s in sets}
         results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, **rows}
         write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
@@ -182,31 +215,41 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
                                                     "height": args.height, "variants": results}, indent=1, default=float))
     first = next(iter(results.values()), None)
     f = (lambda x: f"{x:.3f}")
+    held_out, training = SUITE_SETS.get(args.suite, (HELD_OUT, TRAINING))
+    fit_sets = "; ".join(s.removeprefix("train:") for s in training)
+    video = first is not None and all(k in first.get(held_out[0], {}) for k in VIDEO_COLUMNS)
     lines = [f"# {args.suite.capitalize()}", "",
              f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` at commit {commit}: each variant "
              f"fine-tunes `{base.get('init')}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
              f"one choice changed (same seed), scored at {args.height} rows. Fused A.Rel, pixels pooled per region "
              "(obstacles: ≥ 0.3 m above the h/θ plane, < 40 m; near: < 20 m). Held-out: frames no variant trained on; "
              "fit: the variants' own training frames. Δ: the variant's mean held-out fused A.Rel minus the first "
-             "row's (negative: the variant is better).", "",
-             "| variant | what changes | fit: fused / obstacles (drive 0-54; kitti_object) | "
-             + " | ".join(f"{s}: fused / obstacles / near" for s in HELD_OUT)
+             "row's (negative: the variant is better)."
+             + (f" Video ({held_out[0]}): the photometric error of the neighbours warped by the depth and the "
+                "ego-motion (0.85 (1 - SSIM) / 2 + 0.15 L1, per-pixel minimum; the same metric whatever a variant "
+                "trains with), over the whole image / above the LiDAR's top row, and TAE." if video else ""), "",
+             f"| variant | what changes | fit: fused / obstacles ({fit_sets}) | "
+             + " | ".join(f"{s}: fused / obstacles / near" for s in held_out)
+             + (f" | {held_out[0]}: photometric all / above LiDAR / TAE" if video else "")
              + " | Δ | ground fused / analytic (kitti_depth_gt) | DDAD real sky published |",
-             "|---|---|---|" + "---|" * len(HELD_OUT) + "---|---|---|"]
+             "|---|---|---|" + "---|" * (len(held_out) + video) + "---|---|---|"]
     for name, r in results.items():
-        fit = "; ".join(f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])}" for s in TRAINING if s in r)
+        fit = "; ".join(f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])}" for s in training if s in r)
         cells = [f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])} / {f(r[s]['near_obstacles_fused'])}" if s in r else "-"
-                 for s in HELD_OUT]
+                 for s in held_out]
+        if video:
+            v = r.get(held_out[0], {})
+            cells.append(" / ".join(f"{v[k]:.4f}" if k in v else "-" for k in VIDEO_COLUMNS))
         delta = ""
         if first is not None and r is not first:
-            diffs = [r[s]["fused"] - first[s]["fused"] for s in HELD_OUT if s in r and s in first]
+            diffs = [r[s]["fused"] - first[s]["fused"] for s in held_out if s in r and s in first]
             delta = f"{sum(diffs) / len(diffs):+.3f}"
         g = r.get("kitti_depth_gt", {})
         ground = f"{f(g['ground_fused'])} / {f(g['ground_analytic'])}" if g else "-"
         sky = f"{r['ddad_scene_01']['sky']:.0%}" if "ddad_scene_01" in r else "-"
         lines.append(f"| {name} | {r['describe']} | {fit} | " + " | ".join(cells) + f" | {delta} | {ground} | {sky} |")
     if first is not None:
-        prior = [f"{s} {f(first[s]['obstacles_prior'])} / {f(first[s]['near_obstacles_prior'])}" for s in HELD_OUT if s in first]
+        prior = [f"{s} {f(first[s]['obstacles_prior'])} / {f(first[s]['near_obstacles_prior'])}" for s in held_out if s in first]
         lines += ["", "The layout prior on the same pixels (obstacles / near obstacles): " + "; ".join(prior) + "."]
     notes = out.with_name(f"{out.name}_notes.txt")  # what the numbers mean, by hand, one note a line
     if notes.is_file():

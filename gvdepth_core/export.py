@@ -11,7 +11,7 @@ from pathlib import Path
 
 from typing import TYPE_CHECKING
 
-from . import DEFAULT_CAMERA_HEIGHT_M
+from . import DEFAULT_CAMERA_HEIGHT_M, cache_dir
 
 if TYPE_CHECKING:
     import torch
@@ -82,15 +82,6 @@ def export_predictor_graph(model: GVDepthModel, max_depth_m: float = 80.0, calib
 _log = logging.getLogger("gvdepth.export")
 #: the sources whose code shapes an exported graph: a change to any of them changes the cache key
 _GRAPH_SOURCES = ("model/network.py", "model/encoders.py", "geometry.py", "predictor.py", "export.py", "quantize.py")
-
-
-def cache_dir() -> Path:
-    """Where exported graphs are kept: ``$GVDEPTH_CACHE_DIR``, else ``$XDG_CACHE_HOME/gvdepth``, else
-    ``~/.cache/gvdepth``."""
-    root = os.environ.get("GVDEPTH_CACHE_DIR")
-    if root:
-        return Path(root)
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gvdepth"
 
 
 def graph_key(module: torch.nn.Module, output_names: tuple[str, ...], *settings: object) -> str:

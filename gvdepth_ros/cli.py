@@ -28,6 +28,7 @@ EXAMPLES = {
     "adapt": "gvdepth adapt robot.mcap --params params/mine.yaml --out-dir out/adapt",
     "evaluate": "gvdepth evaluate --checkpoint out/train/last.pt --data kitti-object:../shared/data/kitti_object --out out/eval",
     "quantize": "gvdepth quantize out/train/last.pt  |  gvdepth quantize mine.pt --data robot.mcap --params mine.yaml",
+    "average": "gvdepth average out/snapshots/step4100.pt out/snapshots/step4200.pt out/train/last.pt --out averaged.pt",
 }
 
 def _settings(args: argparse.Namespace):
@@ -461,6 +462,15 @@ def cmd_quantize(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_average(args: argparse.Namespace) -> int:
+    from gvdepth_core.training.averaging import write_average
+
+    out = write_average(args.checkpoints, args.out, half=not args.fp32)
+    print(f"wrote {out}: the mean of {len(args.checkpoints)} checkpoints' weights (evaluate it, then gvdepth quantize "
+          "it for the INT8 backend)")
+    return 0
+
+
 def cmd_make_sample_bag(args: argparse.Namespace) -> int:
     from gvdepth_ros.bags.sample import write_sample_bag
 
@@ -705,6 +715,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="calibration file (default: beside the checkpoint, NAME.int8.json)")
     camera_options(p)
     p.set_defaults(func=cmd_quantize)
+
+    p = sub.add_parser("average", help="average the weights of several checkpoints of one run (SWA-style)",
+                       epilog=f"example: {EXAMPLES['average']}")
+    p.add_argument("checkpoints", nargs="+", help="two or more checkpoints of one run (one architecture)")
+    p.add_argument("--out", required=True, help="the averaged model's checkpoint")
+    p.add_argument("--fp32", action="store_true", help="store float32 weights (default: fp16, as the bundled model)")
+    p.set_defaults(func=cmd_average)
 
     p = sub.add_parser("make-sample-bag", help="regenerate the synthetic sample bag of bags/",
                        epilog="example: gvdepth make-sample-bag bags/sample_synthetic")

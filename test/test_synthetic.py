@@ -54,8 +54,12 @@ def test_objects_stand_on_the_ground():
     assert checked >= 5
 
 
-def test_rendering_is_deterministic_and_presets_scale_intrinsics_exactly():
-    a, b = SyntheticWorld("ddad", 1, width=200)[0], SyntheticWorld("ddad", 1, width=200)[0]
+def test_rendering_is_deterministic_and_presets_scale_intrinsics_exactly(tmp_path, monkeypatch):
+    frames = []
+    for run in ("a", "b"):  # two renders, neither read from the other's disk cache
+        monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / run))
+        frames.append(SyntheticWorld("ddad", 1, width=200)[0])
+    a, b = frames
     assert np.array_equal(a.image, b.image) and np.array_equal(a.depth, b.depth, equal_nan=True)
     cam = preset_camera(PRESETS["ddad"], 200)
     assert cam.fx == pytest.approx(2180.0 * 200 / 1936)
@@ -84,3 +88,42 @@ def test_modulated_ground_is_hit_exactly_and_differs_from_the_plane():
     assert np.nanmax(np.abs(depth[both] - flat[both]) / flat[both]) > 0.02, "the modulation must matter"
     world = SyntheticWorld("kitti", 1, width=160, ground_modulation=True)
     assert np.isfinite(world[0].depth).mean() > 0.3
+
+
+def test_rendered_frames_are_kept_on_disk_and_read_back_bit_for_bit(tmp_path, monkeypatch, caplog):
+    from gvdepth_core.data import synthetic
+
+    monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / "cache"))
+    world = SyntheticWorld("kitti", 2, width=96, seed=3)
+    rendered = world[1]
+    kept = sorted((tmp_path / "cache" / "synthetic").glob("*.npz"))
+    assert len(kept) == 1
+    renders = []
+    monkeypatch.setattr(synthetic, "render", lambda *a, **k: renders.append(1) or (_ for _ in ()).throw(AssertionError))
+    again = SyntheticWorld("kitti", 2, width=96, seed=3)[1]  # from the disk: render is never called
+    assert not renders
+    np.testing.assert_array_equal(again.image, rendered.image)
+    np.testing.assert_array_equal(again.depth, rendered.depth)  # NaN sky in the same places
+    assert again.image.dtype == np.uint8 and again.depth.dtype == np.float32
+    monkeypatch.undo()
+    monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / "cache"))
+    # another frame, seed or width is another file
+    SyntheticWorld("kitti", 2, width=96, seed=4)[1]
+    SyntheticWorld("kitti", 2, width=128, seed=3)[1]
+    assert len(list((tmp_path / "cache" / "synthetic").glob("*.npz"))) == 3
+    # a truncated file is rendered again (and replaced), with a log line
+    kept[0].write_bytes(kept[0].read_bytes()[:100])
+    with caplog.at_level("WARNING", logger="gvdepth.synthetic"):
+        mended = SyntheticWorld("kitti", 2, width=96, seed=3)[1]
+    assert "rendering it again" in caplog.text
+    np.testing.assert_array_equal(mended.image, rendered.image)
+    assert np.load(kept[0])["rgb"].shape == rendered.image.shape
+
+
+def test_a_cache_that_cannot_be_written_is_skipped(tmp_path, monkeypatch, caplog):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(blocker))
+    with caplog.at_level("WARNING", logger="gvdepth.synthetic"):
+        sample = SyntheticWorld("kitti", 1, width=96)[0]
+    assert sample.image.shape[1] == 96 and "cannot keep" in caplog.text

@@ -8,7 +8,8 @@ import torch
 
 from gvdepth_core.data.egomotion import interpolate_pose
 from gvdepth_core.geometry import Camera, rigid_transform
-from gvdepth_core.training.losses import photometric_error, smoothness_loss, view_synthesis_loss
+from gvdepth_core.training.losses import (UNSEEN_ERROR, ViewSynthesisConfig, photometric_error, reprojection_errors,
+                                         smoothness_loss, view_synthesis_loss)
 from gvdepth_core.training.warp import source_pixels, synthesize
 
 CAMERA = Camera(120.0, 120.0, 79.5, 47.5, 160, 96, 1.5, 0.0)
@@ -99,7 +100,7 @@ def test_the_photometric_loss_is_least_at_the_true_metric_depth():
     sky = np.isnan(depth)
     d = torch.from_numpy(np.where(sky, 1e4, depth).astype(np.float32))[None, None]
     sources = [(source, cam, torch.from_numpy(MOTION).float()[None])]
-    losses = {scale: float(view_synthesis_loss(d * scale, target, cam, sources, automask=False)[0])
+    losses = {scale: float(view_synthesis_loss(d * scale, target, cam, sources, config=ViewSynthesisConfig(automask=False))[0])
               for scale in (0.8, 0.9, 1.0, 1.1, 1.25)}
     assert min(losses, key=losses.get) == 1.0, losses
     assert losses[1.0] < 0.92 * min(losses[0.8], losses[1.25])
@@ -136,3 +137,41 @@ def test_pose_interpolation_is_halfway_in_position_and_rotation():
     mid = interpolate_pose(a, b, 0.5)
     assert np.allclose(mid[:3, 3], [1.0, 0, 0])
     assert math.degrees(math.atan2(mid[1, 0], mid[0, 0])) == pytest.approx(10.0)
+
+
+def test_the_robust_parts_are_switches_minimum_mean_and_ssim_weight():
+    depth, _, _ = target_depth()
+    target, good = render(CAMERA, np.eye(4)), render(CAMERA, MOTION)
+    cam = CAMERA.tensor()[None]
+    d = torch.from_numpy(np.where(np.isnan(depth), 1e4, depth).astype(np.float32))[None, None]
+    motion = torch.from_numpy(MOTION).float()[None]
+    wrong = motion.clone()
+    wrong[0, 0, 3] += 1.5  # a source given a motion it did not make: its pixels land elsewhere, some outside
+    sources = [(good, cam, motion), (good, cam, wrong)]
+    minimum = reprojection_errors(d, target, cam, sources)
+    mean = reprojection_errors(d, target, cam, sources, minimum=False)
+    alone = [reprojection_errors(d, target, cam, [source]) for source in sources]
+    seen = (alone[0] < UNSEEN_ERROR) & (alone[1] < UNSEEN_ERROR)
+    assert torch.allclose(minimum[seen], torch.minimum(alone[0], alone[1])[seen])
+    assert torch.allclose(mean[seen], ((alone[0] + alone[1]) / 2)[seen], atol=1e-6)
+    one = (alone[0] < UNSEEN_ERROR) & (alone[1] >= UNSEEN_ERROR)  # seen by one source only: its error, not halved
+    assert one.any() and torch.allclose(mean[one], alone[0][one])
+    assert float(mean[seen].median()) > 2 * float(minimum[seen].median())  # the minimum ignores the wrong source
+    a, b = torch.rand(1, 3, 12, 12), torch.rand(1, 3, 12, 12)
+    assert torch.allclose(photometric_error(a, b, ssim_weight=0.0), (a - b).abs().mean(1, keepdim=True))
+    assert torch.allclose(photometric_error(a, b), 0.85 * photometric_error(a, b, 1.0) + 0.15 * photometric_error(a, b, 0.0))
+    with pytest.raises(ValueError, match="ssim_weight"):
+        ViewSynthesisConfig(ssim_weight=1.5)
+
+
+def test_a_recipe_names_the_switches_and_a_wrong_one_is_refused(tmp_path):
+    from gvdepth_core.training import TrainConfig
+
+    base = {"data": [{"format": "synthetic", "preset": "kitti", "count": 2}]}
+    assert TrainConfig.from_dict(base).view_synthesis_config() == ViewSynthesisConfig()
+    cfg = TrainConfig.from_dict({**base, "view_synthesis": {"automask": False, "ssim_weight": 0.0}})
+    assert cfg.view_synthesis_config() == ViewSynthesisConfig(automask=False, minimum=True, ssim_weight=0.0)
+    with pytest.raises(ValueError, match="view_synthesis"):
+        TrainConfig.from_dict({**base, "view_synthesis": {"auto_mask": False}})
+    with pytest.raises(ValueError, match="ssim_weight"):
+        TrainConfig.from_dict({**base, "view_synthesis": {"ssim_weight": -0.1}})

@@ -11,8 +11,13 @@ Ego frame: x right, y forward, z up, ground at z = 0, camera at (0, 0, h) (see g
 """
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
-from dataclasses import dataclass
+import os
+import zipfile
+from dataclasses import astuple, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -279,6 +284,45 @@ def lidar_rows_cols(camera: Camera, columns: int = 400) -> tuple[np.ndarray, np.
     return np.meshgrid(cols, rows)
 
 
+_log = logging.getLogger("gvdepth.synthetic")
+#: the code a rendered frame depends on: a change to any of these renders every frame again
+_RENDER_SOURCES = (Path(__file__), Path(__file__).parents[1] / "camera.py")
+
+
+def render_key(*identity: object) -> str:
+    """The disk-cache name of a frame rendered from ``identity`` (everything that draws its scene and camera), the
+    renderer's code and numpy's version (its random streams and float formatting)."""
+    digest = hashlib.blake2b(repr((identity, np.__version__)).encode(), digest_size=16)
+    for source in _RENDER_SOURCES:
+        digest.update(source.read_bytes())
+    return digest.hexdigest()
+
+
+def cached_render(key: str, render_frame, directory: Path | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``render_frame()`` (RGB, depth), kept in the cache (``cache_dir()/synthetic/KEY.npz``) and read back from it
+    bit for bit: a kitti-sized frame renders in ~0.6 s and loads in ~2 ms, so a resumed run's 250 synthetic frames
+    cost seconds, not minutes. A kept file that does not read is rendered again (with a log line); a cache that cannot
+    be written is skipped (with a log line)."""
+    from .. import cache_dir
+
+    path = (directory or cache_dir() / "synthetic") / f"{key}.npz"
+    if path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as kept:
+                return kept["rgb"], kept["depth"]
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:  # truncated or foreign file
+            _log.warning("kept synthetic frame %s does not read (%s); rendering it again", path, err)
+    rgb, depth = render_frame()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{key}.{os.getpid()}.partial.npz")
+        np.savez(partial, rgb=rgb, depth=depth)
+        partial.replace(path)  # atomic: a concurrent reader sees the whole file or none
+    except OSError as err:
+        _log.warning("cannot keep rendered synthetic frames in %s (%s)", path.parent, err)
+    return rgb, depth
+
+
 class SyntheticWorld(DepthDataset):
     """``count`` frames of one preset's camera, rendered ``width`` pixels wide (intrinsics scaled exactly).
 
@@ -316,7 +360,8 @@ class SyntheticWorld(DepthDataset):
         rng = np.random.default_rng([self.seed, index, 0])
         camera = preset_camera(self.preset, self.width, self.frame_pitch(index))
         boxes, style = sample_scene(rng, self.preset.city, self.ground_modulation)
-        rgb, depth = render(camera, boxes, style)
+        key = render_key(astuple(self.preset), self.seed, index, self.ground_modulation, astuple(camera))
+        rgb, depth = cached_render(key, lambda: render(camera, boxes, style))
         stamp = (index + 1) * 100_000_000
         if not self.lidar:
             return Sample(name, rgb, camera, depth, stamp, sky=~np.isfinite(depth))

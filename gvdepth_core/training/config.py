@@ -14,6 +14,7 @@ from ..config import from_section
 from ..model import ModelConfig
 from ..resolution import ResolutionBand
 from .augment import PhotometricConfig
+from .losses import ViewSynthesisConfig
 from .copy_paste import CopyPasteConfig
 
 
@@ -71,6 +72,9 @@ class TrainConfig:
     #: where the ``photo`` loss applies on frames with LiDAR: ``all`` pixels, or ``above_lidar`` (the rows above the
     #: scan's top row, which no return supervises; frames without LiDAR are taught everywhere either way)
     photo_region: str = "all"
+    #: the photometric loss's robust parts (:class:`~gvdepth_core.training.losses.ViewSynthesisConfig` fields:
+    #: automask, minimum, ssim_weight), None for Monodepth2's defaults
+    view_synthesis: dict[str, Any] | None = None
     #: held-out sets (data entries, with an optional ``name``) scored every ``validate_every`` steps: the learning
     #: curve, kept in the checkpoint (so it survives a resume) and in ``out_dir/curve.jsonl``
     validation: list[dict[str, Any]] = field(default_factory=list)
@@ -82,7 +86,13 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1
     checkpoint_every: int = 200
+    #: also keep the weights every this many steps as ``out_dir/stepNNNNNN.pt`` (fp16 models, no optimizer: what
+    #: ``gvdepth average`` averages); 0 keeps none
+    keep_every: int = 0
     out_dir: str = "out/train"
+
+    def view_synthesis_config(self) -> ViewSynthesisConfig:
+        return from_section(ViewSynthesisConfig, self.view_synthesis or {}, "view_synthesis")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
@@ -103,6 +113,7 @@ class TrainConfig:
             raise ValueError(f"encoder_lr_scale must be >= 0, got {cfg.encoder_lr_scale}")
         if cfg.photometric is not None:
             from_section(PhotometricConfig, cfg.photometric, "photometric")
+        cfg.view_synthesis_config()  # validates the section now, not at the first video batch
         if cfg.copy_paste is not None:
             from_section(CopyPasteConfig, cfg.copy_paste, "copy_paste")
         if not 0 < cfg.ground_band_m < cfg.obstacle_height_m:
@@ -115,6 +126,8 @@ class TrainConfig:
             raise ValueError(f"state_precision must be full or compact, got {cfg.state_precision!r}")
         if cfg.validate_every < 1 or cfg.checkpoint_every < 1:
             raise ValueError("validate_every and checkpoint_every must be at least 1 step")
+        if cfg.keep_every < 0:
+            raise ValueError(f"keep_every must be 0 (keep none) or a number of steps, got {cfg.keep_every}")
         for spec in cfg.validation:
             if "format" not in spec:
                 raise ValueError(f"training config: validation entry {spec} has no 'format'")

@@ -24,7 +24,7 @@ from ..model import GVDepthModel, ModelConfig
 from ..model.widen import is_wider, narrowed, needs_widening, widened
 from .config import TrainConfig
 from .data import CachedSamples, build_dataset, label_real_sky, micro_batch, object_bank, spec_name
-from .losses import smoothness_loss, still_errors, total_loss, view_synthesis_loss
+from .losses import ViewSynthesisConfig, smoothness_loss, still_errors, total_loss, view_synthesis_loss
 
 
 def cosine_lr(step: int, total: int, start: float, end: float) -> float:
@@ -117,6 +117,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         model.layout_prior = _layout_prior(samples) or (checkpoint_layout_prior(init, cfg.init) if init else None)
         model.recommended_gate = checkpoint_recommended_gate(init, cfg.init) if init else None
     bank = object_bank(samples) if cfg.copy_paste is not None else None
+    view_synthesis = cfg.view_synthesis_config()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     validation = [(spec.get("name") or spec_name(spec), build_dataset({k: v for k, v in spec.items() if k != "name"}))
@@ -150,7 +151,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
                                      cfg.sky_depth_m, heights >= cfg.obstacle_height_m,
                                      heights.abs() <= cfg.ground_band_m, ground_depth)
             if batch.video:
-                video_loss, video_parts = video_losses(out_1, batch.video, cfg.loss_weights)
+                video_loss, video_parts = video_losses(out_1, batch.video, cfg.loss_weights, view_synthesis)
                 loss = loss + video_loss
                 parts.update(video_parts)
             (loss / cfg.accumulate).backward()
@@ -175,6 +176,9 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
                 "rng_state": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state()},
                 "training_wall_time_s": trained_s + time.monotonic() - started, "curve": curve,
                 "train_config": _plain(asdict(cfg))})
+        if rank == 0 and cfg.keep_every and step % cfg.keep_every == 0:
+            save_checkpoint(out / f"step{step:06d}.pt", model, half=True,
+                            extra={"step": step, "train_config": _plain(asdict(cfg))})
     if bar is not None:
         bar.close()
     if distributed:
@@ -189,16 +193,18 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     return TrainResult(path, model, step, logged)
 
 
-def video_losses(outputs: dict[str, torch.Tensor], video: list, weights: dict[str, float]) -> tuple[torch.Tensor, dict[str, float]]:
+def video_losses(outputs: dict[str, torch.Tensor], video: list, weights: dict[str, float],
+                 config: ViewSynthesisConfig = ViewSynthesisConfig()) -> tuple[torch.Tensor, dict[str, float]]:
     """The view-synthesis terms of the batch elements with video sources: ``photo`` (the photometric loss of the
     fused depth and of each cue, averaged: each cue learns to explain the neighbours on its own) and ``smooth``
     (edge-aware smoothness of the fused depth)."""
     photo, smooth, count = 0.0, 0.0, 0
     for target in video:
         i = target.index
-        still = still_errors(target.image, target.camera, target.sources)  # one auto-mask reference for all cues
+        # one auto-mask reference for all cues
+        still = still_errors(target.image, target.camera, target.sources, config.ssim_weight) if config.automask else None
         terms = [view_synthesis_loss(outputs[name][i:i + 1], target.image, target.camera, target.sources,
-                                     target.keep, still=still)[0]
+                                     target.keep, still=still, config=config)[0]
                  for name in ("depth", "depth_focal", "depth_vertical") if torch.isfinite(outputs[name][i]).all()]
         photo = photo + sum(terms) / max(len(terms), 1)
         smooth = smooth + smoothness_loss(outputs["depth"][i:i + 1], target.image)
@@ -215,9 +221,10 @@ def compact_optimizer_state(state: dict[str, Any]) -> dict[str, Any]:
                                    for name, v in entry.items()} for k, entry in state["state"].items()}}
 
 
-#: config fields a resumed run may change: where it writes, how often, its thread count, and its length (a longer
+#: config fields a resumed run may change: where it writes, how often (and what it keeps), its thread count, and its
+#: length (a longer
 #: ``steps`` stretches the cosine schedule from the resumed step on)
-RESUMABLE_CHANGES = ("out_dir", "checkpoint_every", "threads", "validate_every", "steps")
+RESUMABLE_CHANGES = ("out_dir", "checkpoint_every", "keep_every", "threads", "validate_every", "steps")
 
 
 def check_resumable(cfg: TrainConfig, data: dict[str, Any], path: str | Path) -> None:

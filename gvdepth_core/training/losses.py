@@ -12,9 +12,28 @@ the camera), and an edge-aware smoothness of the mean-normalised inverse depth. 
 LiDAR's top row too."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+
+@dataclass(frozen=True)
+class ViewSynthesisConfig:
+    """The robust parts of the photometric loss, each a switch so that what it buys can be measured (Monodepth2's
+    ablations): ``automask`` (drop pixels a source explains better unwarped), ``minimum`` (the per-pixel minimum over
+    the sources; False: their mean over the sources that see the pixel) and ``ssim_weight`` (the SSIM share of the
+    error; 0 for L1 alone). The metric of :mod:`gvdepth_core.video_metrics` keeps the defaults whatever a run trains
+    with."""
+
+    automask: bool = True
+    minimum: bool = True
+    ssim_weight: float = 0.85
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.ssim_weight <= 1.0:
+            raise ValueError(f"view_synthesis.ssim_weight must be in [0, 1], got {self.ssim_weight}")
 
 
 def silog_loss(pred: Tensor, gt: Tensor, mask: Tensor, alpha: float = 10.0, lam: float = 0.15) -> Tensor:
@@ -89,11 +108,14 @@ def ssim(x: Tensor, y: Tensor) -> Tensor:
     return ((2 * mu_x * mu_y + c1) * (2 * sigma_xy + c2)) / ((mu_x ** 2 + mu_y ** 2 + c1) * (sigma_x + sigma_y + c2))
 
 
-def photometric_error(predicted: Tensor, target: Tensor) -> Tensor:
-    """``0.85 (1 - SSIM) / 2 + 0.15 |a - b|``, averaged over channels: [B, 1, H, W]."""
+def photometric_error(predicted: Tensor, target: Tensor, ssim_weight: float = 0.85) -> Tensor:
+    """``w (1 - SSIM) / 2 + (1 - w) |a - b|`` (w = ``ssim_weight``, Monodepth2's 0.85), averaged over channels:
+    [B, 1, H, W]."""
     l1 = (predicted - target).abs().mean(1, keepdim=True)
+    if ssim_weight == 0.0:
+        return l1
     structural = ((1 - ssim(predicted, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
-    return 0.85 * structural + 0.15 * l1
+    return ssim_weight * structural + (1 - ssim_weight) * l1
 
 
 def smoothness_loss(depth: Tensor, image: Tensor) -> Tensor:
@@ -110,7 +132,8 @@ def smoothness_loss(depth: Tensor, image: Tensor) -> Tensor:
 UNSEEN_ERROR = 10.0
 
 
-def still_errors(target: Tensor, target_camera: Tensor, sources: list[tuple[Tensor, Tensor, Tensor]]) -> Tensor:
+def still_errors(target: Tensor, target_camera: Tensor, sources: list[tuple[Tensor, Tensor, Tensor]],
+                 ssim_weight: float = 0.85) -> Tensor:
     """The per-pixel minimum over ``sources`` of the photometric error of each source unwarped (an identity
     motion: what a camera that did not move would see), [B, 1, H, W]: auto-masking's reference. No gradient."""
     from .warp import synthesize
@@ -121,37 +144,49 @@ def still_errors(target: Tensor, target_camera: Tensor, sources: list[tuple[Tens
         identity = torch.eye(4, dtype=target.dtype, device=target.device).expand(target.shape[0], 4, 4)
         for image, camera, _ in sources:
             still, inside = synthesize(image, ones, target_camera, identity, camera)
-            errors.append(torch.where(inside, photometric_error(still, target), torch.full_like(ones, UNSEEN_ERROR)))
+            errors.append(torch.where(inside, photometric_error(still, target, ssim_weight),
+                                      torch.full_like(ones, UNSEEN_ERROR)))
     return torch.cat(errors, 1).min(1, keepdim=True)[0]
 
 
 def reprojection_errors(depth: Tensor, target: Tensor, target_camera: Tensor,
-                        sources: list[tuple[Tensor, Tensor, Tensor]]) -> Tensor:
+                        sources: list[tuple[Tensor, Tensor, Tensor]], minimum: bool = True,
+                        ssim_weight: float = 0.85) -> Tensor:
     """The per-pixel minimum over ``sources`` of the photometric error of each source warped into the target at
-    ``depth``, [B, 1, H, W]. A source is (image [B, 3, Hs, Ws], camera [B, 6], source_from_target [B, 4, 4]); pixels
-    a source does not see get :data:`UNSEEN_ERROR` from it."""
+    ``depth`` (``minimum`` False: the mean over the sources that see the pixel), [B, 1, H, W]. A source is (image
+    [B, 3, Hs, Ws], camera [B, 6], source_from_target [B, 4, 4]); a pixel no source sees gets :data:`UNSEEN_ERROR`."""
     from .warp import synthesize
 
-    errors = []
+    errors, seen_by = [], []
     for image, camera, motion in sources:
         warped, seen = synthesize(image, depth, target_camera, motion, camera)
-        errors.append(torch.where(seen, photometric_error(warped, target), torch.full_like(depth, UNSEEN_ERROR)))
-    return torch.cat(errors, 1).min(1, keepdim=True)[0]
+        errors.append(torch.where(seen, photometric_error(warped, target, ssim_weight), torch.full_like(depth, UNSEEN_ERROR)))
+        seen_by.append(seen)
+    errors = torch.cat(errors, 1)
+    if minimum:
+        return errors.min(1, keepdim=True)[0]
+    seen = torch.cat(seen_by, 1).to(errors.dtype)
+    count = seen.sum(1, keepdim=True)
+    mean = (errors * seen).sum(1, keepdim=True) / count.clamp_min(1.0)
+    return torch.where(count > 0, mean, torch.full_like(mean, UNSEEN_ERROR))
 
 
 def view_synthesis_loss(depth: Tensor, target: Tensor, target_camera: Tensor,
                         sources: list[tuple[Tensor, Tensor, Tensor]], keep: Tensor | None = None,
-                        automask: bool = True, still: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                        still: Tensor | None = None,
+                        config: ViewSynthesisConfig = ViewSynthesisConfig()) -> tuple[Tensor, Tensor]:
     """The photometric self-supervision of ``depth`` [B, 1, H, W]: the minimum reprojection error over the pixels
     that some source sees, that ``keep`` allows (pixels the augmentation changed are not in the neighbours) and,
-    with ``automask``, where warping explains the pixel better than no motion (``still``: :func:`still_errors`,
-    computed here when not given). Returns (loss, the mask used)."""
-    error = reprojection_errors(depth, target, target_camera, sources)
+    with ``config.automask``, where warping explains the pixel better than no motion (``still``:
+    :func:`still_errors`, computed here when not given). Returns (loss, the mask used)."""
+    error = reprojection_errors(depth, target, target_camera, sources, config.minimum, config.ssim_weight)
     used = torch.isfinite(error) & (error < UNSEEN_ERROR)
     if keep is not None:
         used = used & keep
-    if automask:
-        used = used & (error < (still if still is not None else still_errors(target, target_camera, sources)))
+    if config.automask:
+        if still is None:
+            still = still_errors(target, target_camera, sources, config.ssim_weight)
+        used = used & (error < still)
     if not used.any():
         return depth.nan_to_num(0.0).sum() * 0.0, used
     return error[used].mean(), used
