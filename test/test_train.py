@@ -431,6 +431,12 @@ def test_copy_paste_trains_on_labelled_frames_and_says_when_there_are_none(tmp_p
     spec = {"format": "kitti-object", "root": str(kitti_object.parent), "frames": [2, 4]}
     bank = object_bank(CachedSamples([build_dataset(spec)]))
     assert bank and {c.kind for c in bank} <= {"Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram"}
+    # beside synthetic frames: the same bank, and not one synthetic frame rendered for it (they render when drawn)
+    mixed = CachedSamples([build_dataset({"format": "synthetic", "preset": "kitti", "count": 4, "width": 96,
+                                          "frames": [0, 3]}), build_dataset(spec)])
+    assert [(c.kind, c.contact_uv, c.contact_depth_m) for c in object_bank(mixed)] == \
+        [(c.kind, c.contact_uv, c.contact_depth_m) for c in bank]
+    assert sorted(mixed._cache) == [4, 5, 6]
     result = train(config(tmp_path, steps=1, data=[spec], copy_paste={"probability": 1.0, "max_objects": 2}),
                    progress=False)
     assert all(math.isfinite(v) for v in result.last_losses.values())

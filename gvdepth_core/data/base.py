@@ -72,6 +72,9 @@ class DepthDataset(Sequence[Sample]):
 
     #: value of ``--data FORMAT:PATH`` that selects this reader
     format_name = ""
+    #: whether samples may carry labelled object boxes; False lets the copy-paste bank skip a reader that never
+    #: labels (the synthetic world) without loading its frames
+    labelled = True
     names: list[str]
 
     def __len__(self) -> int:
@@ -113,7 +116,7 @@ class FrameRange(DepthDataset):
         if last >= len(dataset):
             raise ValueError(f"frame range [{first}, {last}] is beyond the dataset's {len(dataset)} frames")
         self.dataset = dataset
-        self.format_name = dataset.format_name
+        self.format_name, self.labelled = dataset.format_name, dataset.labelled
         self.names = list(dataset.names[first:last + 1])
         self.sequential = getattr(dataset, "sequential", False)
 
@@ -148,7 +151,7 @@ class VideoFrames(DepthDataset):
             raise ValueError(f"{type(dataset).__name__} records no ego-motion: view synthesis needs one "
                              "(KITTI raw oxts/, a bag's /tf or odometry)")
         self.dataset, self.offsets = dataset, offsets
-        self.format_name = dataset.format_name
+        self.format_name, self.labelled = dataset.format_name, dataset.labelled
         self.names = list(dataset.names)
         self.sequential = getattr(dataset, "sequential", False)
         self._position = {name: i for i, name in enumerate(self.names)}

@@ -333,6 +333,7 @@ class SyntheticWorld(DepthDataset):
     """
 
     format_name = "synthetic"
+    labelled = False  # its scenes know their boxes, but its samples carry none
 
     def __init__(self, preset: str = "kitti", count: int = 100, width: int = 416, seed: int = 0,
                  pitch_jitter_deg: float = 0.3, lidar: bool = False, pitch_oscillation_deg: float = 0.0,

@@ -94,8 +94,10 @@ def label_real_sky(sample: Sample) -> Sample:
 
 
 def object_bank(samples: CachedSamples) -> list[ObjectCrop]:
-    """Every labelled object of the training frames that is fit to paste (:func:`cut_objects`)."""
-    bank = [crop for i in range(len(samples)) if samples[i].boxes for crop in cut_objects(samples[i])]
+    """Every labelled object of the training frames that is fit to paste (:func:`cut_objects`). Frames of readers
+    that never label are not loaded for it: the synthetic ones render when first drawn, not all at the start."""
+    bank = [crop for i, (dataset, _) in enumerate(samples.index) if dataset.labelled and samples[i].boxes
+            for crop in cut_objects(samples[i])]
     if not bank:
         raise ValueError("copy_paste: no training frame has labelled objects to cut (e.g. kitti-object label_2/)")
     return bank
