@@ -62,7 +62,7 @@ LONG_RUN_STATE = runs/gvdepth_lite0_long_video/state.pt
 MINUTES ?= 100
 long-run: venv
 	$(VENV)/bin/gvdepth train $(if $(wildcard $(LONG_RUN_STATE)),--resume $(LONG_RUN_STATE),--config configs/gvdepth_lite0_long_video.yaml) \
-		--for-minutes $(MINUTES) --out-dir out/train_long_video
+		--for-minutes $(MINUTES) --out-dir out/train_long_video --keep-every 100
 	mkdir -p $(dir $(LONG_RUN_STATE)) && cp out/train_long_video/last.pt $(LONG_RUN_STATE)
 	$(PY) bench/learning_curve.py $(LONG_RUN_STATE) --name long_video
 

@@ -359,6 +359,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg.steps = args.steps
     if args.out_dir:
         cfg.out_dir = args.out_dir
+    if args.keep_every is not None:
+        if args.keep_every < 0:
+            raise SystemExit("--keep-every must be 0 (keep none) or a number of steps")
+        cfg.keep_every = args.keep_every
     if args.for_minutes is not None and args.for_minutes <= 0:
         raise SystemExit("--for-minutes must be positive")
     result = train(cfg, resume=args.resume, stop_at_step=args.until_step,
@@ -673,6 +677,9 @@ def build_parser() -> argparse.ArgumentParser:
                                   "(the config's model section overrides the checkpoint's where it names a key)")
     p.add_argument("--steps", type=int, help="override the config's steps")
     p.add_argument("--out-dir", help="override the config's out_dir")
+    p.add_argument("--keep-every", type=int, metavar="N", help="also keep the weights every N steps as "
+                                                                "OUT_DIR/stepNNNNNN.pt, for gvdepth average (a resumed "
+                                                                "run may turn it on)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("adapt", help="adapt the bundled model to a camera-only bag (no LiDAR: view synthesis with the "

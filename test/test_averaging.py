@@ -95,3 +95,17 @@ def test_a_run_keeps_weights_every_keep_every_steps_for_averaging(tmp_path):
     assert [e["step"] for e in extra["averaged_from"]] == [2, 4]
     with pytest.raises(ValueError, match="keep_every"):
         TrainConfig.from_dict({"data": cfg.data, "keep_every": -1})
+
+
+def test_a_resumed_run_may_start_keeping_weights(tmp_path):
+    from gvdepth_core.training import train
+
+    cfg = TrainConfig.from_dict({"model": TINY, "data": [{"format": "synthetic", "preset": "kitti", "count": 3, "width": 96}],
+                                 "height_range": (32, 40), "batch_size": 1, "steps": 4, "checkpoint_every": 1,
+                                 "out_dir": str(tmp_path / "run")})
+    first = train(cfg, progress=False, stop_at_step=2)
+    assert not list((tmp_path / "run").glob("step*.pt"))
+    assert main(["train", "--resume", str(first.checkpoint), "--keep-every", "1", "--out-dir", str(tmp_path / "run")]) == 0
+    assert [p.name for p in sorted((tmp_path / "run").glob("step*.pt"))] == ["step000003.pt", "step000004.pt"]
+    with pytest.raises(SystemExit, match="keep-every"):
+        main(["train", "--resume", str(first.checkpoint), "--keep-every", "-2"])
