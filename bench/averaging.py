@@ -42,7 +42,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--work", default=str(REPO / "out" / "averaging"))
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "weight_averaging"))
+    parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
     args = parser.parse_args(argv)
+    if args.table_only:
+        stored = json.loads(Path(args.out).with_suffix(".json").read_text())
+        names = list(next(iter(stored["candidates"].values())))
+        write(stored["candidates"], args, names, stored["commit"])
+        return 0
     paths = sorted((Path(p) for p in args.checkpoints), key=step_of)
     steps = [step_of(p) for p in paths]
     windows = sorted({int(k) for k in args.windows.split(",")})
@@ -69,8 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def write(results: dict, args: argparse.Namespace, names: list[str]) -> None:
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+def write(results: dict, args: argparse.Namespace, names: list[str], commit: str | None = None) -> None:
+    commit = commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                                      text=True).stdout.strip()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"commit": commit, "height": args.height, "candidates": results},
