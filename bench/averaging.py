@@ -34,7 +34,7 @@ def step_of(path: Path) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("checkpoints", nargs="+", help="checkpoints of one run (kept copies, any order)")
+    parser.add_argument("checkpoints", nargs="*", help="checkpoints of one run (kept copies, any order)")
     parser.add_argument("--windows", default="1,3,5", help="average the last k checkpoints, for each k (1: the "
                                                            "newest alone; default: %(default)s)")
     parser.add_argument("--baseline", default=str(BUNDLED_CHECKPOINT), help="a row to compare with ('none': no row)")
@@ -49,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         names = list(next(iter(stored["candidates"].values())))
         write(stored["candidates"], args, names, stored["commit"])
         return 0
+    if not args.checkpoints:
+        parser.error("give the run's checkpoints (or --table-only)")
     paths = sorted((Path(p) for p in args.checkpoints), key=step_of)
     steps = [step_of(p) for p in paths]
     windows = sorted({int(k) for k in args.windows.split(",")})
