@@ -14,6 +14,10 @@ Suites (configs as data: a base config and, per variant, what changes):
   recipe, from v2): what each part of the view-synthesis loss buys, scored on the city drive's held-out frames
   90-109 with their photometric error (whole image, above the LiDAR's top row) and TAE. The switches do not change
   the random draws, so these variants see the very same batches
+- ``finish`` -> docs/results/finish_probes.{md,json}: the same recipe continued from the long run's state
+  (runs/gvdepth_lite0_long_video/state.pt, or ``--init``) at a finishing learning rate, against what could give
+  the fused ground back on another vehicle's camera (DDAD): a term on the fused depth's ground offset, and
+  synthetic cameras mounted at other heights
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -61,7 +65,19 @@ def with_view_synthesis(config: dict, **switches) -> dict:
     return {**config, "view_synthesis": {**(config.get("view_synthesis") or {}), **switches}}
 
 
+def finishing(config: dict) -> dict:
+    """The config continued from the long run's state at a finishing learning rate (the schedule's last third)."""
+    return {**config, "init": str(LONG_RUN_STATE.relative_to(REPO)), "lr": 5.0e-5, "lr_end": 1.0e-6}
+
+
+def with_height_jitter(config: dict, metres: float) -> dict:
+    """The config's synthetic cameras mounted at heights drawn within ``metres`` of each preset's."""
+    return {**config, "data": [{**d, "height_jitter_m": metres} if d["format"] == "synthetic" else d
+                               for d in config["data"]]}
+
+
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
+LONG_RUN_STATE = REPO / "runs" / "gvdepth_lite0_long_video" / "state.pt"
 #: suite -> (base config, output, variants: name -> (what it changes, the change as a function of a config dict))
 SUITES = {
     "candidates": (REPO / "configs" / "gvdepth_lite0_kitti_obstacles.yaml", "recipe_candidates", {
@@ -127,6 +143,15 @@ SUITES = {
         "photo_everywhere": ("the photometric term on every pixel, not only above the LiDAR",
                              lambda c: {**c, "photo_region": "all"}),
     }),
+    "finish": (REPO / "configs" / "gvdepth_lite0_long_video.yaml", "finish_probes", {
+        "continue": ("the long run's recipe continued (lr 5e-5 -> 1e-6)", lambda c: finishing(c)),
+        "ground_fused": ("+ the fused depth's ground offset (ground_fused 2, beside the vertical cue's ground 2)",
+                         lambda c: with_losses(finishing(c), ground_fused=2.0)),
+        "height_jitter": ("synthetic cameras mounted within ±0.4 m of each preset's height (kitti 1.26-2.06 m, "
+                          "waymo 1.75-2.55 m)", lambda c: with_height_jitter(finishing(c), 0.4)),
+        "both": ("ground_fused 2 and the height jitter",
+                 lambda c: with_height_jitter(with_losses(finishing(c), ground_fused=2.0), 0.4)),
+    }),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
@@ -134,6 +159,7 @@ TRAINING = ("train:kitti_raw_0-54", "train:kitti_object")
 #: a suite's own held-out and training sets where they are not the defaults above (the first: the video columns')
 SUITE_SETS = {"video": (("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01"),
                         ("train:kitti_city_0-89",))}
+SUITE_SETS["finish"] = SUITE_SETS["video"]
 
 
 def summarise(row: dict) -> dict:
@@ -156,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", help="comma list of variants (default: all)")
     parser.add_argument("--height", default="192")
     parser.add_argument("--threads", type=int, default=2, help="scoring threads (default: %(default)s)")
+    parser.add_argument("--init", help="start every variant from this checkpoint (default: each variant's own)")
     parser.add_argument("--work", default=str(REPO / "out" / "ablations"))
     parser.add_argument("--out", help="output path without suffix (default: docs/results/<the suite's name>)")
     parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
@@ -187,6 +214,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         describe, change = variants[name]
         cfg = change(copy.deepcopy(base))
+        if args.init:
+            cfg["init"] = args.init
+        if not (REPO / cfg["init"]).is_file():
+            parser.error(f"{name}: its init {cfg['init']} is missing")
         # scored below on more sets than a recipe's learning curve, so the loop's own validation is left out
         cfg.update(steps=args.steps, out_dir=str(Path(args.work) / args.suite / name), checkpoint_every=args.steps,
                    validation=[])
@@ -201,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint = train(TrainConfig.from_dict(cfg), progress=True).checkpoint
             minutes = (time.monotonic() - start) / 60
         rows = {s.name: summarise(score(checkpoint, s, args.height, args.threads, datasets[s.name])) for s in sets}
-        results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, **rows}
+        results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, "init": cfg["init"], **rows}
         write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
 
@@ -220,7 +251,7 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
     video = first is not None and all(k in first.get(held_out[0], {}) for k in VIDEO_COLUMNS)
     lines = [f"# {args.suite.capitalize()}", "",
              f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` at commit {commit}: each variant "
-             f"fine-tunes `{base.get('init')}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
+             f"fine-tunes `{first.get('init', base.get('init')) if first else base.get('init')}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
              f"one choice changed (same seed), scored at {args.height} rows. Fused A.Rel, pixels pooled per region "
              "(obstacles: ≥ 0.3 m above the h/θ plane, < 40 m; near: < 20 m). Held-out: frames no variant trained on; "
              "fit: the variants' own training frames. Δ: the variant's mean held-out fused A.Rel minus the first "
@@ -231,7 +262,7 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
              f"| variant | what changes | fit: fused / obstacles ({fit_sets}) | "
              + " | ".join(f"{s}: fused / obstacles / near" for s in held_out)
              + (f" | {held_out[0]}: photometric all / above LiDAR / TAE" if video else "")
-             + " | Δ | ground fused / analytic (kitti_depth_gt) | DDAD real sky published |",
+             + " | Δ | ground fused / analytic (kitti_depth_gt; ddad_scene_01) | DDAD real sky published |",
              "|---|---|---|" + "---|" * (len(held_out) + video) + "---|---|---|"]
     for name, r in results.items():
         fit = "; ".join(f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])}" for s in training if s in r)
@@ -244,8 +275,8 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
         if first is not None and r is not first:
             diffs = [r[s]["fused"] - first[s]["fused"] for s in held_out if s in r and s in first]
             delta = f"{sum(diffs) / len(diffs):+.3f}"
-        g = r.get("kitti_depth_gt", {})
-        ground = f"{f(g['ground_fused'])} / {f(g['ground_analytic'])}" if g else "-"
+        ground = "; ".join(f"{f(r[s]['ground_fused'])} / {f(r[s]['ground_analytic'])}" if s in r else "-"
+                           for s in ("kitti_depth_gt", "ddad_scene_01"))
         sky = f"{r['ddad_scene_01']['sky']:.0%}" if "ddad_scene_01" in r else "-"
         lines.append(f"| {name} | {r['describe']} | {fit} | " + " | ".join(cells) + f" | {delta} | {ground} | {sky} |")
     if first is not None:

@@ -127,3 +127,27 @@ def test_a_cache_that_cannot_be_written_is_skipped(tmp_path, monkeypatch, caplog
     with caplog.at_level("WARNING", logger="gvdepth.synthetic"):
         sample = SyntheticWorld("kitti", 1, width=96)[0]
     assert sample.image.shape[1] == 96 and "cannot keep" in caplog.text
+
+
+def test_height_jitter_mounts_each_frame_at_its_own_height_and_keeps_the_scenes(tmp_path, monkeypatch):
+    monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path))
+    fixed = SyntheticWorld("kitti", 6, width=160, seed=5)
+    jittered = SyntheticWorld("kitti", 6, width=160, seed=5, height_jitter_m=0.4)
+    heights = [jittered.frame_height(i) for i in range(6)]
+    assert all(abs(h - PRESETS["kitti"].height_m) <= 0.4 for h in heights)
+    assert np.ptp(heights) > 0.1, "the heights differ between frames"
+    assert [fixed.frame_height(i) for i in range(6)] == [PRESETS["kitti"].height_m] * 6
+    assert [jittered.frame_pitch(i) for i in range(6)] == [fixed.frame_pitch(i) for i in range(6)]
+    for i in (0, 3):
+        sample = jittered[i]
+        assert sample.camera.height_m == pytest.approx(heights[i])
+        # the ground pixels sit at the analytic ground depth of the jittered height, not the preset's
+        vv = np.mgrid[0:sample.camera.height, 0:sample.camera.width][0].astype(np.float64)
+        expected = g.ground_depth(torch.from_numpy(vv)[None, None], sample.camera.tensor(torch.float64)[None])[0, 0].numpy()
+        near_ground = np.isfinite(sample.depth) & np.isfinite(expected) & (np.abs(sample.depth / expected - 1) < 1e-3)
+        assert near_ground.mean() > 0.05
+        assert not np.allclose(sample.depth, fixed[i].depth, equal_nan=True), "another height, another depth map"
+    with pytest.raises(ValueError, match="height_jitter_m"):
+        SyntheticWorld("kitti", 2, height_jitter_m=1.6)
+    with pytest.raises(ValueError, match="height_jitter_m"):
+        SyntheticWorld("kitti", 2, height_jitter_m=-0.1)

@@ -396,6 +396,13 @@ def test_the_ground_term_is_the_vertical_cues_offset_from_each_ground_pixels_own
     assert parts["ground"] == pytest.approx(0.25, rel=1e-5)
     _, none = total_loss(out, None, gt, mask, None, None, {"silog": 1.0}, ground=ground, ground_depth=analytic)
     assert "ground" not in none
+    # ground_fused scores the fused depth on the same pixels: an exact vertical cue does not hide a wrong fusion
+    fused_wrong = {**out, "depth_vertical": exact}
+    _, parts = total_loss(fused_wrong, None, gt, mask, None, None, {"silog": 1.0, "ground": 1.0, "ground_fused": 1.0},
+                          ground=ground, ground_depth=analytic)
+    assert parts["ground"] == pytest.approx(0.0, abs=1e-6)
+    assert parts["ground_fused"] == pytest.approx(0.25, rel=1e-5)
+    assert "ground_fused" not in none
     with pytest.raises(ValueError, match="ground_band_m"):
         TrainConfig.from_dict({"ground_band_m": 0.5, "data": [{"format": "synthetic"}]})
 

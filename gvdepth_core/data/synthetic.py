@@ -69,10 +69,11 @@ class Box:
     kind: str
 
 
-def preset_camera(preset: Preset, width: int, pitch_rad: float | None = None) -> Camera:
-    """The preset's camera at ``width`` pixels wide (intrinsics scaled exactly), at its height and pitch."""
+def preset_camera(preset: Preset, width: int, pitch_rad: float | None = None, height_m: float | None = None) -> Camera:
+    """The preset's camera at ``width`` pixels wide (intrinsics scaled exactly), at its height and pitch (or the
+    ones given)."""
     full = Camera(preset.focal_px, preset.focal_px, preset.width / 2 - 0.5, preset.height / 2 - 0.5,
-                  preset.width, preset.height, preset.height_m,
+                  preset.width, preset.height, preset.height_m if height_m is None else height_m,
                   math.radians(preset.pitch_deg) if pitch_rad is None else pitch_rad)
     return full.resize(width, max(8, round(preset.height * width / preset.width)))
 
@@ -329,7 +330,10 @@ class SyntheticWorld(DepthDataset):
     Each frame draws a new scene and a small pitch jitter (``pitch_jitter_deg``, the vehicle's body motion).
     ``lidar=True`` replaces the dense depth with a 64-beam LiDAR-like sampling (and keeps the scan).
     ``ground_modulation=True`` gives each scene a mild slope (±1.1°) and bumps (up to 8 cm), so that the ground
-    is no longer the plane the vertical cue assumes.
+    is no longer the plane the vertical cue assumes. ``height_jitter_m`` mounts each frame's camera at a height
+    drawn uniformly within that many metres of the preset's: with one height, the image row of the ground tells its
+    depth to the focal cue as well as to the vertical one, and the fusion learns to trust the focal cue on the
+    ground, which another vehicle's camera then breaks.
     """
 
     format_name = "synthetic"
@@ -337,9 +341,13 @@ class SyntheticWorld(DepthDataset):
 
     def __init__(self, preset: str = "kitti", count: int = 100, width: int = 416, seed: int = 0,
                  pitch_jitter_deg: float = 0.3, lidar: bool = False, pitch_oscillation_deg: float = 0.0,
-                 oscillation_period_s: float = 2.0, ground_modulation: bool = False):
+                 oscillation_period_s: float = 2.0, ground_modulation: bool = False, height_jitter_m: float = 0.0):
         if preset not in PRESETS:
             raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
+        if not 0.0 <= height_jitter_m < PRESETS[preset].height_m - 0.2:
+            raise ValueError(f"height_jitter_m must be >= 0 and keep the camera 0.2 m or more above the ground "
+                             f"(preset {preset}: {PRESETS[preset].height_m} m), got {height_jitter_m}")
+        self.height_jitter_m = float(height_jitter_m)
         self.preset, self.width, self.seed = PRESETS[preset], width, seed
         self.pitch_jitter_deg, self.lidar = pitch_jitter_deg, lidar
         self.pitch_oscillation_deg, self.oscillation_period_s = pitch_oscillation_deg, oscillation_period_s
@@ -356,10 +364,18 @@ class SyntheticWorld(DepthDataset):
     def frame_pitch(self, index: int) -> float:
         return math.radians(self.preset.pitch_deg) + self.pitch_change(index)
 
+    def frame_height(self, index: int) -> float:
+        """The camera's mounting height at frame ``index`` (m): the preset's, jittered by ``height_jitter_m``
+        (a stream of its own, so that a jitter leaves the scenes and pitches of the frames as they were)."""
+        if self.height_jitter_m == 0.0:
+            return self.preset.height_m
+        rng = np.random.default_rng([self.seed, index, 2])
+        return self.preset.height_m + rng.uniform(-self.height_jitter_m, self.height_jitter_m)
+
     def load(self, name: str) -> Sample:
         index = self.names.index(name)
         rng = np.random.default_rng([self.seed, index, 0])
-        camera = preset_camera(self.preset, self.width, self.frame_pitch(index))
+        camera = preset_camera(self.preset, self.width, self.frame_pitch(index), self.frame_height(index))
         boxes, style = sample_scene(rng, self.preset.city, self.ground_modulation)
         key = render_key(astuple(self.preset), self.seed, index, self.ground_modulation, astuple(camera))
         rgb, depth = cached_render(key, lambda: render(camera, boxes, style))

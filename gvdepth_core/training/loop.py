@@ -146,7 +146,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             mask = torch.isfinite(gt) & (gt > 1e-3) & (gt < 80.0)
             heights = geometry.height_map(gt, cam_1)
             ground_depth = geometry.ground_depth_map(cam_1, gt.shape[-2], gt.shape[-1]) \
-                if cfg.loss_weights.get("ground", 0.0) > 0 else None
+                if max(cfg.loss_weights.get("ground", 0.0), cfg.loss_weights.get("ground_fused", 0.0)) > 0 else None
             loss, parts = total_loss(out_1, out_2, gt, mask, batch.grid, batch.overlap, cfg.loss_weights, batch.sky,
                                      cfg.sky_depth_m, heights >= cfg.obstacle_height_m,
                                      heights.abs() <= cfg.ground_band_m, ground_depth)

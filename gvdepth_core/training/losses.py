@@ -3,7 +3,9 @@ obstacle term: SIlog and uncertainty L1 again over the GT pixels that stand abov
 few percent of a LiDAR frame's pixels, so in the image-wide terms the ground outvotes them; the obstacle term
 gives them a say of their own. And a ground term: on GT pixels that lie on the ground plane, the vertical cue's
 relative offset from the pixel's own ground row, so the head learns to call the ground ground (its depth is then
-snapped to the exact analytic one) instead of settling, under the σ-weighted L1, on a contact a few rows lower.
+snapped to the exact analytic one) instead of settling, under the σ-weighted L1, on a contact a few rows lower;
+``ground_fused`` is the same offset of the fused depth, so that the fusion's weights (the two σ) learn which cue
+to believe on the ground, not only each cue its own error.
 
 Self-supervision from video (Monodepth2's terms, metric through the known ego-motion, :mod:`.warp`): the
 photometric error ``0.85 (1 - SSIM) / 2 + 0.15 L1`` of each source frame warped into the target, its per-pixel
@@ -80,7 +82,7 @@ def ground_loss(depth_vertical: Tensor, ground_depth: Tensor, ground: Tensor) ->
     """``|D_G / D_Y - 1|`` over the GT ground pixels ``ground``, with ``D_G`` the analytic ground depth of each
     pixel's own row: the vertical cue's offset from its own contact row as a fraction of its own h/d (h/d is
     affine in the row), the quantity the network's ground snapping thresholds. The label is the plane, not the
-    LiDAR depth, so the term does not learn the LiDAR's noise."""
+    LiDAR depth, so the term does not learn the LiDAR's noise. (Given the fused depth, the fused one's offset.)"""
     ok = ground & torch.isfinite(depth_vertical) & torch.isfinite(ground_depth)
     if not ok.any():
         return depth_vertical.nan_to_num(0.0).sum() * 0.0
@@ -199,7 +201,7 @@ def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Te
                ground_depth: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
     """The weighted sum and its parts (as floats for logging). ``obstacles``: the GT pixels standing above the
     ground plane (:func:`~gvdepth_core.geometry.height_map`), for the ``obstacle`` weight; ``ground``: the GT pixels
-    on it and ``ground_depth`` the analytic ground depth map, for the ``ground`` weight."""
+    on it and ``ground_depth`` the analytic ground depth map, for the ``ground`` and ``ground_fused`` weights."""
     parts = {"silog": silog_loss(out_1["depth"], gt, mask),
              "unc": uncertainty_l1_loss(out_1, gt, mask)}
     if obstacles is not None and weights.get("obstacle", 0.0) > 0:
@@ -208,6 +210,8 @@ def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Te
             else out_1["depth"].sum() * 0.0
     if ground is not None and ground_depth is not None and weights.get("ground", 0.0) > 0:
         parts["ground"] = ground_loss(out_1["depth_vertical"], ground_depth, mask & ground)
+    if ground is not None and ground_depth is not None and weights.get("ground_fused", 0.0) > 0:
+        parts["ground_fused"] = ground_loss(out_1["depth"], ground_depth, mask & ground)
     if sky is not None and weights.get("sky", 0.0) > 0:
         parts["sky"] = sky_loss(out_1, sky, sky_depth_m)
     if out_2 is not None and grid is not None and overlap is not None:
