@@ -149,6 +149,8 @@ SUITES = {
                          lambda c: with_losses(finishing(c), ground_fused=2.0)),
         "height_jitter": ("synthetic cameras mounted within ±0.4 m of each preset's height (kitti 1.26-2.06 m, "
                           "waymo 1.75-2.55 m)", lambda c: with_height_jitter(finishing(c), 0.4)),
+        "ground_sigma": ("+ softplus(log σ_Y - log σ_F) on GT ground pixels (ground_sigma 1): the fusion told to prefer "
+                         "the vertical cue on the ground", lambda c: with_losses(finishing(c), ground_sigma=1.0)),
         "both": ("ground_fused 2 and the height jitter",
                  lambda c: with_height_jitter(with_losses(finishing(c), ground_fused=2.0), 0.4)),
     }),

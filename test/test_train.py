@@ -403,6 +403,13 @@ def test_the_ground_term_is_the_vertical_cues_offset_from_each_ground_pixels_own
     assert parts["ground"] == pytest.approx(0.0, abs=1e-6)
     assert parts["ground_fused"] == pytest.approx(0.25, rel=1e-5)
     assert "ground_fused" not in none
+    # ground_sigma: softplus(log σ_Y - log σ_F) on the scored GT ground pixels only
+    sigmas = {**out, "sigma_vertical": torch.where(ground, torch.exp(torch.tensor(-1.0)), torch.tensor(50.0)),
+              "sigma_focal": torch.ones_like(gt)}
+    _, parts = total_loss(sigmas, None, gt, mask, None, None, {"silog": 1.0, "ground_sigma": 1.0}, ground=ground)
+    assert parts["ground_sigma"] == pytest.approx(math.log1p(math.exp(-1.0)), rel=1e-5)
+    _, parts = total_loss(out, None, gt, mask, None, None, {"silog": 1.0, "ground_sigma": 1.0}, ground=ground)
+    assert parts["ground_sigma"] == pytest.approx(math.log(2.0), rel=1e-5)  # equal σ
     with pytest.raises(ValueError, match="ground_band_m"):
         TrainConfig.from_dict({"ground_band_m": 0.5, "data": [{"format": "synthetic"}]})
 

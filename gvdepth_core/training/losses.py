@@ -5,7 +5,10 @@ gives them a say of their own. And a ground term: on GT pixels that lie on the g
 relative offset from the pixel's own ground row, so the head learns to call the ground ground (its depth is then
 snapped to the exact analytic one) instead of settling, under the σ-weighted L1, on a contact a few rows lower;
 ``ground_fused`` is the same offset of the fused depth, so that the fusion's weights (the two σ) learn which cue
-to believe on the ground, not only each cue its own error.
+to believe on the ground, not only each cue its own error; ``ground_sigma`` asks the same of the two σ directly,
+``softplus(log σ_Y - log σ_F)`` on GT ground pixels: a LiDAR frame's road is not the plane, so the vertical cue,
+pulled to the plane, keeps an error there that the focal cue memorises away on training frames, and their σ then
+prefer the focal cue on the ground, where on frames never seen it errs about twice as much.
 
 Self-supervision from video (Monodepth2's terms, metric through the known ego-motion, :mod:`.warp`): the
 photometric error ``0.85 (1 - SSIM) / 2 + 0.15 L1`` of each source frame warped into the target, its per-pixel
@@ -87,6 +90,16 @@ def ground_loss(depth_vertical: Tensor, ground_depth: Tensor, ground: Tensor) ->
     if not ok.any():
         return depth_vertical.nan_to_num(0.0).sum() * 0.0
     return torch.abs(ground_depth[ok] / depth_vertical[ok].clamp_min(1e-3) - 1.0).mean()
+
+
+def ground_sigma_loss(out: dict[str, Tensor], ground: Tensor) -> Tensor:
+    """``softplus(log σ_Y - log σ_F)`` over the GT ground pixels ``ground``: 0.69 where the cues claim the same
+    uncertainty, falling towards 0 as the vertical cue's σ drops below the focal cue's."""
+    ok = ground & torch.isfinite(out["sigma_vertical"]) & torch.isfinite(out["sigma_focal"])
+    if not ok.any():
+        return out["sigma_vertical"].nan_to_num(0.0).sum() * 0.0
+    log_ratio = torch.log(out["sigma_vertical"][ok].clamp_min(1e-6)) - torch.log(out["sigma_focal"][ok].clamp_min(1e-6))
+    return F.softplus(log_ratio).mean()
 
 
 def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, valid: Tensor) -> Tensor:
@@ -212,6 +225,8 @@ def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Te
         parts["ground"] = ground_loss(out_1["depth_vertical"], ground_depth, mask & ground)
     if ground is not None and ground_depth is not None and weights.get("ground_fused", 0.0) > 0:
         parts["ground_fused"] = ground_loss(out_1["depth"], ground_depth, mask & ground)
+    if ground is not None and weights.get("ground_sigma", 0.0) > 0:
+        parts["ground_sigma"] = ground_sigma_loss(out_1, mask & ground)
     if sky is not None and weights.get("sky", 0.0) > 0:
         parts["sky"] = sky_loss(out_1, sky, sky_depth_m)
     if out_2 is not None and grid is not None and overlap is not None:
