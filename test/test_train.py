@@ -410,6 +410,12 @@ def test_the_ground_term_is_the_vertical_cues_offset_from_each_ground_pixels_own
     assert parts["ground_sigma"] == pytest.approx(math.log1p(math.exp(-1.0)), rel=1e-5)
     _, parts = total_loss(out, None, gt, mask, None, None, {"silog": 1.0, "ground_sigma": 1.0}, ground=ground)
     assert parts["ground_sigma"] == pytest.approx(math.log(2.0), rel=1e-5)  # equal σ
+    # obstacle_sigma, its mirror: the focal cue preferred on the GT obstacle pixels (here the rows above the ground)
+    obstacles = ~ground
+    _, parts = total_loss(sigmas, None, gt, mask, None, None, {"silog": 1.0, "obstacle_sigma": 1.0},
+                          obstacles=obstacles, ground=ground)
+    assert parts["obstacle_sigma"] == pytest.approx(math.log1p(math.exp(math.log(1.0 / 50.0))), rel=1e-5)
+    assert "ground_sigma" not in parts
     with pytest.raises(ValueError, match="ground_band_m"):
         TrainConfig.from_dict({"ground_band_m": 0.5, "data": [{"format": "synthetic"}]})
 

@@ -8,7 +8,9 @@ snapped to the exact analytic one) instead of settling, under the σ-weighted L1
 to believe on the ground, not only each cue its own error; ``ground_sigma`` asks the same of the two σ directly,
 ``softplus(log σ_Y - log σ_F)`` on GT ground pixels: a LiDAR frame's road is not the plane, so the vertical cue,
 pulled to the plane, keeps an error there that the focal cue memorises away on training frames, and their σ then
-prefer the focal cue on the ground, where on frames never seen it errs about twice as much.
+prefer the focal cue on the ground, where on frames never seen it errs about twice as much. ``obstacle_sigma``
+is its mirror on the GT obstacle pixels, ``softplus(log σ_F - log σ_Y)``: there the focal cue is the one to
+believe, and a σ_Y lowered on the ground must not spread to the feet of the obstacles standing on it.
 
 Self-supervision from video (Monodepth2's terms, metric through the known ego-motion, :mod:`.warp`): the
 photometric error ``0.85 (1 - SSIM) / 2 + 0.15 L1`` of each source frame warped into the target, its per-pixel
@@ -92,14 +94,16 @@ def ground_loss(depth_vertical: Tensor, ground_depth: Tensor, ground: Tensor) ->
     return torch.abs(ground_depth[ok] / depth_vertical[ok].clamp_min(1e-3) - 1.0).mean()
 
 
-def ground_sigma_loss(out: dict[str, Tensor], ground: Tensor) -> Tensor:
-    """``softplus(log σ_Y - log σ_F)`` over the GT ground pixels ``ground``: 0.69 where the cues claim the same
-    uncertainty, falling towards 0 as the vertical cue's σ drops below the focal cue's."""
-    ok = ground & torch.isfinite(out["sigma_vertical"]) & torch.isfinite(out["sigma_focal"])
+def cue_preference_loss(out: dict[str, Tensor], where: Tensor, preferred: str) -> Tensor:
+    """``softplus(log σ_preferred - log σ_other)`` over the pixels ``where`` (``preferred``: "vertical" or "focal"):
+    0.69 where the cues claim the same uncertainty, falling towards 0 as the preferred cue's σ drops below the
+    other's."""
+    other = {"vertical": "focal", "focal": "vertical"}[preferred]
+    mine, theirs = out[f"sigma_{preferred}"], out[f"sigma_{other}"]
+    ok = where & torch.isfinite(mine) & torch.isfinite(theirs)
     if not ok.any():
-        return out["sigma_vertical"].nan_to_num(0.0).sum() * 0.0
-    log_ratio = torch.log(out["sigma_vertical"][ok].clamp_min(1e-6)) - torch.log(out["sigma_focal"][ok].clamp_min(1e-6))
-    return F.softplus(log_ratio).mean()
+        return mine.nan_to_num(0.0).sum() * 0.0
+    return F.softplus(torch.log(mine[ok].clamp_min(1e-6)) - torch.log(theirs[ok].clamp_min(1e-6))).mean()
 
 
 def consistency_loss(depth_1: Tensor, depth_2: Tensor, grid_1_in_2: Tensor, valid: Tensor) -> Tensor:
@@ -226,7 +230,9 @@ def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Te
     if ground is not None and ground_depth is not None and weights.get("ground_fused", 0.0) > 0:
         parts["ground_fused"] = ground_loss(out_1["depth"], ground_depth, mask & ground)
     if ground is not None and weights.get("ground_sigma", 0.0) > 0:
-        parts["ground_sigma"] = ground_sigma_loss(out_1, mask & ground)
+        parts["ground_sigma"] = cue_preference_loss(out_1, mask & ground, "vertical")
+    if obstacles is not None and weights.get("obstacle_sigma", 0.0) > 0:
+        parts["obstacle_sigma"] = cue_preference_loss(out_1, mask & obstacles, "focal")
     if sky is not None and weights.get("sky", 0.0) > 0:
         parts["sky"] = sky_loss(out_1, sky, sky_depth_m)
     if out_2 is not None and grid is not None and overlap is not None:
