@@ -173,6 +173,7 @@ def summarise(row: dict) -> dict:
             **{f"{r}_{c}": region(row, r, c) for r in ("ground", "obstacles", "near_obstacles")
                for c in ("fused", "analytic", "prior")},
             "sky": row["sky"].get("published_fused", float("nan")),
+            "ground_vertical_preferred": (row["regions"].get("vertical_preferred") or {}).get("ground", float("nan")),
             **{k: v for k, v in (row.get("video") or {}).items() if k in VIDEO_COLUMNS}}
 
 

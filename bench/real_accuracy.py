@@ -361,15 +361,19 @@ def markdown(report: dict[str, Any]) -> str:
         if real:
             lines += ["", "By region, A.Rel (pixels pooled): ground against the analytic h/θ depth; obstacles and near "
                       "obstacles per cue against the layout prior. Real sky: blue pixels without a LiDAR return in the "
-                      "image's top 30%, the share published nearer than max_depth (fused).", "",
+                      "image's top 30%, the share published nearer than max_depth (fused). σ_Y ≤ σ_F: the share of the "
+                      "region's pixels on which the fusion believes the vertical cue more.", "",
                       "| set | height | ground: fused / vertical / analytic | obstacles: fused / focal / vertical / prior | "
-                      "near obstacles: fused / focal / vertical / prior | real sky published |", "|---|---|---|---|---|---|"]
+                      "near obstacles: fused / focal / vertical / prior | real sky published | σ_Y ≤ σ_F: ground / "
+                      "obstacles |", "|---|---|---|---|---|---|---|"]
             for r in real:
                 ground = " / ".join(f"{region(r, 'ground', c):.3f}" for c in ("fused", "vertical", "analytic"))
                 obstacles = " / ".join(f"{region(r, 'obstacles', c):.3f}" for c in ("fused", "focal", "vertical", "prior"))
                 near = " / ".join(f"{region(r, 'near_obstacles', c):.3f}" for c in ("fused", "focal", "vertical", "prior"))
                 sky = f"{r['sky']['published_fused']:.1%}" if r["sky"].get("sky_pixels") else "-"
-                lines.append(f"| {r['set']} | {r['height']} | {ground} | {obstacles} | {near} | {sky} |")
+                preferred = r["regions"].get("vertical_preferred") or {}
+                believed = " / ".join(f"{preferred[k]:.0%}" if k in preferred else "-" for k in ("ground", "obstacles"))
+                lines.append(f"| {r['set']} | {r['height']} | {ground} | {obstacles} | {near} | {sky} | {believed} |")
         extra = [r for r in real if r["height"] == str(report["default_height"]) and (r.get("video") or r.get("scan"))]
         if extra:
             lines += ["", "On video and as a scan, at the default height: the photometric error (minimum reprojection, "

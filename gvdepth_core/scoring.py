@@ -146,21 +146,30 @@ def pixel_heights(index: np.ndarray, gt: np.ndarray, camera) -> np.ndarray:
 
 class RegionPool:
     """Per region and per :data:`REGION_CUES` entry: pixel count, A.Rel and squared-error sums and the δ1 count,
-    pooled over every scored pixel (integer sums, so any grouping of frames gives identical numbers); and per
-    region how many pixels each σ/D gate of :data:`GATE_THRESHOLDS` keeps (does a gate cost obstacles?)."""
+    pooled over every scored pixel (integer sums, so any grouping of frames gives identical numbers); per region
+    how many pixels each σ/D gate of :data:`GATE_THRESHOLDS` keeps (does a gate cost obstacles?); and on how many
+    the vertical cue claims the smaller σ (which cue the fusion believes where: the ground's is the vertical
+    cue's, by the method's premise)."""
 
     def __init__(self, split: RegionSplit):
         self.split = split
         self.sums = {(r, c): np.zeros(4, np.int64) for r in REGIONS for c in REGION_CUES}
         self.kept = {r: np.zeros(len(GATE_THRESHOLDS), np.int64) for r in REGIONS}
+        self.vertical_preferred = {r: np.zeros(2, np.int64) for r in REGIONS}  # (σ_Y <= σ_F, both σ known)
 
     def score(self, g: np.ndarray, values: dict[str, np.ndarray], heights: np.ndarray,
-              min_depth_m: float, max_depth_m: float, relative: np.ndarray | None = None) -> None:
-        """``relative``: the fused σ/D of the same pixels, for the gate counts."""
+              min_depth_m: float, max_depth_m: float, relative: np.ndarray | None = None,
+              sigmas: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """``relative``: the fused σ/D of the same pixels, for the gate counts; ``sigmas``: their (σ_F, σ_Y),
+        for the share on which the fusion prefers the vertical cue."""
         for region, sel in self.split.split(heights, g).items():
             if not sel.any():
                 continue
             gr = g[sel]
+            if sigmas is not None:
+                sf, sy = sigmas[0][sel], sigmas[1][sel]
+                known = np.isfinite(sf) & np.isfinite(sy)
+                self.vertical_preferred[region] += [int((sy[known] <= sf[known]).sum()), int(known.sum())]
             if relative is not None:
                 r = np.nan_to_num(relative[sel], nan=np.inf)
                 self.kept[region] += [int((r <= t).sum()) for t in GATE_THRESHOLDS]
@@ -177,6 +186,8 @@ class RegionPool:
             self.sums[key] += value
         for key, value in other.kept.items():
             self.kept[key] += value
+        for key, value in other.vertical_preferred.items():
+            self.vertical_preferred[key] += value
 
     def summary(self) -> dict[str, Any]:
         table: dict[str, Any] = {}
@@ -194,7 +205,10 @@ class RegionPool:
             if n and self.kept[region].any():
                 kept[region] = [{"max_relative_uncertainty": t, "kept": int(k) / n}
                                 for t, k in zip(GATE_THRESHOLDS, self.kept[region])]
-        return {"split": asdict(self.split), "pooled": "pixels", **table, "gate_kept": kept}
+        preferred = {region: int(self.vertical_preferred[region][0]) / int(self.vertical_preferred[region][1])
+                     for region in REGIONS if self.vertical_preferred[region][1]}
+        return {"split": asdict(self.split), "pooled": "pixels", **table, "gate_kept": kept,
+                "vertical_preferred": preferred}
 
 
 class ScoreBoard:
@@ -238,11 +252,13 @@ class ScoreBoard:
         regions = None
         if camera is not None and len(index):
             regions = RegionPool(self.regions.split)
-            relative = None
+            relative = sigmas = None
             if np.isfinite(pred.depth).any():
                 relative = pred.relative_uncertainty.reshape(-1)[index]
+            if np.isfinite(pred.sigma_focal).any() and np.isfinite(pred.sigma_vertical).any():
+                sigmas = (pred.sigma_focal.reshape(-1)[index], pred.sigma_vertical.reshape(-1)[index])
             regions.score(g, self._region_values(pred, index, camera, prior), pixel_heights(index, g, camera),
-                          self.min_depth_m, self.max_depth_m, relative)
+                          self.min_depth_m, self.max_depth_m, relative, sigmas)
         with self._lock:  # pooled under the lock only: the per-pixel work above runs in parallel
             for cue, pool in pools.items():
                 self._pool(cue).add(pool)
@@ -388,6 +404,10 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
             lines += ["", "What each σ/D gate keeps per region (share of the region's pixels):", "",
                       "| region | " + " | ".join(f"≤ {t:g}" for t in thresholds) + " |", "|---|" + "---|" * len(thresholds)]
             lines += [f"| {region} | " + " | ".join(f"{r['kept']:.1%}" for r in rows) + " |" for region, rows in kept.items()]
+        preferred = regions.get("vertical_preferred") or {}
+        if preferred:
+            lines += ["", "Where the fusion believes the vertical cue more (σ_Y ≤ σ_F; by the method's premise, on the "
+                      "ground): " + ", ".join(f"{region} {share:.0%}" for region, share in preferred.items()) + "."]
     scan = summary.get("scan") or {}
     if scan:
         lines += ["", f"Obstacle scan (the published depth's against the LiDAR's, {scan['frames']} frames; bearings with a "

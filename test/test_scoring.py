@@ -124,6 +124,13 @@ def test_regions_split_ground_and_obstacles_by_height_above_the_plane_and_score_
     kept = {r: {g["max_relative_uncertainty"]: g["kept"] for g in rows} for r, rows in table["gate_kept"].items()}
     assert kept["obstacles"][0.3] == 0.0 and kept["obstacles"][0.5] == 1.0
     assert kept["ground"][0.05] == pytest.approx(1 - 80 / ground_pixels) and kept["ground"][0.5] == 1.0
+    # which cue the fusion believes where: equal σ counts as the vertical cue's (the fusion's tie-break)
+    assert table["vertical_preferred"] == {"ground": 1.0, "obstacles": 1.0, "near_obstacles": 1.0}
+    board = ScoreBoard(1e-3, 80.0)
+    board.score(_prediction({**maps, "sigma_vertical": np.where(wall, 2.0, 0.5) * cue_sigma}), gt, valid, camera=camera)
+    preferred = board.region_table()["vertical_preferred"]
+    assert preferred["obstacles"] == 0.0 and preferred["near_obstacles"] == 0.0
+    assert preferred["ground"] == pytest.approx(1 - 80 / ground_pixels)  # all but the wall's two base rows
 
 
 def test_region_pools_merge_like_one_board_and_appear_in_the_report():
@@ -148,6 +155,7 @@ def test_region_pools_merge_like_one_board_and_appear_in_the_report():
     assert "prior" not in whole.region_table()["obstacles"]  # none given
     report = format_report({"frames_total": 4, "frames_scored": 4, "metrics": {}, "regions": whole.region_table()})
     assert "| obstacles |" in report and "| near_obstacles |" in report and "0.3 m above it" in report
+    assert "believes the vertical cue more" in report and "ground 100%" in report
     assert "What each σ/D gate keeps per region" in report
 
 
