@@ -154,8 +154,6 @@ SUITES = {
         "cue_preference": ("ground_sigma 1 and its mirror on GT obstacle pixels, softplus(log σ_F - log σ_Y) "
                            "(obstacle_sigma 1): the vertical cue preferred on the ground, the focal cue on obstacles",
                            lambda c: with_losses(finishing(c), ground_sigma=1.0, obstacle_sigma=1.0)),
-        "both": ("ground_fused 2 and the height jitter",
-                 lambda c: with_height_jitter(with_losses(finishing(c), ground_fused=2.0), 0.4)),
     }),
 }
 TABLE_FORMAT = 2
