@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model clean
 
 venv: $(STAMP)
 
@@ -65,6 +65,13 @@ long-run: venv
 		--for-minutes $(MINUTES) --out-dir out/train_long_video --keep-every 100
 	mkdir -p $(dir $(LONG_RUN_STATE)) && cp out/train_long_video/last.pt $(LONG_RUN_STATE)
 	$(PY) bench/learning_curve.py $(LONG_RUN_STATE) --name long_video
+
+# The long run's model (docs/models/gvdepth_lite0_long_video.md; not the default: DDAD's ground), from its committed
+# final state: fp16, no optimizer, 8.7 MB, to out/candidate/.
+long-run-model: venv
+	$(PY) bench/model_card.py $(LONG_RUN_STATE) --bundle out/candidate/gvdepth_lite0_long_video.pt \
+		--card out/candidate/MODEL_CARD.md --results docs/results/long_run_accuracy.json \
+		--config configs/gvdepth_lite0_long_video.yaml --title "candidate model"
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json
