@@ -67,11 +67,12 @@ long-run: venv
 	$(PY) bench/learning_curve.py $(LONG_RUN_STATE) --name long_video
 
 # The long run's model (docs/models/gvdepth_lite0_long_video.md; not the default: DDAD's ground), from its committed
-# final state: fp16, no optimizer, 8.7 MB, to out/candidate/.
+# final state: fp16, no optimizer, 8.7 MB, to out/candidate/, with its INT8 calibration.
 long-run-model: venv
 	$(PY) bench/model_card.py $(LONG_RUN_STATE) --bundle out/candidate/gvdepth_lite0_long_video.pt \
 		--card out/candidate/MODEL_CARD.md --results docs/results/long_run_accuracy.json \
 		--config configs/gvdepth_lite0_long_video.yaml --title "candidate model"
+	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_long_video.pt    # the node's INT8 backend
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json
