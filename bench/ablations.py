@@ -66,7 +66,7 @@ def with_view_synthesis(config: dict, **switches) -> dict:
 
 
 def finishing(config: dict) -> dict:
-    """The config continued from the long run's state at a finishing learning rate (the schedule's last third)."""
+    """The config continued from the long run's state at a finishing learning rate (the schedule's second half)."""
     return {**config, "init": str(LONG_RUN_STATE.relative_to(REPO)), "lr": 5.0e-5, "lr_end": 1.0e-6}
 
 
@@ -255,7 +255,7 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
     video = first is not None and all(k in first.get(held_out[0], {}) for k in VIDEO_COLUMNS)
     lines = [f"# {args.suite.capitalize()}", "",
              f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` at commit {commit}: each variant "
-             f"fine-tunes `{first.get('init', base.get('init')) if first else base.get('init')}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
+             f"fine-tunes `{(first or {}).get('init', base.get('init'))}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
              f"one choice changed (same seed), scored at {args.height} rows. Fused A.Rel, pixels pooled per region "
              "(obstacles: ≥ 0.3 m above the h/θ plane, < 40 m; near: < 20 m). Held-out: frames no variant trained on; "
              "fit: the variants' own training frames. Δ: the variant's mean held-out fused A.Rel minus the first "

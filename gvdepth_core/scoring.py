@@ -252,11 +252,11 @@ class ScoreBoard:
         regions = None
         if camera is not None and len(index):
             regions = RegionPool(self.regions.split)
-            relative = sigmas = None
+            relative = None
             if np.isfinite(pred.depth).any():
                 relative = pred.relative_uncertainty.reshape(-1)[index]
-            if np.isfinite(pred.sigma_focal).any() and np.isfinite(pred.sigma_vertical).any():
-                sigmas = (pred.sigma_focal.reshape(-1)[index], pred.sigma_vertical.reshape(-1)[index])
+            # NaN where a single-cue model has no σ: the pool counts only pixels with both
+            sigmas = (pred.sigma_focal.reshape(-1)[index], pred.sigma_vertical.reshape(-1)[index])
             regions.score(g, self._region_values(pred, index, camera, prior), pixel_heights(index, g, camera),
                           self.min_depth_m, self.max_depth_m, relative, sigmas)
         with self._lock:  # pooled under the lock only: the per-pixel work above runs in parallel

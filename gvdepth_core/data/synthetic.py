@@ -331,9 +331,9 @@ class SyntheticWorld(DepthDataset):
     ``lidar=True`` replaces the dense depth with a 64-beam LiDAR-like sampling (and keeps the scan).
     ``ground_modulation=True`` gives each scene a mild slope (±1.1°) and bumps (up to 8 cm), so that the ground
     is no longer the plane the vertical cue assumes. ``height_jitter_m`` mounts each frame's camera at a height
-    drawn uniformly within that many metres of the preset's: with one height, the image row of the ground tells its
-    depth to the focal cue as well as to the vertical one, and the fusion learns to trust the focal cue on the
-    ground, which another vehicle's camera then breaks.
+    drawn uniformly within that many metres of the preset's, so that the image row of the ground no longer tells
+    the focal cue its depth, as it does with one height (the vertical cue is given the height; a probe for another
+    vehicle's camera, a tie at 150 steps: docs/results/finish_probes.md).
     """
 
     format_name = "synthetic"

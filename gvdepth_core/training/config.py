@@ -19,7 +19,8 @@ from .copy_paste import CopyPasteConfig
 
 
 #: every loss term a recipe can weight (:mod:`.losses`): the LiDAR terms, the sky hinge and the video terms
-LOSS_TERMS = ("silog", "unc", "con", "sky", "obstacle", "ground", "ground_fused", "ground_sigma", "obstacle_sigma", "photo", "smooth")
+LOSS_TERMS = ("silog", "unc", "con", "sky", "obstacle", "ground", "ground_fused", "ground_sigma", "obstacle_sigma",
+              "photo", "smooth")
 
 
 @dataclass

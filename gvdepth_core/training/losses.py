@@ -83,15 +83,16 @@ def sky_loss(outputs: dict[str, Tensor], sky: Tensor, sky_depth_m: float) -> Ten
     return total / max(count, 1)
 
 
-def ground_loss(depth_vertical: Tensor, ground_depth: Tensor, ground: Tensor) -> Tensor:
-    """``|D_G / D_Y - 1|`` over the GT ground pixels ``ground``, with ``D_G`` the analytic ground depth of each
-    pixel's own row: the vertical cue's offset from its own contact row as a fraction of its own h/d (h/d is
-    affine in the row), the quantity the network's ground snapping thresholds. The label is the plane, not the
-    LiDAR depth, so the term does not learn the LiDAR's noise. (Given the fused depth, the fused one's offset.)"""
-    ok = ground & torch.isfinite(depth_vertical) & torch.isfinite(ground_depth)
+def ground_loss(depth: Tensor, ground_depth: Tensor, ground: Tensor) -> Tensor:
+    """``|D_G / D - 1|`` over the GT ground pixels ``ground``, with ``D_G`` the analytic ground depth of each
+    pixel's own row. For the vertical cue's ``D_Y``: its offset from its own contact row as a fraction of its own
+    h/d (h/d is affine in the row), the quantity the network's ground snapping thresholds; for the fused depth,
+    the same offset of what is published. The label is the plane, not the LiDAR depth, so the term does not learn
+    the LiDAR's noise."""
+    ok = ground & torch.isfinite(depth) & torch.isfinite(ground_depth)
     if not ok.any():
-        return depth_vertical.nan_to_num(0.0).sum() * 0.0
-    return torch.abs(ground_depth[ok] / depth_vertical[ok].clamp_min(1e-3) - 1.0).mean()
+        return depth.nan_to_num(0.0).sum() * 0.0
+    return torch.abs(ground_depth[ok] / depth[ok].clamp_min(1e-3) - 1.0).mean()
 
 
 def cue_preference_loss(out: dict[str, Tensor], where: Tensor, preferred: str) -> Tensor:
