@@ -43,7 +43,8 @@ import numpy as np
 from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, load_checkpoint, read_checkpoint
 from gvdepth_core.data.base import DepthDataset, FrameRange
 from gvdepth_core.evaluate import evaluate
-from gvdepth_core.layout_prior import LayoutPrior, fit_from_training_config
+from gvdepth_core.layout_prior import LayoutPrior
+from gvdepth_core.training.data import fit_layout_prior
 from gvdepth_core.predictor import Predictor
 from gvdepth_core.sky import RealSkyCheck, SkyCheck
 
@@ -115,7 +116,7 @@ def layout_prior(checkpoint: Path) -> LayoutPrior:
     training config names."""
     if checkpoint not in _PRIORS:
         model = load_checkpoint(checkpoint)
-        _PRIORS[checkpoint] = model.layout_prior or fit_from_training_config(
+        _PRIORS[checkpoint] = model.layout_prior or fit_layout_prior(
             read_checkpoint(checkpoint)["extra"]["train_config"])
     return _PRIORS[checkpoint]
 

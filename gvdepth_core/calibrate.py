@@ -1,4 +1,5 @@
-"""Camera height and pitch from LiDAR ground points (the paper's Algorithm 1, without a segmentation network).
+"""Camera height and pitch: from LiDAR ground points (the paper's Algorithm 1, without a segmentation network), or,
+without a LiDAR, from the camera's own motion (:func:`calibrate_from_motion`, at the end of this module).
 
 Per frame: LiDAR points in the camera frame; candidates below the camera and nearer than ``max_depth_m``;
 a RANSAC plane whose normal is within ``max_tilt_deg`` of vertical; a least-squares refit on the inliers.
@@ -12,6 +13,7 @@ node's ``camera_pitch``. Roll (``atan2(n_x, -n_y)``) is reported, not used.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -34,6 +36,8 @@ class PlaneFit:
     status: str = "ok"
     #: Unit upward normal n of the plane n·p + height_m = 0 in the input frame (None when no plane was found).
     normal: tuple[float, float, float] | None = None
+    #: (height m, pitch rad) the robot's TF gave the frame (``--ground-frame``), to hold the fit against
+    tf_mounting: tuple[float, float] | None = None
 
     @property
     def ok(self) -> bool:
@@ -99,8 +103,18 @@ class Calibration:
     def pitch_deg(self) -> float:
         return math.degrees(self.pitch_rad)
 
+    def tf_comparison(self) -> dict[str, float] | None:
+        """The median mounting the robot's TF gave the fitted frames, and the fit minus it (None without TF)."""
+        given = [f.tf_mounting for f in self.frames if f.ok and f.tf_mounting is not None]
+        if not given:
+            return None
+        height, pitch = (float(np.median(values)) for values in zip(*given))
+        return {"tf_height_m": height, "tf_pitch_rad": pitch, "height_difference_m": self.height_m - height,
+                "pitch_difference_deg": math.degrees(self.pitch_rad - pitch)}
+
     def to_json(self) -> dict[str, Any]:
         return {"height_m": self.height_m, "pitch_rad": self.pitch_rad, "pitch_deg": self.pitch_deg,
+                **({"tf": self.tf_comparison()} if self.tf_comparison() else {}),
                 "pitch_convention": PITCH_CONVENTION, "frames_used": sum(f.ok for f in self.frames),
                 "per_frame": [{**asdict(f), "pitch_deg": math.degrees(f.pitch_rad) if f.ok else None}
                               for f in self.frames]}
@@ -143,3 +157,189 @@ def calibration_from_fits(fits: list[PlaneFit]) -> Calibration:
         reasons = "; ".join(f"{f.name}: {f.status}" for f in fits[:5])
         raise ValueError(f"no frame gave a ground plane ({len(fits)} tried): {reasons}")
     return Calibration(float(np.median([f.height_m for f in ok])), float(np.median([f.pitch_rad for f in ok])), fits)
+
+
+# ---- without a LiDAR: the ground plane from the camera's own motion ----------------------------------------------------
+#: the camera must move this far between the two frames of a pair (m): the plane's scale comes from the baseline
+MIN_BASELINE_M = 0.5
+
+
+#: where the road is in a forward-looking vehicle camera: the image's lower part from this share of its height, the
+#: central share of its width (the road ahead, past the bonnet and the kerbs' parked cars)
+GROUND_REGION = (0.65, 0.7)
+
+
+def dense_matches(first: np.ndarray, second: np.ndarray, step: int = 4, max_round_trip_px: float = 0.3,
+                  flow: tuple[np.ndarray, np.ndarray] | None = None,
+                  region: tuple[float, float] = (0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of grey ``first`` on a ``step`` grid inside ``region`` (from that share of the height down, the central
+    share of the width), matched into ``second`` by dense optical flow (OpenCV's DIS), kept where the backward flow
+    returns within ``max_round_trip_px``: ([N, 2], [N, 2]). ``flow``: (forward, backward) flows already computed."""
+    import cv2
+
+    if flow is None:
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        flow = dis.calc(first, second, None), dis.calc(second, first, None)
+    forward, backward = flow
+    height, width = first.shape
+    top, share = region
+    v, u = np.mgrid[int(top * height):height - step:step,
+                    int(width * (0.5 - share / 2)):int(width * (0.5 + share / 2)):step].astype(np.float32)
+    u, v = u.ravel(), v.ravel()
+    moved = forward[v.astype(int), u.astype(int)]
+    u2, v2 = u + moved[:, 0], v + moved[:, 1]
+    inside = (u2 >= 0) & (u2 < width - 1) & (v2 >= 0) & (v2 < height - 1)
+    back = cv2.remap(backward, u2[None], v2[None], cv2.INTER_LINEAR)[0]
+    keep = inside & (np.hypot(moved[:, 0] + back[:, 0], moved[:, 1] + back[:, 1]) < max_round_trip_px)
+    return np.c_[u, v][keep], np.c_[u2, v2][keep]
+
+
+def relative_pose(pixels_a: np.ndarray, pixels_b: np.ndarray, K: np.ndarray, baseline_m: float) -> np.ndarray:
+    """``b_from_a`` (4x4) of a moving camera: rotation and the direction of travel from the images (the essential
+    matrix of the matches), the length from the ego-motion (``baseline_m``). Odometry's rotation between two frames
+    0.2 s apart errs by a tenth of a degree or more (1-2 px at f = 720 px, KITTI's OXTS): too much for a plane."""
+    import cv2
+
+    E, inliers = cv2.findEssentialMat(pixels_a, pixels_b, K, cv2.RANSAC, 0.999, 0.5)
+    if E is None or E.shape != (3, 3):
+        raise ValueError("no essential matrix: too few matches or no motion between the frames")
+    _, R, t, _ = cv2.recoverPose(E, pixels_a, pixels_b, K, mask=inliers)
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, t.ravel() * baseline_m
+    return out
+
+
+def plane_from_motion(first: np.ndarray, second: np.ndarray, K: np.ndarray, baseline_m: float, name: str = "",
+                      **fit: Any) -> PlaneFit:
+    """The ground plane of grey frame ``first`` from it and a later frame ``second`` of the same camera that moved
+    ``baseline_m`` between them: dense matches over the whole image give the relative pose (:func:`relative_pose`),
+    those in :data:`GROUND_REGION` the plane (:func:`fit_ground_from_motion`)."""
+    import cv2
+
+    if baseline_m < MIN_BASELINE_M:
+        return PlaneFit(name, math.nan, math.nan, math.nan, 0, 0, f"baseline {baseline_m:.2f} m is under {MIN_BASELINE_M} m")
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    flow = dis.calc(first, second, None), dis.calc(second, first, None)
+    try:
+        b_from_a = relative_pose(*dense_matches(first, second, step=8, flow=flow), K, baseline_m)
+    except (ValueError, cv2.error) as err:
+        return PlaneFit(name, math.nan, math.nan, math.nan, 0, 0, str(err))
+    ground_a, ground_b = dense_matches(first, second, flow=flow, region=GROUND_REGION)
+    return fit_ground_from_motion(ground_a, ground_b, K, b_from_a, name=name, **fit)
+
+
+def _plane_rows(rays_a: np.ndarray, rays_b: np.ndarray, rotation: np.ndarray, translation: np.ndarray):
+    """The linear system of the plane ``m·p = 1`` seen from both frames: a point on it maps ``b ~ (R + t mᵀ) a``, so
+    ``(b × t)(aᵀ m) = -(b × R a)``: two independent rows per match ([2N, 3], [2N])."""
+    rotated = rays_a @ rotation.T
+    bt = np.cross(rays_b, translation)
+    lhs = bt[:, :, None] * rays_a[:, None, :]  # [N, 3, 3]: (b × t) aᵀ
+    rhs = -np.cross(rays_b, rotated)
+    return lhs[:, :2].reshape(-1, 3), rhs[:, :2].reshape(-1)
+
+
+def _transfer(m: np.ndarray, rays_a, rotation, translation, K) -> np.ndarray:
+    """Where the plane ``m·p = 1`` carries frame-a rays in frame b (pixels; inf behind the camera). ``m = 0`` is the
+    plane at infinity: the rotation alone."""
+    mapped = rays_a @ (rotation + np.outer(translation, m)).T @ K.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        projected = mapped[:, :2] / mapped[:, 2:3]
+    return np.where(mapped[:, 2:3] > 0, projected, np.inf)
+
+
+def fit_ground_from_motion(pixels_a: np.ndarray, pixels_b: np.ndarray, K: np.ndarray, b_from_a: np.ndarray, *,
+                           name: str = "", inlier_share: float = 0.03, min_parallax_px: float = 8.0,
+                           max_tilt_deg: float = 10.0, height_range_m: tuple[float, float] = (0.1, 5.0),
+                           iterations: int = 500, seed: int = 0) -> PlaneFit:
+    """The ground plane from features matched between two frames of a moving camera with known metric motion
+    ``b_from_a`` (4x4: frame-a points into frame b): the plane whose homography ``K (R + t mᵀ) K⁻¹`` carries the
+    most matches (RANSAC over 3 matches, normal within ``max_tilt_deg`` of vertical, then least squares on the
+    inliers). The motion's length gives the metric scale: no LiDAR, no model.
+
+    Only matches with ``min_parallax_px`` or more of parallax (their motion beyond what the rotation alone explains)
+    take part, and a match is an inlier when the plane predicts its parallax to ``inlier_share`` of it: parallax is
+    inversely proportional to depth, so this is a band of ``inlier_share`` in depth at every distance (a band in
+    pixels would let the far road, where every plane fits, outvote the near road that decides the height). Returns
+    the plane as :func:`fit_ground_plane` does (``n·p + h = 0`` in frame a)."""
+    rotation, translation = b_from_a[:3, :3], b_from_a[:3, 3]
+    if np.linalg.norm(translation) < MIN_BASELINE_M:
+        return PlaneFit(name, math.nan, math.nan, math.nan, 0, len(pixels_a),
+                        f"baseline {np.linalg.norm(translation):.2f} m is under {MIN_BASELINE_M} m")
+    K_inv = np.linalg.inv(K)
+    rays_a = np.c_[pixels_a, np.ones(len(pixels_a))] @ K_inv.T
+    parallax = np.linalg.norm(_transfer(np.zeros(3), rays_a, rotation, translation, K) - pixels_b, axis=1)
+    keep = parallax >= min_parallax_px
+    pixels_a, pixels_b, rays_a, parallax = pixels_a[keep], pixels_b[keep], rays_a[keep], parallax[keep]
+    if len(pixels_a) < 20:
+        return PlaneFit(name, math.nan, math.nan, math.nan, 0, len(pixels_a),
+                        f"only {len(pixels_a)} tracked features with {min_parallax_px:g} px of parallax")
+    rays_b = np.c_[pixels_b, np.ones(len(pixels_b))] @ K_inv.T
+    lhs, rhs = _plane_rows(rays_a, rays_b, rotation, translation)
+
+    def inliers_of(m):
+        error = np.linalg.norm(_transfer(m, rays_a, rotation, translation, K) - pixels_b, axis=1)
+        return np.flatnonzero(error < inlier_share * parallax)
+
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    lo, hi = height_range_m
+    rng = np.random.default_rng(seed)
+    best, best_count = None, 0
+    for _ in range(iterations):
+        pick = rng.choice(len(pixels_a), 3, replace=False)
+        rows = np.r_[2 * pick, 2 * pick + 1]
+        m = np.linalg.lstsq(lhs[rows], rhs[rows], rcond=None)[0]
+        norm = np.linalg.norm(m)
+        if not np.isfinite(norm) or not 1 / hi <= norm <= 1 / lo or m[1] / norm < cos_tilt:  # m points down: +y
+            continue
+        count = len(inliers_of(m))
+        if count > best_count:
+            best, best_count = m, count
+    if best is None or best_count < 10:
+        return PlaneFit(name, math.nan, math.nan, math.nan, best_count, len(pixels_a), "no near-horizontal plane found")
+    m = best
+    for _ in range(3):  # least squares on the inliers (each row weighted by 1/parallax: a band in depth), again
+        inliers = inliers_of(m)
+        weight = np.repeat(1.0 / parallax[inliers], 2)
+        rows = np.r_[2 * inliers[:, None], 2 * inliers[:, None] + 1].T.ravel()
+        m = np.linalg.lstsq(lhs[rows] * weight[:, None], rhs[rows] * weight, rcond=None)[0]
+    normal, height = -m / np.linalg.norm(m), 1.0 / np.linalg.norm(m)  # m·p = 1  <=>  n·p + h = 0
+    pitch = math.atan2(normal[2], -normal[1])
+    roll = math.atan2(normal[0], -normal[1])
+    return PlaneFit(name, float(height), pitch, roll, len(inliers), len(pixels_a), normal=tuple(float(v) for v in normal))
+
+
+def calibrate_from_motion(samples: Iterable[Any], pose_at, min_baseline_m: float = 0.6, max_gap: int = 10,
+                          progress=None, **fit: Any) -> Calibration:
+    """Camera height and pitch without a LiDAR: each frame's ground plane from it and the first later frame at least
+    ``min_baseline_m`` away along the ego-motion (``pose_at(stamp_ns)``: world_from_camera, 4x4), the median over
+    the frames, as :func:`calibration_from_fits` takes it. ``samples``: in time order, each with ``image`` (RGB),
+    ``camera`` (its pinhole K) and ``stamp_ns``."""
+    import cv2
+
+    waiting: deque = deque()  # frames still looking for their partner: (name, grey, K, position)
+    fits: list[PlaneFit] = []
+
+    def close(entry, reason):
+        fits.append(PlaneFit(entry[0], math.nan, math.nan, math.nan, 0, 0, reason))
+
+    for sample in samples:
+        position = np.asarray(pose_at(sample.stamp_ns))[:3, 3]
+        grey = cv2.cvtColor(sample.image, cv2.COLOR_RGB2GRAY)
+        while waiting:
+            name, first, K, start, age = waiting[0]
+            baseline = float(np.linalg.norm(position - start))
+            if baseline < min_baseline_m and age < max_gap:
+                break
+            waiting.popleft()
+            if baseline < min_baseline_m:
+                close((name,), f"moved {baseline:.2f} m in {max_gap} frames (under {min_baseline_m} m)")
+            else:
+                fits.append(plane_from_motion(first, grey, K, baseline, name=name, **fit))
+            if progress:
+                progress(len(fits))
+        for entry in waiting:
+            entry[4] += 1
+        waiting.append([sample.name, grey, sample.camera.K, position, 1])
+    for entry in waiting:
+        close(entry, "no later frame far enough along the ego-motion")
+    return calibration_from_fits(fits)

@@ -12,10 +12,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
-from . import geometry
-from .geometry import Camera
+from .camera import Camera
 
 #: angle below the horizon (degrees; negative above it), binned in 0.25° steps
 ANGLE_RANGE_DEG = (-30.0, 60.0)
@@ -23,10 +21,11 @@ ANGLE_STEP_DEG = 0.25
 
 
 def angle_below_horizon(v: np.ndarray, camera: Camera) -> np.ndarray:
-    """Angle (degrees) of the ray through image row ``v`` below the horizon (:func:`geometry.angle_below_horizon`)."""
-    rows = torch.from_numpy(np.asarray(v, np.float64))
-    angle = geometry.angle_below_horizon(rows, camera.tensor(torch.float64)[None]).reshape(rows.shape)
-    return np.degrees(angle.numpy())
+    """Angle (degrees) of the ray through image row ``v`` below the horizon: :func:`geometry.angle_below_horizon` in
+    numpy (a test holds them equal), so that a checkpoint's prior reads without torch."""
+    y = (np.asarray(v, np.float64) - camera.cy) / camera.fy
+    c, s = np.cos(camera.pitch_rad), np.sin(camera.pitch_rad)
+    return np.degrees(np.arctan2(y * c - s, np.maximum(c + y * s, 1e-6)))
 
 
 @dataclass
@@ -100,22 +99,3 @@ class LayoutPrior:
         if len(values) != len(cls.edges()) - 1 or not np.isfinite(values).all():
             raise ValueError("layout prior: wrong number of bins or non-finite values")
         return cls(values, int(data["frames"]), int(data["points"]))
-
-
-def real_training_data(train_config: dict[str, Any]) -> list[dict[str, Any]]:
-    """The data entries of a training config that read recorded (LiDAR) frames, not the synthetic world."""
-    return [spec for spec in train_config.get("data", []) if spec.get("format") != "synthetic"]
-
-
-def fit_from_training_config(train_config: dict[str, Any]) -> LayoutPrior:
-    """The prior of the real frames a training config names (the frames a checkpoint was trained on)."""
-    from .training.data import build_dataset
-
-    specs = real_training_data(train_config)
-    if not specs:
-        raise ValueError("the training config names no recorded frames to fit a layout prior on")
-
-    def samples():
-        for spec in specs:
-            yield from build_dataset(spec)
-    return LayoutPrior.fit(samples())

@@ -83,31 +83,6 @@ def network_feed(sample: Sample, rows: int) -> dict[str, np.ndarray]:
             "camera": np.array([[cam.fx, cam.fy, cam.cx, cam.cy, cam.height_m, cam.pitch_rad]], np.float32)}
 
 
-def training_frames(checkpoint: str | Path, count: int = DEFAULT_CALIBRATION_FRAMES) -> tuple[list[Sample], list[str]]:
-    """``count`` frames spread evenly over the real datasets of the checkpoint's own training recipe (its paths read
-    as training reads them, from the working directory) and a description of each; synthetic sets are skipped (the
-    ranges are for real images). Raises :class:`CalibrationError` when no real training set is readable here."""
-    from .checkpoint import read_checkpoint
-    from .training.data import build_dataset, spec_name
-
-    recipe = (read_checkpoint(checkpoint).get("extra") or {}).get("train_config") or {}
-    datasets, names, missing = [], [], []
-    for spec in recipe.get("data", []):
-        if spec.get("format") == "synthetic":
-            continue
-        spec = {k: v for k, v in spec.items() if k != "video"}
-        try:
-            datasets.append(build_dataset(spec))
-            names.append(spec_name(spec))
-        except (OSError, ValueError) as err:
-            missing.append(f"{spec_name(spec)}: {err}")
-    if not datasets:
-        why = "; ".join(missing) or "the recipe names none"
-        raise CalibrationError(f"no real training set of {checkpoint} is readable here ({why}): give calibration "
-                               "frames with --data")
-    return spread_frames(datasets, count, names)
-
-
 def spread_frames(datasets: Sequence, count: int, names: Sequence | None = None) -> tuple[list[Sample], list[str]]:
     """``count`` samples spread evenly over ``datasets`` in turn, with a ``name frame`` line each."""
     total = sum(len(d) for d in datasets)

@@ -425,6 +425,8 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
                   "ego-motion, A.Rel, both ways):", "",
                   "| photometric, whole image | photometric, above the LiDAR's top row | TAE |", "|---|---|---|",
                   f"| {cell('photometric')} | {cell('photometric_above_lidar')} | {cell('tae')} |"]
+    if summary.get("video_unavailable"):
+        lines += ["", f"Video metrics: not scored, the ego-motion does not reach the camera ({summary['video_unavailable']})."]
     if summary.get("sources"):
         calibrated = any("height_m" in b for b in summary["sources"])
         lines += ["", f"Per source ({len(summary['sources'])}; the tables above pool every frame of all of them):", "",

@@ -44,3 +44,16 @@ def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     if pts.dtype != np.float32:
         pts = pts.astype(np.float64)
     return pts @ transform[:3, :3].T.astype(pts.dtype) + transform[:3, 3].astype(pts.dtype)
+
+
+def mounting_from_transform(ground_from_camera: np.ndarray) -> tuple[float, float, float]:
+    """(height m, pitch rad, roll rad) of a camera from ``T_ground_camera``, the pose of its REP-103 optical frame in a
+    frame on the ground with z up (``base_footprint``): height is the optical centre's z; pitch the optical axis's
+    elevation (negative looks down, the sign of the node's ``camera_pitch``: the ground normal in the camera is
+    ``[·, -cos θ, sin θ]``); roll the rotation about the optical axis in REP-103's sense for a body (about x forward:
+    positive lifts the camera's left side)."""
+    transform = np.asarray(ground_from_camera, np.float64)
+    up = transform[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the ground's up axis in the optical frame
+    pitch = math.asin(max(-1.0, min(1.0, float(up[2]))))
+    roll = math.atan2(float(-up[0]), float(-up[1]))
+    return float(transform[2, 3]), pitch, roll

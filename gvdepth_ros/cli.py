@@ -309,6 +309,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"camera height {result.height_m:.3f} m, pitch {result.pitch_rad:.5f} rad ({result.pitch_deg:.3f}°) "
           f"over {report['frames_used']} of {len(result.frames)} frames")
     print(f"pitch sign: {report['pitch_convention']}")
+    if report.get("tf"):
+        tf = report["tf"]
+        print(f"the robot's TF (ground frame -> camera): h {tf['tf_height_m']:.3f} m, pitch "
+              f"{tf['tf_pitch_rad']:.5f} rad; the fit differs by {tf['height_difference_m'] * 100:+.1f} cm, "
+              f"{tf['pitch_difference_deg']:+.2f}°")
     for f in result.frames:
         print(f"  {f.name}: h {f.height_m:.3f} m, pitch {f.pitch_rad:.4f} rad, {f.inliers} inliers"
               + ("" if f.ok else f" ({f.status})"))
@@ -415,7 +420,8 @@ def bag_spec(bags: list[str], settings, frames: str | None) -> dict:
     from gvdepth_core.data.base import parse_frame_range
 
     spec = {"format": "bag", "paths": list(bags), "height_m": settings.camera_height, "pitch_rad": settings.camera_pitch,
-            "use_projection": settings.use_projection_matrix}
+            "use_projection": settings.use_projection_matrix,
+            **({"ground_frame": settings.ground_frame} if settings.ground_frame else {})}
     if frames:
         spec["frames"] = list(parse_frame_range(frames))
     return spec
@@ -448,7 +454,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_quantize(args: argparse.Namespace) -> int:
     from gvdepth_core.checkpoint import bundled_checkpoint
-    from gvdepth_core.quantize import calibrate, spread_frames, training_frames
+    from gvdepth_core.quantize import calibrate, spread_frames
+    from gvdepth_core.training.data import training_frames
 
     checkpoint = args.checkpoint or bundled_checkpoint()
     if checkpoint is None or not Path(checkpoint).is_file():

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import array as array_module
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from gvdepth_core.camera import Camera, CameraError
 from gvdepth_core.predictor import InputError
+from gvdepth_core.rectify import Lens, LensError, RectifierCache
 
 #: bytes per pixel and numpy dtype / channel count per sensor_msgs/Image encoding this package reads or writes.
 ENCODINGS = {
@@ -52,6 +54,55 @@ def image_to_array(msg: Any) -> tuple[np.ndarray, str]:
     if big_endian:
         array = array.astype(np.dtype(dtype).newbyteorder("="))
     return array, ("mono16" if encoding == "16UC1" else encoding)
+
+
+class UndecodableImage(InputError):
+    """A sensor_msgs/CompressedImage whose bytes do not decode as the image its format names."""
+
+
+def compressed_to_array(msg: Any) -> tuple[np.ndarray, str]:
+    """sensor_msgs/CompressedImage (image_transport's ``compressed`` plugin: ``jpeg`` or ``png``) -> (H x W [x C] array,
+    encoding). Colour decodes as ``bgr8`` (the plugin compresses colour as bgr8: ``rgb8; jpeg compressed bgr8``), grey
+    as ``mono8``, 16-bit PNG as ``mono16``; the bytes decide, the format string only names them.
+
+    Raises :class:`UndecodableImage` for bytes that do not decode, and :class:`InputError` for a depth stream
+    (``compressedDepth``) or a pixel layout this package cannot read.
+    """
+    import cv2
+
+    fmt = str(msg.format)
+    if "compresseddepth" in fmt.lower().replace(" ", ""):
+        raise InputError(f"CompressedImage format {fmt!r} is image_transport's compressedDepth (a depth stream), "
+                         "not a camera image")
+    data = msg.data if isinstance(msg.data, (bytes, bytearray, memoryview)) else np.asarray(msg.data, np.uint8)
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    if buffer.size == 0:
+        raise UndecodableImage(f"CompressedImage ({fmt or 'no format'}) has no data")
+    array = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED)
+    if array is None:
+        raise UndecodableImage(f"CompressedImage ({fmt or 'no format'}): {buffer.size} bytes that do not decode "
+                               "as JPEG or PNG")
+    if array.ndim == 3 and array.shape[2] == 1:
+        array = array[..., 0]
+    if array.ndim == 2:
+        if array.dtype == np.uint8:
+            return array, "mono8"
+        if array.dtype == np.uint16:
+            return array, "mono16"
+    elif array.dtype == np.uint8 and array.shape[2] in (3, 4):
+        return (array if array.shape[2] == 3 else np.ascontiguousarray(array[..., :3])), "bgr8"
+    raise InputError(f"CompressedImage ({fmt}) decodes to {array.dtype} with {array.shape[2] if array.ndim == 3 else 1} "
+                     "channel(s); readable: 8-bit grey or colour, 16-bit grey")
+
+
+def is_compressed(msg: Any) -> bool:
+    """Whether ``msg`` is a sensor_msgs/CompressedImage (it has ``format`` where an Image has ``encoding``)."""
+    return hasattr(msg, "format") and not hasattr(msg, "encoding")
+
+
+def message_to_array(msg: Any) -> tuple[np.ndarray, str]:
+    """An Image or CompressedImage -> (array, encoding): :func:`image_to_array` or :func:`compressed_to_array`."""
+    return compressed_to_array(msg) if is_compressed(msg) else image_to_array(msg)
 
 
 def message_bytes(array: np.ndarray) -> array_module.array:
@@ -122,6 +173,83 @@ def frame_camera(info: Any, width: int, height: int, *, height_m: float, pitch_r
     take. Raises :class:`InputError` for a bad CameraInfo, :class:`CameraInfoMismatch` for one of another image."""
     camera = camera_from_camera_info(info, height_m=height_m, pitch_rad=pitch_rad, use_projection=use_projection)
     return camera_for_image(camera, width, height)
+
+
+class UnsupportedLens(InputError):
+    """A CameraInfo whose distortion cannot be rectified (unknown model, wrong coefficient count): never a silent
+    pinhole."""
+
+
+def camera_info_lens(msg: Any) -> Lens | None:
+    """The lens of a CameraInfo, or None where its images are already pinhole (no distortion, R the identity).
+    Raises :class:`UnsupportedLens` for a distortion this package cannot rectify."""
+    def values(name):  # rosbag1 messages spell them D, K, R, P
+        return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper(), None)
+    d = np.asarray(values("d") if values("d") is not None else (), np.float64).reshape(-1)
+    try:
+        lens = Lens.from_arrays(str(getattr(msg, "distortion_model", "") or ""), d, values("k"), values("r"),
+                                values("p"), int(msg.width), int(msg.height))
+    except LensError as err:
+        raise InputError(f"CameraInfo: {err}") from err
+    if not lens.distorted:
+        return None
+    try:
+        lens.check()
+    except LensError as err:
+        raise UnsupportedLens(f"CameraInfo: {err}") from err
+    return lens
+
+
+@dataclass
+class FrameInput:
+    """One frame as the network sees it: the (rectified) image, its encoding, its pinhole camera with h and θ, and
+    ``rotation`` (rectified <- raw optical frame: the CameraInfo's R; identity without a lens) for data in the raw
+    camera's frame, such as a LiDAR scan through /tf. ``rectified``: the image was remapped (the CameraInfo had a
+    lens)."""
+
+    array: np.ndarray
+    encoding: str
+    camera: Camera
+    rotation: np.ndarray
+    rectified: bool = False
+
+    def raw_to_camera(self, transform: np.ndarray) -> np.ndarray:
+        """A 4x4 transform into the raw optical frame, continued into this frame's (rectified) camera frame."""
+        if not self.rectified:
+            return transform
+        rotate = np.eye(4)
+        rotate[:3, :3] = self.rotation
+        return rotate @ transform
+
+
+def frame_input(image: Any, info: Any, *, height_m: float, pitch_rad: float, use_projection: bool = False,
+                rectifiers: RectifierCache | None = None) -> FrameInput:
+    """The one path from an Image or CompressedImage and its CameraInfo to the network's input, for replay and bag
+    samples (the node decodes first, to tell a bad image from a bad CameraInfo, then takes :func:`rectified_input`).
+    Raises :class:`InputError` (:class:`UndecodableImage`, :class:`UnsupportedLens`, :class:`CameraInfoMismatch`,
+    ...) saying why the frame cannot be used."""
+    return rectified_input(*message_to_array(image), info, height_m=height_m, pitch_rad=pitch_rad,
+                           use_projection=use_projection, rectifiers=rectifiers)
+
+
+def rectified_input(array: np.ndarray, encoding: str, info: Any, *, height_m: float, pitch_rad: float,
+                    use_projection: bool = False, rectifiers: RectifierCache | None = None) -> FrameInput:
+    """A decoded image and its CameraInfo -> :class:`FrameInput`: remapped to the pinhole camera of P where the
+    CameraInfo has a lens (as image_proc's rectify does; maps from ``rectifiers``, built once per lens and size);
+    else as it is, with K (or P with ``use_projection``) at the image's own size."""
+    lens = camera_info_lens(info)
+    if lens is None:
+        camera = frame_camera(info, array.shape[1], array.shape[0], height_m=height_m, pitch_rad=pitch_rad,
+                              use_projection=use_projection)
+        return FrameInput(array, encoding, camera, np.eye(3))
+    lens_camera = lens.rectified_camera()
+    camera_for_image(lens_camera, array.shape[1], array.shape[0])  # the aspect check: CameraInfoMismatch
+    try:
+        rectifier = (rectifiers or RectifierCache(1)).get(lens, array.shape[1], array.shape[0])
+        return FrameInput(rectifier.rectify(array), encoding, rectifier.camera(height_m, pitch_rad), rectifier.rotation,
+                          rectified=True)
+    except LensError as err:
+        raise InputError(f"CameraInfo: {err}") from err
 
 
 def camera_for_image(camera: Camera, width: int, height: int, tolerance: float = 0.01) -> Camera:
@@ -210,6 +338,8 @@ def pointcloud2_to_array(msg: Any) -> np.ndarray:
 DEPTH_TOPICS = {"depth": "depth", "depth_focal": "depth_focal", "depth_vertical": "depth_vertical",
                 "uncertainty_focal": "sigma_focal", "uncertainty_vertical": "sigma_vertical"}
 POINTS_TOPIC = "points"
+#: the pinhole camera of ``depth`` (rectified where the input had a lens; zero distortion), stamped as the depth
+DEPTH_CAMERA_INFO_TOPIC = "depth/camera_info"
 
 
 def depth_topic_map(pred: Any, topic: str, max_relative_uncertainty: float = 0.0) -> np.ndarray:

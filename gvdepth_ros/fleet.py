@@ -113,7 +113,8 @@ class ReplayJob(FleetJob):
                         source=shard.source).run(progress=progress, write_bag=part,
                                                  preview_frames=preview_frames(shard))
         return ShardResult(shard, {"frames": replay.frames, "board": replay.board.state(),
-                                   "read_errors": replay.read_errors}, frames=len(replay.frames))
+                                   "read_errors": replay.read_errors, "video_unavailable": replay.video_unavailable},
+                           frames=len(replay.frames))
 
     def settings(self) -> dict[str, Any]:
         options = asdict(self.options)
@@ -135,7 +136,9 @@ class ReplayJob(FleetJob):
                 frames += result.payload["frames"]
                 read_errors += [f"{result.shard.source}: {e}" for e in result.payload["read_errors"]]
         board = _merge_boards(run, self.options.min_depth_m, self.options.max_depth_m)
-        summary = replay_summary(frames, board, read_errors)
+        unavailable = next((r.payload.get("video_unavailable") for r in run.results
+                            if r.ok and r.payload.get("video_unavailable")), "")
+        summary = replay_summary(frames, board, read_errors, unavailable)
         summary["sources"] = source_table(summary["per_frame"], fleet_sources(run), source_errors(run))
         summary["fleet"] = fleet_facts(run)
         return summary, frames, board
@@ -239,8 +242,11 @@ class CalibrateJob(DatasetJob):
         dataset = self.dataset(shard)
         fits: list[PlaneFit] = []
         for sample in dataset:
-            fits.append(fit_ground_plane(sample.lidar_in_camera(), name=sample.name, max_depth_m=self.max_depth_m,
-                                         inlier_m=self.inlier_m))
+            fit = fit_ground_plane(sample.lidar_in_camera(), name=sample.name, max_depth_m=self.max_depth_m,
+                                   inlier_m=self.inlier_m)
+            if self.params.get("ground_frame"):  # the robot description's mounting, to hold the fit against
+                fit.tf_mounting = (sample.camera.height_m, sample.camera.pitch_rad)
+            fits.append(fit)
             progress(len(fits))
         skipped = list(getattr(dataset, "skipped", ()))
         return ShardResult(shard, {"fits": fits, "skipped": skipped}, frames=len(fits) + len(skipped))

@@ -27,19 +27,23 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan, PointCloud2
 
 from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
 from gvdepth_core.gate import applied_gate
 from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, usable_backend,
                                     responsive_gil)
 from gvdepth_core.preview import colorize_depth
+from gvdepth_core.rectify import RectifierCache
 from gvdepth_core.scan import ground_from_optical, obstacle_scan
+from gvdepth_core.transforms import mounting_from_transform
 
 from .cdr import image_bytes, serialize_pointcloud2
-from .conversions import (DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, CameraInfoMismatch, depth_topic_map, frame_camera,
-                          image_to_array, laser_scan_fields, pointcloud2_fields, prediction_points, scan_frame_name,
-                          static_transform_message)
+from .tf import TfError, TransformBuffer
+from .conversions import (DEPTH_CAMERA_INFO_TOPIC, DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, CameraInfoMismatch,
+                          UndecodableImage, UnsupportedLens, camera_info_fields, depth_topic_map, is_compressed,
+                          laser_scan_fields, message_to_array, pointcloud2_fields, prediction_points, rectified_input,
+                          scan_frame_name, static_transform_message)
 from .odometry import PitchHistory
 from .settings import PARAMETERS, SPECS, NodeSettings, scan_config, validate
 from .stats import FrameStats
@@ -49,6 +53,22 @@ from .workers import WorkerPool
 NODE_NAME = "gvdepth_node"
 #: Input encodings: the predictor's, plus 16UC1 read as mono16.
 INPUT_ENCODINGS = SUPPORTED_ENCODINGS + ("16UC1",)
+
+
+#: what ``ground_frame`` needs and PyPI's rclpy wheels lack
+TF_MESSAGES_MISSING = ("ground_frame is set, but tf2_msgs cannot be imported: PyPI's rclpy wheels do not have it. "
+                       "Run the node in a ROS 2 install with tf2_msgs (apt: ros-jazzy-tf2-msgs), or leave ground_frame "
+                       "empty and set camera_height and camera_pitch (`gvdepth calibrate BAG --ground-frame FRAME "
+                       "--write-params FILE` reads them from a bag's /tf_static)")
+
+
+def tf_message_type():
+    """tf2_msgs/TFMessage, or a clear error saying what to do without it."""
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError as err:
+        raise RuntimeError(TF_MESSAGES_MISSING) from err
+    return TFMessage
 
 
 class FrameRejected(Exception):
@@ -95,6 +115,9 @@ class DepthPipeline:
         self._workers = None
         self._active = False
         self._scan_tf = "off"
+        self._rectifiers = RectifierCache()
+        self._transforms = TransformBuffer()
+        self._roll = float("nan")
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default, _descriptor(spec))
         self.add_pre_set_parameters_callback(self._count_bad_parameters)
@@ -113,22 +136,26 @@ class DepthPipeline:
                 problems.append(str(err))
         if problems:
             raise ValueError("invalid parameters: " + "; ".join(problems))
+        if settings.ground_frame:
+            tf_message_type()  # before the model: say at once what is missing
         predictor = build_predictor(settings, self.get_logger().warning)
         with self._lock:
             self._settings, self._predictor = settings, predictor
             self._sync = self._make_sync(settings)
             self._odometry = self._make_odometry(settings)
-            self._pose = (settings.camera_height, settings.camera_pitch, "parameter")
+            self._pose = (settings.camera_height, settings.camera_pitch,
+                          "parameter" if not settings.ground_frame else "waiting for tf")
 
     def _open_outputs(self) -> None:
         s = self._settings
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self._depth_pubs = {topic: self.create_publisher(Image, topic, out_qos) for topic in DEPTH_TOPICS}
+        self._depth_info_pub = self.create_publisher(CameraInfo, DEPTH_CAMERA_INFO_TOPIC, out_qos)
         self._points_pub = self.create_publisher(PointCloud2, POINTS_TOPIC, out_qos)
         self._preview_pub = self.create_publisher(Image, "depth_preview", out_qos)
         self._scan_pub = self.create_publisher(LaserScan, SCAN_TOPIC, out_qos)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._outputs = [*self._depth_pubs.values(), self._points_pub, self._preview_pub, self._scan_pub, self._diag_pub]
+        self._outputs = [*self._depth_pubs.values(), self._depth_info_pub, self._points_pub, self._preview_pub, self._scan_pub, self._diag_pub]
         self._tf_pub = None
         self._scan_tf = "off"
         if s.publish_scan_tf:
@@ -161,16 +188,29 @@ class DepthPipeline:
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.qos_depth,
                          reliability=ReliabilityPolicy.BEST_EFFORT if s.qos_reliability == "best_effort"
                          else ReliabilityPolicy.RELIABLE)
-        self._inputs = [self.create_subscription(Image, "image", self._on_image, qos),
-                        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)]
+        if s.image_transport == "compressed":  # image_transport's naming: the base topic (after remapping) + /compressed
+            image = self.create_subscription(CompressedImage, self.resolve_topic_name("image") + "/compressed",
+                                             self._on_image, qos)
+        else:
+            image = self.create_subscription(Image, "image", self._on_image, qos)
+        self._inputs = [image, self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)]
         if s.use_odometry_pitch:
             self._inputs.append(self.create_subscription(Odometry, "odom", self._on_odometry, qos))
+        if s.ground_frame:
+            TFMessage = tf_message_type()
+            static = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self._inputs += [self.create_subscription(TFMessage, "/tf_static", self._on_tf_static, static),
+                             self.create_subscription(TFMessage, "/tf", self._on_tf, 100)]
         self._active = True
         self.get_logger().info(
             f"active: {self._predictor.backend} on {s.device}, {s.inference_workers} worker(s) of {s.threads} thread(s), "
             f"inference height {self._predictor.inference_height.describe(self._predictor.band)}"
             f"{' (the model’s)' if s.inference_height == -1 else ''}, "
-            f"h={s.camera_height} m, pitch={s.camera_pitch} rad{', odometry pitch on' if s.use_odometry_pitch else ''}")
+            f"{s.image_transport} images, "
+            + (f"h and pitch from tf ({s.ground_frame} -> the image's frame)" if s.ground_frame
+               else f"h={s.camera_height} m, pitch={s.camera_pitch} rad")
+            + (", odometry pitch on" if s.use_odometry_pitch else ""))
 
     def _close_inputs(self) -> None:
         """No new frames: subscriptions go, and frames still in flight are dropped as ``inactive`` (counted)."""
@@ -259,6 +299,14 @@ class DepthPipeline:
             pairs = self._sync.add_info(stamp_to_ns(msg.header.stamp), msg)
         self._dispatch(pairs)
 
+    def _on_tf_static(self, msg) -> None:
+        with self._lock:
+            self._transforms.add_static(msg)
+
+    def _on_tf(self, msg) -> None:
+        with self._lock:
+            self._transforms.add_dynamic(msg)
+
     def _on_odometry(self, msg: Odometry) -> None:
         self.stats.odometry_received()
         try:
@@ -301,11 +349,20 @@ class DepthPipeline:
         else:  # keep serving: an unexpected failure costs one frame, counted
             self._drop("inference_error", f"{type(err).__name__}: {err}")
 
-    def _camera_pose(self, s: NodeSettings, stamp_ns: int) -> tuple[float, float, str]:
+    def _camera_pose(self, s: NodeSettings, stamp_ns: int, frame_id: str) -> tuple[float, float, str]:
+        height, pitch, source = s.camera_height, s.camera_pitch, "parameter"
+        if s.ground_frame:
+            try:
+                with self._lock:
+                    transform = self._transforms.lookup(s.ground_frame, frame_id)
+            except TfError as err:
+                raise FrameRejected("no_ground_transform", f"{s.ground_frame} -> {frame_id!r}: {err}") from err
+            height, pitch, self._roll = mounting_from_transform(transform)
+            source = "tf"
         if not s.use_odometry_pitch:
-            return s.camera_height, s.camera_pitch, "parameter"
-        pitch, source = self._odometry.pitch_at(stamp_ns, s.camera_pitch, s.odometry_timeout)
-        return s.camera_height, pitch, source
+            return height, pitch, source
+        pitch, source = self._odometry.pitch_at(stamp_ns, pitch, s.odometry_timeout)  # the change on top of tf's
+        return height, pitch, source
 
     def _process(self, frame: tuple[Image, CameraInfo, float], ticket: int) -> None:
         msg, info, ready = frame
@@ -313,30 +370,38 @@ class DepthPipeline:
             s, predictor = self._settings, self._predictor
         if not self._active or predictor is None:
             raise FrameRejected("inactive", "the node was deactivated while the frame waited")
-        if msg.encoding not in INPUT_ENCODINGS:
+        compressed = is_compressed(msg)
+        if not compressed and msg.encoding not in INPUT_ENCODINGS:
             raise FrameRejected("unsupported_encoding", f"encoding {msg.encoding!r} is not one of {', '.join(INPUT_ENCODINGS)}")
-        if msg.width < 2 or msg.height < 2 or msg.width * msg.height > s.max_image_pixels:
-            raise FrameRejected("bad_image_size", f"image {msg.width}x{msg.height} is outside 2x2 .. "
-                                                  f"max_image_pixels={s.max_image_pixels}")
-        try:
-            array, encoding = image_to_array(msg)
+        if not compressed:
+            self._check_size(msg.width, msg.height, s)
+        try:  # a compressed image decodes here, on the worker, never on the executor thread
+            array, encoding = message_to_array(msg)
+        except UndecodableImage as err:
+            raise FrameRejected("undecodable_image", str(err)) from err
         except InputError as err:
             raise FrameRejected("bad_image", str(err)) from err
+        if compressed:
+            self._check_size(array.shape[1], array.shape[0], s)
         stamp = stamp_to_ns(msg.header.stamp)
-        height_m, pitch_rad, source = self._camera_pose(s, stamp)
+        height_m, pitch_rad, source = self._camera_pose(s, stamp, msg.header.frame_id)
         self._pose = (height_m, pitch_rad, source)
         try:
-            camera = frame_camera(info, array.shape[1], array.shape[0], height_m=height_m, pitch_rad=pitch_rad,
-                                  use_projection=s.use_projection_matrix)
+            frame = rectified_input(array, encoding, info, height_m=height_m, pitch_rad=pitch_rad,
+                                    use_projection=s.use_projection_matrix, rectifiers=self._rectifiers)
         except CameraInfoMismatch as err:
             raise FrameRejected("camera_info_mismatch", str(err)) from err
+        except UnsupportedLens as err:
+            raise FrameRejected("unsupported_distortion", str(err)) from err
         except InputError as err:
             raise FrameRejected("bad_camera_info", str(err)) from err
+        array, camera = frame.array, frame.camera
         wanted = [t for t, pub in self._depth_pubs.items() if pub.get_subscription_count()]
+        want_info = "depth" in wanted or self._depth_info_pub.get_subscription_count() > 0
         want_points = self._points_pub.get_subscription_count() > 0
         want_preview = self._preview_pub.get_subscription_count() > 0
         want_scan = self._scan_pub.get_subscription_count() > 0 or self._tf_pub is not None and not self._scan_frames
-        if not (wanted or want_points or want_preview or want_scan):
+        if not (wanted or want_info or want_points or want_preview or want_scan):
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
         gate = applied_gate(s.depth_max_relative_uncertainty, predictor.recommended_gate)
@@ -346,6 +411,8 @@ class DepthPipeline:
         with self._workers.turn(ticket):
             if depth is not None:  # first, so that latency is inference plus one message
                 self._depth_pubs["depth"].publish(depth)
+            if want_info:  # the (rectified) pinhole camera of every depth map, for depth_image_proc and RViz
+                self._depth_info_pub.publish(self._depth_camera_info(msg, pred.camera))
             # frame paired -> depth sent: what the node adds to the transport, as diagnostics' latency_ms; and from
             # the image's stamp (ROS time), what the depth's consumer sees
             latency_ms = (time.perf_counter() - ready) * 1000.0
@@ -374,6 +441,19 @@ class DepthPipeline:
             self.stats.frame_out(pred.inference_ms, latency_ms, stamp_latency_ms)
 
     @staticmethod
+    def _check_size(width: int, height: int, s: NodeSettings) -> None:
+        if width < 2 or height < 2 or width * height > s.max_image_pixels:
+            raise FrameRejected("bad_image_size", f"image {width}x{height} is outside 2x2 .. "
+                                                  f"max_image_pixels={s.max_image_pixels}")
+
+    @staticmethod
+    def _depth_camera_info(msg, camera) -> CameraInfo:
+        fields = camera_info_fields(camera)
+        info = CameraInfo(**{k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in fields.items()})
+        info.header = msg.header
+        return info
+
+    @staticmethod
     def _point_cloud(msg: Image, pred: Prediction, array: np.ndarray, encoding: str, s: NodeSettings,
                      gate: float) -> bytes:
         points = prediction_points(pred, array, encoding, stride=s.points_stride, max_range=s.points_max_range,
@@ -387,9 +467,12 @@ class DepthPipeline:
         (once per frame name and pose)."""
         frame = scan_frame_name(msg.header.frame_id, s.scan_frame_id)
         if self._tf_pub is not None:
-            key = (frame, s.camera_height, s.camera_pitch)
-            if key not in self._scan_frames:  # the configured mounting; a latched message per change
-                mounting = pred.camera.with_pose(s.camera_height, s.camera_pitch)
+            # the mounting (parameters, or tf's to 0.1 mm / 0.1 mrad), not odometry's pitch: a latched message per change
+            height, pitch = (round(pred.camera.height_m, 4), round(pred.camera.pitch_rad, 4)) if s.ground_frame else \
+                (s.camera_height, s.camera_pitch)
+            key = (frame, height, pitch)
+            if key not in self._scan_frames:
+                mounting = pred.camera.with_pose(height, pitch)
                 self._tf_pub.publish(static_transform_message(msg.header, frame, np.linalg.inv(ground_from_optical(mounting))))
                 self._scan_frames.add(key)
                 self._scan_tf = f"{msg.header.frame_id} -> {frame} on /tf_static"
@@ -409,6 +492,7 @@ class DepthPipeline:
         height_m, pitch_rad, source = self._pose
         s = self._settings
         values.update(camera_height=f"{height_m:.4f}", camera_pitch=f"{pitch_rad:.6f}", pose_source=source,
+                      camera_roll="" if self._roll != self._roll else f"{self._roll:.6f}", image_transport=s.image_transport,
                       backend=(self._predictor or s).backend, queue_policy=s.queue_policy, scan_frame_tf=self._scan_tf,
                       active=str(self._active).lower())
         predictor = self._predictor
@@ -421,9 +505,10 @@ class DepthPipeline:
         dropped = int(values["frames_dropped"]) - int(values.get("dropped.no_subscribers", 0))
         level = DiagnosticStatus.OK
         message = f"{values['frames_out']} of {values['frames_in']} frames published"
-        if dropped or source != "parameter" and source != "odometry":
+        expected = ("parameter", "odometry", "tf")
+        if dropped or source not in expected:
             level = DiagnosticStatus.WARN
-            message += f", {dropped} dropped" + (f", pitch from {source}" if source not in ("parameter", "odometry") else "")
+            message += f", {dropped} dropped" + (f", pitch from {source}" if source not in expected else "")
         if predictor.out_of_band:
             level = DiagnosticStatus.WARN
             message += ", inference height outside the model's training band"

@@ -47,7 +47,14 @@ PARAMETERS: tuple[Spec, ...] = (
          -1, 4096, rebuilds_predictor=True),
     Spec("camera_height", DEFAULT_CAMERA_HEIGHT_M, "camera height above the ground plane (m)", 0.05, 20.0),
     Spec("camera_pitch", 0.0, "camera pitch (rad), negative looks down", -0.5, 0.5),
-    Spec("use_projection_matrix", False, "read intrinsics from CameraInfo.p (rectified images) instead of .k"),
+    Spec("use_projection_matrix", False, "read intrinsics from CameraInfo.p (rectified images) instead of .k; a "
+         "CameraInfo with distortion (plumb_bob, rational_polynomial, equidistant) is always rectified to P's camera"),
+    Spec("image_transport", "raw", "the input image's transport: raw (sensor_msgs/Image on 'image') or compressed "
+         "(sensor_msgs/CompressedImage, JPEG or PNG as image_transport's compressed plugin writes them, on "
+         "'image/compressed')", choices=("raw", "compressed"), read_only=True),
+    Spec("ground_frame", "", "a frame on the ground with z up (e.g. base_footprint): when set, camera_height and "
+         "camera_pitch come from the transform between it and the image's frame_id on /tf_static and /tf (needs "
+         "tf2_msgs, from a ROS install); empty = the camera_height and camera_pitch parameters", read_only=True),
     Spec("use_odometry_pitch", False, "add the odometry pitch change to camera_pitch (subscribes to 'odom')",
          read_only=True),
     Spec("odometry_rest_pitch", 0.0, "vehicle pitch at rest (rad, nose up positive) when not taken from the first message",
@@ -192,7 +199,7 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
 
 
 #: What a bag's frames need beside the bag itself: its camera's h, θ and intrinsics source.
-CAMERA_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix")
+CAMERA_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix", "ground_frame")
 #: The node's parameters the offline tools (replay, evaluate, calibrate, train --bag) also apply, each settable
 #: by a params file and overridden by a flag of the same name (``--camera-height`` for ``camera_height``).
 TOOL_PARAMETERS = CAMERA_PARAMETERS + ("odometry_timeout", "odometry_rest_pitch", "odometry_rest_from_first",

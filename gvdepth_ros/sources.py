@@ -92,7 +92,8 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
 
         camera = {**camera_values(NodeSettings()), **(params or {})}
         return BagSamples(bag, height_m=float(camera["camera_height"]), pitch_rad=float(camera["camera_pitch"]),
-                          use_projection=bool(camera["use_projection_matrix"]), span=span)
+                          use_projection=bool(camera["use_projection_matrix"]), span=span,
+                          ground_frame=str(camera.get("ground_frame") or ""))
     if sep and fmt in readers:
         return readers[fmt](path)
     found = recognise_folder(source) if Path(source).is_dir() else None

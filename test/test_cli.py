@@ -141,7 +141,8 @@ TOOL_CASES = {"camera_height": (1.7, 2.1, "height_m"), "camera_pitch": (-0.01, 0
               # the obstacle scan's settings: ReplayOptions.scan (a ScanConfig) and scan_frame_id
               "scan_min_height": (0.3, 0.25, None), "scan_max_height": (2.5, 1.5, None),
               "scan_angle_increment": (0.005, 0.01, None), "scan_range_min": (0.5, 0.4, None),
-              "scan_range_max": (30.0, 50.0, None), "scan_frame_id": ("ground", "base_scan", "scan_frame_id")}
+              "scan_range_max": (30.0, 50.0, None), "scan_frame_id": ("ground", "base_scan", "scan_frame_id"),
+              "ground_frame": ("base_footprint", "base_link", "ground_frame")}
 
 
 def flag_args(name: str, value) -> list[str]:

@@ -141,3 +141,110 @@ def test_camera_info_fields_round_trip_through_camera_from_camera_info():
     for use_projection in (False, True):
         back = camera_from_camera_info(msg, height_m=1.65, pitch_rad=0.0, use_projection=use_projection)
         assert (back.fx, back.fy, back.cx, back.cy, back.width, back.height) == (721.5, 720.0, 609.6, 172.8, 1242, 375)
+
+
+# ---- CompressedImage (image_transport's compressed plugin) ------------------------------------------------------------
+def compressed(array_bgr_or_grey: np.ndarray, codec: str, fmt: str, rosbags: bool = False):
+    import cv2
+
+    ok, data = cv2.imencode(f".{codec}", array_bgr_or_grey, [cv2.IMWRITE_JPEG_QUALITY, 95] if codec == "jpg" else [])
+    assert ok
+    if rosbags:
+        from rosbags.typesys import Stores, get_typestore
+
+        store = get_typestore(Stores.ROS2_JAZZY)
+        Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+        return store.types["sensor_msgs/msg/CompressedImage"](header=Header(stamp=Time(sec=1, nanosec=2), frame_id="c"),
+                                                              format=fmt, data=data.ravel())
+    return sensor_msgs.CompressedImage(format=fmt, data=data.tobytes())
+
+
+def smooth_colour(height=40, width=64) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(width), np.arange(height))
+    return np.stack([u * 3, v * 5, (u + v) * 2], -1).clip(0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("rosbags", [False, True])
+def test_jpeg_and_png_compressed_images_decode_as_the_plugin_wrote_them(rosbags):
+    from gvdepth_ros.conversions import compressed_to_array, is_compressed, message_to_array
+
+    bgr = smooth_colour()
+    msg = compressed(bgr, "jpg", "rgb8; jpeg compressed bgr8", rosbags)
+    assert is_compressed(msg)
+    array, encoding = message_to_array(msg)
+    assert encoding == "bgr8" and array.shape == bgr.shape
+    assert np.abs(array.astype(int) - bgr).mean() < 3  # lossy, but the colours stay in their channels
+    array, encoding = compressed_to_array(compressed(bgr, "png", "bgr8; png compressed bgr8", rosbags))
+    assert encoding == "bgr8" and np.array_equal(array, bgr)  # lossless
+    grey = bgr[..., 1].copy()
+    assert compressed_to_array(compressed(grey, "png", "mono8; png compressed mono8", rosbags))[1] == "mono8"
+    deep = (grey.astype(np.uint16) * 200)
+    array, encoding = compressed_to_array(compressed(deep, "png", "mono16; png compressed mono16", rosbags))
+    assert encoding == "mono16" and np.array_equal(array, deep)
+
+
+def test_an_undecodable_or_depth_compressed_image_is_a_clear_error():
+    from gvdepth_ros.conversions import UndecodableImage, compressed_to_array
+
+    good = compressed(smooth_colour(), "jpg", "rgb8; jpeg compressed bgr8")
+    with pytest.raises(UndecodableImage, match="do not decode"):
+        compressed_to_array(sensor_msgs.CompressedImage(format="jpeg", data=bytes(good.data[:50])))
+    with pytest.raises(UndecodableImage, match="no data"):
+        compressed_to_array(sensor_msgs.CompressedImage(format="jpeg", data=b""))
+    with pytest.raises(InputError, match="compressedDepth"):
+        compressed_to_array(sensor_msgs.CompressedImage(format="16UC1; compressedDepth png", data=bytes(good.data)))
+
+
+# ---- the frame input: decoded, rectified where the CameraInfo has a lens --------------------------------------------
+def distorted_info(model="plumb_bob", d=(-0.3, 0.1, 0.0, 0.0, 0.0), width=320, height=200):
+    msg = sensor_msgs.CameraInfo(width=width, height=height, distortion_model=model, d=list(d))
+    msg.k = [250.0, 0.0, 160.0, 0.0, 250.0, 100.0, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [230.0, 0.0, 158.0, 0.0, 0.0, 230.0, 101.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg
+
+
+def test_a_distorted_camera_info_rectifies_to_p_and_a_pinhole_one_passes_through():
+    from gvdepth_core.rectify import Lens, distort_image
+    from gvdepth_ros.conversions import frame_input
+
+    info = distorted_info()
+    u, v = np.meshgrid(np.arange(320), np.arange(200))
+    scene = np.stack([127 + 100 * np.sin(u / 7.0) * np.cos(v / 9.0)] * 3, -1).astype(np.uint8)  # texture everywhere
+    lens = Lens.from_arrays("plumb_bob", info.d, info.k, info.r, info.p, 320, 200)
+    raw = distort_image(scene, lens)
+    frame = frame_input(rclpy_image(raw, "bgr8"), info, height_m=1.6, pitch_rad=-0.01)
+    assert frame.rectified and (frame.camera.fx, frame.camera.cx, frame.camera.cy) == (230.0, 158.0, 101.0)
+    assert frame.camera.height_m == 1.6 and frame.camera.pitch_rad == -0.01
+    centre = (slice(40, 160), slice(60, 260))
+    assert np.abs(frame.array[centre].astype(int) - scene[centre]).mean() < 3  # the lens undone
+    assert np.abs(raw[centre].astype(int) - scene[centre]).mean() > 10
+    plain = frame_input(rclpy_image(scene, "bgr8"), distorted_info(d=(0.0,) * 5), height_m=1.6, pitch_rad=0.0)
+    assert not plain.rectified and plain.camera.fx == 250.0 and plain.array is not None
+    np.testing.assert_array_equal(plain.raw_to_camera(np.eye(4)), np.eye(4))
+
+
+def test_a_rectifying_rotation_carries_raw_frame_data_into_the_rectified_camera():
+    from gvdepth_ros.conversions import frame_input
+
+    angle = np.radians(3.0)
+    R = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    info = distorted_info(d=(0.0,) * 5)
+    info.r = R.ravel().tolist()
+    frame = frame_input(rclpy_image(smooth_colour(200, 320), "bgr8"), info, height_m=1.6, pitch_rad=0.0)
+    assert frame.rectified
+    lidar_to_raw = np.eye(4)
+    lidar_to_raw[:3, 3] = [0.1, -0.2, 0.3]
+    np.testing.assert_allclose(frame.raw_to_camera(lidar_to_raw)[:3, :3], R)
+    np.testing.assert_allclose(frame.raw_to_camera(lidar_to_raw)[:3, 3], R @ [0.1, -0.2, 0.3])
+
+
+def test_an_unknown_distortion_model_is_refused_never_a_silent_pinhole():
+    from gvdepth_ros.conversions import UnsupportedLens, camera_info_lens, frame_input
+
+    with pytest.raises(UnsupportedLens, match="'kannala_brandt' is not supported"):
+        frame_input(rclpy_image(smooth_colour(200, 320), "bgr8"), distorted_info("kannala_brandt", (0.1, 0, 0, 0)),
+                    height_m=1.6, pitch_rad=0.0)
+    assert camera_info_lens(distorted_info("kannala_brandt", (0.0,) * 4)) is None  # no distortion: nothing to undo
+    with pytest.raises(InputError, match="aspect ratio"):
+        frame_input(rclpy_image(smooth_colour(200, 200), "bgr8"), distorted_info(), height_m=1.6, pitch_rad=0.0)

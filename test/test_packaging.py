@@ -29,6 +29,58 @@ def test_core_imports_nothing_from_ros():
         assert found is None, f"{path.relative_to(REPO)} imports {found and found.group(2)}"
 
 
+def _core_module_file(name: str) -> Path | None:
+    path = REPO.joinpath(*name.split("."))
+    return path / "__init__.py" if (path / "__init__.py").is_file() else path.with_suffix(".py") \
+        if path.with_suffix(".py").is_file() else None
+
+
+def core_imports(name: str) -> set[str]:
+    """The gvdepth_core modules that module ``name`` imports anywhere in its text (inside functions too)."""
+    import ast
+
+    path = _core_module_file(name)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            parts = package.split(".")
+            base = ".".join(parts[:len(parts) - node.level + 1] + ([node.module] if node.module else [])) \
+                if node.level else node.module or ""
+            found |= {base} | {f"{base}.{alias.name}" for alias in node.names}
+        elif isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names}
+    return {m for m in found if m.startswith("gvdepth_core") and _core_module_file(m)}
+
+
+def import_chain(start: str, forbidden: str) -> list[str] | None:
+    """The chain of imports from ``start`` to a module under ``forbidden``, or None where there is none."""
+    parent, stack = {start: None}, [start]
+    while stack:
+        module = stack.pop()
+        if module.startswith(forbidden):
+            chain = [module]
+            while parent[chain[-1]] is not None:
+                chain.append(parent[chain[-1]])
+            return chain[::-1]
+        for other in core_imports(module) - parent.keys():
+            parent[other] = module
+            stack.append(other)
+    return None
+
+
+@pytest.mark.parametrize("module", ["predictor", "checkpoint", "export", "quantize", "layout_prior", "rectify",
+                                    "camera", "transforms", "scan"])
+def test_the_inference_path_imports_nothing_from_training(module):
+    chain = import_chain(f"gvdepth_core.{module}", "gvdepth_core.training")
+    assert chain is None, " -> ".join(chain)
+
+
+def test_the_import_chain_check_finds_a_real_chain():
+    assert import_chain("gvdepth_core.training.loop", "gvdepth_core.training.data") is not None
+    assert import_chain("gvdepth_core.adapt", "gvdepth_core.training") is not None
+
+
 @pytest.mark.slow
 def test_colcon_build_installs_scripts_package_xml_and_params(tmp_path):
     colcon = shutil.which("colcon", path=str(Path(sys.executable).parent)) or shutil.which("colcon")

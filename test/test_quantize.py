@@ -11,7 +11,8 @@ from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT
 from gvdepth_core.data import open_format
 from gvdepth_core.predictor import Predictor
 from gvdepth_core.quantize import (CALIBRATION_VERSION, CalibrationError, calibrate, calibration_path, int8_nodes,
-                                   quantize_graph, read_calibration, spread_frames, training_frames)
+                                   quantize_graph, read_calibration, spread_frames)
+from gvdepth_core.training.data import training_frames
 
 
 @pytest.fixture(scope="module")

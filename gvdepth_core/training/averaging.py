@@ -16,7 +16,7 @@ from ..model import GVDepthModel, ModelConfig
 def average_checkpoints(paths: list[str | Path]) -> tuple[GVDepthModel, dict[str, Any]]:
     """The model whose floating-point weights and BatchNorm statistics are the mean of ``paths``' (in float64, then
     float32), and the ``extra`` to save with it: what it averages (each file's name and step) and the newest
-    file's training config (the recipe :func:`~gvdepth_core.quantize.training_frames` calibrates from).
+    file's training config (the recipe :func:`~gvdepth_core.training.data.training_frames` calibrates from).
 
     Integer buffers (BatchNorm's batch counts) come from the newest checkpoint (the one of the highest step, else
     the last given); its resolution band, layout prior and σ/D gate too. Checkpoints of different architectures are

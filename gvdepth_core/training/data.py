@@ -12,6 +12,7 @@ import torch
 
 from ..data import open_format
 from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
+from ..quantize import DEFAULT_CALIBRATION_FRAMES
 from ..sky import replace_sky, scan_top_row
 from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view, source_at_view_scale, view_of
 from .config import TrainConfig
@@ -189,3 +190,49 @@ def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generat
     (images, cameras), (second_images, second_cameras) = stack(firsts), stack(seconds)
     return MicroBatch(images, cameras, second_images, second_cameras, gt, torch.cat(grids), torch.cat(overlaps), sky,
                       video)
+
+
+# ---- what inference's tools read from a checkpoint's own recipe: the layout prior's frames, INT8 calibration frames ----
+def real_training_data(train_config: dict[str, Any]) -> list[dict[str, Any]]:
+    """The data entries of a training config that read recorded (LiDAR) frames, not the synthetic world."""
+    return [spec for spec in train_config.get("data", []) if spec.get("format") != "synthetic"]
+
+
+def fit_layout_prior(train_config: dict[str, Any]):
+    """The :class:`~gvdepth_core.layout_prior.LayoutPrior` of the real frames a training config names (the frames a
+    checkpoint was trained on)."""
+    from ..layout_prior import LayoutPrior
+
+    specs = real_training_data(train_config)
+    if not specs:
+        raise ValueError("the training config names no recorded frames to fit a layout prior on")
+
+    def samples():
+        for spec in specs:
+            yield from build_dataset(spec)
+    return LayoutPrior.fit(samples())
+
+
+def training_frames(checkpoint: str | Path, count: int = DEFAULT_CALIBRATION_FRAMES) -> tuple[list[Sample], list[str]]:
+    """``count`` frames spread evenly over the real datasets of the checkpoint's own training recipe (its paths read
+    as training reads them, from the working directory) and a description of each; synthetic sets are skipped (the
+    ranges are for real images). Raises :class:`CalibrationError` when no real training set is readable here."""
+    from ..checkpoint import read_checkpoint
+    from ..quantize import CalibrationError, spread_frames
+
+    recipe = (read_checkpoint(checkpoint).get("extra") or {}).get("train_config") or {}
+    datasets, names, missing = [], [], []
+    for spec in recipe.get("data", []):
+        if spec.get("format") == "synthetic":
+            continue
+        spec = {k: v for k, v in spec.items() if k != "video"}
+        try:
+            datasets.append(build_dataset(spec))
+            names.append(spec_name(spec))
+        except (OSError, ValueError) as err:
+            missing.append(f"{spec_name(spec)}: {err}")
+    if not datasets:
+        why = "; ".join(missing) or "the recipe names none"
+        raise CalibrationError(f"no real training set of {checkpoint} is readable here ({why}): give calibration "
+                               "frames with --data")
+    return spread_frames(datasets, count, names)

@@ -13,7 +13,7 @@ from gvdepth_core.geometry import rigid_transform
 
 from ..sync import stamp_to_ns
 from .io import BagReader
-from .tf import StaticTfTree, TfError
+from ..tf import StaticTfTree, TfError
 
 #: the dynamic transforms topic
 TF_TOPIC = "/tf"
@@ -84,3 +84,44 @@ def odometry_camera_track(reader: BagReader, topic: str, static: StaticTfTree, c
     order = np.argsort(stamps, kind="stable")
     unique = [i for k, i in enumerate(order) if k == 0 or stamps[i] != stamps[order[k - 1]]]
     return PoseTrack(tuple(stamps[i] for i in unique), tuple(poses[i] @ mount for i in unique), f"odometry {topic}")
+
+
+class GroundMounting:
+    """The camera's height, pitch and roll over a ground frame (``base_footprint``: on the ground, z up) from a bag's
+    TF, at each image stamp: ``/tf_static``, and ``/tf`` where it moves a frame of the chain (a pan-tilt, a body on
+    its suspension). What ``--ground-frame`` gives replay, evaluate, calibrate and adapt, as ``ground_frame`` gives
+    the node."""
+
+    def __init__(self, reader: BagReader, ground_frame: str, static: StaticTfTree | None = None):
+        self.ground_frame = ground_frame.lstrip("/")
+        if static is None:
+            static = StaticTfTree()
+            if "/tf_static" in reader.topics:
+                for item in reader.messages(["/tf_static"]):
+                    if item.message is not None:
+                        static.add_message(item.message)
+        self.static = static
+        self.dynamic = read_dynamic_tf(reader) if TF_TOPIC in reader.topics else {}
+
+    def transform(self, camera_frame: str, stamp_ns: int) -> np.ndarray:
+        """``T_ground_camera`` at ``stamp_ns`` (TfError, naming the ground frame, where the frames do not connect)."""
+        tree = self.static
+        if self.dynamic:
+            tree = StaticTfTree()
+            for parent, child, transform in self.static.transforms():
+                tree.add(parent, child, transform)
+            for (parent, child), track in self.dynamic.items():
+                try:
+                    tree.add(parent, child, track.at(stamp_ns))
+                except EgoMotionError:  # this edge has no pose near the stamp: it cannot take part
+                    continue
+        try:
+            return tree.lookup(self.ground_frame, camera_frame)
+        except TfError as err:
+            raise TfError(f"--ground-frame {self.ground_frame}: {err}") from err
+
+    def at(self, camera_frame: str, stamp_ns: int) -> tuple[float, float, float]:
+        """(height m, pitch rad, roll rad) of ``camera_frame`` at ``stamp_ns``."""
+        from gvdepth_core.transforms import mounting_from_transform
+
+        return mounting_from_transform(self.transform(camera_frame, stamp_ns))

@@ -15,18 +15,21 @@ import numpy as np
 from gvdepth_core.data.base import DepthDataset, Sample, lidar_sample
 from gvdepth_core.predictor import InputError, image_to_rgb8
 
-from ..conversions import frame_camera, image_to_array, pointcloud2_to_array
+from gvdepth_core.rectify import RectifierCache
+
+from ..conversions import frame_input, pointcloud2_to_array
 from ..odometry import PitchHistory, odometry_pitch
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
 from ..sync import StampSync, stamp_to_ns
 from .io import BagReader
-from .tf import StaticTfTree, TfError
+from ..tf import StaticTfTree, TfError
 
 #: a shard of a bag reads CameraInfo this far around its images, LiDAR and odometry this far beyond the
 #: offsets it accepts (receive time and header stamp differ by transport delays)
 SHARD_MARGIN_NS = 1_000_000_000
 
-TYPES = {"image": "sensor_msgs/msg/Image", "camera_info": "sensor_msgs/msg/CameraInfo",
+TYPES = {"image": "sensor_msgs/msg/Image", "compressed_image": "sensor_msgs/msg/CompressedImage",
+         "camera_info": "sensor_msgs/msg/CameraInfo",
          "lidar": "sensor_msgs/msg/PointCloud2", "tf_static": "tf2_msgs/msg/TFMessage"}
 
 
@@ -39,19 +42,36 @@ class BagError(RuntimeError):
     """A bag cannot be used (topics not found, unreadable); the message says why."""
 
 
+def _of_type(topics: dict[str, str], kind: str) -> list[str]:
+    return sorted(t for t, typ in topics.items() if typ.replace("/msg/", "/") == TYPES[kind].replace("/msg/", "/"))
+
+
 def pick_topic(topics: dict[str, str], kind: str, given: str | None, required: bool = True) -> str | None:
-    """The topic named ``given``, or the only one of the ``kind``'s type; a clear error otherwise."""
+    """The topic named ``given``, or the only one of the ``kind``'s type; a clear error otherwise. Images (``kind``
+    "image"): a sensor_msgs/Image topic, else, where the bag has none, a sensor_msgs/CompressedImage one (what
+    robots record: image_transport's ``.../compressed``)."""
+    flag = f"--{kind.replace('_', '-')}-topic"
     if given:
         if given not in topics:
-            raise BagError(f"--{kind.replace('_', '-')}-topic {given} is not in the bag; topics: {', '.join(sorted(topics))}")
+            raise BagError(f"{flag} {given} is not in the bag; topics: {', '.join(sorted(topics))}")
+        if kind == "image" and given not in _of_type(topics, "image") + _of_type(topics, "compressed_image"):
+            raise BagError(f"{flag} {given} is a {topics[given]}, not a {TYPES['image']} or {TYPES['compressed_image']}")
         return given
-    matches = sorted(t for t, typ in topics.items() if typ.replace("/msg/", "/") == TYPES[kind].replace("/msg/", "/"))
+    matches = _of_type(topics, kind)
+    if kind == "image" and not matches:
+        compressed = _of_type(topics, "compressed_image")
+        if len(compressed) == 1:
+            return compressed[0]
+        if compressed:
+            raise BagError(f"several {TYPES['compressed_image']} topics ({', '.join(compressed)}): name one with {flag}")
+        raise BagError(f"no {TYPES['image']} or {TYPES['compressed_image']} topic in the bag (topics: "
+                       f"{', '.join(f'{t} ({typ})' for t, typ in sorted(topics.items())) or 'none'})")
     if len(matches) == 1:
         return matches[0]
     if not matches and not required:
         return None
     raise BagError(f"{'no' if not matches else 'several'} {TYPES[kind]} topics ({', '.join(matches) or 'none'}): "
-                   f"name one with --{kind.replace('_', '-')}-topic")
+                   f"name one with {flag}")
 
 
 @dataclass
@@ -145,9 +165,11 @@ class BagSamples(DepthDataset):
                  image_topic: str | None = None, camera_info_topic: str | None = None, lidar_topic: str | None = None,
                  lidar_to_camera: np.ndarray | None = None, max_lidar_offset_s: float = 0.1,
                  use_projection: bool = False, span: tuple[int, int] | None = None, lidar: bool = True,
-                 odom_topic: str | None = None):
+                 odom_topic: str | None = None, ground_frame: str = ""):
         """``lidar=False``: a camera-only bag (depth all NaN: for view synthesis). The camera's ego-motion
-        (:meth:`ego_motion`) comes from ``odom_topic`` where given, else from the bag's ``/tf``."""
+        (:meth:`ego_motion`) comes from ``odom_topic`` where given, else from the bag's ``/tf``. ``ground_frame`` (a
+        frame on the ground, z up): each frame's h and θ from the bag's TF between it and the image's frame
+        (:class:`~gvdepth_ros.bags.egomotion.GroundMounting`) instead of ``height_m`` and ``pitch_rad``."""
         self.paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
         #: [start, stop) receive ns: only the images received in it (a fleet's shard), as in Replay
         self.span = span
@@ -155,6 +177,7 @@ class BagSamples(DepthDataset):
         self.lidar_to_camera, self.max_lidar_offset_s = lidar_to_camera, max_lidar_offset_s
         self.skipped: list[tuple[str, str]] = []
         self.lidar, self.odom_topic, self._track = lidar, odom_topic, None
+        self._rectifiers = RectifierCache()
         with BagReader(self.paths) as reader:
             self.topics = dict(reader.topics)
             self.image_topic = pick_topic(reader.topics, "image", image_topic)
@@ -165,6 +188,11 @@ class BagSamples(DepthDataset):
             window = None if span is None else widen(span, SHARD_MARGIN_NS + int(max_lidar_offset_s * 1e9))
             self.context = BagContext.read(reader, lidar_name, "/tf_static" if "/tf_static" in reader.topics else None,
                                            window=window)
+            self.mounting = None
+            if ground_frame:
+                from .egomotion import GroundMounting
+
+                self.mounting = GroundMounting(reader, ground_frame, self.context.tree)
         if lidar and not self.context.scans:
             raise BagError(f"no readable {TYPES['lidar']} on {lidar_name}" + (f" ({self.context.errors[0]})"
                                                                               if self.context.errors else ""))
@@ -196,9 +224,12 @@ class BagSamples(DepthDataset):
         is no sample. The image array is a view of the message: cheap enough for the index pass."""
         if pair.info is None:
             raise InputError(pair.reason)
-        image, encoding = image_to_array(pair.image)
-        camera = frame_camera(pair.info, image.shape[1], image.shape[0], height_m=self.height_m,
-                              pitch_rad=self.pitch_rad, use_projection=self.use_projection)
+        height_m, pitch_rad = self.height_m, self.pitch_rad
+        if self.mounting is not None:
+            height_m, pitch_rad, _ = self.mounting.at(pair.image.header.frame_id, pair.stamp_ns)
+        frame = frame_input(pair.image, pair.info, height_m=height_m, pitch_rad=pitch_rad,
+                            use_projection=self.use_projection, rectifiers=self._rectifiers)
+        image, encoding, camera = frame.array, frame.encoding, frame.camera
         if not self.lidar:
             return image, encoding, camera, None, None
         scan, offset_ms = self.context.nearest_scan(pair.stamp_ns)
@@ -206,7 +237,7 @@ class BagSamples(DepthDataset):
             raise InputError(f"nearest LiDAR scan is {offset_ms:.0f} ms away (max {self.max_lidar_offset_s * 1e3:.0f})")
         transform = self.lidar_to_camera if self.lidar_to_camera is not None else \
             self.context.tree.lookup(pair.image.header.frame_id, scan.frame_id)
-        return image, encoding, camera, scan, transform
+        return image, encoding, camera, scan, frame.raw_to_camera(transform)
 
     def _stream(self) -> Iterator[Sample]:
         wanted = set(self.names)

@@ -29,13 +29,15 @@ from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_r
 
 from ..odometry import PitchHistory
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
-from ..conversions import (DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, depth_topic_map, frame_camera, image_to_array,
-                           prediction_points, scan_frame_name)
+from gvdepth_core.rectify import RectifierCache
+
+from ..conversions import (DEPTH_CAMERA_INFO_TOPIC, DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, depth_topic_map,
+                           frame_input, prediction_points, scan_frame_name)
 from ..settings import scan_config
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
 from .io import BagReader, BagWriter
-from .tf import StaticTfTree, TfError
+from ..tf import StaticTfTree, TfError
 
 #: the namespace of the node's outputs in an output bag (/gvdepth/depth, /gvdepth/points, ...)
 OUTPUT_NAMESPACE = "/gvdepth"
@@ -58,6 +60,8 @@ class ReplayOptions:
     height_m: float = DEFAULT_CAMERA_HEIGHT_M
     pitch_rad: float = 0.0
     use_projection: bool = False
+    #: a frame on the ground (z up): each frame's h and θ from the bag's TF between it and the image's frame
+    ground_frame: str = ""
     #: largest image/CameraInfo stamp difference that still pairs (s), the node's sync_slop
     sync_slop: float = 0.0
     max_lidar_offset_s: float = 0.1
@@ -78,7 +82,8 @@ class ReplayOptions:
         """The node's parameters the replay applies (:func:`~gvdepth_ros.settings.tool_settings`: defaults, a params
         file, flags), as the node applies them, plus the replay's own ``options`` (topics, scoring range...)."""
         return cls(height_m=settings.camera_height, pitch_rad=settings.camera_pitch,
-                   use_projection=settings.use_projection_matrix, odometry_timeout_s=settings.odometry_timeout,
+                   use_projection=settings.use_projection_matrix, ground_frame=settings.ground_frame,
+                   odometry_timeout_s=settings.odometry_timeout,
                    odometry_rest_pitch=None if settings.odometry_rest_from_first else settings.odometry_rest_pitch,
                    odometry_max_pitch_change=settings.odometry_max_pitch_change, sync_slop=settings.sync_slop,
                    depth_max_relative_uncertainty=settings.depth_max_relative_uncertainty,
@@ -121,6 +126,9 @@ class Replay:
         self.span, self.source = span, source if source is not None else ", ".join(map(str, self.paths))
         self.frames: list[FrameResult] = []
         self.read_errors: list[str] = []
+        #: why the video metrics were not scored, where the bag's ego-motion does not reach the camera (said once: a
+        #: bag whose odometry serves the pitch alone is not a damaged bag)
+        self.video_unavailable = ""
         self.board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m)
         self.odometry = PitchHistory(self.options.odometry_rest_pitch, self.options.odometry_max_pitch_change, size=None)
         self._scan_frame: tuple[str, Any] | None = None  # the first written frame's optical frame and camera
@@ -129,6 +137,7 @@ class Replay:
         self._first_scored = False
         self._gt: dict[int, np.ndarray] = {}
         self._sequence = SequenceScorer(self.options.max_depth_m)
+        self._rectifiers = RectifierCache()
 
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
@@ -151,6 +160,11 @@ class Replay:
             tf_topic = "/tf_static" if "/tf_static" in reader.topics else None
             if opts.odom_topic and opts.odom_topic not in reader.topics:
                 raise ReplayError(f"--odom-topic {opts.odom_topic} is not in the bag; topics: {', '.join(sorted(reader.topics))}")
+            self._mounting = None
+            if opts.ground_frame:
+                from .egomotion import GroundMounting
+
+                self._mounting = GroundMounting(reader, opts.ground_frame)
             if opts.odom_topic:  # predictions need the pitch, so odometry (with LiDAR and TF) is read first
                 self._read_context(lidar_topic, tf_topic, opts.odom_topic)
             else:  # the scoring thread reads LiDAR and TF while the first frames are predicted
@@ -215,14 +229,21 @@ class Replay:
         if pair.info is None:
             result.reason = pair.reason
             return
-        pitch = opts.pitch_rad
-        if opts.odom_topic:
-            pitch, result.pose_source = self.odometry.pitch_at(pair.stamp_ns, opts.pitch_rad, opts.odometry_timeout_s)
+        height, pitch = opts.height_m, opts.pitch_rad
+        if self._mounting is not None:
+            try:
+                height, pitch, _ = self._mounting.at(pair.image.header.frame_id, pair.stamp_ns)
+            except TfError as err:
+                result.reason = str(err)
+                return
+            result.pose_source = "tf"
+        if opts.odom_topic:  # the odometry's pitch change, on top of the mounting's
+            pitch, result.pose_source = self.odometry.pitch_at(pair.stamp_ns, pitch, opts.odometry_timeout_s)
         result.pitch_rad = pitch
         try:
-            array, encoding = image_to_array(pair.image)
-            camera = frame_camera(pair.info, array.shape[1], array.shape[0], height_m=opts.height_m, pitch_rad=pitch,
-                                  use_projection=opts.use_projection)
+            frame = frame_input(pair.image, pair.info, height_m=height, pitch_rad=pitch,
+                                use_projection=opts.use_projection, rectifiers=self._rectifiers)
+            array, encoding, camera = frame.array, frame.encoding, frame.camera
             pred = self.predictor.predict(array, camera, encoding)
         except InputError as err:
             result.reason = str(err)
@@ -237,9 +258,10 @@ class Replay:
             result.reason = "no LiDAR scan in the bag"
             return
         # LiDAR projection and scoring run on the other core while the next frame is predicted
-        self._pending.append(self._scorer.submit(self._score, result, pair, camera, pred, array, encoding))
+        self._pending.append(self._scorer.submit(self._score, result, pair, frame, pred))
 
-    def _score(self, result: FrameResult, pair, camera, pred: Prediction, array: np.ndarray, encoding: str) -> None:
+    def _score(self, result: FrameResult, pair, frame, pred: Prediction) -> None:
+        array, encoding, camera = frame.array, frame.encoding, frame.camera
         opts, context = self.options, self._context
         nearest, result.lidar_offset_ms = context.nearest_scan(pair.stamp_ns)
         if nearest is None:
@@ -255,7 +277,8 @@ class Replay:
         except TfError as err:
             result.reason = f"LiDAR to camera: {err}; pass --lidar-to-camera"
             return
-        gt = sparse_depth(transform_points(transform, nearest.xyz), camera)
+        # /tf reaches the raw camera's optical frame; a rectified image's camera is R of it
+        gt = sparse_depth(transform_points(frame.raw_to_camera(transform), nearest.xyz), camera)
         self._gt[result.stamp_ns] = gt  # for the video metrics above the LiDAR's top row
         mask = np.isfinite(gt) & (gt >= opts.min_depth_m) & (gt <= opts.max_depth_m)
         if opts.garg_crop:
@@ -324,7 +347,7 @@ class Replay:
                                    str(n[0].stamp_ns))
                        for n, offset in ((before, -1), (after, 1)) if n is not None]
         except (EgoMotionError, TfError) as err:
-            self.read_errors.append(f"ego-motion at {result.stamp_ns}: {err}")
+            self.video_unavailable = self.video_unavailable or str(err)
             return
         gt = self._gt.pop(result.stamp_ns, None)
         sample = Sample(str(result.stamp_ns), rgb, camera, gt if gt is not None else np.full(depth.shape, np.nan, np.float32),
@@ -348,6 +371,7 @@ class Replay:
             self._scan_frame = (frame, pred.camera)
         writer.image("/camera/image", array, encoding, stamp, frame)
         writer.camera_info("/camera/camera_info", pred.camera, stamp, frame)
+        writer.camera_info(f"{OUTPUT_NAMESPACE}/{DEPTH_CAMERA_INFO_TOPIC}", pred.camera, stamp, frame)
         for topic in DEPTH_TOPICS:  # every output the node publishes, under the node's topic names
             writer.image(f"{OUTPUT_NAMESPACE}/{topic}", depth_topic_map(pred, topic, max_relative_uncertainty), "32FC1",
                          stamp, frame)
@@ -359,13 +383,14 @@ class Replay:
 
     # ---- results --------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        return replay_summary(self.frames, self.board, self.read_errors)
+        return replay_summary(self.frames, self.board, self.read_errors, self.video_unavailable)
 
     def write_reports(self, out_dir: str | Path) -> dict[str, Path]:
         return write_replay_reports(self.summary(), self.frames, self.board, out_dir)
 
 
-def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors: Sequence[str]) -> dict[str, Any]:
+def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors: Sequence[str],
+                   video_unavailable: str = "") -> dict[str, Any]:
     """metrics.json of a replay: frames are pooled (a mean over every scored frame, pixels pooled), whichever
     bags and shards they came from."""
     scored = [f for f in frames if f.status == "scored"]
@@ -379,7 +404,7 @@ def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors
             "read_errors": list(dict.fromkeys(read_errors)),
             "metrics": board.mean_metrics([f.metrics for f in scored]), "depth_bins": board.depth_bins(),
             "uncertainty": board.uncertainty(), "regions": board.region_table(), "scan": board.scans.summary(),
-            "video": video_summary(per_frame),
+            "video": video_summary(per_frame), **({"video_unavailable": video_unavailable} if video_unavailable else {}),
             "per_frame": per_frame}
 
 

@@ -1,4 +1,4 @@
-"""Static TF chains (a small stand-in for tf2 for /tf_static in bags)."""
+"""TF without tf2: static chains (/tf_static in bags) and the buffer the node looks its camera's mounting up in."""
 from __future__ import annotations
 
 from collections import deque
@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from gvdepth_core.geometry import rigid_transform
+from gvdepth_core.transforms import rigid_transform
 
 
 class TfError(LookupError):
@@ -68,3 +68,34 @@ class StaticTfTree:
                     queue.append(neighbour)
         raise TfError(f"frames {target!r} and {source!r} are not connected by static transforms; "
                       f"{target!r} reaches: {', '.join(sorted(chains))}")
+
+
+class TransformBuffer:
+    """/tf_static with the newest /tf of each edge above it: what the node and the bag tools look up the camera's
+    mounting in (``ground_frame``). Static edges stay; a dynamic edge (a pan-tilt, a body that pitches on its
+    suspension) is replaced by its newest message."""
+
+    def __init__(self) -> None:
+        self.static = StaticTfTree()
+        self._dynamic: dict[tuple[str, str], np.ndarray] = {}
+
+    def add_static(self, msg: Any) -> int:
+        return self.static.add_message(msg)
+
+    def add_dynamic(self, msg: Any) -> int:
+        for stamped in msg.transforms:
+            t, q = stamped.transform.translation, stamped.transform.rotation
+            key = (stamped.header.frame_id.lstrip("/"), stamped.child_frame_id.lstrip("/"))
+            self._dynamic[key] = rigid_transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+        return len(msg.transforms)
+
+    def lookup(self, target: str, source: str) -> np.ndarray:
+        """4x4 ``T_target_source`` over static and the newest dynamic edges (TfError where they do not connect)."""
+        if not self._dynamic:
+            return self.static.lookup(target, source)
+        tree = StaticTfTree()
+        for parent, child, transform in self.static.transforms():
+            tree.add(parent, child, transform)
+        for (parent, child), transform in self._dynamic.items():
+            tree.add(parent, child, transform)
+        return tree.lookup(target, source)
