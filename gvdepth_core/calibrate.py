@@ -169,6 +169,16 @@ MIN_BASELINE_M = 0.5
 GROUND_REGION = (0.65, 0.7)
 
 
+def optical_flow(first: np.ndarray, second: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(forward, backward) dense flow between two grey frames: DIS at full resolution. Its default stops a level above
+    it, and there its flow of the near road came out 1-3% short on a rendered drive: 1-3% of camera height."""
+    import cv2
+
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    dis.setFinestScale(0)
+    return dis.calc(first, second, None), dis.calc(second, first, None)
+
+
 def dense_matches(first: np.ndarray, second: np.ndarray, step: int = 4, max_round_trip_px: float = 0.3,
                   flow: tuple[np.ndarray, np.ndarray] | None = None,
                   region: tuple[float, float] = (0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -178,8 +188,7 @@ def dense_matches(first: np.ndarray, second: np.ndarray, step: int = 4, max_roun
     import cv2
 
     if flow is None:
-        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-        flow = dis.calc(first, second, None), dis.calc(second, first, None)
+        flow = optical_flow(first, second)
     forward, backward = flow
     height, width = first.shape
     top, share = region
@@ -218,14 +227,81 @@ def plane_from_motion(first: np.ndarray, second: np.ndarray, K: np.ndarray, base
 
     if baseline_m < MIN_BASELINE_M:
         return PlaneFit(name, math.nan, math.nan, math.nan, 0, 0, f"baseline {baseline_m:.2f} m is under {MIN_BASELINE_M} m")
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-    flow = dis.calc(first, second, None), dis.calc(second, first, None)
+    flow = optical_flow(first, second)
+    all_a, all_b = dense_matches(first, second, step=8, flow=flow)
     try:
-        b_from_a = relative_pose(*dense_matches(first, second, step=8, flow=flow), K, baseline_m)
+        b_from_a = relative_pose(all_a, all_b, K, baseline_m)
     except (ValueError, cv2.error) as err:
         return PlaneFit(name, math.nan, math.nan, math.nan, 0, 0, str(err))
     ground_a, ground_b = dense_matches(first, second, flow=flow, region=GROUND_REGION)
+    first_fit = fit_ground_from_motion(ground_a, ground_b, K, b_from_a, name=name, **fit)
+    if not first_fit.ok:
+        return first_fit
+    b_from_a = refine_pose_on_plane(all_a, all_b, ground_a, ground_b, K, b_from_a, first_fit)
     return fit_ground_from_motion(ground_a, ground_b, K, b_from_a, name=name, **fit)
+
+
+def _epipolar_px(E: np.ndarray, rays_a: np.ndarray, rays_b: np.ndarray, focal: float) -> np.ndarray:
+    """Sampson distances (px at ``focal``) of ray pairs to the essential matrix ``E``."""
+    line_b, line_a = rays_a @ E.T, rays_b @ E
+    numerator = np.einsum("ij,ij->i", rays_b, line_b)
+    return focal * numerator / np.sqrt(line_b[:, 0] ** 2 + line_b[:, 1] ** 2 + line_a[:, 0] ** 2 + line_a[:, 1] ** 2)
+
+
+def refine_pose_on_plane(all_a, all_b, ground_a, ground_b, K: np.ndarray, b_from_a: np.ndarray, plane: PlaneFit,
+                         iterations: int = 10) -> np.ndarray:
+    """The relative pose refined jointly with the ground plane (Gauss-Newton over rotation, direction of travel and
+    the plane, length fixed): every match's epipolar distance and the plane's inliers' transfer error, each relative
+    to its parallax as the fit weighs it. The essential matrix alone leaves the direction of travel a degree loose on
+    texture-poor roads, and a degree of it is a degree of pitch."""
+    import cv2
+
+    baseline = float(np.linalg.norm(b_from_a[:3, 3]))
+    K_inv = np.linalg.inv(K)
+    rays = [np.c_[p, np.ones(len(p))] @ K_inv.T for p in (all_a, all_b, ground_a)]
+    rotation0, direction0 = b_from_a[:3, :3], b_from_a[:3, 3] / baseline
+    # the direction of travel in two angles about its start; the rotation as a vector about its start
+    basis = np.linalg.svd(direction0[None])[2][1:]
+    m0 = -np.asarray(plane.normal) / plane.height_m
+    parallax = np.linalg.norm(_transfer(np.zeros(3), rays[2], rotation0, direction0 * baseline, K) - ground_b, axis=1)
+    focal = float(K[0, 0])
+
+    def pose(x):
+        direction = direction0 + basis.T @ x[3:5]
+        return cv2.Rodrigues(x[:3])[0] @ rotation0, direction / np.linalg.norm(direction) * baseline
+
+    def residuals(x, inliers):
+        R, t = pose(x)
+        E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ R
+        epipolar = _epipolar_px(E, rays[0], rays[1], focal)
+        transfer = (_transfer(x[5:], rays[2][inliers], R, t, K) - ground_b[inliers]) \
+            * (np.median(parallax[inliers]) / parallax[inliers])[:, None]
+        return np.r_[epipolar, transfer.ravel()]
+
+    x = np.r_[np.zeros(5), m0]
+    error = np.linalg.norm(_transfer(m0, rays[2], rotation0, direction0 * baseline, K) - ground_b, axis=1)
+    inliers = np.flatnonzero(error < 0.03 * parallax)
+    epipolar_inliers = np.abs(_epipolar_px(np.array([[0, -direction0[2], direction0[1]], [direction0[2], 0, -direction0[0]],
+                                                     [-direction0[1], direction0[0], 0]]) @ rotation0,
+                                           rays[0], rays[1], focal)) < 1.0
+    rays[0], rays[1] = rays[0][epipolar_inliers], rays[1][epipolar_inliers]
+    if len(inliers) < 10 or len(rays[0]) < 20:
+        return b_from_a
+    for _ in range(iterations):
+        r = residuals(x, inliers)
+        J = np.empty((len(r), len(x)))
+        for k in range(len(x)):
+            step = np.zeros(len(x))
+            step[k] = 1e-6 * max(1.0, abs(x[k]))
+            J[:, k] = (residuals(x + step, inliers) - r) / step[k]
+        delta = np.linalg.lstsq(J, -r, rcond=None)[0]
+        x = x + delta
+        if np.abs(delta).max() < 1e-9:
+            break
+    R, t = pose(x)
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R, t
+    return out
 
 
 def _plane_rows(rays_a: np.ndarray, rays_b: np.ndarray, rotation: np.ndarray, translation: np.ndarray):

@@ -291,6 +291,43 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return _exit_code(run, summary["frames_scored"])
 
 
+def calibrate_without_lidar(args: argparse.Namespace, params: dict):
+    """``calibrate --no-lidar``: the ground plane from each source's ego-motion and images, in this process (a frame
+    is paired with a later one, which a fleet's shards would part)."""
+    from gvdepth_core.calibrate import calibrate_from_motion, calibration_from_fits
+    from gvdepth_core.data.egomotion import EgoMotionError
+
+    from .bags.frames import BagError
+    from .sources import expand_sources, frame_range, open_dataset
+
+    if args.workers != 1 or args.ray_address:
+        raise SystemExit("gvdepth calibrate --no-lidar runs in one process (each frame is paired with a later one): "
+                         "leave out --workers and --ray-address")
+    fits, skipped = [], []
+    for source in expand_sources(args.source):
+        try:
+            dataset = open_dataset(source, params, lidar=False, odom_topic=args.odom_topic)
+            track = dataset.ego_motion() if hasattr(dataset, "ego_motion") else None
+        except (BagError, EgoMotionError, ValueError) as err:
+            raise SystemExit(f"gvdepth calibrate --no-lidar: {source}: {err}") from err
+        if track is None:
+            raise SystemExit(f"gvdepth calibrate --no-lidar: {source} has no ego-motion: no /tf (a TF chain from odom "
+                             "or map down to the camera's frame) and no --odom-topic (nav_msgs/Odometry with /tf_static "
+                             "from its child frame to the camera); without a LiDAR the plane's scale comes from it")
+        frames = frame_range(dataset, args.frames)
+        bar, update = _progress(len(frames), "frame")
+        try:
+            calibration = calibrate_from_motion(frames, track.at, progress=update)
+        except ValueError as err:
+            raise SystemExit(f"gvdepth calibrate --no-lidar: {source}: {err}") from err
+        finally:
+            bar.close()
+        fits += calibration.frames
+        skipped += [{"bag": source, "name": n, "reason": why} for n, why in getattr(dataset, "skipped", ())]
+    result = calibration_from_fits(fits)
+    return result, {**result.to_json(), "method": "ego-motion", "skipped": skipped, "sources": []}
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from gvdepth_ros.fleet import CalibrateJob
 
@@ -298,12 +335,18 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     from .settings import camera_values
 
-    job = CalibrateJob(params=camera_values(_settings(args)), frames=args.frames, max_depth_m=args.max_depth,
-                       inlier_m=args.inlier)
-    run = _run_fleet(args, job, expand_sources(args.source), _store_dir(args))
-    if not run.results:
-        return _exit_code(run, 0)
-    result, report = job.merge(run)
+    run = None
+    if args.no_lidar:
+        result, report = calibrate_without_lidar(args, camera_values(_settings(args)))
+    else:
+        if args.odom_topic:
+            raise SystemExit("gvdepth calibrate: --odom-topic is for --no-lidar (the LiDAR calibration needs no motion)")
+        job = CalibrateJob(params=camera_values(_settings(args)), frames=args.frames, max_depth_m=args.max_depth,
+                           inlier_m=args.inlier)
+        run = _run_fleet(args, job, expand_sources(args.source), _store_dir(args))
+        if not run.results:
+            return _exit_code(run, 0)
+        result, report = job.merge(run)
     for skipped in report["skipped"]:  # a bag's frames without CameraInfo, LiDAR or TF
         print(f"  {skipped['bag']} {skipped['name']}: skipped ({skipped['reason']})")
     print(f"camera height {result.height_m:.3f} m, pitch {result.pitch_rad:.5f} rad ({result.pitch_deg:.3f}°) "
@@ -334,10 +377,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
         from .settings import params_file_text
 
+        how = "the ground plane from the camera's ego-motion (--no-lidar)" if args.no_lidar else "LiDAR ground points"
         Path(args.write_params).write_text(params_file_text(
             {"camera_height": round(result.height_m, 4), "camera_pitch": round(result.pitch_rad, 6)},
-            (f"From `gvdepth calibrate`: median of {sum(f.ok for f in result.frames)} frames.", PITCH_CONVENTION)))
+            (f"From `gvdepth calibrate`, {how}: median of {sum(f.ok for f in result.frames)} frames.", PITCH_CONVENTION)))
         print(f"params: {args.write_params}")
+    if run is None:
+        return 0 if report["frames_used"] else 1
     print(run.summary_line())
     return _exit_code(run, report["frames_used"])
 
@@ -656,6 +702,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write the result (height_m, pitch_rad, pitch_deg, per_frame) here")
     p.add_argument("--histogram", help="PNG histogram of per-frame height and pitch")
     p.add_argument("--write-params", help="node params YAML with camera_height and camera_pitch")
+    p.add_argument("--no-lidar", action="store_true",
+                   help="without a LiDAR: the ground plane from the camera's ego-motion (/tf, or --odom-topic): dense "
+                        "optical flow of the road ahead between frames >= 0.6 m apart, the relative pose from the "
+                        "images and its length from the ego-motion")
+    p.add_argument("--odom-topic", help="with --no-lidar: nav_msgs/Odometry for the ego-motion (default: the bag's /tf)")
     camera_options(p)
     p.set_defaults(func=cmd_calibrate)
 

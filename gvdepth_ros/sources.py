@@ -69,12 +69,14 @@ def bag_path(source: str) -> str | None:
     return source if is_bag(Path(source)) else None
 
 
-def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] | None = None):
+def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] | None = None, lidar: bool = True,
+                 odom_topic: str | None = None):
     """``FORMAT:PATH``, or a bag or a folder whose layout is recognised (KITTI object, KITTI raw, DGP scene).
 
     ``params`` (node parameter values, :func:`~gvdepth_ros.settings.camera_values`) give a bag's camera_height,
     camera_pitch and use_projection_matrix (the node's defaults where missing); the datasets carry their own.
-    ``span``: a bag's receive-time shard.
+    ``span``: a bag's receive-time shard. ``lidar=False``: a bag's camera only (its ego-motion from ``odom_topic``,
+    else ``/tf``).
     """
     from gvdepth_core.data import dataset_formats, recognise_folder
 
@@ -93,7 +95,7 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
         camera = {**camera_values(NodeSettings()), **(params or {})}
         return BagSamples(bag, height_m=float(camera["camera_height"]), pitch_rad=float(camera["camera_pitch"]),
                           use_projection=bool(camera["use_projection_matrix"]), span=span,
-                          ground_frame=str(camera.get("ground_frame") or ""))
+                          ground_frame=str(camera.get("ground_frame") or ""), lidar=lidar, odom_topic=odom_topic)
     if sep and fmt in readers:
         return readers[fmt](path)
     found = recognise_folder(source) if Path(source).is_dir() else None

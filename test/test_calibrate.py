@@ -90,3 +90,76 @@ def test_ddad_height_within_5cm_of_its_extrinsics():
     camera_to_vehicle = data.extrinsics(data._frames[data.names[0]][2])["CAMERA_01"]
     mounting = math.degrees(math.asin((camera_to_vehicle[:3, :3] @ [0, 0, 1])[2]))  # optical axis vs level
     assert result.pitch_deg == pytest.approx(mounting, abs=0.3)
+
+
+# ---- without a LiDAR: the ground plane from the camera's motion ------------------------------------------------------
+def ground_video(height_m: float, pitch_rad: float, frames: int = 6, step_m: float = 0.4, width: int = 640,
+                 rows: int = 200, yaw_per_frame_deg: float = 0.2):
+    """A camera at ``height_m``, pitched ``pitch_rad``, driving forward ``step_m`` a frame (turning slightly) over a
+    textured ground plane with a textured wall 40 m ahead: RGB frames (Samples) and world_from_camera poses."""
+    from gvdepth_core.camera import Camera
+    from gvdepth_core.data.base import Sample
+
+    camera = Camera(400.0, 400.0, width / 2 - 0.5, rows * 0.4, width, rows, height_m, pitch_rad)
+    s, c = math.sin(pitch_rad), math.cos(pitch_rad)
+    # camera axes in the world (x right, y forward, z up at the camera's start on the ground): optical x, y, z
+    optical = np.array([[1.0, 0, 0], [0, s, -c], [0, c, s]]).T  # columns: right, down, forward
+
+    import cv2
+
+    rng = np.random.default_rng(0)  # a fixed random surface pattern, 5 cm a texel: what optical flow follows on asphalt
+    noise = cv2.GaussianBlur(rng.uniform(-1, 1, (1024, 1024)).astype(np.float32), (0, 0), 1.2)
+    noise = noise / noise.std()
+
+    def texture(a, b):
+        return cv2.remap(noise, (a / 0.05 + 512).astype(np.float32), (b / 0.05 % 1000).astype(np.float32),
+                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+
+    # rendered at 3x and averaged down: an aliased texture would give optical flow (and the test) a noise of its own
+    u, v = np.meshgrid((np.arange(3 * width) - 1.0) / 3, (np.arange(3 * rows) - 1.0) / 3)
+    rays = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1)
+    samples, poses = [], []
+    for i in range(frames):
+        yaw = math.radians(yaw_per_frame_deg * i)
+        turn = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+        R = turn @ optical
+        position = np.array([-math.sin(yaw) * step_m * i, math.cos(yaw) * step_m * i, height_m])
+        world = rays @ R.T
+        to_ground = np.where(world[..., 2] < -1e-6, -height_m / np.minimum(world[..., 2], -1e-6), np.inf)
+        to_wall = np.where(world[..., 1] > 1e-6, (40.0 - position[1]) / np.maximum(world[..., 1], 1e-6), np.inf)
+        distance = np.minimum(to_ground, to_wall)
+        hit = position + world * np.where(np.isfinite(distance), distance, 0.0)[..., None]
+        on_ground = to_ground < to_wall
+        value = np.where(on_ground, texture(hit[..., 0], hit[..., 1]), texture(hit[..., 0], hit[..., 2]) * 0.7)
+        grey = cv2.resize(np.clip(128 + 25 * value, 0, 255).astype(np.float32), (width, rows),
+                          interpolation=cv2.INTER_AREA).round().astype(np.uint8)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, position
+        stamp = (i + 1) * 100_000_000
+        samples.append(Sample(f"{i:03d}", np.repeat(grey[..., None], 3, -1), camera, np.full(grey.shape, np.nan),
+                              stamp))
+        poses.append(pose)
+    return samples, poses
+
+
+@pytest.mark.parametrize("height_m, pitch_deg", [(1.65, 0.0), (1.2, -2.0), (2.0, 1.0)])
+def test_the_ground_plane_from_motion_recovers_height_and_pitch_without_a_lidar(height_m, pitch_deg):
+    from gvdepth_core.calibrate import calibrate_from_motion
+    from gvdepth_core.data.egomotion import PoseTrack
+
+    samples, poses = ground_video(height_m, math.radians(pitch_deg))
+    track = PoseTrack(tuple(s.stamp_ns for s in samples), tuple(poses))
+    result = calibrate_from_motion(samples, track.at)
+    assert sum(f.ok for f in result.frames) >= 3
+    assert result.height_m == pytest.approx(height_m, abs=0.05)  # the issue's target for a real drive: 5 cm, 0.5°
+    assert math.degrees(result.pitch_rad) == pytest.approx(pitch_deg, abs=0.5)
+
+
+def test_without_enough_motion_every_frame_says_why():
+    from gvdepth_core.calibrate import calibrate_from_motion
+    from gvdepth_core.data.egomotion import PoseTrack
+
+    samples, poses = ground_video(1.5, 0.0, frames=4, step_m=0.01)
+    track = PoseTrack(tuple(s.stamp_ns for s in samples), tuple(poses))
+    with pytest.raises(ValueError, match="no frame gave a ground plane"):
+        calibrate_from_motion(samples, track.at)
