@@ -38,19 +38,27 @@ from gvdepth_ros.cdr import image_bytes
 from gvdepth_ros.settings import SPECS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the node's DDS test peer
-from harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id, ros_environment  # noqa: E402
+from harness import (NodeProcess, Peer, camera_info_message, compressed_message, image_message,  # noqa: E402
+                     next_domain_id, ros_environment)
 from harness import stamp as harness_stamp  # noqa: E402
 
 SEC = 1_000_000_000
 
 
-def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duration_s: float, base_ns: int) -> dict:
+def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duration_s: float, base_ns: int,
+                  compressed: bool = False, lens=None) -> dict:
+    """``compressed``: the image as a JPEG CompressedImage on image/compressed; ``lens``: the CameraInfo of a raw camera
+    with that :class:`~gvdepth_core.rectify.Lens` (the node rectifies every frame)."""
     sent: dict[int, float] = {}
     start_count = peer.count("depth")
     period = 1.0 / rate_hz
     # one message of each, restamped per frame: a camera driver does not rebuild frames in Python, and
     # this process shares the node's two cores
-    image_msg, info_msg = image_message(image, "bgr8", base_ns), camera_info_message(camera, base_ns)
+    image_msg = compressed_message(image, base_ns) if compressed else image_message(image, "bgr8", base_ns)
+    info_msg = camera_info_message(camera, base_ns)
+    if lens is not None:
+        info_msg.distortion_model, info_msg.d, info_msg.k = lens.model, list(lens.d), list(lens.K)
+    image_pub = peer.compressed_pub if compressed else peer.image_pub
     start = time.perf_counter()
     i = 0
     while time.perf_counter() - start < duration_s:
@@ -58,7 +66,7 @@ def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duratio
         info_msg.header.stamp = image_msg.header.stamp = harness_stamp(stamp)
         peer.info_pub.publish(info_msg)
         sent[stamp] = time.perf_counter()
-        peer.image_pub.publish(image_msg)
+        image_pub.publish(image_msg)
         i += 1
         time.sleep(max(0.0, start + i * period - time.perf_counter()))
     time.sleep(1.0)  # let the last frames arrive
@@ -145,18 +153,29 @@ def soak(args: argparse.Namespace) -> int:
     camera = kitti_like_camera()
     image = np.ascontiguousarray(make_demo_frame(camera)[..., ::-1])
     given = {"backend": args.backend, "threads": args.threads, "inference_workers": args.workers}
+    lens = None
+    if args.distorted:  # a raw camera with barrel distortion whose rectified camera (P) is the frame's
+        from gvdepth_core.rectify import Lens, distort_image
+
+        lens = Lens.from_arrays("plumb_bob", (-0.25, 0.07, 0.0005, -0.0005, 0.0),
+                                [camera.fx * 1.04, 0, camera.cx + 2, 0, camera.fy * 1.04, camera.cy - 1.5, 0, 0, 1],
+                                None, [camera.fx, 0, camera.cx, 0, 0, camera.fy, camera.cy, 0, 0, 0, 1, 0],
+                                camera.width, camera.height)
+        image = distort_image(image, lens)
+    transport = {"image_transport": "compressed"} if args.compressed else {}
     domain = next_domain_id()
-    node = NodeProcess(domain, checkpoint=str(checkpoint), **given)
+    node = NodeProcess(domain, checkpoint=str(checkpoint), **given, **transport)
     peer = Peer(domain, count_only=("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
-                                    "points", "depth_preview", "obstacle_scan"))
+                                    "points", "depth_preview", "obstacle_scan", "depth/camera_info"))
+    inputs = {"compressed": args.compressed, "lens": lens}
     try:
-        peer.wait_connected(timeout=120)
-        publish_phase(peer, image, camera, 5.0, 3.0, 1 * SEC)  # warm-up
+        peer.wait_connected(timeout=120, compressed=args.compressed)
+        publish_phase(peer, image, camera, 5.0, 3.0, 1 * SEC, **inputs)  # warm-up
         rss_start = rss_mb(node.process.pid)
         before = peer.diagnostics()
         cpu = (cpu_s(node.process.pid), cpu_s(os.getpid()), time.perf_counter())
         # stamped with the wall clock, so that the node's stamp -> depth sent latency means what it says
-        phase = publish_phase(peer, image, camera, args.rate, args.soak, time.time_ns())
+        phase = publish_phase(peer, image, camera, args.rate, args.soak, time.time_ns(), **inputs)
         elapsed = time.perf_counter() - cpu[2]
         node_cores, bench_cores = (cpu_s(node.process.pid) - cpu[0]) / elapsed, (cpu_s(os.getpid()) - cpu[1]) / elapsed
         time.sleep(1.2)
@@ -167,13 +186,15 @@ def soak(args: argparse.Namespace) -> int:
         peer.close()
         node.stop()
     report = {"node_rss_parts_mb_end": rss_parts, "soak_s": args.soak, "rate_hz": args.rate, **given,
+              "input": ("JPEG CompressedImage" if args.compressed else "raw Image")
+              + (", plumb_bob lens (rectified in the node)" if args.distorted else ""),
               "checkpoint": str(checkpoint), **phase,
               "frames_lost": phase["frames_sent"] - phase["frames_received"],
               "node_rss_mb_start": rss_start, "node_rss_mb_end": rss_end, "node_cores": node_cores,
               "benchmark_cores": bench_cores, "cpus": os.cpu_count(),
               "diagnostics_before": before, "diagnostics_after": after}
-    lines = [f"soak {args.soak:.0f} s at {args.rate:g} Hz, backend {args.backend}, {args.workers} worker(s) x "
-             f"{args.threads} thread(s)",
+    lines = [f"soak {args.soak:.0f} s at {args.rate:g} Hz, {report['input']}, backend {args.backend}, "
+             f"{args.workers} worker(s) x {args.threads} thread(s)",
              f"frames in {phase['frames_sent']}, depth out {phase['frames_received']} ({phase['output_hz']:.2f} Hz)",
              f"e2e publish -> depth received: p50 {phase['latency_ms_p50']:.1f} ms, "
              f"p95 {phase['latency_ms_p95']:.1f} ms",
@@ -207,6 +228,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--echo-duration", type=float, default=10.0, help="length of each round's echo phase (s)")
     parser.add_argument("--echo-domain", type=int, help=argparse.SUPPRESS)  # internal: run as the echo process
     parser.add_argument("--soak", type=float, metavar="SECONDS", help="one phase of this length at --rate instead")
+    parser.add_argument("--compressed", action="store_true", help="--soak: JPEG CompressedImage in (image_transport "
+                                                                   "compressed), decoded by the node")
+    parser.add_argument("--distorted", action="store_true", help="--soak: a plumb_bob CameraInfo: the node rectifies "
+                                                                  "every frame")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
     if args.echo_domain is not None:

@@ -552,7 +552,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     bar, update = _progress(len(dataset), "frame")
     count = write_samples(dataset, args.output, args.storage, progress=update,
                           pitch_change=getattr(dataset, "pitch_change", None), lidar=not args.no_lidar,
-                          ego_motion=track, camera_mount=mount)
+                          ego_motion=track, camera_mount=mount, image_format=args.image_format)
     bar.close()
     print(f"wrote {count} frames to {args.output} ({args.storage})")
     return 0
@@ -714,6 +714,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("output", help="output bag (a folder for rosbag2, a .bag file for rosbag1)")
     p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3", "rosbag1"))
     p.add_argument("--no-lidar", action="store_true", help="leave the LiDAR out: a camera-only bag")
+    p.add_argument("--image-format", default="raw", choices=("raw", "jpeg", "png"),
+                   help="raw: sensor_msgs/Image; jpeg or png: sensor_msgs/CompressedImage on <image topic>/compressed, "
+                        "as image_transport's compressed plugin records them (default: %(default)s)")
     p.add_argument("--tf", action="store_true", help="write the dataset's ego-motion (KITTI raw: OXTS) as /tf "
                                                      "odom -> base_link, with base_link -> camera on /tf_static")
     p.set_defaults(func=cmd_convert)

@@ -28,7 +28,7 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import CameraInfo, Image, LaserScan, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan, PointCloud2
 
 from gvdepth_core.geometry import Camera
 
@@ -37,7 +37,7 @@ from gvdepth_ros.conversions import array_to_image_fields, camera_info_fields
 FASTDDS_PROFILE = Path(__file__).resolve().parents[1] / "params" / "fastdds.xml"
 OUTPUT_TOPICS = {"depth": Image, "depth_focal": Image, "depth_vertical": Image, "uncertainty_focal": Image,
                  "uncertainty_vertical": Image, "points": PointCloud2, "depth_preview": Image,
-                 "obstacle_scan": LaserScan}
+                 "obstacle_scan": LaserScan, "depth/camera_info": CameraInfo}
 _domains = itertools.count((os.getpid() * 7) % 100)
 
 
@@ -62,6 +62,20 @@ def stamp(ns: int):
 
 def image_message(array: np.ndarray, encoding: str, stamp_ns: int, frame_id: str = "camera_optical") -> Image:
     msg = Image(**array_to_image_fields(array, encoding))
+    msg.header.stamp, msg.header.frame_id = stamp(stamp_ns), frame_id
+    return msg
+
+
+def compressed_message(bgr_or_grey: np.ndarray, stamp_ns: int, frame_id: str = "camera_optical",
+                       codec: str = "jpeg") -> CompressedImage:
+    """What image_transport's compressed plugin publishes for a bgr8 (or mono8) image: JPEG (quality 95) or PNG."""
+    import cv2
+
+    ok, data = cv2.imencode(".jpg" if codec == "jpeg" else ".png", bgr_or_grey,
+                            [cv2.IMWRITE_JPEG_QUALITY, 95] if codec == "jpeg" else [])
+    assert ok
+    encoding = "bgr8" if bgr_or_grey.ndim == 3 else "mono8"
+    msg = CompressedImage(format=f"{encoding}; {codec} compressed {encoding}", data=data.tobytes())
     msg.header.stamp, msg.header.frame_id = stamp(stamp_ns), frame_id
     return msg
 
@@ -147,6 +161,7 @@ class Peer:
         self.node = rclpy.create_node(f"gvdepth_test_peer_{domain_id}", context=self.context)
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.image_pub = self.node.create_publisher(Image, "image", reliable)
+        self.compressed_pub = self.node.create_publisher(CompressedImage, "image/compressed", reliable)
         self.info_pub = self.node.create_publisher(CameraInfo, "camera_info", reliable)
         self.odom_pub = self.node.create_publisher(Odometry, "odom", reliable)
         self.received: dict[str, list] = defaultdict(list)
@@ -194,10 +209,12 @@ class Peer:
                 self._cond.wait(min(left, 0.1))
 
     def wait_connected(self, timeout: float = 60.0, topics: tuple[str, ...] = tuple(OUTPUT_TOPICS),
-                       odometry: bool = False, camera_info: bool = True, parameters: bool = True) -> None:
-        """Wait until the node subscribes to our inputs and publishes the outputs we listen to (and serves
-        parameters: a stand-in that does not is waited for with ``parameters=False``)."""
-        pubs = [self.image_pub] + ([self.info_pub] if camera_info else []) + ([self.odom_pub] if odometry else [])
+                       odometry: bool = False, camera_info: bool = True, parameters: bool = True,
+                       compressed: bool = False) -> None:
+        """Wait until the node subscribes to our inputs (``compressed``: to image/compressed, not image) and publishes
+        the outputs we listen to (and serves parameters: a stand-in that does not is waited for with
+        ``parameters=False``)."""
+        pubs = [self.compressed_pub if compressed else self.image_pub] + ([self.info_pub] if camera_info else []) + ([self.odom_pub] if odometry else [])
         self.wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs)
                       and all(self.subscriptions[t].get_publisher_count() > 0 for t in topics)
                       and (not parameters or self.param_client.service_is_ready()), timeout, "the node to connect")
@@ -205,10 +222,10 @@ class Peer:
         # a volatile reader discards what came before. Give discovery (0.1 s announcements) time to settle.
         time.sleep(1.0)
 
-    def send(self, image: Image, info: CameraInfo | None) -> None:
+    def send(self, image: Image | CompressedImage, info: CameraInfo | None) -> None:
         if info is not None:
             self.info_pub.publish(info)
-        self.image_pub.publish(image)
+        (self.compressed_pub if isinstance(image, CompressedImage) else self.image_pub).publish(image)
 
     def count(self, topic: str) -> int:
         with self._cond:

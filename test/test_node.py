@@ -22,8 +22,8 @@ from gvdepth_core.data.kitti import KittiCalib  # noqa: E402
 from gvdepth_core.geometry import project_points  # noqa: E402
 from gvdepth_core.predictor import Predictor  # noqa: E402
 from gvdepth_ros.conversions import image_to_array, pointcloud2_to_array  # noqa: E402
-from harness import (NodeProcess, Peer, camera_info_message, image_message, next_domain_id,  # noqa: E402
-                                 odometry_message, ros_environment)
+from harness import (NodeProcess, Peer, camera_info_message, compressed_message, image_message,  # noqa: E402
+                     next_domain_id, odometry_message, ros_environment)
 
 SEC = 1_000_000_000
 REPO = Path(__file__).resolve().parents[1]
@@ -52,7 +52,8 @@ def ros(tiny_checkpoint):
         peer = Peer(domain)
         started.append((node, peer))
         try:
-            peer.wait_connected(odometry=bool(params.get("use_odometry_pitch")))
+            peer.wait_connected(odometry=bool(params.get("use_odometry_pitch")),
+                                compressed=params.get("image_transport") == "compressed")
         except TimeoutError:
             pytest.fail("node did not connect; its output:\n" + node.output())
         return node, peer
@@ -75,8 +76,10 @@ def depth_of(msg) -> np.ndarray:
 
 
 def send_and_wait(peer, image, camera, stamp_ns, topic="depth", encoding="bgr8"):
-    """Send one frame and return the ``topic`` message published for it."""
-    peer.send(image_message(image, encoding, stamp_ns), camera_info_message(camera, stamp_ns))
+    """Send one frame and return the ``topic`` message published for it. ``image`` and ``camera`` are arrays and a
+    Camera, or the messages themselves (a CompressedImage, a CameraInfo with a lens)."""
+    peer.send(image if hasattr(image, "header") else image_message(image, encoding, stamp_ns),
+              camera if hasattr(camera, "header") else camera_info_message(camera, stamp_ns))
 
     def answered():
         return any(stamp_ns == m.header.stamp.sec * SEC + m.header.stamp.nanosec for m in peer.received[topic])
@@ -446,3 +449,68 @@ print(mappings() - before)
     new = {mode: int(subprocess.run([sys.executable, "-c", script, mode], capture_output=True, text=True, env=env,
                                     check=True).stdout.split()[-1]) for mode in ("tuned", "default")}
     assert new["default"] >= 1 and new["tuned"] == 0, new
+
+
+def distorted_camera_info(camera, stamp_ns, d=(-0.25, 0.06, 0.0005, -0.0005, 0.0), model="plumb_bob"):
+    """The CameraInfo of a raw camera with a real lens whose rectified camera (P) is ``camera``."""
+    info = camera_info_message(camera, stamp_ns)
+    info.distortion_model, info.d = model, list(d)
+    return info
+
+
+def test_a_compressed_distorted_camera_gives_depth_in_the_rectified_camera_with_its_camera_info(
+        ros, kitti_frame, tiny_checkpoint):
+    """image_transport=compressed: JPEG CompressedImage on image/compressed from a camera with plumb_bob distortion;
+    depth is the predictor's on the rectified image, in P's camera, and depth/camera_info carries that camera
+    (distortion-free, depth's size, depth's header). A corrupt JPEG and an unknown lens are counted, not silent."""
+    from gvdepth_core.rectify import distort_image
+    from gvdepth_ros.conversions import camera_info_lens, frame_input
+
+    image, camera = kitti_frame
+    info = distorted_camera_info(camera, 0)
+    lens = camera_info_lens(info)
+    raw = distort_image(image, lens)
+    node, peer = ros(image_transport="compressed", queue_policy="all")
+    stamp_ns = 1_700_000_100 * SEC + 5
+    message = compressed_message(raw, stamp_ns)
+    depth = send_and_wait(peer, message, distorted_camera_info(camera, stamp_ns), stamp_ns)
+    peer.wait_for(lambda: any(m.header.stamp == depth.header.stamp for m in peer.received["depth/camera_info"]), 30,
+                  "depth/camera_info")
+    depth_info = next(m for m in peer.received["depth/camera_info"] if m.header.stamp == depth.header.stamp)
+    assert depth_info.header.frame_id == depth.header.frame_id == "camera_optical"
+    assert (depth_info.width, depth_info.height) == (depth.width, depth.height) == (1242, 375)
+    assert not any(depth_info.d)
+    np.testing.assert_allclose(depth_info.k, camera.K.ravel(), rtol=1e-9)  # P's camera: the rectified one
+    np.testing.assert_allclose([depth_info.p[i] for i in (0, 2, 5, 6)], [camera.fx, camera.cx, camera.fy, camera.cy])
+    # the node is a thin layer: the predictor on the same decoded, rectified frame
+    frame = frame_input(message, distorted_camera_info(camera, stamp_ns), height_m=1.65, pitch_rad=-0.01)
+    assert frame.rectified and frame.encoding == "bgr8"
+    reference = expected(tiny_checkpoint, frame.array, frame.camera, height_m=1.65, pitch_rad=-0.01)
+    np.testing.assert_allclose(depth_of(depth), reference.depth, rtol=1e-5, equal_nan=True)
+
+    bad = compressed_message(raw, stamp_ns + SEC)
+    bad.data = bytes(bad.data[: len(bad.data) // 50])
+    peer.send(bad, distorted_camera_info(camera, stamp_ns + SEC))
+    peer.send(compressed_message(raw, stamp_ns + 2 * SEC),
+              distorted_camera_info(camera, stamp_ns + 2 * SEC, d=(0.1, 0.0, 0.0, 0.0), model="kannala_brandt"))
+    send_and_wait(peer, compressed_message(raw, stamp_ns + 3 * SEC), distorted_camera_info(camera, stamp_ns + 3 * SEC),
+                  stamp_ns + 3 * SEC)
+    diag = peer.wait_diagnostics(lambda d: d.get("dropped.undecodable_image") == "1"
+                                 and d.get("dropped.unsupported_distortion") == "1" and d["frames_out"] == "2",
+                                 what="the corrupt JPEG and the unknown lens counted")
+    assert diag["image_transport"] == "compressed" and diag["frames_in"] == "4"
+
+
+def test_ground_frame_without_tf2_msgs_says_so_at_start_up(tiny_checkpoint):
+    try:
+        import tf2_msgs  # noqa: F401
+        pytest.skip("tf2_msgs is installed here: the node subscribes to /tf_static")
+    except ImportError:
+        pass
+    node = NodeProcess(next_domain_id(), checkpoint=str(tiny_checkpoint), backend="torch", ground_frame="base_footprint")
+    try:
+        assert node.process.wait(120) == 2
+    finally:
+        node.stop()
+    output = node.output()
+    assert "ground_frame is set, but tf2_msgs cannot be imported" in output and "camera_height" in output

@@ -28,7 +28,7 @@ def lidar_points(scan: np.ndarray) -> np.ndarray:
 def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mcap",
                   topics: dict[str, str] | None = None, progress: Callable[[int], None] | None = None,
                   pitch_change: Callable[[int], float] | None = None, lidar: bool = True,
-                  ego_motion=None, camera_mount: np.ndarray | None = None) -> int:
+                  ego_motion=None, camera_mount: np.ndarray | None = None, image_format: str = "raw") -> int:
     """Write samples to a bag; returns the number of frames. The LiDAR scan is stamped 10 ms before its image.
 
     Each distinct LiDAR-to-camera calibration gets its own LiDAR frame id (``velodyne``, ``velodyne_1``, ...)
@@ -38,6 +38,8 @@ def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mc
     bag). ``ego_motion`` (a :class:`~gvdepth_core.data.egomotion.PoseTrack` of the camera) goes out as /tf
     ``odom -> base_link`` at each image's stamp, with ``base_link -> camera`` on /tf_static (``camera_mount``:
     T_base_camera, e.g. the IMU-to-camera calibration; identity if not given), as a robot's odometry would.
+    ``image_format`` "jpeg" or "png": the images as image_transport's compressed plugin writes them, on
+    ``<image topic>/compressed`` (sensor_msgs/CompressedImage), as most robots record.
     """
     topics = {**DEFAULT_TOPICS, **(topics or {})}
     count = 0
@@ -65,9 +67,78 @@ def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mc
                 bag.odometry(topics["odom"], pitch_change(count), stamp - 5_000_000)
             if lidar and sample.lidar is not None:
                 bag.point_cloud(topics["lidar"], lidar_points(sample.lidar), stamp - 10_000_000, lidar_frame)
-            bag.image(topics["image"], sample.image, "rgb8", stamp, camera_frame)
+            if image_format == "raw":
+                bag.image(topics["image"], sample.image, "rgb8", stamp, camera_frame)
+            else:
+                bag.compressed_image(f"{topics['image']}/compressed", sample.image, "rgb8", stamp, camera_frame,
+                                     codec=image_format)
             bag.camera_info(topics["camera_info"], sample.camera, stamp, camera_frame)
             count += 1
             if progress:
                 progress(count)
     return count
+
+
+#: the frames of a robot's description, as robot_state_publisher puts them on /tf_static
+ROBOT_FRAMES = ("base_footprint", "base_link", "camera_link", "camera_optical_frame", "lidar_link")
+
+
+def robot_mounting(height_m: float, pitch_rad: float, roll_rad: float = 0.0, forward_m: float = 1.2) -> np.ndarray:
+    """``T_footprint_optical``: a camera ``forward_m`` ahead of base_footprint (on the ground, z up), ``height_m`` above
+    it, looking ``pitch_rad`` down (negative) and rolled ``roll_rad`` (REP-103, about forward), optical frame."""
+    c, s = np.cos(-pitch_rad), np.sin(-pitch_rad)
+    pitch = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # about y (left): positive is nose down
+    c, s = np.cos(roll_rad), np.sin(roll_rad)
+    roll = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    out = np.eye(4)
+    out[:3, :3] = pitch @ roll @ np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # link (x fwd) <- optical (z fwd)
+    out[:3, 3] = [forward_m, 0.0, height_m]
+    return out
+
+
+def write_robot_bag(samples: Iterable[Sample], out: str | Path, *, lens_of=None, image_format: str = "jpeg",
+                    storage: str = "mcap", mounting: np.ndarray | None = None,
+                    progress: Callable[[int], None] | None = None) -> int:
+    """A bag as a robot records it: images as image_transport's compressed plugin writes them
+    (``/camera/image_raw/compressed``; ``image_format`` raw for sensor_msgs/Image), the raw camera's own CameraInfo
+    (``lens_of(camera)``: its :class:`~gvdepth_core.rectify.Lens`, the images distorted with it; None: pinhole), the
+    LiDAR in ``lidar_link`` and /tf_static from the robot's description: base_footprint -> base_link ->
+    camera_link -> camera_optical_frame, base_link -> lidar_link. ``mounting`` (T_footprint_optical, e.g.
+    :func:`robot_mounting`) defaults to each first sample's camera height and pitch. Made for benchmarks and tests:
+    real frames recorded the way robots record them."""
+    from gvdepth_core.rectify import distort_image
+
+    footprint, base, link, optical, lidar = ROBOT_FRAMES
+    count = 0
+    with BagWriter(out, storage) as bag:
+        for sample in samples:
+            stamp = sample.stamp_ns
+            lens = lens_of(sample.camera) if lens_of is not None else None
+            if count == 0:
+                ground_from_optical = mounting if mounting is not None else \
+                    robot_mounting(sample.camera.height_m, sample.camera.pitch_rad)
+                footprint_from_base = np.eye(4)
+                footprint_from_base[2, 3] = 0.3
+                base_from_link = np.linalg.inv(footprint_from_base) @ ground_from_optical @ np.linalg.inv(LINK_FROM_OPTICAL)
+                bag.static_transform("/tf_static", footprint, base, footprint_from_base, stamp)
+                bag.static_transform("/tf_static", base, link, base_from_link, stamp)
+                bag.static_transform("/tf_static", link, optical, LINK_FROM_OPTICAL, stamp)
+                if sample.lidar_to_camera is not None:
+                    base_from_lidar = base_from_link @ LINK_FROM_OPTICAL @ sample.lidar_to_camera
+                    bag.static_transform("/tf_static", base, lidar, base_from_lidar, stamp)
+            if sample.lidar is not None:
+                bag.point_cloud("/lidar/points", lidar_points(sample.lidar), stamp - 10_000_000, lidar)
+            image = sample.image if lens is None else distort_image(sample.image, lens)
+            if image_format == "raw":
+                bag.image("/camera/image_raw", image, "rgb8", stamp, optical)
+            else:
+                bag.compressed_image("/camera/image_raw/compressed", image, "rgb8", stamp, optical, codec=image_format)
+            bag.camera_info("/camera/camera_info", sample.camera, stamp, optical, lens=lens)
+            count += 1
+            if progress:
+                progress(count)
+    return count
+
+
+#: camera_link (x forward, y left, z up) <- its optical frame (x right, y down, z forward)
+LINK_FROM_OPTICAL = np.array([[0.0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]])

@@ -206,13 +206,36 @@ class BagWriter:
         self.write(topic, "sensor_msgs/msg/Image",
                    self._type("sensor_msgs/msg/Image")(header=self.header(stamp_ns, frame_id), **fields), stamp_ns)
 
-    def camera_info(self, topic: str, camera: Camera, stamp_ns: int, frame_id: str) -> None:
+    def compressed_image(self, topic: str, array: np.ndarray, encoding: str, stamp_ns: int, frame_id: str,
+                         codec: str = "jpeg", quality: int = 95) -> None:
+        """A sensor_msgs/CompressedImage as image_transport's compressed plugin writes it (colour as bgr8)."""
+        import cv2
+
+        if encoding not in ("rgb8", "bgr8", "mono8"):
+            raise ValueError(f"cannot compress encoding {encoding!r}")
+        pixels = cv2.cvtColor(array, cv2.COLOR_RGB2BGR) if encoding == "rgb8" else array
+        stored = "mono8" if encoding == "mono8" else "bgr8"
+        ok, data = cv2.imencode(".jpg" if codec == "jpeg" else ".png", np.ascontiguousarray(pixels),
+                                [cv2.IMWRITE_JPEG_QUALITY, quality] if codec == "jpeg" else [])
+        if not ok or codec not in ("jpeg", "png"):
+            raise ValueError(f"cannot write a {codec} CompressedImage")
+        self.write(topic, "sensor_msgs/msg/CompressedImage", self._type("sensor_msgs/msg/CompressedImage")(
+            header=self.header(stamp_ns, frame_id), format=f"{encoding}; {codec} compressed {stored}",
+            data=data.ravel()), stamp_ns)
+
+    def camera_info(self, topic: str, camera: Camera, stamp_ns: int, frame_id: str, lens=None) -> None:
+        """CameraInfo of a pinhole camera, or with ``lens`` (a :class:`~gvdepth_core.rectify.Lens`) that of a raw
+        camera with a real lens whose rectified camera (P) is ``camera``."""
         RoI = self._type("sensor_msgs/msg/RegionOfInterest")
         names = {"k": "K", "r": "R", "p": "P", "d": "D"} if self.storage == "rosbag1" else {}
+        fields = camera_info_fields(camera)
+        if lens is not None:
+            fields.update(distortion_model=lens.model, d=np.asarray(lens.d, np.float64),
+                          k=np.asarray(lens.K, np.float64), r=np.asarray(lens.R, np.float64))
         msg = self._type("sensor_msgs/msg/CameraInfo")(
             header=self.header(stamp_ns, frame_id), binning_x=0, binning_y=0,
             roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
-            **{names.get(key, key): value for key, value in camera_info_fields(camera).items()})
+            **{names.get(key, key): value for key, value in fields.items()})
         self.write(topic, "sensor_msgs/msg/CameraInfo", msg, stamp_ns)
 
     def point_cloud(self, topic: str, points: np.ndarray, stamp_ns: int, frame_id: str) -> None:
