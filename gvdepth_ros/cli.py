@@ -448,15 +448,32 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         raise SystemExit(f"gvdepth adapt: {', '.join(args.bags)} has no ego-motion: no {TF_TOPIC} (a TF chain from "
                          "odom or map down to the camera's frame) and no --odom-topic (nav_msgs/Odometry with /tf_static "
                          f"from its child frame to the camera); its topics: {topics}")
+    from .bags.frames import TYPES
+
+    topics = getattr(getattr(frames, "dataset", frames), "topics", {})
+    with_lidar = any(t.replace("/msg/", "/") == TYPES["lidar"].replace("/msg/", "/") for t in topics.values())
     try:
-        result = adapt(spec, len(frames), args.out_dir, steps=args.steps, share=args.adapt_share)
+        result = adapt(spec, len(frames), args.out_dir, steps=args.steps, share=args.adapt_share,
+                       lidar={**spec, "lidar": True} if with_lidar else None)
     except AdaptError as err:
         raise SystemExit(f"gvdepth adapt: {err}") from err
-    before, after = result.report["before"], result.report["after"]
-    print(f"photometric error on frames {result.report['report_frames'][0]}-{result.report['report_frames'][1]}: "
-          f"{before.get('photometric', float('nan')):.4f} -> {after.get('photometric', float('nan')):.4f} "
-          f"(TAE {before.get('tae', float('nan')):.4f} -> {after.get('tae', float('nan')):.4f})")
-    print(f"checkpoint: {result.checkpoint}\ncard: {result.card}")
+    report = result.report
+    before, after = report["before"], report["after"]
+    nan = float("nan")
+    print(f"held-out frames {report['report_frames'][0]}-{report['report_frames'][1]}, input -> "
+          + ("kept input" if report["kept_input"] else f"step {report['chosen_step']}") + ": "
+          f"photometric {before.get('photometric') or nan:.4f} -> {after.get('photometric') or nan:.4f}, "
+          f"TAE {before.get('tae') or nan:.4f} -> {after.get('tae') or nan:.4f}, "
+          f"ground {before.get('ground') or nan:.4f} -> {after.get('ground') or nan:.4f}")
+    for part, values in (report.get("lidar") or {}).items():
+        print(f"  LiDAR, {part} frames: fused A.Rel {values['before']['abs_rel']:.4f} -> {values['after']['abs_rel']:.4f}")
+    print(f"card: {result.card}")
+    if report["kept_input"]:
+        why = report["history"][-1]["why"] if report["history"] else "no step was scored"
+        print(f"gvdepth adapt: no step beat the input model on the held-out frames (last: {why}); the input model is "
+              "kept and no model.pt was written", file=sys.stderr)
+        return 1
+    print(f"model: {result.checkpoint}")
     return 0
 
 
@@ -754,9 +771,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-topic")
     p.add_argument("--camera-info-topic")
     p.add_argument("--frames", metavar="FIRST:LAST", help="use these frames only")
-    p.add_argument("--steps", type=int, default=200, help="adaptation steps (default: %(default)s; ~3 s each here)")
+    p.add_argument("--steps", type=int, help="adaptation steps (default: 6 per frame adapted on, 60 to 400; ~3 s each "
+                                              "here); the run stops early once the held-out frames stop improving")
     p.add_argument("--adapt-share", type=float, default=0.8, help="the first share of the frames adapted on; the rest "
-                                                                   "is reported on (default: %(default)s)")
+                                                                   "is held out to choose on (default: %(default)s)")
     p.set_defaults(func=cmd_adapt)
 
     p = sub.add_parser("evaluate", help="score a checkpoint on a dataset", epilog=f"example: {EXAMPLES['evaluate']}")

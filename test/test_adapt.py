@@ -50,27 +50,75 @@ def camera_only_bag(path, ego_motion=True, count=6):
     return path
 
 
-def test_adapt_trains_on_the_first_frames_and_reports_the_rest_before_and_after(tmp_path, bundled, capsys):
-    bag = camera_only_bag(tmp_path / "robot")
-    assert main(["adapt", str(bag), "--camera-height", "1.65", "--out-dir", str(tmp_path / "out"), "--steps", "2"]) == 0
-    report = json.loads((tmp_path / "out" / "adapt.json").read_text())
-    assert report["adapted_frames"] == [0, 3] and report["report_frames"] == [4, 5]  # 6 frames: 2 kept to report on
-    assert report["steps"] == 2 and "/tf" in report["ego_motion"]
-    for when in ("before", "after"):
-        assert math.isfinite(report[when]["photometric"]) and report[when]["photometric_frames"] >= 1
-    card = (tmp_path / "out" / "MODEL_CARD.md").read_text()
-    assert "without LiDAR" in card and f"{report['before']['photometric']:.4f}" in card
-    from gvdepth_core.checkpoint import read_checkpoint
+def test_a_candidate_beats_the_input_only_when_every_held_out_check_agrees():
+    from gvdepth_core.adapt import beats
 
-    state = read_checkpoint(tmp_path / "out" / "last.pt")
-    assert state["extra"]["train_config"]["loss_weights"]["photo"] > 0
+    reference = {"photometric": 0.1140, "tae": 0.122, "ground": 0.020}
+    assert beats({"photometric": 0.1100, "tae": 0.120, "ground": 0.021}, reference)[0]
+    # the issue's case: the photometric error fell half a percent while the depth got noisier (TAE up)
+    better, why = beats({"photometric": 0.1134, "tae": 0.170, "ground": 0.020}, reference)
+    assert not better and "TAE" in why
+    better, why = beats({"photometric": 0.1138, "tae": 0.100, "ground": 0.010}, reference)
+    assert not better and "under 0.5% better" in why
+    better, why = beats({"photometric": 0.1000, "tae": 0.120, "ground": 0.040}, reference)
+    assert not better and "ground" in why
+    assert not beats({"photometric": None, "tae": 0.1, "ground": 0.0}, reference)[0]
+
+
+def still_camera_bag(path, count=6):
+    """A camera that never moves: warping a neighbour by the ego-motion is the identity whatever the depth, so the
+    held-out photometric error is the same for every model and nothing can beat the input."""
+    samples = SyntheticWorld("kitti", count, width=96, seed=3)[:]
+    for i, sample in enumerate(samples):
+        sample.stamp_ns = (i + 1) * 100_000_000
+    track = PoseTrack(tuple(s.stamp_ns for s in samples), tuple(rigid_transform([0, 0, 0], [0, 0, 0, 1])
+                                                                for _ in range(count)))
+    write_samples(samples, path, lidar=False, ego_motion=track)
+    return path
+
+
+def test_adapt_keeps_the_input_and_exits_non_zero_where_nothing_can_help(tmp_path, bundled, capsys):
+    bag = still_camera_bag(tmp_path / "still")
+    out = tmp_path / "out"
+    assert main(["adapt", str(bag), "--camera-height", "1.65", "--out-dir", str(out), "--steps", "4"]) == 1
+    report = json.loads((out / "adapt.json").read_text())
+    assert report["kept_input"] and report["model"] is None and not (out / "model.pt").exists()
+    assert report["adapted_frames"] == [0, 3] and report["report_frames"] == [4, 5]  # 6 frames: 2 held out
+    assert report["after"] == report["before"] and math.isfinite(report["before"]["photometric"])
+    assert [h["step"] for h in report["history"]] and not any(h["beats_input"] for h in report["history"])
+    assert all("under 0.5% better" in h["why"] for h in report["history"])
+    card = (out / "MODEL_CARD.md").read_text()
+    assert "the input model kept" in card and f"{report['before']['photometric']:.4f}" in card
+    assert "no step beat the input model" in capsys.readouterr().err
+
+
+def test_adapt_keeps_the_best_step_stops_early_and_calibrates_it(tmp_path, bundled, monkeypatch, capsys):
+    from gvdepth_core import adapt as adapt_module
+
+    verdicts = iter([True, False, False, False, False, False])  # the first evaluation beats the input, none after
+    monkeypatch.setattr(adapt_module, "beats", lambda candidate, reference: (next(verdicts), "stand-in"))
+    bag = camera_only_bag(tmp_path / "robot")
+    out = tmp_path / "out"
+    assert main(["adapt", str(bag), "--camera-height", "1.65", "--out-dir", str(out), "--steps", "40"]) == 0
+    report = json.loads((out / "adapt.json").read_text())
+    assert not report["kept_input"] and report["chosen_step"] == report["history"][0]["step"]
+    # every 5 steps; patience 3: three evaluations without a better step end the run at step 20 of its 40
+    assert len(report["history"]) == 4 and report["steps"] == 20 and report["steps_planned"] == 40
+    assert "/tf" in report["ego_motion"]
+    from gvdepth_core.checkpoint import read_checkpoint
     from gvdepth_core.quantize import read_calibration
 
-    # the node's INT8 default runs the adapted model: its calibration is its own, from the adapted frames
-    calibration = read_calibration(tmp_path / "out" / "last.pt")
-    assert len(calibration["frames"]) == 4 and report["int8_calibration"].endswith("last.int8.json")
-    assert "INT8 calibration" in card
-    assert "photometric error on frames" in capsys.readouterr().out
+    chosen = read_checkpoint(out / "model.pt")
+    assert chosen["extra"]["step"] == report["chosen_step"]
+    # the node's INT8 default runs the chosen model: its calibration is its own, from the adapted frames
+    assert len(read_calibration(out / "model.pt")["frames"]) == 4
+    assert "model:" in capsys.readouterr().out and "INT8 calibration" in (out / "MODEL_CARD.md").read_text()
+
+
+def test_adapt_scales_its_steps_with_the_frames_adapted_on():
+    from gvdepth_core.adapt import adapt_steps
+
+    assert adapt_steps(5) == 60 and adapt_steps(31) == 186 and adapt_steps(1000) == 400
 
 
 def test_adapt_refuses_a_bag_without_ego_motion_and_names_what_is_missing(tmp_path, bundled):

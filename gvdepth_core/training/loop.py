@@ -10,6 +10,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -40,13 +41,16 @@ class TrainResult:
 
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True, *,
-          stop_at_step: int | None = None, stop_after_s: float | None = None) -> TrainResult:
+          stop_at_step: int | None = None, stop_after_s: float | None = None,
+          on_evaluation: Callable[[int, GVDepthModel], bool] | None = None, evaluate_every: int = 0) -> TrainResult:
     """Train; returns the final checkpoint path, the model and the last losses. Under torchrun (WORLD_SIZE > 1)
     runs DistributedDataParallel; rank 0 writes the checkpoints.
 
     ``stop_at_step`` / ``stop_after_s`` end this session of the run early (at that step of its schedule, or after
     the step that spends the time budget) with its state saved: ``resume`` then continues exactly, as if it had
-    never stopped."""
+    never stopped. ``on_evaluation(step, model)``, every ``evaluate_every`` steps (and at the last): a caller's
+    check of the model as it trains (``gvdepth adapt`` scores it on frames it does not train on); False stops the
+    run there, its state saved. The model is back in training mode after it."""
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
     rank = 0
     if distributed:
@@ -164,6 +168,11 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             bar.set_postfix({k: f"{v:.3f}" for k, v in logged.items()})
         if stop_after_s is not None and time.monotonic() - started >= stop_after_s:
             last = step
+        if on_evaluation is not None and rank == 0 and (step % max(1, evaluate_every) == 0 or step == last):
+            keep_going = on_evaluation(step, model)
+            model.train()
+            if not keep_going:
+                last = step
         if rank == 0 and validation and (step % cfg.validate_every == 0 or step == cfg.steps):
             curve.append(validate(model, validation, cfg, step))
             with (out / "curve.jsonl").open("a") as log:
