@@ -44,6 +44,8 @@ class Sample:
     boxes: list[ObjectBox] | None = None
     #: neighbouring frames of a video with the known motion to them (:class:`VideoFrames`), for view synthesis
     sources: list["SourceFrame"] | None = None
+    #: the right camera of a rectified stereo pair, as a view at the baseline (``offset`` 0; KITTI raw ``right``)
+    right: "SourceFrame | None" = None
 
     @property
     def valid(self) -> np.ndarray:

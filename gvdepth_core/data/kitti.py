@@ -22,6 +22,8 @@ class KittiCalib:
     P2: np.ndarray
     R0_rect: np.ndarray
     Tr_velo_to_cam: np.ndarray
+    #: how far the right colour camera (3) sits right of the left one (2), metres; raw calibration only
+    stereo_baseline_m: float | None = None
 
     @classmethod
     def read(cls, path: str | Path) -> "KittiCalib":
@@ -51,7 +53,12 @@ class KittiCalib:
             if sep and key != "calib_time":
                 values[key.strip()] = np.array([float(x) for x in rest.split()])
         velo = read_kitti_transform(date_dir / "calib_velo_to_cam.txt")[:3]  # its R: and T: lines
-        return cls(values["P_rect_02"].reshape(3, 4), values["R_rect_00"].reshape(3, 3), velo)
+        P2 = values["P_rect_02"].reshape(3, 4)
+        baseline = None
+        if "P_rect_03" in values:  # rectified: P_i = K [I | t_i], camera 3 sits (t2 - t3)_x right of camera 2
+            P3 = values["P_rect_03"].reshape(3, 4)
+            baseline = float((P2[0, 3] - P3[0, 3]) / P3[0, 0])
+        return cls(P2, values["R_rect_00"].reshape(3, 3), velo, baseline)
 
     def velo_to_camera(self) -> np.ndarray:
         """4x4 transform from the velodyne frame to the optical frame of camera 2 (the colour image).
@@ -206,11 +213,14 @@ class KittiRaw(DepthDataset):
         return folder if (folder / "image_02" / "data").is_dir() else None
 
     def __init__(self, drive: str | Path, height_m: float = KITTI_HEIGHT_M, pitch_rad: float = 0.0,
-                 calib_dir: str | Path | None = None, tracklets: bool = False, ego_motion: str = "oxts"):
+                 calib_dir: str | Path | None = None, tracklets: bool = False, ego_motion: str = "oxts",
+                 right: bool = False):
         """``tracklets``: label each frame with the drive's ``tracklet_labels.xml`` (``Sample.boxes``, as
         kitti-object's label_2; what copy-paste cuts). ``ego_motion``: ``oxts`` (the drive's ``oxts/``, where it has
         one), ``lidar`` (consecutive scans registered by point-to-plane ICP, ~3 s a pair here: for a drive without
         OXTS) or ``none``."""
+        # ``right``: each sample carries the right colour camera of the rectified pair (``image_03``, PNG or JPEG) as
+        # ``Sample.right``, a view at the stereo baseline (``P_rect_03``): for stereo view synthesis and SGM labels
         if ego_motion not in ("oxts", "lidar", "none"):
             raise ValueError(f"ego_motion must be oxts, lidar or none, got {ego_motion!r}")
         self.ego_motion_source = ego_motion
@@ -228,6 +238,12 @@ class KittiRaw(DepthDataset):
         self.drive, self.calib_dir = drive, Path(calib_dir or drive.parent)
         self._track = None
         self._tracklets = None
+        self.right_images = drive / "image_03" / "data" if right else None
+        if right:
+            if not self.right_images.is_dir():
+                raise FileNotFoundError(f"right: {drive} has no image_03/data/ (the right colour camera)")
+            if self.calib.stereo_baseline_m is None:
+                raise FileNotFoundError(f"right: {self.calib_dir / 'calib_cam_to_cam.txt'} has no P_rect_03")
         if tracklets:
             path = drive / "tracklet_labels.xml"
             if not path.is_file():
@@ -284,4 +300,23 @@ class KittiRaw(DepthDataset):
                               self.calib.velo_to_camera(), stamp, {"camera": "camera2_optical", "lidar": "velodyne"})
         if self._tracklets is not None:
             sample.boxes = tracklet_boxes(self._tracklets.get(index, []), self.calib.velo_to_camera(), camera)
+        if self.right_images is not None:
+            sample.right = self.right_view(name, camera)
         return sample
+
+    def right_view(self, name: str, camera: Camera):
+        """The right camera's image of frame ``name`` (``image_03``, PNG, else JPEG) as a view at the baseline."""
+        from ..stereo import right_from_left
+        from .base import SourceFrame
+
+        for suffix in (".png", ".jpg"):
+            path = self.right_images / f"{name}{suffix}"
+            if path.is_file():
+                bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise OSError(f"cannot read {path}")
+                if bgr.shape[:2] != (camera.height, camera.width):
+                    raise OSError(f"{path} is {bgr.shape[1]}x{bgr.shape[0]}, the left image {camera.width}x{camera.height}")
+                return SourceFrame(bgr[..., ::-1].copy(), camera, right_from_left(self.calib.stereo_baseline_m), 0,
+                                   "right")
+        raise FileNotFoundError(f"frame {name} has no right image ({self.right_images}/{name}.png or .jpg)")

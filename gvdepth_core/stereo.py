@@ -1,0 +1,114 @@
+"""A rectified stereo pair as a training signal: the right camera as a view to synthesise from (a
+:class:`~gvdepth_core.data.base.SourceFrame` at the baseline), and dense semi-global matching depth with a left-right
+consistency check as confidence-weighted pseudo-labels where the LiDAR does not reach (above its top row, far
+ground, moving cars and cyclists). Torch-free; OpenCV's SGBM does the matching.
+
+Conventions: the pair is rectified, rows aligned, both cameras with the left one's intrinsics; the right camera sits
+``baseline_m`` to the left camera's right (+x), so a left-camera point ``p`` is ``p - (b, 0, 0)`` in the right camera
+and a pixel at depth ``z`` appears ``f_x b / z`` pixels further left in the right image.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Camera
+
+#: where SGM depth is kept as a label (m): nearer, the disparity range runs out; farther, a pixel of disparity is
+#: more than 10% of the depth (KITTI: f b = 389 px m; at 40 m, 9.7 px of disparity)
+STEREO_DEPTH_RANGE_M = (3.0, 40.0)
+
+
+def right_from_left(baseline_m: float) -> np.ndarray:
+    """4x4: left-camera points to right-camera points (a pure translation along x)."""
+    out = np.eye(4)
+    out[0, 3] = -float(baseline_m)
+    return out
+
+
+def _sgbm(max_disparity: int, block: int):
+    import cv2
+
+    return cv2.StereoSGBM_create(minDisparity=0, numDisparities=max_disparity, blockSize=block,
+                                 P1=8 * 3 * block * block, P2=32 * 3 * block * block, uniquenessRatio=10,
+                                 speckleWindowSize=100, speckleRange=2, disp12MaxDiff=-1,
+                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+
+def disparities(left: np.ndarray, right: np.ndarray, max_disparity: int = 128, block: int = 5):
+    """(left disparity, right disparity) in pixels, float32, NaN where SGBM found none. The right one is SGBM of the
+    mirrored pair (the right image as the reference), mirrored back."""
+    if left.shape != right.shape:
+        raise ValueError(f"the stereo pair differs in size: {left.shape} and {right.shape}")
+    import cv2
+
+    max_disparity = int(-(-max_disparity // 16) * 16)  # SGBM wants a multiple of 16
+    matcher = _sgbm(max_disparity, block)
+    # SGBM leaves the reference image's first max_disparity columns empty: pad them away (the padding is flat, so
+    # nothing matches into it with confidence; what truly has no partner the left-right check drops)
+    pad = max_disparity
+
+    def padded(image):
+        return cv2.copyMakeBorder(np.ascontiguousarray(image), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+
+    d_left = matcher.compute(padded(left), padded(right))[:, pad:].astype(np.float32) / 16.0
+    d_right = matcher.compute(padded(right[:, ::-1]), padded(left[:, ::-1]))[:, pad:]
+    d_right = np.ascontiguousarray(d_right[:, ::-1]).astype(np.float32) / 16.0
+    for d in (d_left, d_right):
+        d[d <= 0] = np.nan
+    return d_left, d_right
+
+
+def left_right_consistent(d_left: np.ndarray, d_right: np.ndarray, max_difference_px: float = 1.0) -> np.ndarray:
+    """Pixels whose left disparity lands on a right pixel that matches back within ``max_difference_px``: the rest
+    are occluded in the right view or mismatched."""
+    height, width = d_left.shape
+    u = np.arange(width, dtype=np.float32)[None, :]
+    target = np.rint(u - d_left)
+    inside = np.isfinite(target) & (target >= 0) & (target < width)
+    rows = np.broadcast_to(np.arange(height)[:, None], d_left.shape)
+    back = np.full(d_left.shape, np.nan, np.float32)
+    back[inside] = d_right[rows[inside], target[inside].astype(int)]
+    with np.errstate(invalid="ignore"):
+        return inside & (np.abs(back - d_left) <= max_difference_px)
+
+
+@dataclass
+class StereoDepth:
+    """Metric depth from a rectified pair (NaN where not kept) and its confidence in [0, 1] (0 where not kept)."""
+
+    depth: np.ndarray
+    confidence: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.isfinite(self.depth)
+
+
+def stereo_depth(left_rgb: np.ndarray, right_rgb: np.ndarray, camera: Camera, baseline_m: float, *,
+                 depth_range_m: tuple[float, float] = STEREO_DEPTH_RANGE_M, max_difference_px: float = 1.0,
+                 block: int = 5) -> StereoDepth:
+    """SGM depth of the left image, kept where the left-right check passes and within ``depth_range_m``. Confidence
+    falls linearly with the left-right difference (1 at 0 px, 0 at ``max_difference_px``) and with the depth's share
+    of the range (a far pixel's disparity error is a larger share of its depth)."""
+    import cv2
+
+    if baseline_m <= 0:
+        raise ValueError(f"the stereo baseline must be positive, got {baseline_m} m")
+    grey = [cv2.cvtColor(np.ascontiguousarray(x), cv2.COLOR_RGB2GRAY) if x.ndim == 3 else x for x in (left_rgb, right_rgb)]
+    focal_baseline = camera.fx * baseline_m
+    near, far = depth_range_m
+    d_left, d_right = disparities(*grey, max_disparity=int(np.ceil(focal_baseline / near)) + 1, block=block)
+    keep = left_right_consistent(d_left, d_right, max_difference_px)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(keep, focal_baseline / d_left, np.nan).astype(np.float32)
+        keep &= (depth >= near) & (depth <= far)
+        depth[~keep] = np.nan
+        height, width = d_left.shape
+        u = np.arange(width, dtype=np.float32)[None, :]
+        target = np.clip(np.rint(u - np.nan_to_num(d_left)), 0, width - 1).astype(int)
+        rows = np.broadcast_to(np.arange(height)[:, None], d_left.shape)
+        difference = np.abs(d_right[rows, target] - d_left)
+        confidence = np.clip(1.0 - difference / max_difference_px, 0.0, 1.0) * np.clip(1.0 - depth / (2 * far), 0, 1)
+    return StereoDepth(depth, np.where(keep, confidence, 0.0).astype(np.float32))
