@@ -364,13 +364,16 @@ def markdown(report: dict[str, Any]) -> str:
                       "obstacles per cue against the layout prior. Real sky: blue pixels without a LiDAR return in the "
                       "image's top 30%, the share published nearer than max_depth (fused). σ_Y ≤ σ_F: the share of the "
                       "region's pixels on which the fusion believes the vertical cue more.", "",
-                      "| set | height | ground: fused / vertical / analytic | obstacles: fused / focal / vertical / prior | "
-                      "near obstacles: fused / focal / vertical / prior | real sky published | σ_Y ≤ σ_F: ground / "
-                      "obstacles |", "|---|---|---|---|---|---|---|"]
-            for r in real:
-                ground = " / ".join(f"{region(r, 'ground', c):.3f}" for c in ("fused", "vertical", "analytic"))
-                obstacles = " / ".join(f"{region(r, 'obstacles', c):.3f}" for c in ("fused", "focal", "vertical", "prior"))
-                near = " / ".join(f"{region(r, 'near_obstacles', c):.3f}" for c in ("fused", "focal", "vertical", "prior"))
+                      "| set | height | ground: fused / focal / vertical / oracle / analytic | obstacles: fused / focal / "
+                      "vertical / oracle / prior | near obstacles: fused / focal / vertical / oracle / prior | real sky "
+                      "published | σ_Y ≤ σ_F: ground / obstacles |", "|---|---|---|---|---|---|---|"]
+            for r in real:  # oracle: per pixel the better cue, what the fusion loses to σ that do not know the errors
+                ground = " / ".join(f"{region(r, 'ground', c):.3f}" for c in ("fused", "focal", "vertical", "oracle",
+                                                                              "analytic"))
+                obstacles = " / ".join(f"{region(r, 'obstacles', c):.3f}"
+                                       for c in ("fused", "focal", "vertical", "oracle", "prior"))
+                near = " / ".join(f"{region(r, 'near_obstacles', c):.3f}"
+                                  for c in ("fused", "focal", "vertical", "oracle", "prior"))
                 sky = f"{r['sky']['published_fused']:.1%}" if r["sky"].get("sky_pixels") else "-"
                 preferred = r["regions"].get("vertical_preferred") or {}
                 believed = " / ".join(f"{preferred[k]:.0%}" if k in preferred else "-" for k in ("ground", "obstacles"))

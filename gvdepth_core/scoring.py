@@ -103,8 +103,16 @@ class CuePool:
 
 
 REGIONS = ("ground", "obstacles", "near_obstacles")
-#: what the region table scores: the network's cues, the analytic ground depth from h/θ, the layout prior
-REGION_CUES = (*CUES, "analytic", "prior")
+#: what the region table scores: the network's cues, the oracle (per pixel the better of the two cues: what a fusion
+#: whose σ knew the errors would reach), the analytic ground depth from h/θ, the layout prior
+REGION_CUES = (*CUES, "oracle", "analytic", "prior")
+
+
+def oracle_cue(focal: np.ndarray, vertical: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Per pixel the cue nearer the ground truth ``gt`` (a NaN cue never wins over a finite one)."""
+    error_f = np.nan_to_num(np.abs(focal - gt), nan=np.inf)
+    error_v = np.nan_to_num(np.abs(vertical - gt), nan=np.inf)
+    return np.where(error_f <= error_v, focal, vertical)
 
 
 @dataclass(frozen=True)
@@ -166,6 +174,9 @@ class RegionPool:
             if not sel.any():
                 continue
             gr = g[sel]
+            region_values = dict(values)
+            if "focal" in values and "vertical" in values:
+                region_values["oracle"] = oracle_cue(values["focal"][sel], values["vertical"][sel], gr)
             if sigmas is not None:
                 sf, sy = sigmas[0][sel], sigmas[1][sel]
                 known = np.isfinite(sf) & np.isfinite(sy)
@@ -173,8 +184,9 @@ class RegionPool:
             if relative is not None:
                 r = np.nan_to_num(relative[sel], nan=np.inf)
                 self.kept[region] += [int((r <= t).sum()) for t in GATE_THRESHOLDS]
-            for cue, depth in values.items():
-                p = np.clip(np.nan_to_num(depth[sel], nan=max_depth_m), min_depth_m, max_depth_m)
+            for cue, depth in region_values.items():
+                p = np.clip(np.nan_to_num(depth if cue == "oracle" else depth[sel], nan=max_depth_m), min_depth_m,
+                            max_depth_m)
                 index = np.zeros(len(gr), np.int64)
                 self.sums[(region, cue)] += np.array([
                     len(gr), fixed_point_sums(index, np.abs(p - gr) / gr, 1)[0],
@@ -387,7 +399,8 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
         split = regions["split"]
         lines += ["", f"By region (pixels pooled; ground: within {split['ground_band_m']:g} m of the h/θ plane; obstacles: "
                   f"≥ {split['obstacle_height_m']:g} m above it, nearer than {split['obstacle_max_depth_m']:g} m; near: "
-                  f"nearer than {split['near_depth_m']:g} m; analytic: the h/θ ground depth; prior: the layout prior):", "",
+                  f"nearer than {split['near_depth_m']:g} m; oracle: per pixel the better cue, what a fusion whose σ knew the errors "
+                  f"would reach; analytic: the h/θ ground depth; prior: the layout prior):", "",
                   "| region | pixels | " + " | ".join(f"{c} A.Rel / RMS / δ1" for c in REGION_CUES) + " |",
                   "|---|---|" + "---|" * len(REGION_CUES)]
         for region in REGIONS:

@@ -133,6 +133,36 @@ def test_regions_split_ground_and_obstacles_by_height_above_the_plane_and_score_
     assert preferred["ground"] == pytest.approx(1 - 80 / ground_pixels)  # all but the wall's two base rows
 
 
+def test_the_oracle_takes_the_better_cue_per_pixel_so_the_fusions_loss_shows():
+    """Constructed maps: on the wall the focal cue is 10% too far and the vertical cue 50% too near; on the ground the
+    vertical cue is exact and the focal cue 30% too far. The fusion (their mean here) loses to the oracle, which is
+    exactly the better cue in each region."""
+    from gvdepth_core.scoring import oracle_cue
+
+    camera, gt, wall = _street()
+    valid = np.isfinite(gt) & (gt <= 80.0)
+    focal = np.where(wall, 1.1 * gt, 1.3 * gt).astype(np.float32)
+    vertical = np.where(wall, 0.5 * gt, gt).astype(np.float32)
+    sigma = np.full(gt.shape, 1.0, np.float32)
+    maps = {"depth": (focal + vertical) / 2, "depth_focal": focal, "depth_vertical": vertical,
+            "sigma_focal": sigma, "sigma_vertical": sigma}
+    board = ScoreBoard(1e-3, 80.0)
+    board.score(_prediction(maps), gt, valid, camera=camera)
+    table = board.region_table()
+    assert table["obstacles"]["oracle"]["abs_rel"] == pytest.approx(0.1, rel=1e-4)
+    assert table["obstacles"]["fused"]["abs_rel"] == pytest.approx(0.2, rel=1e-4)
+    ground = table["ground"]
+    assert ground["oracle"]["abs_rel"] <= min(ground["focal"]["abs_rel"], ground["vertical"]["abs_rel"]) + 1e-9
+    assert ground["oracle"]["pixels"] == ground["fused"]["pixels"]
+    from gvdepth_core.scoring import format_report
+
+    report = format_report({"frames_total": 1, "frames_scored": 1, "metrics": {}, "regions": table}, "t")
+    assert "oracle A.Rel" in report and "the better cue" in report
+    # a NaN cue never wins, and ties go to the focal cue
+    picked = oracle_cue(np.array([np.nan, 2.0, 3.0]), np.array([1.0, np.nan, 3.0]), np.array([1.5, 1.5, 3.0]))
+    assert picked.tolist() == [1.0, 2.0, 3.0]
+
+
 def test_region_pools_merge_like_one_board_and_appear_in_the_report():
     from gvdepth_core.scoring import format_report
 
