@@ -1,5 +1,7 @@
 """Training augmentation: random crop and resize with exact intrinsics, so that one camera setup looks like many
-(method.md, Training); left-right flips that mirror c_x; photometric changes that leave the geometry alone."""
+(method.md, Training); exact pitch and roll changes of a real frame by rotation homographies (another mounting of
+the same camera, no depth needed); left-right flips that mirror c_x; photometric changes that leave the geometry
+alone."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -80,8 +82,58 @@ def mirrored(sample: Sample) -> Sample:
     sources = None if sample.sources is None else [
         SourceFrame(flip(s.image), s.camera.mirrored(), FLIP_X @ s.source_from_target @ FLIP_X, s.offset, s.name)
         for s in sample.sources]
+    right = None if sample.right is None else SourceFrame(  # the mirrored right camera: a view at -b, as FLIP_X says
+        flip(sample.right.image), sample.right.camera.mirrored(), FLIP_X @ sample.right.source_from_target @ FLIP_X,
+        0, sample.right.name)
     return replace(sample, image=flip(sample.image), depth=flip(sample.depth), sky=flip(sample.sky),
-                   camera=sample.camera.mirrored(), lidar=None, lidar_to_camera=None, sources=sources)
+                   camera=sample.camera.mirrored(), lidar=None, lidar_to_camera=None, sources=sources, right=right)
+
+
+def camera_rotation(pitch_change_rad: float, roll_rad: float = 0.0) -> np.ndarray:
+    """3x3: old optical-frame points to the optical frame of the same camera pitched up by ``pitch_change_rad`` (the
+    sign of camera_pitch: the ground normal ``[0, -cos θ, sin θ]`` becomes that of θ + change) and then rolled by
+    ``roll_rad`` about its optical axis (REP-103, positive lifts the camera's left side)."""
+    c, s = np.cos(-pitch_change_rad), np.sin(-pitch_change_rad)
+    pitch = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    c, s = np.cos(roll_rad), np.sin(roll_rad)
+    roll = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # the image turns against the camera
+    return roll @ pitch
+
+
+def rotated_view(sample: Sample, pitch_change_rad: float, roll_rad: float = 0.0) -> Sample:
+    """``sample`` as the same camera, rotated (:func:`camera_rotation`), would have seen it: the image warped by the
+    homography ``K R K⁻¹`` (exact for any depth: a rotation has no parallax), each GT point moved to the pixel the
+    rotated camera sees it at with its depth in that camera (nearest wins), the sky mask warped along, and the
+    camera's pitch changed (a roll has no place in the camera's h/θ: the ground then tilts across the image, as it
+    does on a camera mounted a little crooked). Pixels the original image did not cover are black, without depth.
+    Video sources and the right camera keep their images; their motion from the target is turned with it."""
+    R = camera_rotation(pitch_change_rad, roll_rad)
+    camera = sample.camera
+    K = camera.K
+    H = K @ R @ np.linalg.inv(K)
+    size = (camera.width, camera.height)
+    image = cv2.warpPerspective(sample.image, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    depth = np.full(sample.depth.shape, np.nan, np.float32)
+    v, u = np.nonzero(np.isfinite(sample.depth) & (sample.depth > 0))
+    z = sample.depth[v, u].astype(np.float64)
+    points = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1) @ R.T
+    ahead = points[:, 2] > 1e-3
+    points = points[ahead]
+    cols = np.rint(camera.fx * points[:, 0] / points[:, 2] + camera.cx).astype(np.int64)
+    rows = np.rint(camera.fy * points[:, 1] / points[:, 2] + camera.cy).astype(np.int64)
+    inside = (cols >= 0) & (cols < camera.width) & (rows >= 0) & (rows < camera.height)
+    order = np.argsort(-points[inside, 2])  # far first, so that the nearest point of a pixel is written last
+    depth[rows[inside][order], cols[inside][order]] = points[inside, 2][order]
+    sky = None if sample.sky is None else cv2.warpPerspective(sample.sky.astype(np.uint8), H, size,
+                                                              flags=cv2.INTER_NEAREST).astype(bool)
+    unturn = np.eye(4)
+    unturn[:3, :3] = R.T  # rotated-camera points back to the original camera's
+
+    def turned(view):
+        return None if view is None else replace(view, source_from_target=view.source_from_target @ unturn)
+    return replace(sample, image=image, depth=depth, sky=sky, camera=camera.with_pose(
+        pitch_rad=camera.pitch_rad + pitch_change_rad), lidar=None, lidar_to_camera=None,
+        sources=None if sample.sources is None else [turned(s) for s in sample.sources], right=turned(sample.right))
 
 
 def source_at_view_scale(source, view: View) -> tuple[np.ndarray, Camera]:

@@ -42,6 +42,11 @@ class TrainConfig:
     pixels_per_batch: int | None = None
     #: left-right flips (c_x mirrored) with probability 0.5 per sample
     flip: bool = False
+    #: (pitch, roll) in degrees: each real frame, with ``rotation_probability``, seen as the same camera pitched and
+    #: rolled by up to that much (uniform), by the rotation homography (augment.rotated_view): other mountings of
+    #: the one real camera; (0, 0) off
+    rotation_deg: tuple[float, float] = (0.0, 0.0)
+    rotation_probability: float = 0.5
     #: photometric augmentation (:class:`PhotometricConfig` fields), None for none
     photometric: dict[str, Any] | None = None
     #: weights only (a new optimizer and schedule) from this checkpoint; its model config, with the keys the

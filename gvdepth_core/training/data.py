@@ -14,7 +14,8 @@ from ..data import open_format
 from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
 from ..quantize import DEFAULT_CALIBRATION_FRAMES
 from ..sky import replace_sky, scan_top_row
-from .augment import PhotometricConfig, consistency_grid, mirrored, photometric, random_view, source_at_view_scale, view_of
+from .augment import (PhotometricConfig, consistency_grid, mirrored, photometric, random_view, rotated_view,
+                      source_at_view_scale, view_of)
 from .config import TrainConfig
 from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
 
@@ -153,6 +154,11 @@ def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generat
         has_video = use_video and bool(sample.sources)
         if cfg.sky_replacement > 0 and not has_video:
             sample = replace_sky(sample, rng, cfg.sky_replacement)
+        if any(cfg.rotation_deg) and samples.index[int(index)][0].format_name != "synthetic" \
+                and rng.random() < cfg.rotation_probability:
+            # real frames (the synthetic world renders any mounting itself): another pitch and roll of the camera
+            pitch, roll = (np.radians(float(limit)) * rng.uniform(-1, 1) for limit in cfg.rotation_deg)
+            sample = rotated_view(sample, pitch, roll)
         original = sample.image
         if pasting is not None:
             sample = paste_random(sample, bank, pasting, rng)
@@ -160,6 +166,7 @@ def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generat
         if cfg.flip and rng.random() < 0.5:
             sample = mirrored(sample)
             unchanged = None if unchanged is None else np.ascontiguousarray(unchanged[:, ::-1])
+
         first, second = random_view(sample, size, cfg.crop_range, rng), random_view(sample, size, cfg.crop_range, rng)
         if has_video:
             sources = []
