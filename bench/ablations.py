@@ -70,6 +70,12 @@ def finishing(config: dict) -> dict:
     return {**config, "init": str(LONG_RUN_STATE.relative_to(REPO)), "lr": 5.0e-5, "lr_end": 1.0e-6}
 
 
+def with_stereo(config: dict, **signals: bool) -> dict:
+    """The config's city drive 0005 entry (the drive with a right camera) with the stereo signals on."""
+    return {**config, "data": [{**d, "stereo": signals} if "drive_0005" in str(d.get("drive", "")) else d
+                               for d in config["data"]]}
+
+
 def with_height_jitter(config: dict, metres: float) -> dict:
     """The config's synthetic cameras mounted at heights drawn within ``metres`` of each preset's."""
     return {**config, "data": [{**d, "height_jitter_m": metres} if d["format"] == "synthetic" else d
@@ -155,6 +161,17 @@ SUITES = {
                            "(obstacle_sigma 1): the vertical cue preferred on the ground, the focal cue on obstacles",
                            lambda c: with_losses(finishing(c), ground_sigma=1.0, obstacle_sigma=1.0)),
     }),
+    # issue 29: the new signals, each from the long run's state as the finish probes (their "continue" is the
+    # baseline: the same batches where a variant changes nothing else)
+    "stereo": (REPO / "configs" / "gvdepth_lite0_long_video.yaml", "stereo_probes", {
+        "stereo_views": ("+ the right camera as a view (left-right view synthesis at the 0.53 m baseline, the video's "
+                         "photometric terms), drive 0005 frames 0-89", lambda c: with_stereo(finishing(c), views=True)),
+        "stereo_labels": ("+ SGM depth (left-right check, confidence >= 0.5) where the LiDAR is empty, as labels",
+                          lambda c: with_stereo(finishing(c), labels=True)),
+        "stereo_both": ("+ both", lambda c: with_stereo(finishing(c), views=True, labels=True)),
+        "rotation": ("real frames seen at another pitch (±2°) and roll (±1°) by rotation homographies, half of them",
+                     lambda c: {**finishing(c), "rotation_deg": [2.0, 1.0], "rotation_probability": 0.5}),
+    }),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
@@ -162,7 +179,7 @@ TRAINING = ("train:kitti_raw_0-54", "train:kitti_object")
 #: a suite's own held-out and training sets where they are not the defaults above (the first: the video columns')
 SUITE_SETS = {"video": (("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01"),
                         ("train:kitti_city_0-89",))}
-SUITE_SETS["finish"] = SUITE_SETS["video"]
+SUITE_SETS["finish"] = SUITE_SETS["stereo"] = SUITE_SETS["video"]
 
 
 def summarise(row: dict) -> dict:

@@ -142,3 +142,21 @@ def test_sgm_depth_of_the_city_drive_agrees_with_its_lidar(kitti_city_drive):
     both = result.valid & sample.valid
     assert result.valid.mean() > 0.4 and both.sum() > 5000
     assert np.mean(np.abs(result.depth[both] - sample.depth[both]) / sample.depth[both]) < 0.1
+
+
+def test_stereo_signals_add_the_right_view_and_fill_sgm_labels_where_the_lidar_is_empty(tmp_path):
+    from gvdepth_core.training.data import build_dataset
+
+    drive = write_drive(tmp_path, ".png")
+    entry = {"format": "kitti-raw", "drive": str(drive), "ego_motion": "none"}
+    views = build_dataset({**entry, "stereo": {"views": True}})[0]
+    assert views.right is None and [s.name for s in views.sources] == ["right"]
+    assert np.isfinite(views.depth).sum() <= 1  # the LiDAR's one point: no labels asked for
+    labelled = build_dataset({**entry, "stereo": {"views": False, "labels": True}})[0]
+    assert labelled.sources is None
+    _, _, truth, _ = constructed_pair()
+    filled = np.isfinite(labelled.depth)
+    assert filled.mean() > 0.5
+    assert np.median(np.abs(labelled.depth[filled] - truth[filled]) / truth[filled]) < 0.02
+    with pytest.raises(ValueError, match="views and labels"):
+        build_dataset({**entry, "stereo": {"disparity": True}})

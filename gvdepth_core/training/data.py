@@ -27,6 +27,13 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     the range) for view synthesis."""
     spec = dict(spec)
     spec.pop("weight", None)  # the sampler's, not the reader's
+    stereo = spec.pop("stereo", None)
+    if stereo is not None:  # the right camera as a view and/or SGM labels: the reader must give Sample.right
+        unknown = set(stereo) - {"views", "labels"}
+        if unknown:
+            raise ValueError(f"'stereo' takes views and labels, got {sorted(unknown)}")
+        return StereoSignals(build_dataset({**spec, "right": True}), views=bool(stereo.get("views")),
+                             labels=bool(stereo.get("labels")))
     offsets = spec.pop("video", None)
     if offsets is not None:  # neighbours within the frame range only
         return VideoFrames(build_dataset(spec), offsets)
@@ -36,6 +43,53 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
             raise ValueError(f"'frames' must be [first, last] (last null: to the end), got {frames}")
         return FrameRange(build_dataset(spec), int(frames[0]), None if frames[1] is None else int(frames[1]))
     return open_format(spec.pop("format"), **spec)
+
+
+class StereoSignals(DepthDataset):
+    """A dataset with a rectified right camera (``Sample.right``) as training signals: ``views`` adds the right image
+    to the sample's view-synthesis sources (left-right view synthesis at the known baseline, with the photometric
+    terms the video already has); ``labels`` fills the pixels the LiDAR leaves empty with SGM depth that passes the
+    left-right check at confidence 0.5 or more (:func:`~gvdepth_core.stereo.stereo_depth`): above the LiDAR's top
+    row, far ground, moving objects. The LiDAR keeps its own pixels. The data entry ``stereo: {views: true,
+    labels: true}`` builds it."""
+
+    #: SGM pixels kept as labels at this confidence or more
+    MIN_CONFIDENCE = 0.5
+
+    def __init__(self, dataset: DepthDataset, views: bool = True, labels: bool = False):
+        if not (views or labels):
+            raise ValueError("stereo: give views, labels or both")
+        self.dataset, self.views, self.labels = dataset, views, labels
+        self.format_name, self.labelled = dataset.format_name, dataset.labelled
+        self.names = list(dataset.names)
+        self.sequential = getattr(dataset, "sequential", False)
+
+    def ego_motion(self):
+        return self.dataset.ego_motion()
+
+    def _signals(self, sample: Sample) -> Sample:
+        from dataclasses import replace
+
+        from ..stereo import stereo_depth
+
+        right = sample.right
+        if right is None:
+            raise ValueError(f"{sample.name}: no right camera (stereo needs a reader that gives one: kitti-raw)")
+        depth, sources = sample.depth, sample.sources
+        if self.labels:
+            stereo = stereo_depth(sample.image, right.image, sample.camera, -float(right.source_from_target[0, 3]))
+            fill = ~np.isfinite(depth) & (stereo.confidence >= self.MIN_CONFIDENCE)
+            depth = np.where(fill, stereo.depth, depth).astype(np.float32)
+        if self.views:
+            sources = list(sources or []) + [right]
+        return replace(sample, depth=depth, sources=sources, right=None)
+
+    def load(self, name: str) -> Sample:
+        return self._signals(self.dataset.load(name))
+
+    def __iter__(self):
+        for sample in self.dataset:
+            yield self._signals(sample)
 
 
 def spec_name(spec: dict[str, Any]) -> str:
