@@ -132,3 +132,27 @@ def test_the_sample_bag_replays_without_read_errors(predictor):
     assert summary["frames_scored"] == 12 and summary["read_errors"] == []
     # its /odom carries the pitch alone, with no mounting of base_link: said once, as a note, not as damage
     assert "base_link" in summary["video_unavailable"]
+
+
+def test_a_corrupt_compressed_image_in_a_bag_is_a_skipped_frame_with_the_reason(tmp_path, world, predictor):
+    from gvdepth_ros.bags.io import BagWriter
+
+    path = tmp_path / "corrupt"
+    with BagWriter(path, "mcap") as bag:
+        for i, sample in enumerate(world):
+            stamp = sample.stamp_ns
+            if i == 1:  # a JPEG cut short in transit
+                T = bag._type
+                bag.write("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage", T(
+                    "sensor_msgs/msg/CompressedImage")(header=bag.header(stamp, "camera"), format="rgb8; jpeg compressed "
+                                                       "bgr8", data=np.frombuffer(b"\xff\xd8\xff\xe0 not a jpeg", np.uint8)),
+                          stamp)
+            else:
+                bag.compressed_image("/camera/image_raw/compressed", sample.image, "rgb8", stamp, "camera")
+            bag.camera_info("/camera/camera_info", sample.camera, stamp, "camera")
+    summary = Replay([path], predictor).run().summary()
+    assert summary["frames_total"] == 3 and summary["frames_skipped"] == 3  # no LiDAR: none scored, all counted
+    reasons = summary["skipped_reasons"]
+    assert sum(n for r, n in reasons.items() if "do not decode" in r) == 1, reasons
+    samples = BagSamples(path, lidar=False)
+    assert len(samples) == 2 and "do not decode" in samples.skipped[0][1]
