@@ -18,6 +18,8 @@ Suites (configs as data: a base config and, per variant, what changes):
   (runs/gvdepth_lite0_long_video/state.pt, or ``--init``) at a finishing learning rate, against what could give
   the fused ground back on another vehicle's camera (DDAD): a term on the fused depth's ground offset, and
   synthetic cameras mounted at other heights
+- ``stereo`` -> docs/results/stereo_probes.{md,json}: the same, from the long run's final state, with issue 29's
+  signals: the right camera as a view, SGM labels, both, and rotation homographies of the real frames
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -161,9 +163,10 @@ SUITES = {
                            "(obstacle_sigma 1): the vertical cue preferred on the ground, the focal cue on obstacles",
                            lambda c: with_losses(finishing(c), ground_sigma=1.0, obstacle_sigma=1.0)),
     }),
-    # issue 29: the new signals, each from the long run's state as the finish probes (their "continue" is the
-    # baseline: the same batches where a variant changes nothing else)
+    # issue 29: the new signals, each from the long run's state (its final step) as the finish probes were from step
+    # 4635; "continue" is the baseline, the same batches where a variant changes nothing else
     "stereo": (REPO / "configs" / "gvdepth_lite0_long_video.yaml", "stereo_probes", {
+        "continue": ("the long run's recipe continued (lr 5e-5 -> 1e-6): the baseline", lambda c: finishing(c)),
         "stereo_views": ("+ the right camera as a view (left-right view synthesis at the 0.53 m baseline, the video's "
                          "photometric terms), drive 0005 frames 0-89", lambda c: with_stereo(finishing(c), views=True)),
         "stereo_labels": ("+ SGM depth (left-right check, confidence >= 0.5) where the LiDAR is empty, as labels",

@@ -227,7 +227,7 @@ def adapt_card(report: dict[str, Any]) -> str:
         f"{report['steps']} of {report['steps_planned']} steps, {report['seconds'] / 60:.1f} min, beside the bundled "
         "recipe's synthetic frames, scored every "
         f"{report['evaluate_every']} steps on frames {r0}-{r1}, later than every frame it adapted on. "
-        + (f"**No step beat the input model there: it is kept, and no model.pt was written.**" if kept else
+        + ("**No step beat the input model there: it is kept, and no model.pt was written.**" if kept else
            f"Step {report['chosen_step']} beat the input model there and is `model.pt`. It inherits the bundled "
            "model's data, licence and σ/D gate (its card)."), "",
         f"A step replaces the input only where, on frames {r0}-{r1}, its photometric error is {MIN_PHOTOMETRIC_GAIN:.1%} "

@@ -155,7 +155,8 @@ class DepthPipeline:
         self._preview_pub = self.create_publisher(Image, "depth_preview", out_qos)
         self._scan_pub = self.create_publisher(LaserScan, SCAN_TOPIC, out_qos)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._outputs = [*self._depth_pubs.values(), self._depth_info_pub, self._points_pub, self._preview_pub, self._scan_pub, self._diag_pub]
+        self._outputs = [*self._depth_pubs.values(), self._depth_info_pub, self._points_pub, self._preview_pub,
+                         self._scan_pub, self._diag_pub]
         self._tf_pub = None
         self._scan_tf = "off"
         if s.publish_scan_tf:

@@ -1,7 +1,5 @@
 """Stereo (gvdepth_core/stereo.py) and the KITTI raw right camera: the warp at the baseline, SGM depth with its
 left-right check, image_03 as PNG and JPEG."""
-import math
-
 import cv2
 import numpy as np
 import pytest
