@@ -98,11 +98,8 @@ def _confident_ground(pred, camera):
     them ground: within 0.5% of it) and whose fusion trusts the vertical cue (σ_Y ≤ σ_F)."""
     import numpy as np
 
-    v = np.arange(camera.height, dtype=np.float64)[:, None]
-    c, s = np.cos(camera.pitch_rad), np.sin(camera.pitch_rad)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        below = (v - camera.cy) * c - camera.fy * s
-        analytic = np.where(below > 0, camera.fy * camera.height_m / below, np.nan) * np.ones((1, camera.width))
+    analytic = camera.ground_depth(np.arange(camera.height))[:, None] * np.ones((1, camera.width))
+    with np.errstate(invalid="ignore"):
         ground = (np.abs(pred.depth_vertical - analytic) <= 0.005 * analytic) & (pred.sigma_vertical <= pred.sigma_focal)
     rows, cols = np.nonzero(ground & np.isfinite(analytic))
     return rows, cols, analytic[rows, cols]

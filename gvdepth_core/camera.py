@@ -131,3 +131,17 @@ class Camera:
     @property
     def horizon_row(self) -> float:
         return self.cy + self.fy * math.tan(self.pitch_rad)
+
+    def ground_depth(self, rows: np.ndarray) -> np.ndarray:
+        """The analytic ground depth at image ``rows``, ``f_y h / ((v - c_y) cos θ - f_y sin θ)``, NaN at and above
+        the horizon: :func:`geometry.ground_depth` in numpy, for the inference path."""
+        below = (np.asarray(rows, np.float64) - self.cy) * math.cos(self.pitch_rad) - self.fy * math.sin(self.pitch_rad)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(below > 0, self.fy * self.height_m / below, np.nan)
+
+    def angle_below_horizon(self, rows: np.ndarray) -> np.ndarray:
+        """Angle (rad) of the ray through image ``rows`` below the horizon: :func:`geometry.angle_below_horizon` in
+        numpy."""
+        y = (np.asarray(rows, np.float64) - self.cy) / self.fy
+        c, s = math.cos(self.pitch_rad), math.sin(self.pitch_rad)
+        return np.arctan2(y * c - s, np.maximum(c + y * s, 1e-6))

@@ -21,11 +21,9 @@ ANGLE_STEP_DEG = 0.25
 
 
 def angle_below_horizon(v: np.ndarray, camera: Camera) -> np.ndarray:
-    """Angle (degrees) of the ray through image row ``v`` below the horizon: :func:`geometry.angle_below_horizon` in
-    numpy (a test holds them equal), so that a checkpoint's prior reads without torch."""
-    y = (np.asarray(v, np.float64) - camera.cy) / camera.fy
-    c, s = np.cos(camera.pitch_rad), np.sin(camera.pitch_rad)
-    return np.degrees(np.arctan2(y * c - s, np.maximum(c + y * s, 1e-6)))
+    """Angle (degrees) of the ray through image row ``v`` below the horizon (:meth:`Camera.angle_below_horizon`,
+    torch-free, so that a checkpoint's prior reads without torch)."""
+    return np.degrees(camera.angle_below_horizon(v))
 
 
 @dataclass

@@ -287,3 +287,23 @@ def test_camera_backproject_in_numpy_is_geometry_backproject():
     np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-5)
     with pytest.raises(CameraError, match="62x19"):
         cam.backproject(depth[:, :-1])
+
+
+@pytest.mark.parametrize("pitch_deg", [-3.0, 0.0, 2.5])
+def test_the_cameras_numpy_ground_depth_and_ray_angle_equal_the_torch_formulas(pitch_deg):
+    """Camera.ground_depth and Camera.angle_below_horizon serve the torch-free inference path (adapt's ground check,
+    the layout prior); they are geometry's formulas."""
+    import math
+
+    from gvdepth_core import geometry
+
+    camera = Camera(700.0, 710.0, 600.0, 180.0, 1242, 375, 1.6, math.radians(pitch_deg))
+    rows = np.arange(375, dtype=np.float64)
+    cam = camera.tensor(torch.float64)[None]
+    torch_depth = geometry.ground_depth(torch.from_numpy(rows), cam).numpy().reshape(-1)
+    numpy_depth = camera.ground_depth(rows)
+    finite = np.isfinite(torch_depth) & (torch_depth > 0)
+    np.testing.assert_allclose(numpy_depth[finite], torch_depth[finite], rtol=1e-9)  # 1500 km at the horizon
+    assert np.isnan(numpy_depth[~finite]).all()
+    torch_angle = geometry.angle_below_horizon(torch.from_numpy(rows), cam).numpy().reshape(-1)
+    np.testing.assert_allclose(camera.angle_below_horizon(rows), torch_angle, atol=1e-12)
