@@ -57,3 +57,11 @@ def mounting_from_transform(ground_from_camera: np.ndarray) -> tuple[float, floa
     pitch = math.asin(max(-1.0, min(1.0, float(up[2]))))
     roll = math.atan2(float(-up[0]), float(-up[1]))
     return float(transform[2, 3]), pitch, roll
+
+
+def axis_rotation(axis: str, angle_rad: float) -> np.ndarray:
+    """3x3 right-handed rotation by ``angle_rad`` about the frame's ``x``, ``y`` or ``z`` axis."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return {"x": np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]),
+            "y": np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]),
+            "z": np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])}[axis]

@@ -93,11 +93,10 @@ def camera_rotation(pitch_change_rad: float, roll_rad: float = 0.0) -> np.ndarra
     """3x3: old optical-frame points to the optical frame of the same camera pitched up by ``pitch_change_rad`` (the
     sign of camera_pitch: the ground normal ``[0, -cos θ, sin θ]`` becomes that of θ + change) and then rolled by
     ``roll_rad`` about its optical axis (REP-103, positive lifts the camera's left side)."""
-    c, s = np.cos(-pitch_change_rad), np.sin(-pitch_change_rad)
-    pitch = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-    c, s = np.cos(roll_rad), np.sin(roll_rad)
-    roll = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # the image turns against the camera
-    return roll @ pitch
+    from ..transforms import axis_rotation
+
+    # points turn against the camera: its pitch up is -δ about x, its roll -φ about the optical axis (z)
+    return axis_rotation("z", -roll_rad) @ axis_rotation("x", -pitch_change_rad)
 
 
 def rotated_view(sample: Sample, pitch_change_rad: float, roll_rad: float = 0.0) -> Sample:

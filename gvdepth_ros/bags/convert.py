@@ -86,12 +86,11 @@ ROBOT_FRAMES = ("base_footprint", "base_link", "camera_link", "camera_optical_fr
 def robot_mounting(height_m: float, pitch_rad: float, roll_rad: float = 0.0, forward_m: float = 1.2) -> np.ndarray:
     """``T_footprint_optical``: a camera ``forward_m`` ahead of base_footprint (on the ground, z up), ``height_m`` above
     it, looking ``pitch_rad`` down (negative) and rolled ``roll_rad`` (REP-103, about forward), optical frame."""
-    c, s = np.cos(-pitch_rad), np.sin(-pitch_rad)
-    pitch = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # about y (left): positive is nose down
-    c, s = np.cos(roll_rad), np.sin(roll_rad)
-    roll = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    from gvdepth_core.transforms import axis_rotation
+
     out = np.eye(4)
-    out[:3, :3] = pitch @ roll @ np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # link (x fwd) <- optical (z fwd)
+    # about y (left) positive is nose down; then the roll about forward; then the link (x fwd) <- optical (z fwd)
+    out[:3, :3] = axis_rotation("y", -pitch_rad) @ axis_rotation("x", roll_rad) @ LINK_FROM_OPTICAL[:3, :3]
     out[:3, 3] = [forward_m, 0.0, height_m]
     return out
 
