@@ -23,7 +23,8 @@ both models trained on, marked train:):
 - train:kitti_raw_0-54, train:kitti_object, train:kitti_city_0-89: the training frames (the fit, not accuracy)
 
 On sets with ego-motion (the city drive's OXTS) also the photometric error of view synthesis (whole image and
-above the LiDAR's top row) and the TAE; on every real set the obstacle scan of the published (gated) depth against
+above the LiDAR's top row) and the TAE; on sets with a right camera (the city drive) each cue against SGM stereo
+depth where the LiDAR is empty (above its top row, and every pixel without a return); on every real set the obstacle scan of the published (gated) depth against
 the LiDAR's (range A.Rel, missed and phantom bearings).
 """
 from __future__ import annotations
@@ -47,6 +48,7 @@ from gvdepth_core.layout_prior import LayoutPrior
 from gvdepth_core.training.data import fit_layout_prior
 from gvdepth_core.predictor import Predictor
 from gvdepth_core.sky import RealSkyCheck, SkyCheck
+from gvdepth_core.stereo import StereoCheck
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
@@ -66,6 +68,8 @@ class ValidationSet:
     path: Path | None = None
     #: frames the models trained on: scored for the training fit, never counted as accuracy
     training: bool = False
+    #: the frames have a rectified right camera: scored against SGM depth where the LiDAR is empty
+    stereo: bool = False
 
 
 def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
@@ -78,7 +82,7 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
         ValidationSet("kitti_raw_later", "KITTI raw drive, frames 60-76 (later than every training frame)", True,
                       lambda: FrameRange(KittiRaw(DRIVE), 60, 76), DRIVE),
         ValidationSet("kitti_city_later", "KITTI raw city drive 0005, frames 90-109 (later than every training frame)",
-                      True, lambda: FrameRange(KittiRaw(CITY), 90, 109), CITY),
+                      True, lambda: FrameRange(KittiRaw(CITY, right=True), 90, 109), CITY, stereo=True),
         ValidationSet("kitti_depth_gt", "KITTI depth GT, 3 frames of other drives", True,
                       lambda: KittiDepth(SHARED / "kitti_depth_gt"), SHARED / "kitti_depth_gt"),
         ValidationSet("ddad_scene_01", "DDAD-format scene_01, 3 frames, h 1.459 m / θ -0.519° (zero-shot)", True,
@@ -93,8 +97,8 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
              ValidationSet("train:kitti_object", "training frames: the 12 kitti_object frames", True,
                            lambda: KittiObject(SHARED / "kitti_object"), SHARED / "kitti_object", training=True),
              ValidationSet("train:kitti_city_0-89", "training frames of a model trained on the city drive: frames "
-                           "0-89 (v2 never saw them)", True, lambda: FrameRange(KittiRaw(CITY), 0, 89), CITY,
-                           training=True)]
+                           "0-89 (v2 never saw them)", True, lambda: FrameRange(KittiRaw(CITY, right=True), 0, 89), CITY,
+                           training=True, stereo=True)]
     return [s for s in sets if s.path is None or s.path.exists()]
 
 
@@ -109,6 +113,8 @@ def cue_row(summary: dict[str, Any]) -> dict[str, Any]:
 
 
 _PRIORS: dict[Path, LayoutPrior] = {}
+#: per set, the SGM depth of its frames (the same for every model and height)
+_STEREO: dict[str, dict] = {}
 
 
 def layout_prior(checkpoint: Path) -> LayoutPrior:
@@ -128,11 +134,14 @@ def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, data
     predictor.layout_prior = layout_prior(checkpoint)
     sky = RealSkyCheck() if vset.real else SkyCheck()
     scans = ScanCheck(predictor.recommended_gate)
+    stereo = StereoCheck(cache=_STEREO.setdefault(vset.name, {})) if vset.stereo else None
 
     def on_frame(sample, pred, mask):
         sky(sample, pred, mask)
         if vset.real:
             scans(sample, pred, mask)
+        if stereo is not None:
+            stereo(sample, pred, mask)
     start = time.perf_counter()
     summary, _ = evaluate(predictor, dataset, on_frame=on_frame)
     fused = summary["uncertainty"].get("fused", {})
@@ -142,6 +151,7 @@ def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, data
             **cue_row(summary), "regions": regions,
             "sky": {k: v for k, v in sky.summary().items() if k != "per_frame"}, "gate": fused.get("gate", []),
             "video": summary.get("video", {}), "scan": scans.tally.summary(),
+            "stereo": stereo.summary() if stereo is not None else None,
             "out_of_band": predictor.out_of_band, "seconds": time.perf_counter() - start}
 
 
@@ -214,6 +224,11 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
         if r and r.get("scan"):
             add(f"obstacle scan: near bearings missed, {name}", f"{r['scan']['missed_share']:.1%}", "≤ 10%",
                 r["scan"]["missed_share"] <= 0.10)
+    city = at.get(("kitti_city_later", default_height))
+    if city and city.get("stereo"):  # issue 29: where no return supervises
+        above = city["stereo"]["above_lidar"]["fused"]["abs_rel"]
+        add("above the LiDAR's top row against stereo depth, kitti_city_later (fused A.Rel)", f"{above:.3f}", "≤ 0.25",
+            above <= 0.25)
     later = at.get(("kitti_raw_later", default_height))
     if later:
         add("kitti_raw_later (frames 60-76) fused, δ1", f"{later['fused']['abs_rel']:.3f}, {later['fused']['a1']:.3f}",
@@ -378,18 +393,25 @@ def markdown(report: dict[str, Any]) -> str:
                 preferred = r["regions"].get("vertical_preferred") or {}
                 believed = " / ".join(f"{preferred[k]:.0%}" if k in preferred else "-" for k in ("ground", "obstacles"))
                 lines.append(f"| {r['set']} | {r['height']} | {ground} | {obstacles} | {near} | {sky} | {believed} |")
-        extra = [r for r in real if r["height"] == str(report["default_height"]) and (r.get("video") or r.get("scan"))]
+        extra = [r for r in real if r["height"] == str(report["default_height"])
+                 and (r.get("video") or r.get("scan") or r.get("stereo"))]
         if extra:
             lines += ["", "On video and as a scan, at the default height: the photometric error (minimum reprojection, "
                       "0.85 (1 - SSIM) / 2 + 0.15 L1, of the neighbouring frames warped by the OXTS ego-motion; whole "
                       "image and above the LiDAR's top row, where no return supervises), the TAE (each depth map warped "
                       "into the next, A.Rel, both ways), and the obstacle scan of the published depth (the model's gate) "
-                      "against the LiDAR's on bearings with an obstacle nearer than 20 m.", "",
-                      "| set | photometric, all | photometric, above LiDAR | TAE | scan bearings | scan range A.Rel | "
-                      "missed | phantoms |", "|---|---|---|---|---|---|---|---|"]
+                      "against the LiDAR's on bearings with an obstacle nearer than 20 m. Against stereo: A.Rel against "
+                      "SGM depth of the rectified pair (left-right check, confidence ≥ 0.5, 3-40 m, not sky-blue) above "
+                      "the LiDAR's top row (fused / focal / vertical) and on every pixel without a return (fused).", "",
+                      "| set | photometric, all | photometric, above LiDAR | TAE | against stereo, above LiDAR | "
+                      "against stereo, no LiDAR | scan bearings | scan range A.Rel | missed | phantoms |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
             for r in extra:
                 v, sc = r.get("video") or {}, r.get("scan") or {}
                 cells = [f"{v[k]:.4f}" if k in v else "-" for k in ("photometric", "photometric_above_lidar", "tae")]
+                st = r.get("stereo") or {}
+                cells += [" / ".join(f"{st['above_lidar'][c]['abs_rel']:.3f}" for c in ("fused", "focal", "vertical"))
+                          if st else "-", f"{st['no_lidar']['fused']['abs_rel']:.3f}" if st else "-"]
                 cells += [str(sc.get("near_bearings", "-")), f"{sc['abs_rel']:.3f}" if sc else "-",
                           f"{sc['missed_share']:.1%}" if sc else "-", f"{sc['phantom_share']:.1%}" if sc else "-"]
                 lines.append(f"| {r['set']} | " + " | ".join(cells) + " |")

@@ -47,6 +47,11 @@ MIN_PHOTOMETRIC_GAIN = 0.005
 MAX_TAE_RISE = 0.02
 #: ... and its fused depth on the input model's confident ground at most this much further (A.Rel) from h/θ's ground
 MAX_GROUND_RISE = 0.005
+#: with a right camera the metric check is SGM stereo depth: a candidate's A.Rel against it at least this much lower
+#: (relative), in place of the photometric gain ...
+MIN_STEREO_GAIN = 0.01
+#: ... with its photometric error at most this much higher (relative)
+MAX_PHOTOMETRIC_RISE = 0.01
 
 
 def adapt_steps(frames: int) -> int:
@@ -58,27 +63,37 @@ class SelectionSet:
     """The held-out frames a candidate is chosen on, without a LiDAR: the photometric error and TAE of its fused
     depth, and how far its fused depth lies from the analytic ground (h and θ) on the pixels the *input* model's
     vertical cue calls ground and its fusion trusts there (σ_Y ≤ σ_F): a fixed set of pixels, so that a model that
-    keeps the photometric error but bends the road away from the plane that makes it metric is seen."""
+    keeps the photometric error but bends the road away from the plane that makes it metric is seen. With
+    ``stereo`` (the frames carry a right camera) also the fused depth against SGM stereo depth
+    (:class:`~gvdepth_core.stereo.StereoCheck`, every textured pixel): a metric check without a LiDAR."""
 
-    def __init__(self, dataset: DepthDataset):
+    def __init__(self, dataset: DepthDataset, stereo: bool = False):
         from .data.base import with_neighbours
 
         self.dataset = dataset
         self.samples = list(with_neighbours(dataset))
         self.ground: list = []  # per frame: (rows, cols, analytic depth) of the input model's confident ground
+        self.stereo_cache: dict | None = {} if stereo else None  # SGM once per frame, for every candidate
+        if stereo and not any(s.right is not None for s in self.samples):
+            raise AdaptError("stereo: the held-out frames have no right image (is the right camera's topic right?)")
 
     def score(self, model, threads: int = 2) -> dict[str, Any]:
-        """``model`` (a GVDepthModel or checkpoint path) on the frames: photometric, TAE, ground (A.Rel), frames."""
+        """``model`` (a GVDepthModel or checkpoint path) on the frames: photometric, TAE, ground (A.Rel), stereo
+        (A.Rel, None without a right camera), frames."""
         import numpy as np
 
         from .predictor import Predictor
+        from .stereo import StereoCheck
         from .video_metrics import SequenceScorer, video_summary
 
         predictor = Predictor(model, threads=threads, warn=lambda _: None)
         sequence, per_frame, errors = SequenceScorer(), [], []
+        stereo = StereoCheck(cache=self.stereo_cache) if self.stereo_cache is not None else None
         first = not self.ground
         for i, sample in enumerate(self.samples):
             pred = predictor.predict(sample.image, sample.camera, "rgb8")
+            if stereo is not None:
+                stereo(sample, pred, None)
             if sample.sources:
                 per_frame.append({"video": sequence.score(sample, pred.depth)})
             if first:
@@ -90,7 +105,8 @@ class SelectionSet:
         video = video_summary(per_frame)
         ground = float(np.concatenate(errors).mean()) if errors else float("nan")
         return {"photometric": video.get("photometric"), "tae": video.get("tae"), "ground": ground,
-                "ground_pixels": int(sum(len(g[0]) for g in self.ground)), "frames": len(self.samples)}
+                "ground_pixels": int(sum(len(g[0]) for g in self.ground)), "frames": len(self.samples),
+                "stereo": stereo.summary()["no_lidar"]["fused"]["abs_rel"] if stereo is not None else None}
 
 
 def _confident_ground(pred, camera):
@@ -115,7 +131,17 @@ def beats(candidate: dict[str, Any], reference: dict[str, Any]) -> tuple[bool, s
     if not (finite(candidate.get("photometric")) and finite(reference.get("photometric"))):
         return False, "no photometric error on the held-out frames"
     gain = 1.0 - candidate["photometric"] / reference["photometric"]
-    if gain < MIN_PHOTOMETRIC_GAIN:
+    metric = "photometric"
+    if finite(candidate.get("stereo")) and finite(reference.get("stereo")):  # a right camera: the metric check
+        metric = "stereo"
+        stereo_gain = 1.0 - candidate["stereo"] / reference["stereo"]
+        if stereo_gain < MIN_STEREO_GAIN:
+            return False, f"stereo A.Rel {candidate['stereo']:.4f} vs {reference['stereo']:.4f} ({stereo_gain:+.1%}: " \
+                          f"under {MIN_STEREO_GAIN:.0%} better)"
+        if -gain > MAX_PHOTOMETRIC_RISE:
+            return False, f"photometric {candidate['photometric']:.4f} vs {reference['photometric']:.4f} " \
+                          f"(more than {MAX_PHOTOMETRIC_RISE:.0%} worse)"
+    elif gain < MIN_PHOTOMETRIC_GAIN:
         return False, f"photometric {candidate['photometric']:.4f} vs {reference['photometric']:.4f} ({gain:+.1%}: " \
                       f"under {MIN_PHOTOMETRIC_GAIN:.1%} better)"
     if finite(reference.get("tae")) and finite(candidate.get("tae")) and \
@@ -124,19 +150,30 @@ def beats(candidate: dict[str, Any], reference: dict[str, Any]) -> tuple[bool, s
     if finite(reference.get("ground")) and finite(candidate.get("ground")) and \
             candidate["ground"] > reference["ground"] + MAX_GROUND_RISE:
         return False, f"ground {candidate['ground']:.4f} vs {reference['ground']:.4f} (further from h/θ's ground)"
+    if metric == "stereo":
+        return True, f"stereo A.Rel {stereo_gain:+.1%} better, photometric {gain:+.1%}, TAE and ground kept"
     return True, f"photometric {gain:+.1%} better, TAE and ground kept"
+
+
+def selection_key(scores: dict[str, Any]) -> float:
+    """What the best of the candidates that beat the input is chosen by: A.Rel against stereo where there is a
+    right camera, else the photometric error."""
+    return scores["stereo"] if scores.get("stereo") is not None else scores["photometric"]
 
 
 def adapt(video: dict[str, Any], count: int, out_dir: str | Path, steps: int | None = None,
           share: float = ADAPT_SHARE, progress: bool = True, evaluate_every: int | None = None, patience: int = 3,
-          lidar: dict[str, Any] | None = None) -> AdaptResult:
+          lidar: dict[str, Any] | None = None, stereo: bool = False) -> AdaptResult:
     """Adapt on the first ``share`` of the ``count`` frames of the data entry ``video`` (a camera-only source with
     ego-motion, e.g. ``{format: bag, paths: [...], lidar: false}``), choosing on the rest: every ``evaluate_every``
     steps the model is scored on the held-out frames (:class:`SelectionSet`), the best that :func:`beats` the input
     model is kept, and the run stops after ``patience`` evaluations without a better one. ``steps`` defaults to
     :func:`adapt_steps` of the frames adapted on. Writes ``out_dir/model.pt`` (the chosen model, with its INT8
     calibration) only where one beat the input; ``adapt.json`` and ``MODEL_CARD.md`` either way (``kept_input``).
-    ``lidar``: the same frames with their LiDAR (a data entry), scored before and after on both parts."""
+    ``lidar``: the same frames with their LiDAR (a data entry), scored before and after on both parts. ``stereo``:
+    ``video`` names a right camera (a rectified stereo partner): it adapts with the right image as a view and SGM
+    depth as labels (:class:`~gvdepth_core.training.data.StereoSignals`) and chooses by the held-out frames' A.Rel
+    against SGM depth."""
     from .checkpoint import bundled_checkpoint, save_checkpoint
     from .training import adapt_config, bundled_recipe, build_dataset, train
 
@@ -147,7 +184,7 @@ def adapt(video: dict[str, Any], count: int, out_dir: str | Path, steps: int | N
     steps = steps or adapt_steps(a1 - a0 + 1)
     evaluate_every = evaluate_every or max(5, steps // 8)
     entry = {**video, "video": [-1, 1]}
-    selection = SelectionSet(build_dataset({**entry, "frames": [r0, r1]}))
+    selection = SelectionSet(build_dataset({**entry, "frames": [r0, r1]}), stereo=stereo)
     started = time.monotonic()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -158,14 +195,15 @@ def adapt(video: dict[str, Any], count: int, out_dir: str | Path, steps: int | N
     def choose(step: int, model) -> bool:
         scores = selection.score(model)
         better, why = beats(scores, before)
-        if better and (not best or scores["photometric"] < best["photometric"]):
+        if better and (not best or selection_key(scores) < selection_key(best)):
             save_checkpoint(out / "best.pt", model, extra={"step": step, "adapted_from": str(bundled)})
             best.update(scores, step=step)
         history.append({"step": step, **scores, "beats_input": better, "why": why})
         since_best = sum(1 for h in history if h["step"] > best.get("step", 0))
         return since_best < patience
 
-    cfg = adapt_config(bundled_recipe(), {**entry, "frames": [a0, a1]}, steps, str(out))
+    signals = {"stereo": {"views": True, "labels": True}} if stereo else {}
+    cfg = adapt_config(bundled_recipe(), {**entry, **signals, "frames": [a0, a1]}, steps, str(out))
     result = train(cfg, progress=progress, on_evaluation=choose, evaluate_every=evaluate_every)
     chosen = None
     if best:
@@ -179,7 +217,7 @@ def adapt(video: dict[str, Any], count: int, out_dir: str | Path, steps: int | N
               "adapted_frames": [a0, a1], "report_frames": [r0, r1], "steps": result.step, "steps_planned": steps,
               "evaluate_every": evaluate_every, "init": str(bundled), "ego_motion": selection.dataset.ego_motion().source,
               "before": before, "after": {k: best[k] for k in before} if best else before,
-              "kept_input": not best, "chosen_step": best.get("step"), "history": history,
+              "kept_input": not best, "chosen_step": best.get("step"), "history": history, "stereo": stereo,
               "model": str(chosen) if chosen else None,
               "int8_calibration": str(calibration) if chosen else None,
               "seconds": time.monotonic() - started, "last_losses": result.last_losses}
@@ -234,10 +272,16 @@ def adapt_card(report: dict[str, Any]) -> str:
         "| on the held-out frames | input | " + ("input (kept)" if kept else "chosen") + " |", "|---|---|---|",
         row("photometric", "photometric error (0.85 (1 - SSIM) / 2 + 0.15 L1, the minimum over the neighbours)"),
         row("tae", "TAE (consecutive depth maps warped by the ego-motion, A.Rel)"),
-        row("ground", "fused depth against h/θ on confident ground (A.Rel)"), "",
-        "| step | photometric | TAE | ground | beats the input |", "|---|---|---|---|---|"]
+        row("ground", "fused depth against h/θ on confident ground (A.Rel)")]
+    if report.get("stereo"):
+        lines += [row("stereo", "fused depth against SGM stereo depth of the right camera (A.Rel)"), "",
+                  f"With the right camera the metric check is SGM stereo depth: a step must bring its A.Rel "
+                  f"{MIN_STEREO_GAIN:.0%} lower or more (in place of the photometric gain), with the photometric error "
+                  f"at most {MAX_PHOTOMETRIC_RISE:.0%} higher; it adapted with the right image as a view and SGM depth "
+                  "as labels."]
+    lines += ["", "| step | photometric | TAE | ground | stereo | beats the input |", "|---|---|---|---|---|---|"]
     lines += [f"| {h['step']} | {cell(h['photometric'])} | {cell(h['tae'])} | {cell(h['ground'])} | "
-              f"{'yes' if h['beats_input'] else 'no: ' + h['why']} |" for h in report["history"]]
+              f"{cell(h.get('stereo'))} | {'yes' if h['beats_input'] else 'no: ' + h['why']} |" for h in report["history"]]
     if report.get("lidar"):
         lines += ["", "With the recording's LiDAR (fused A.Rel, all / near obstacles):", "",
                   "| frames | input | " + ("input (kept)" if kept else "chosen") + " |", "|---|---|---|"]

@@ -10,10 +10,12 @@ and a pixel at depth ``z`` appears ``f_x b / z`` pixels further left in the righ
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from .camera import Camera
+from .scoring import CUES
 
 #: where SGM depth is kept as a label (m): nearer, the disparity range runs out; farther, a pixel of disparity is
 #: more than 10% of the depth (KITTI: f b = 389 px m; at 40 m, 9.7 px of disparity)
@@ -112,3 +114,69 @@ def stereo_depth(left_rgb: np.ndarray, right_rgb: np.ndarray, camera: Camera, ba
         difference = np.abs(d_right[rows, target] - d_left)
         confidence = np.clip(1.0 - difference / max_difference_px, 0.0, 1.0) * np.clip(1.0 - depth / (2 * far), 0, 1)
     return StereoDepth(depth, np.where(keep, confidence, 0.0).astype(np.float32))
+
+
+def sample_stereo_depth(sample) -> StereoDepth:
+    """:func:`stereo_depth` of a sample with a rectified right camera (``Sample.right``, at the baseline its
+    ``source_from_target`` gives)."""
+    if sample.right is None:
+        raise ValueError(f"{sample.name}: no right camera (stereo needs a reader that gives one: kitti-raw)")
+    return stereo_depth(sample.image, sample.right.image, sample.camera, -float(sample.right.source_from_target[0, 3]))
+
+
+class StereoCheck:
+    """Each cue's depth against SGM stereo depth where no LiDAR return supervises: above the scan's top row (walls,
+    trees, far cars; ``above_lidar``) and on every pixel without a return (``no_lidar``), A.Rel pooled over pixels.
+    Stereo pixels below ``min_confidence`` and sky-blue ones (SGM matches haze at 3-40 m) are left out; frames without
+    a right camera are counted, not scored. ``cache`` (name -> StereoDepth) shares the matching between models.
+    Use as ``evaluate(on_frame=...)``."""
+
+    REGIONS = ("above_lidar", "no_lidar")
+
+    def __init__(self, min_confidence: float = 0.5, cache: dict[str, StereoDepth] | None = None):
+        self.min_confidence = min_confidence
+        self.cache = {} if cache is None else cache
+        self.frames = self.without_right = 0
+        self.sums = {(region, cue): 0.0 for region in self.REGIONS for cue in CUES}
+        self.pixels = dict.fromkeys(self.REGIONS, 0)
+        self.scored = {(region, cue): 0 for region in self.REGIONS for cue in CUES}
+
+    def regions(self, sample) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per region, its pixels and their stereo depth."""
+        from .sky import blue_pixels, scan_top_row
+
+        if sample.name not in self.cache:
+            self.cache[sample.name] = sample_stereo_depth(sample)
+        stereo = self.cache[sample.name]
+        returned = np.isfinite(sample.depth) & (sample.depth > 0)
+        usable = stereo.valid & (stereo.confidence >= self.min_confidence) & ~blue_pixels(sample.image) & ~returned
+        above = usable.copy()
+        if returned.any():
+            above[int(np.floor(scan_top_row(returned))):] = False
+        return {"above_lidar": (above, stereo.depth), "no_lidar": (usable, stereo.depth)}
+
+    def __call__(self, sample, pred, mask) -> None:
+        if sample.right is None:
+            self.without_right += 1
+            return
+        self.frames += 1
+        for region, (pixels, reference) in self.regions(sample).items():
+            self.pixels[region] += int(pixels.sum())
+            for cue, attr in CUES.items():
+                values = getattr(pred, attr)[pixels]
+                finite = np.isfinite(values)  # beyond max_depth is NaN: not scored, counted by scored/pixels
+                truth = reference[pixels][finite]
+                self.sums[region, cue] += float(np.sum(np.abs(values[finite] - truth) / truth))
+                self.scored[region, cue] += int(finite.sum())
+
+    def summary(self) -> dict[str, Any]:
+        """Per region: pixels, and per cue A.Rel and the share of the region's pixels it gave a depth."""
+        out: dict[str, Any] = {"frames": self.frames, "frames_without_right_camera": self.without_right}
+        for region in self.REGIONS:
+            row: dict[str, Any] = {"pixels": self.pixels[region]}
+            for cue in CUES:
+                n = self.scored[region, cue]
+                row[cue] = {"abs_rel": self.sums[region, cue] / n if n else float("nan"),
+                            "answered": n / self.pixels[region] if self.pixels[region] else float("nan")}
+            out[region] = row
+        return out

@@ -436,11 +436,23 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     from .bags.egomotion import TF_TOPIC
     from .bags.frames import BagError
 
+    from .bags.frames import stereo_partner
+
     spec = {**bag_spec(args.bags, _settings(args), args.frames), "lidar": False, "odom_topic": args.odom_topic,
             "image_topic": args.image_topic, "camera_info_topic": args.camera_info_topic}
     try:
         frames = build_dataset(spec)
         track = frames.ego_motion()
+        reader = getattr(frames, "dataset", frames)
+        right = None
+        if not args.no_stereo:  # a right camera where the bag has one: named, or the image topic whose CameraInfo pairs
+            right = args.right_image_topic or stereo_partner(reader.paths, reader.topics, reader.image_topic,
+                                                             reader.info_topic)
+        if right:
+            spec.update(right_image_topic=right, right_camera_info_topic=args.right_camera_info_topic)
+            build_dataset(spec)  # the pair checked before any training
+            print(f"stereo: {right} as the right camera (SGM labels and left-right view synthesis; chosen by A.Rel "
+                  "against SGM depth on the held-out frames)")
     except (BagError, EgoMotionError) as err:
         raise SystemExit(f"gvdepth adapt: {err}") from err
     if track is None:
@@ -454,7 +466,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     with_lidar = any(t.replace("/msg/", "/") == TYPES["lidar"].replace("/msg/", "/") for t in topics.values())
     try:
         result = adapt(spec, len(frames), args.out_dir, steps=args.steps, share=args.adapt_share,
-                       lidar={**spec, "lidar": True} if with_lidar else None)
+                       lidar={**spec, "lidar": True} if with_lidar else None, stereo=bool(right))
     except AdaptError as err:
         raise SystemExit(f"gvdepth adapt: {err}") from err
     report = result.report
@@ -464,7 +476,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
           + ("kept input" if report["kept_input"] else f"step {report['chosen_step']}") + ": "
           f"photometric {before.get('photometric') or nan:.4f} -> {after.get('photometric') or nan:.4f}, "
           f"TAE {before.get('tae') or nan:.4f} -> {after.get('tae') or nan:.4f}, "
-          f"ground {before.get('ground') or nan:.4f} -> {after.get('ground') or nan:.4f}")
+          f"ground {before.get('ground') or nan:.4f} -> {after.get('ground') or nan:.4f}"
+          + (f", stereo A.Rel {before['stereo']:.4f} -> {after['stereo']:.4f}" if before.get("stereo") is not None else ""))
     for part, values in (report.get("lidar") or {}).items():
         print(f"  LiDAR, {part} frames: fused A.Rel {values['before']['abs_rel']:.4f} -> {values['after']['abs_rel']:.4f}")
     print(f"card: {result.card}")
@@ -557,7 +570,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    dataset = frame_range(open_dataset(args.source), args.frames)
+    dataset = frame_range(open_dataset(args.source, right=args.stereo), args.frames)
     track, mount = None, None
     if args.tf:
         track = dataset.ego_motion()
@@ -736,6 +749,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "as image_transport's compressed plugin records them (default: %(default)s)")
     p.add_argument("--tf", action="store_true", help="write the dataset's ego-motion (KITTI raw: OXTS) as /tf "
                                                      "odom -> base_link, with base_link -> camera on /tf_static")
+    p.add_argument("--stereo", action="store_true", help="write the right camera of the rectified pair too (KITTI raw: "
+                                                         "image_03) on /camera_right/image_raw with its CameraInfo")
     p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("train", help="train a model from a YAML config", epilog=f"example: {EXAMPLES['train']}")
@@ -770,6 +785,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--odom-topic", help="nav_msgs/Odometry for the ego-motion (default: the bag's /tf)")
     p.add_argument("--image-topic")
     p.add_argument("--camera-info-topic")
+    p.add_argument("--right-image-topic", help="the right camera of a rectified stereo pair (default: the bag's other "
+                                               "image topic whose CameraInfo's P makes a pair with the image topic's)")
+    p.add_argument("--right-camera-info-topic", help="its CameraInfo (default: the one beside it)")
+    p.add_argument("--no-stereo", action="store_true", help="leave a right camera out")
     p.add_argument("--frames", metavar="FIRST:LAST", help="use these frames only")
     p.add_argument("--steps", type=int, help="adaptation steps (default: 6 per frame adapted on, 60 to 400; ~3 s each "
                                               "here); the run stops early once the held-out frames stop improving")

@@ -134,12 +134,14 @@ def array_to_image_fields(array: np.ndarray, encoding: str, *, copy: bool = True
             "step": array.shape[1] * channels * array.itemsize, "data": _message_data(array, copy)}
 
 
-def camera_info_fields(camera: Camera) -> dict[str, Any]:
+def camera_info_fields(camera: Camera, baseline_m: float = 0.0) -> dict[str, Any]:
     """Camera -> the fields of a rectified, undistorted sensor_msgs/CameraInfo (without header); the
-    inverse of :func:`camera_from_camera_info`. Matrices are float64 arrays, as rosbags needs."""
+    inverse of :func:`camera_from_camera_info`. Matrices are float64 arrays, as rosbags needs. ``baseline_m``: the
+    right camera of a rectified pair, ``P[0, 3] = -f_x B``."""
     return {"width": camera.width, "height": camera.height, "distortion_model": "plumb_bob", "d": np.zeros(5),
             "k": camera.K.reshape(-1).astype(np.float64), "r": np.eye(3).reshape(-1),
-            "p": np.array([camera.fx, 0, camera.cx, 0, 0, camera.fy, camera.cy, 0, 0, 0, 1, 0], np.float64)}
+            "p": np.array([camera.fx, 0, camera.cx, -camera.fx * baseline_m, 0, camera.fy, camera.cy, 0, 0, 0, 1, 0],
+                          np.float64)}
 
 
 def camera_from_camera_info(msg: Any, *, height_m: float, pitch_rad: float, use_projection: bool = False) -> Camera:
@@ -180,11 +182,39 @@ class UnsupportedLens(InputError):
     pinhole."""
 
 
+def info_matrix(msg: Any, name: str) -> Any:
+    """A CameraInfo's ``d``, ``k``, ``r`` or ``p`` as stored (rosbag1 messages spell them D, K, R, P); None if absent."""
+    return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper(), None)
+
+
+class NotAStereoPair(InputError):
+    """Two CameraInfos that are not the left and right camera of one rectified pair."""
+
+
+def stereo_baseline_m(left_info: Any, right_info: Any) -> float:
+    """The baseline (m) of a rectified stereo pair from its CameraInfos' projections: both P share one rectified
+    camera and the right one's ``P[0, 3] = -f_x B`` (the left's is 0, or its own offset), as ROS's stereo
+    calibration writes them. Raises :class:`NotAStereoPair` where the two P are not one rectified camera or the
+    right camera is not to the right of the left."""
+    p = [np.asarray(info_matrix(info, "p"), np.float64).reshape(-1) for info in (left_info, right_info)]
+    if any(x.size != 12 or not np.isfinite(x).all() for x in p):
+        raise NotAStereoPair("a stereo CameraInfo has no usable P (3x4)")
+    left, right = (x.reshape(3, 4) for x in p)
+    if not np.allclose(left[:, :3], right[:, :3], rtol=1e-3, atol=1e-3) or abs(left[1, 3] - right[1, 3]) > 1e-3 * left[1, 1]:
+        raise NotAStereoPair("the left and right CameraInfo's P are not one rectified camera (their intrinsics or "
+                             "row offsets differ): the pair is not rectified together")
+    baseline = (left[0, 3] - right[0, 3]) / right[0, 0]
+    if not baseline > 0:
+        raise NotAStereoPair(f"the right CameraInfo's P[0, 3] gives a baseline of {baseline:.3f} m: it is not the right "
+                             "camera of the pair (ROS: P[0, 3] = -f_x B for the right camera)")
+    return float(baseline)
+
+
 def camera_info_lens(msg: Any) -> Lens | None:
     """The lens of a CameraInfo, or None where its images are already pinhole (no distortion, R the identity).
     Raises :class:`UnsupportedLens` for a distortion this package cannot rectify."""
-    def values(name):  # rosbag1 messages spell them D, K, R, P
-        return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper(), None)
+    def values(name):
+        return info_matrix(msg, name)
     d = np.asarray(values("d") if values("d") is not None else (), np.float64).reshape(-1)
     try:
         lens = Lens.from_arrays(str(getattr(msg, "distortion_model", "") or ""), d, values("k"), values("r"),

@@ -70,13 +70,13 @@ def bag_path(source: str) -> str | None:
 
 
 def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] | None = None, lidar: bool = True,
-                 odom_topic: str | None = None):
+                 odom_topic: str | None = None, right: bool = False):
     """``FORMAT:PATH``, or a bag or a folder whose layout is recognised (KITTI object, KITTI raw, DGP scene).
 
     ``params`` (node parameter values, :func:`~gvdepth_ros.settings.camera_values`) give a bag's camera_height,
     camera_pitch and use_projection_matrix (the node's defaults where missing); the datasets carry their own.
     ``span``: a bag's receive-time shard. ``lidar=False``: a bag's camera only (its ego-motion from ``odom_topic``,
-    else ``/tf``).
+    else ``/tf``). ``right``: a dataset's right camera as ``Sample.right`` (KITTI raw's image_03).
     """
     from gvdepth_core.data import dataset_formats, recognise_folder
 
@@ -96,12 +96,17 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
         return BagSamples(bag, height_m=float(camera["camera_height"]), pitch_rad=float(camera["camera_pitch"]),
                           use_projection=bool(camera["use_projection_matrix"]), span=span,
                           ground_frame=str(camera.get("ground_frame") or ""), lidar=lidar, odom_topic=odom_topic)
+    def opened(reader, root):
+        import inspect
+
+        if right and "right" not in inspect.signature(reader).parameters:
+            raise ValueError(f"{source}: a {reader.format_name} dataset has no right camera (KITTI raw has: image_03)")
+        return reader(root, right=True) if right else reader(root)
     if sep and fmt in readers:
-        return readers[fmt](path)
+        return opened(readers[fmt], path)
     found = recognise_folder(source) if Path(source).is_dir() else None
     if found is not None:
-        reader, root = found
-        return reader(root)
+        return opened(*found)
     raise ValueError(f"cannot tell the format of {source}; use FORMAT:PATH with FORMAT one of "
                      f"{', '.join(data_format_names())}")
 

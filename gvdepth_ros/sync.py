@@ -113,6 +113,52 @@ class StampSync(Generic[Image, Info]):
         return len(self._images)
 
 
+class StereoMatch:
+    """Pairs the left camera's (image, CameraInfo) pairs with the right camera's by stamp, within ``slop_ns`` (a
+    stereo driver stamps both images of one trigger alike), for two streams each in time order. A left pair is
+    given out with its right pair, or with None once a right pair later than its stamp + ``slop_ns`` has arrived
+    (none can still match) or at :meth:`flush`: every left frame is given out once, in order."""
+
+    def __init__(self, slop_ns: int = 5_000_000, max_rights: int = 64):
+        self.slop_ns, self.max_rights = int(slop_ns), max_rights
+        self._lefts: list[Pair] = []
+        self._rights: dict[int, Pair] = {}
+        self._newest_right: int | None = None
+
+    def add_left(self, pair: Pair) -> list[tuple[Pair, Pair | None]]:
+        self._lefts.append(pair)
+        return self._resolve()
+
+    def add_right(self, pair: Pair) -> list[tuple[Pair, Pair | None]]:
+        self._rights[pair.stamp_ns] = pair
+        self._newest_right = pair.stamp_ns if self._newest_right is None else max(self._newest_right, pair.stamp_ns)
+        out = self._resolve()
+        if len(self._rights) > self.max_rights:  # rights no left came for (a dropped left frame)
+            for stamp in sorted(self._rights)[:len(self._rights) - self.max_rights]:
+                del self._rights[stamp]
+        return out
+
+    def _match(self, stamp_ns: int) -> Pair | None:
+        near = [s for s in self._rights if abs(s - stamp_ns) <= self.slop_ns]
+        return self._rights.pop(min(near, key=lambda s: abs(s - stamp_ns))) if near else None
+
+    def _resolve(self) -> list[tuple[Pair, Pair | None]]:
+        out = []
+        while self._lefts:
+            left = self._lefts[0]
+            right = self._match(left.stamp_ns)
+            if right is None and (self._newest_right is None or self._newest_right <= left.stamp_ns + self.slop_ns):
+                break  # its right image may still come
+            out.append((self._lefts.pop(0), right))
+        return out
+
+    def flush(self) -> list[tuple[Pair, Pair | None]]:
+        """Every waiting left pair, with the right pair nearest within ``slop_ns`` or None (end of input)."""
+        out = [(left, self._match(left.stamp_ns)) for left in self._lefts]
+        self._lefts.clear()
+        return out
+
+
 def stamp_to_ns(stamp: Any) -> int:
     """builtin_interfaces/Time (``sec``, ``nanosec``) -> integer nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)

@@ -40,10 +40,14 @@ def bundled(tmp_path, monkeypatch):
     return path
 
 
-def camera_only_bag(path, ego_motion=True, count=6):
+def camera_only_bag(path, ego_motion=True, count=6, right_baseline_m=None):
     samples = SyntheticWorld("kitti", count, width=96, seed=3)[:]
     for i, sample in enumerate(samples):
         sample.stamp_ns = (i + 1) * 100_000_000
+    if right_baseline_m:
+        from test_bags_robot import with_right_cameras
+
+        samples = with_right_cameras(samples, right_baseline_m)
     track = PoseTrack(tuple(s.stamp_ns for s in samples),
                       tuple(rigid_transform([0, 0, 0.5 * i], [0, 0, 0, 1]) for i in range(count)))
     write_samples(samples, path, lidar=False, ego_motion=track if ego_motion else None)
@@ -128,3 +132,34 @@ def test_adapt_refuses_a_bag_without_ego_motion_and_names_what_is_missing(tmp_pa
         main(["adapt", str(bag), "--out-dir", str(tmp_path / "out")])
     with pytest.raises(SystemExit, match="--odom-topic /odom is not in the bag"):
         main(["adapt", str(bag), "--odom-topic", "/odom", "--out-dir", str(tmp_path / "out")])
+
+
+def test_with_a_right_camera_a_candidate_must_beat_the_input_against_stereo_depth():
+    from gvdepth_core.adapt import beats, selection_key
+
+    reference = {"photometric": 0.1140, "tae": 0.122, "ground": 0.020, "stereo": 0.200}
+    # the metric check decides: 10% closer to SGM depth with the photometric error a little higher is better
+    better, why = beats({"photometric": 0.1145, "tae": 0.120, "ground": 0.020, "stereo": 0.180}, reference)
+    assert better and "stereo" in why
+    better, why = beats({"photometric": 0.1000, "tae": 0.120, "ground": 0.020, "stereo": 0.199}, reference)
+    assert not better and "stereo A.Rel" in why  # a lower photometric error does not make up for it
+    better, why = beats({"photometric": 0.1200, "tae": 0.120, "ground": 0.020, "stereo": 0.150}, reference)
+    assert not better and "photometric" in why
+    better, why = beats({"photometric": 0.1140, "tae": 0.170, "ground": 0.020, "stereo": 0.150}, reference)
+    assert not better and "TAE" in why
+    assert selection_key({"photometric": 0.1, "stereo": 0.3}) == 0.3 and selection_key({"photometric": 0.1}) == 0.1
+
+
+def test_adapt_uses_the_right_camera_a_bag_has_and_leaves_it_out_when_told(tmp_path, bundled, capsys):
+    bag = camera_only_bag(tmp_path / "stereo", right_baseline_m=0.54)
+    out = tmp_path / "out"
+    main(["adapt", str(bag), "--image-topic", "/camera/image_raw", "--camera-height", "1.65", "--out-dir", str(out),
+          "--steps", "5"])
+    report = json.loads((out / "adapt.json").read_text())
+    assert report["stereo"] and "stereo" in report["before"] and all("stereo" in h for h in report["history"])
+    assert "/camera_right/image_raw as the right camera" in capsys.readouterr().out
+    assert "SGM stereo depth" in (out / "MODEL_CARD.md").read_text()
+    main(["adapt", str(bag), "--image-topic", "/camera/image_raw", "--camera-height", "1.65", "--out-dir", str(out),
+          "--steps", "5", "--no-stereo"])
+    report = json.loads((out / "adapt.json").read_text())
+    assert not report["stereo"] and report["before"]["stereo"] is None

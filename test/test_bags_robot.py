@@ -156,3 +156,52 @@ def test_a_corrupt_compressed_image_in_a_bag_is_a_skipped_frame_with_the_reason(
     assert sum(n for r, n in reasons.items() if "do not decode" in r) == 1, reasons
     samples = BagSamples(path, lidar=False)
     assert len(samples) == 2 and "do not decode" in samples.skipped[0][1]
+
+
+def with_right_cameras(samples, baseline_m: float, missing: int | None = None):
+    """The frames with a right camera at ``baseline_m`` (another frame's image stands in for it: what is tested is
+    the reading, pairing and baseline, not the matching); frame ``missing`` without one."""
+    from dataclasses import replace
+
+    from gvdepth_core.data.base import SourceFrame
+    from gvdepth_core.stereo import right_from_left
+
+    return [replace(s, right=None if i == missing else SourceFrame(
+        np.ascontiguousarray(samples[(i + 1) % len(samples)].image), s.camera, right_from_left(baseline_m), 0, "right"))
+        for i, s in enumerate(samples)]
+
+
+@pytest.mark.parametrize("image_format", ["raw", "jpeg"])
+def test_a_stereo_bag_gives_each_frame_its_right_camera_at_the_camera_infos_baseline(tmp_path, world, image_format):
+    from gvdepth_core.stereo import right_from_left
+    from gvdepth_ros.bags.frames import stereo_partner
+
+    samples = with_right_cameras(list(world), 0.54)
+    bag = tmp_path / "stereo"
+    write_samples(samples, bag, lidar=False, image_format=image_format)
+    with pytest.raises(BagError, match="name one with --image-topic"):  # two cameras: which is the left is the user's
+        BagSamples(bag, lidar=False)
+    left_topic = "/camera/image_raw" + ("/compressed" if image_format == "jpeg" else "")
+    left_only = BagSamples(bag, lidar=False, image_topic=left_topic)
+    assert left_only.info_topic == "/camera/camera_info"  # of the two CameraInfo topics, the one beside the image
+    assert left_only[0].right is None  # the right camera only where it is asked for
+    right_topic = stereo_partner(left_only.paths, left_only.topics, left_only.image_topic, left_only.info_topic)
+    assert right_topic == "/camera_right/image_raw" + ("/compressed" if image_format == "jpeg" else "")
+    stereo = BagSamples(bag, lidar=False, image_topic=left_topic, right_image_topic=right_topic)
+    assert len(stereo) == 3 and not stereo.skipped
+    for got, sent in zip(stereo, samples):
+        np.testing.assert_allclose(got.right.source_from_target, right_from_left(0.54), atol=1e-6)
+        assert got.right.image.shape == got.image.shape
+        assert np.abs(got.right.image.astype(int) - sent.right.image).mean() < (0.01 if image_format == "raw" else 3.0)
+    with pytest.raises(BagError, match="right camera's image topic"):
+        BagSamples(bag, lidar=False, image_topic=left_topic, right=True)
+    assert stereo_partner(left_only.paths, {k: v for k, v in left_only.topics.items() if "right" not in k},
+                          left_only.image_topic, left_only.info_topic) is None
+
+
+def test_a_frame_without_its_right_image_is_skipped_with_the_reason(tmp_path, world):
+    bag = tmp_path / "stereo"
+    write_samples(with_right_cameras(list(world), 0.54, missing=1), bag, lidar=False)
+    stereo = BagSamples(bag, lidar=False, image_topic="/camera/image_raw", right_image_topic="/camera_right/image_raw")
+    assert len(stereo) == 2 and len(stereo.skipped) == 1
+    assert "no right image (/camera_right/image_raw) within 5 ms" in stereo.skipped[0][1]

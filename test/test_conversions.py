@@ -248,3 +248,23 @@ def test_an_unknown_distortion_model_is_refused_never_a_silent_pinhole():
     assert camera_info_lens(distorted_info("kannala_brandt", (0.0,) * 4)) is None  # no distortion: nothing to undo
     with pytest.raises(InputError, match="aspect ratio"):
         frame_input(rclpy_image(smooth_colour(200, 200), "bgr8"), distorted_info(), height_m=1.6, pitch_rad=0.0)
+
+
+def test_the_stereo_baseline_comes_from_the_two_camera_infos_projections():
+    from types import SimpleNamespace
+
+    from gvdepth_core.camera import Camera
+    from gvdepth_ros.conversions import NotAStereoPair, camera_info_fields, stereo_baseline_m
+
+    camera = Camera(721.5, 721.5, 609.6, 172.9, 1242, 375, 1.65, 0.0)
+
+    def info(cam, baseline):
+        return SimpleNamespace(**camera_info_fields(cam, baseline))
+    assert stereo_baseline_m(info(camera, 0.0), info(camera, 0.537)) == pytest.approx(0.537)
+    rosbag1 = SimpleNamespace(P=camera_info_fields(camera, 0.537)["p"])  # ROS 1 spelling
+    assert stereo_baseline_m(info(camera, 0.0), rosbag1) == pytest.approx(0.537)
+    with pytest.raises(NotAStereoPair, match="not the right camera"):
+        stereo_baseline_m(info(camera, 0.537), info(camera, 0.0))  # left and right swapped
+    other = Camera(700.0, 700.0, 609.6, 172.9, 1242, 375, 1.65, 0.0)
+    with pytest.raises(NotAStereoPair, match="not one rectified camera"):
+        stereo_baseline_m(info(camera, 0.0), info(other, 0.537))

@@ -253,3 +253,24 @@ def test_pixels_the_vertical_cue_calls_ground_get_the_exact_ground_depth_and_sti
     # straight through: the depth loss still reaches the row channel, so training can lift obstacles off the ground
     out["depth_vertical"][below].sum().backward()
     assert model.vertical_branch.head.bias.grad[0].abs() > 0
+
+
+def test_a_confident_ground_head_gives_the_analytic_ground_depth_and_a_fresh_one_changes_nothing():
+    from gvdepth_core.geometry import ground_depth_map
+
+    torch.manual_seed(0)
+    plain = build_model(backbone="tiny", encoder_weights=None).eval()
+    model = build_model(backbone="tiny", encoder_weights=None, ground_head=True).eval()
+    model.load_state_dict(plain.state_dict(), strict=False)  # the same network, a head added
+    before, fresh = run(plain), run(model)
+    assert torch.equal(before["depth"], fresh["depth"])  # p = 0.018 at the start: below the threshold everywhere
+    assert fresh["ground_logit"].shape == fresh["depth"].shape
+    with torch.no_grad():
+        model.ground_head[-1].bias.fill_(10.0)  # sure everywhere
+    out = run(model)
+    ground = ground_depth_map(CAM.tensor()[None], 101, 333)
+    below = torch.isfinite(ground) & (ground < 0.99 * 80.0)  # below the far row: the analytic depth is in range
+    assert torch.allclose(out["depth"][below], ground[below], rtol=1e-5)
+    assert torch.equal(out["depth"][~below], before["depth"][~below])  # above it the fusion keeps its depth
+    with pytest.raises(ValueError, match="ground_head needs the fusion"):
+        build_model(backbone="tiny", encoder_weights=None, ground_head=True, representation="focal")

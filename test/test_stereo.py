@@ -158,3 +158,46 @@ def test_stereo_signals_add_the_right_view_and_fill_sgm_labels_where_the_lidar_i
     assert np.median(np.abs(labelled.depth[filled] - truth[filled]) / truth[filled]) < 0.02
     with pytest.raises(ValueError, match="views and labels"):
         build_dataset({**entry, "stereo": {"disparity": True}})
+
+
+def test_stereo_labels_stay_out_of_the_sky_and_leave_its_no_return_label_as_the_lidar_gives_it(kitti_city_drive):
+    from gvdepth_core.sky import blue_pixels
+    from gvdepth_core.training.data import build_dataset, label_real_sky
+
+    entry = {"format": "kitti-raw", "drive": str(kitti_city_drive), "frames": [100, 100], "ego_motion": "none"}
+    lidar_only = build_dataset(entry)[0]
+    labelled = build_dataset({**entry, "stereo": {"labels": True}})[0]
+    added = np.isfinite(labelled.depth) & ~lidar_only.valid
+    assert added.mean() > 0.2  # SGM labels where the LiDAR is empty
+    np.testing.assert_array_equal(labelled.pseudo_labels, added)
+    np.testing.assert_array_equal(labelled.measured_depth, lidar_only.depth)
+    assert not (added & blue_pixels(labelled.image)).any()
+    sky = label_real_sky(lidar_only).sky
+    assert sky.sum() > 100  # the frame has a no-return sky to keep
+    assert not (added & sky).any()
+    np.testing.assert_array_equal(label_real_sky(labelled).sky, sky)
+
+
+def test_the_stereo_check_scores_each_cue_where_the_lidar_is_empty_and_above_its_top_row(tmp_path):
+    from types import SimpleNamespace
+
+    from gvdepth_core.data.kitti import KittiRaw
+    from gvdepth_core.stereo import StereoCheck
+
+    sample = KittiRaw(write_drive(tmp_path, ".png"), right=True, ego_motion="none")[0]
+    _, _, truth, _ = constructed_pair()
+    lidar_row = int(np.nonzero(sample.valid)[0][0])
+    pred = SimpleNamespace(depth=truth * 1.1, depth_focal=truth.copy(), depth_vertical=np.full_like(truth, np.nan))
+    check = StereoCheck()
+    check(sample, pred, sample.valid)
+    check(type(sample)(**{**vars(sample), "right": None}), pred, sample.valid)  # counted, not scored
+    result = check.summary()
+    assert result["frames"] == 1 and result["frames_without_right_camera"] == 1
+    above, no_lidar = result["above_lidar"], result["no_lidar"]
+    assert 0 < above["pixels"] < no_lidar["pixels"] and no_lidar["pixels"] > 0.5 * truth.size
+    # SGM is within 2% of the truth on the textured scene, so the cues' errors show through it
+    assert above["fused"]["abs_rel"] == pytest.approx(0.1, abs=0.02) and above["focal"]["abs_rel"] < 0.02
+    assert no_lidar["fused"]["abs_rel"] == pytest.approx(0.1, abs=0.02)
+    assert above["vertical"]["answered"] == 0 and np.isnan(above["vertical"]["abs_rel"])
+    pixels, _ = check.regions(sample)["above_lidar"]
+    assert not pixels[lidar_row:].any()

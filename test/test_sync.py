@@ -58,3 +58,21 @@ def test_an_image_on_a_silent_camera_info_topic_expires_on_the_clock():
     [pair] = sync.expire()
     assert pair.image == "first" and pair.info is None and "within 0.5 s" in pair.reason
     assert sync.waiting == 1
+
+
+def test_stereo_match_pairs_left_and_right_by_stamp_and_gives_out_every_left_frame_once():
+    from gvdepth_ros.sync import Pair, StereoMatch
+
+    def pair(stamp):
+        return Pair(stamp, f"image {stamp}", "info")
+    match = StereoMatch(slop_ns=5)
+    assert match.add_right(pair(100)) == []
+    out = match.add_left(pair(102))  # within 5 of a right already there
+    assert [(left.stamp_ns, right.stamp_ns) for left, right in out] == [(102, 100)]
+    assert match.add_left(pair(200)) == []  # its right may still come
+    assert match.add_left(pair(300)) == []  # waits behind 200, in order
+    out = match.add_right(pair(301))  # later than 200 + 5: 200 has no partner, 300 has
+    assert [(left.stamp_ns, right and right.stamp_ns) for left, right in out] == [(200, None), (300, 301)]
+    match.add_left(pair(400))
+    assert [(left.stamp_ns, right) for left, right in match.flush()] == [(400, None)]
+    assert match.flush() == []

@@ -533,3 +533,22 @@ def test_validation_points_make_a_learning_curve_that_survives_a_resume_and_leav
         assert torch.equal(value, whole.model.state_dict()[name]), name
     with pytest.raises(ValueError, match="validation entry"):
         config(tmp_path, validation=[{"name": "x"}])
+
+
+def test_train_only_fits_the_ground_head_on_frozen_features_and_it_learns_the_ground(tmp_path):
+    from gvdepth_core.checkpoint import save_checkpoint
+    from gvdepth_core.model import build_model
+
+    torch.manual_seed(0)
+    trained = save_checkpoint(tmp_path / "trained.pt", build_model(backbone="tiny", encoder_weights=None))
+    cfg = config(tmp_path, init=str(trained), model={"ground_head": True}, train_only=["ground_head"], steps=60,
+                 lr=3e-2, lr_end=3e-2, checkpoint_every=60, batch_size=2, accumulate=1,
+                 loss_weights={"silog": 1.0, "unc": 0.5, "ground_head": 1.0})
+    result = train(cfg, progress=False)
+    before, after = read_checkpoint(trained)["state_dict"], read_checkpoint(result.checkpoint)["state_dict"]
+    for name, value in before.items():  # frozen: weights and BatchNorm statistics as they were
+        assert torch.equal(after[name].float(), value.float()), name
+    assert float(after["ground_head.2.bias"]) != pytest.approx(-4.0)  # the head moved from its start
+    assert result.last_losses["ground_head"] < 1.0  # from 2.0 (p = 0.018 on the ground) at the start
+    with pytest.raises(ValueError, match="train_only: the model has no"):
+        train(config(tmp_path, train_only=["ground_head"], steps=1), progress=False)

@@ -46,10 +46,20 @@ class Sample:
     sources: list["SourceFrame"] | None = None
     #: the right camera of a rectified stereo pair, as a view at the baseline (``offset`` 0; KITTI raw ``right``)
     right: "SourceFrame | None" = None
+    #: pixels whose depth is a pseudo-label (stereo matching), not a measurement: what depends on where the LiDAR
+    #: returned (the no-return sky) reads the depth without them
+    pseudo_labels: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
         return np.isfinite(self.depth) & (self.depth > 0)
+
+    @property
+    def measured_depth(self) -> np.ndarray:
+        """The depth without its pseudo-labels (NaN there): what the sensor itself returned."""
+        if self.pseudo_labels is None:
+            return self.depth
+        return np.where(self.pseudo_labels, np.nan, self.depth).astype(np.float32)
 
     def lidar_in_camera(self) -> np.ndarray:
         if self.lidar is None or self.lidar_to_camera is None:

@@ -56,6 +56,11 @@ _FRACTION_ROW_INIT = 0.02
 #: A relative C_Y offset below this fraction of the pixel's own h/d (the contact is within ~3% of the depth of the
 #: ground seen at its own row) says "this pixel is ground": its vertical depth is then exactly the analytic one.
 GROUND_FRACTION = 0.03
+#: The ground head's probability at or above which a pixel takes the analytic ground depth (a false "ground" on an
+#: obstacle costs more than a missed ground pixel, which keeps the fused depth).
+GROUND_HEAD_THRESHOLD = 0.9
+#: The ground head's bias at start (p = 0.018): a head added to a trained model changes nothing until it has learnt.
+_GROUND_HEAD_INIT_BIAS = -4.0
 
 
 @dataclass
@@ -88,6 +93,11 @@ class ModelConfig:
     #: which moves an obstacle pixel's contact in proportion to the room below it, far in a few steps.
     #: ``absolute``: a sigmoid between the far and near ground rows (checkpoints before the field existed).
     vertical_row: str = "relative"
+    #: A ground head (fusion only): a small classifier of ground pixels on the decoder's last features; where it is
+    #: confident (:data:`GROUND_HEAD_THRESHOLD`) the fused depth is the analytic ground depth of h and θ, exact where
+    #: the road is the plane, whatever the σ heads prefer (they learn the errors of the frames the network fits,
+    #: and on frames it never saw they trust the focal cue on the ground: docs/results/finish_probes.md).
+    ground_head: bool = False
 
     def __post_init__(self) -> None:
         self.decoder_channels = tuple(int(c) for c in self.decoder_channels)
@@ -213,6 +223,13 @@ class GVDepthModel(nn.Module):
             with torch.no_grad():
                 self.vertical_branch.head.bias[0] = math.log(fraction / (1 - fraction))
         self.residual_branch = CueUNet(cue_in, config.unet_channels, 3) if rep == "gedepth" else None
+        self.ground_head = None
+        if config.ground_head:
+            if rep != "fusion" or config.vertical_row != "relative":
+                raise ValueError("ground_head needs the fusion representation with the relative vertical row")
+            self.ground_head = nn.Sequential(nn.Conv2d(cue_in, 16, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(16, 1, 1))
+            with torch.no_grad():
+                self.ground_head[-1].bias.fill_(_GROUND_HEAD_INIT_BIAS)
         self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -229,7 +246,8 @@ class GVDepthModel(nn.Module):
 
     # ---------------------------------------------------------------------------------------------
     def forward(self, image: Tensor, camera: Tensor) -> dict[str, Tensor]:
-        """image [B, 3, H, W] RGB in [0, 1]; camera [B, 6]. Returns :data:`OUTPUT_NAMES` maps [B, 1, H, W]."""
+        """image [B, 3, H, W] RGB in [0, 1]; camera [B, 6]. Returns :data:`OUTPUT_NAMES` maps [B, 1, H, W] (and, with
+        a ground head, its logits as ``ground_logit``, for its loss; not an ONNX output)."""
         cfg = self.config
         height, width = image.shape[-2], image.shape[-1]
         pad_h = (self.stride - height % self.stride) % self.stride
@@ -282,6 +300,13 @@ class GVDepthModel(nn.Module):
         if cfg.representation == "fusion":
             out["depth"] = fuse(out["depth_focal"], out["sigma_focal"], out["depth_vertical"], out["sigma_vertical"],
                                 on_ground)
+        if self.ground_head is not None:
+            logit = _upsample(self.ground_head(x), height, width)
+            below_far = geometry.inverse_ground_ratio(v, camera) > 1.0 / cfg.far_ratio  # the analytic depth is in range
+            analytic = camera[:, 4].view(-1, 1, 1, 1) / own  # own: the h/d of the ground at each pixel's row
+            confident = (torch.sigmoid(logit) >= GROUND_HEAD_THRESHOLD) & below_far
+            out["depth"] = torch.where(confident, analytic.expand_as(out["depth"]), out["depth"])
+            return {**{name: out[name] for name in OUTPUT_NAMES}, "ground_logit": logit}
         elif cfg.representation in ("baseline", "focal"):
             out["depth"] = out["depth_focal"]
         elif cfg.representation == "vertical":

@@ -20,7 +20,7 @@ from .copy_paste import CopyPasteConfig
 
 #: every loss term a recipe can weight (:mod:`.losses`): the LiDAR terms, the sky hinge and the video terms
 LOSS_TERMS = ("silog", "unc", "con", "sky", "obstacle", "ground", "ground_fused", "ground_sigma", "obstacle_sigma",
-              "photo", "smooth")
+              "photo", "smooth", "ground_head")
 
 
 @dataclass
@@ -54,6 +54,9 @@ class TrainConfig:
     init: str | None = None
     #: the encoder's learning rate as a multiple of ``lr`` (a pretrained encoder often wants less)
     encoder_lr_scale: float = 1.0
+    #: train only these top-level modules (e.g. ``[ground_head]``: a head added to a trained model, fit on its
+    #: frozen features); the rest keeps its weights and its BatchNorm statistics. None: everything trains
+    train_only: list[str] | None = None
     #: the sky loss pushes depth at sky pixels beyond this (m); keep it above the published max_depth
     sky_depth_m: float = 100.0
     batch_size: int = 4
@@ -115,6 +118,8 @@ class TrainConfig:
         lo, hi = cfg.crop_range
         if not 0 < lo <= hi <= 1:
             raise ValueError(f"crop_range {cfg.crop_range} must satisfy 0 < lo <= hi <= 1")
+        if cfg.train_only is not None and not cfg.train_only:
+            raise ValueError("train_only: name at least one module (e.g. [ground_head]), or leave it out")
         if cfg.encoder_lr_scale < 0:
             raise ValueError(f"encoder_lr_scale must be >= 0, got {cfg.encoder_lr_scale}")
         if cfg.photometric is not None:

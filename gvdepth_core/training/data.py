@@ -13,7 +13,7 @@ import torch
 from ..data import open_format
 from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
 from ..quantize import DEFAULT_CALIBRATION_FRAMES
-from ..sky import replace_sky, scan_top_row
+from ..sky import blue_pixels, no_return_sky, replace_sky, scan_top_row
 from .augment import (PhotometricConfig, consistency_grid, mirrored, photometric, random_view, rotated_view,
                       source_at_view_scale, view_of)
 from .config import TrainConfig
@@ -50,7 +50,8 @@ class StereoSignals(DepthDataset):
     to the sample's view-synthesis sources (left-right view synthesis at the known baseline, with the photometric
     terms the video already has); ``labels`` fills the pixels the LiDAR leaves empty with SGM depth that passes the
     left-right check at confidence 0.5 or more (:func:`~gvdepth_core.stereo.stereo_depth`): above the LiDAR's top
-    row, far ground, moving objects. The LiDAR keeps its own pixels. The data entry ``stereo: {views: true,
+    row, far ground, moving objects, but not sky-blue pixels nor the LiDAR's no-return sky (SGM matches haze at
+    3-40 m and taught it as near: docs/results/stereo_probes.md). The LiDAR keeps its own pixels. The data entry ``stereo: {views: true,
     labels: true}`` builds it."""
 
     #: SGM pixels kept as labels at this confidence or more
@@ -70,16 +71,22 @@ class StereoSignals(DepthDataset):
     def _signals(self, sample: Sample) -> Sample:
         from dataclasses import replace
 
-        from ..stereo import stereo_depth
+        from ..stereo import sample_stereo_depth
 
         right = sample.right
         if right is None:
             raise ValueError(f"{sample.name}: no right camera (stereo needs a reader that gives one: kitti-raw)")
         depth, sources = sample.depth, sample.sources
         if self.labels:
-            stereo = stereo_depth(sample.image, right.image, sample.camera, -float(right.source_from_target[0, 3]))
-            fill = ~np.isfinite(depth) & (stereo.confidence >= self.MIN_CONFIDENCE)
+            stereo = sample_stereo_depth(sample)
+            # SGM matches haze and clouds at 3-40 m: no label on what looks like sky (blue) or is the LiDAR's
+            # no-return sky, which then stays a sky label (the no-return test reads the measured depth only)
+            fill = ~np.isfinite(depth) & (stereo.confidence >= self.MIN_CONFIDENCE) & ~blue_pixels(sample.image)
+            if sample.lidar is not None:
+                fill &= ~no_return_sky(sample.image, depth, sample.camera)
             depth = np.where(fill, stereo.depth, depth).astype(np.float32)
+            pseudo = fill if sample.pseudo_labels is None else fill | sample.pseudo_labels
+            sample = replace(sample, pseudo_labels=pseudo)
         if self.views:
             sources = list(sources or []) + [right]
         return replace(sample, depth=depth, sources=sources, right=None)
@@ -144,9 +151,7 @@ def label_real_sky(sample: Sample) -> Sample:
         return sample
     from dataclasses import replace
 
-    from ..sky import no_return_sky
-
-    return replace(sample, sky=no_return_sky(sample.image, sample.depth, sample.camera))
+    return replace(sample, sky=no_return_sky(sample.image, sample.measured_depth, sample.camera))
 
 
 def object_bank(samples: CachedSamples) -> list[ObjectCrop]:

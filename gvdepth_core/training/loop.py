@@ -85,10 +85,13 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             _load_weights(model, init, cfg.init)
         if model.vertical_branch is not None and model.config.vertical_row != init_config.vertical_row:
             model.reset_vertical_row()  # the init's row channel means another parameterisation
-    encoder = [p for p in model.encoder.parameters()]
-    encoder_ids = {id(p) for p in encoder}
+    if cfg.train_only:
+        freeze_all_but(model, cfg.train_only)
+    encoder = [p for p in model.encoder.parameters() if p.requires_grad]
+    encoder_ids = {id(p) for p in model.encoder.parameters()}
     groups = [{"params": encoder, "lr_scale": cfg.encoder_lr_scale},
-              {"params": [p for p in model.parameters() if id(p) not in encoder_ids], "lr_scale": 1.0}]
+              {"params": [p for p in model.parameters() if id(p) not in encoder_ids and p.requires_grad],
+               "lr_scale": 1.0}]
     optimizer = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, curve, trained_s = 0, [], 0.0
     rng = np.random.default_rng([cfg.seed, rank, step])  # each rank sees other samples
@@ -131,7 +134,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         from tqdm import tqdm
 
         bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
-    model.train()
+    training_mode(model, cfg)
     path = out / "last.pt"
     started = time.monotonic()
     logged: dict[str, float] = {}
@@ -144,8 +147,10 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         for _ in range(cfg.accumulate):
             batch = micro_batch(samples, cfg, rng, bank)
             out_1 = net(batch.images, batch.cameras)
-            with torch.no_grad():
-                out_2 = model(batch.second_images, batch.second_cameras)  # the stop-gradient view (no DDP sync needed)
+            out_2 = None
+            if cfg.loss_weights.get("con", 0.0) > 0:  # the stop-gradient view (no DDP sync needed)
+                with torch.no_grad():
+                    out_2 = model(batch.second_images, batch.second_cameras)
             gt, cam_1 = batch.gt, batch.cameras
             mask = torch.isfinite(gt) & (gt > 1e-3) & (gt < 80.0)
             heights = geometry.height_map(gt, cam_1)
@@ -170,7 +175,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
             last = step
         if on_evaluation is not None and rank == 0 and (step % max(1, evaluate_every) == 0 or step == last):
             keep_going = on_evaluation(step, model)
-            model.train()
+            training_mode(model, cfg)
             if not keep_going:
                 last = step
         if rank == 0 and validation and (step % cfg.validate_every == 0 or step == cfg.steps):
@@ -274,7 +279,7 @@ def validate(model: GVDepthModel, validation: list, cfg: TrainConfig, step: int)
                            **{region: (regions.get(region) or {}).get("fused", {}).get("abs_rel") for region in REGIONS},
                            **{k: video[k] for k in ("photometric_above_lidar", "tae") if k in video}}
     finally:
-        model.train()
+        training_mode(model, cfg)
         torch.set_num_threads(threads)
     return point
 
@@ -291,12 +296,38 @@ def _layout_prior(samples: CachedSamples):
         return None
 
 
+def freeze_all_but(model: GVDepthModel, modules: list[str]) -> None:
+    """Only the named top-level modules' weights train (``train_only``)."""
+    names = {name for name, _ in model.named_children()}
+    unknown = [m for m in modules if m not in names or getattr(model, m) is None]
+    if unknown:
+        raise ValueError(f"train_only: the model has no {unknown}; its modules: {sorted(n for n in names if getattr(model, n) is not None)}")
+    for name, parameter in model.named_parameters():
+        parameter.requires_grad_(name.split(".", 1)[0] in modules)
+
+
+def training_mode(model: GVDepthModel, cfg: TrainConfig) -> None:
+    """Training mode for what trains: with ``train_only`` the frozen modules stay in eval mode, so that their
+    BatchNorm statistics are the trained model's."""
+    if not cfg.train_only:
+        model.train()
+        return
+    model.eval()
+    for name in cfg.train_only:
+        getattr(model, name).train()
+
+
 def _load_weights(model: GVDepthModel, data: dict[str, Any], path: str | Path) -> None:
+    """The checkpoint's weights into the model; a ground head the checkpoint lacks (one being added) starts fresh."""
     state = float_state(data)
+    adding_head = model.ground_head is not None and not any(k.startswith("ground_head.") for k in state)
     try:
-        model.load_state_dict(state)
+        missing, unexpected = model.load_state_dict(state, strict=not adding_head)
     except RuntimeError as err:
         raise ValueError(f"{path}: its weights do not fit the configured model: {err}") from err
+    wrong = [k for k in missing if not k.startswith("ground_head.")] + list(unexpected)
+    if wrong:
+        raise ValueError(f"{path}: its weights do not fit the configured model: {', '.join(wrong)}")
 
 
 def _plain(value: Any) -> Any:

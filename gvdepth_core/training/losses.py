@@ -212,6 +212,15 @@ def view_synthesis_loss(depth: Tensor, target: Tensor, target_camera: Tensor,
     return error[used].mean(), used
 
 
+def ground_head_loss(logit: Tensor, ground: Tensor, not_ground: Tensor) -> Tensor:
+    """The ground head's binary cross-entropy, the two classes weighted alike (a frame is mostly one or the other):
+    ground = GT on the plane, not ground = GT standing above it (obstacles) and the sky; the band between is left
+    out. Zero (with a gradient path) where a batch has neither."""
+    terms = [F.binary_cross_entropy_with_logits(logit[region], torch.full_like(logit[region], target))
+             for region, target in ((ground, 1.0), (not_ground, 0.0)) if region.any()]
+    return sum(terms) / len(terms) if terms else logit.sum() * 0.0
+
+
 def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Tensor, mask: Tensor,
                grid: Tensor | None, overlap: Tensor | None, weights: dict[str, float],
                sky: Tensor | None = None, sky_depth_m: float = 100.0,
@@ -219,7 +228,9 @@ def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Te
                ground_depth: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
     """The weighted sum and its parts (as floats for logging). ``obstacles``: the GT pixels standing above the
     ground plane (:func:`~gvdepth_core.geometry.height_map`), for the ``obstacle`` weight; ``ground``: the GT pixels
-    on it and ``ground_depth`` the analytic ground depth map, for the ``ground`` and ``ground_fused`` weights."""
+    on it and ``ground_depth`` the analytic ground depth map, for the ``ground`` and ``ground_fused`` weights; with
+    a ground head (``ground_logit`` in ``out_1``) ``ground`` and ``obstacles`` (and ``sky``) label it, for the
+    ``ground_head`` weight."""
     parts = {"silog": silog_loss(out_1["depth"], gt, mask),
              "unc": uncertainty_l1_loss(out_1, gt, mask)}
     if obstacles is not None and weights.get("obstacle", 0.0) > 0:
@@ -236,6 +247,9 @@ def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Te
         parts["obstacle_sigma"] = cue_preference_loss(out_1, mask & obstacles, "focal")
     if sky is not None and weights.get("sky", 0.0) > 0:
         parts["sky"] = sky_loss(out_1, sky, sky_depth_m)
+    if "ground_logit" in out_1 and weights.get("ground_head", 0.0) > 0 and ground is not None and obstacles is not None:
+        not_ground = (mask & obstacles) | (sky if sky is not None else torch.zeros_like(mask))
+        parts["ground_head"] = ground_head_loss(out_1["ground_logit"], mask & ground, not_ground)
     if out_2 is not None and grid is not None and overlap is not None:
         parts["con"] = consistency_loss(out_1["depth"], out_2["depth"], grid, overlap)
     loss = sum(weights.get(name, 0.0) * value for name, value in parts.items())

@@ -11,7 +11,8 @@ from gvdepth_core.data.base import Sample
 from .io import BagWriter
 
 DEFAULT_TOPICS = {"image": "/camera/image_raw", "camera_info": "/camera/camera_info", "lidar": "/lidar/points",
-                  "tf_static": "/tf_static", "odom": "/odom", "tf": "/tf"}
+                  "tf_static": "/tf_static", "odom": "/odom", "tf": "/tf",
+                  "right_image": "/camera_right/image_raw", "right_camera_info": "/camera_right/camera_info"}
 #: the frames of the ego-motion written as /tf: the world and the moving body the camera is mounted on
 WORLD_FRAME, BODY_FRAME = "odom", "base_link"
 
@@ -39,7 +40,9 @@ def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mc
     ``odom -> base_link`` at each image's stamp, with ``base_link -> camera`` on /tf_static (``camera_mount``:
     T_base_camera, e.g. the IMU-to-camera calibration; identity if not given), as a robot's odometry would.
     ``image_format`` "jpeg" or "png": the images as image_transport's compressed plugin writes them, on
-    ``<image topic>/compressed`` (sensor_msgs/CompressedImage), as most robots record.
+    ``<image topic>/compressed`` (sensor_msgs/CompressedImage), as most robots record. A sample's right camera
+    (``Sample.right``, a rectified stereo partner) goes out on ``right_image`` in the same format, stamped as the
+    left, with a CameraInfo whose ``P[0, 3] = -f_x B`` and ``<camera>_right`` on /tf_static at the baseline.
     """
     topics = {**DEFAULT_TOPICS, **(topics or {})}
     count = 0
@@ -73,6 +76,18 @@ def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mc
                 bag.compressed_image(f"{topics['image']}/compressed", sample.image, "rgb8", stamp, camera_frame,
                                      codec=image_format)
             bag.camera_info(topics["camera_info"], sample.camera, stamp, camera_frame)
+            if sample.right is not None:
+                right_frame = f"{camera_frame}_right"
+                baseline = -float(sample.right.source_from_target[0, 3])
+                if count == 0:
+                    bag.static_transform(topics["tf_static"], camera_frame, right_frame,
+                                         np.linalg.inv(sample.right.source_from_target), stamp)
+                if image_format == "raw":
+                    bag.image(topics["right_image"], sample.right.image, "rgb8", stamp, right_frame)
+                else:
+                    bag.compressed_image(f"{topics['right_image']}/compressed", sample.right.image, "rgb8", stamp,
+                                         right_frame, codec=image_format)
+                bag.camera_info(topics["right_camera_info"], sample.camera, stamp, right_frame, baseline_m=baseline)
             count += 1
             if progress:
                 progress(count)

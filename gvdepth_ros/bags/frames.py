@@ -17,10 +17,10 @@ from gvdepth_core.predictor import InputError, image_to_rgb8
 
 from gvdepth_core.rectify import RectifierCache
 
-from ..conversions import frame_input, pointcloud2_to_array
+from ..conversions import frame_input, pointcloud2_to_array, stereo_baseline_m
 from ..odometry import PitchHistory, odometry_pitch
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
-from ..sync import StampSync, stamp_to_ns
+from ..sync import StampSync, StereoMatch, stamp_to_ns
 from .io import BagReader
 from ..tf import StaticTfTree, TfError
 
@@ -72,6 +72,50 @@ def pick_topic(topics: dict[str, str], kind: str, given: str | None, required: b
         return None
     raise BagError(f"{'no' if not matches else 'several'} {TYPES[kind]} topics ({', '.join(matches) or 'none'}): "
                    f"name one with {flag}")
+
+
+def sibling_camera_info(image_topic: str, topics: dict[str, str]) -> str | None:
+    """The CameraInfo topic beside an image topic, as image_transport names it (``/cam/image_raw`` and
+    ``/cam/image_raw/compressed``: ``/cam/camera_info``), where the bag has it."""
+    candidate = _uncompressed(image_topic).rsplit("/", 1)[0] + "/camera_info"
+    return candidate if topics.get(candidate) == TYPES["camera_info"] else None
+
+
+def stereo_partner(paths, topics: dict[str, str], image_topic: str, info_topic: str) -> str | None:
+    """The bag's image topic that is the right camera of ``image_topic``'s rectified stereo pair: another image topic
+    whose CameraInfo (beside it) makes a pair with ``info_topic``'s (:func:`~gvdepth_ros.conversions.stereo_baseline_m`,
+    on their first messages); None where there is none."""
+    candidates = {t: sibling_camera_info(t, topics) for t in _of_type(topics, "image") + _of_type(topics, "compressed_image")
+                  if t != image_topic and not _same_camera(t, image_topic)}
+    candidates = {t: info for t, info in candidates.items() if info and info != info_topic}
+    if not candidates:
+        return None
+    first: dict[str, object] = {}
+    with BagReader(paths) as reader:
+        for item in reader.messages([info_topic, *candidates.values()]):
+            if item.message is not None and item.topic not in first:
+                first[item.topic] = item.message
+            if len(first) == len(candidates) + 1:
+                break
+    if info_topic not in first:
+        return None
+    for topic, info in candidates.items():
+        try:
+            if info in first:
+                stereo_baseline_m(first[info_topic], first[info])
+                return topic
+        except InputError:
+            continue
+    return None
+
+
+def _same_camera(a: str, b: str) -> bool:
+    """One camera's raw and compressed image topics (``/cam/image_raw`` and ``/cam/image_raw/compressed``)."""
+    return _uncompressed(a) == _uncompressed(b)
+
+
+def _uncompressed(topic: str) -> str:
+    return topic[:-len("/compressed")] if topic.endswith("/compressed") else topic
 
 
 @dataclass
@@ -165,11 +209,16 @@ class BagSamples(DepthDataset):
                  image_topic: str | None = None, camera_info_topic: str | None = None, lidar_topic: str | None = None,
                  lidar_to_camera: np.ndarray | None = None, max_lidar_offset_s: float = 0.1,
                  use_projection: bool = False, span: tuple[int, int] | None = None, lidar: bool = True,
-                 odom_topic: str | None = None, ground_frame: str = ""):
+                 odom_topic: str | None = None, ground_frame: str = "", right_image_topic: str | None = None,
+                 right_camera_info_topic: str | None = None, right: bool = False):
         """``lidar=False``: a camera-only bag (depth all NaN: for view synthesis). The camera's ego-motion
         (:meth:`ego_motion`) comes from ``odom_topic`` where given, else from the bag's ``/tf``. ``ground_frame`` (a
         frame on the ground, z up): each frame's h and θ from the bag's TF between it and the image's frame
-        (:class:`~gvdepth_ros.bags.egomotion.GroundMounting`) instead of ``height_m`` and ``pitch_rad``."""
+        (:class:`~gvdepth_ros.bags.egomotion.GroundMounting`) instead of ``height_m`` and ``pitch_rad``.
+        ``right_image_topic``: the right camera of a rectified stereo pair (its CameraInfo beside it, as
+        image_transport names it, unless ``right_camera_info_topic``): each frame's ``Sample.right`` at the baseline
+        of the two CameraInfos' P (:func:`~gvdepth_ros.conversions.stereo_baseline_m`), paired by stamp within 5 ms;
+        ``right=True`` (what a ``stereo`` data entry asks) requires it."""
         self.paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
         #: [start, stop) receive ns: only the images received in it (a fleet's shard), as in Replay
         self.span = span
@@ -181,7 +230,18 @@ class BagSamples(DepthDataset):
         with BagReader(self.paths) as reader:
             self.topics = dict(reader.topics)
             self.image_topic = pick_topic(reader.topics, "image", image_topic)
-            self.info_topic = pick_topic(reader.topics, "camera_info", camera_info_topic)
+            self.info_topic = camera_info_topic or sibling_camera_info(self.image_topic, reader.topics) or \
+                pick_topic(reader.topics, "camera_info", None)
+            if right and not right_image_topic:
+                raise BagError("stereo needs the right camera's image topic (--right-image-topic); the bag's image "
+                               f"topics: {', '.join(_of_type(reader.topics, 'image') + _of_type(reader.topics, 'compressed_image'))}")
+            self.right_topic = self.right_info_topic = None
+            if right_image_topic:
+                self.right_topic = pick_topic(reader.topics, "image", right_image_topic)
+                self.right_info_topic = right_camera_info_topic or sibling_camera_info(self.right_topic, reader.topics)
+                if self.right_info_topic is None:
+                    raise BagError(f"no CameraInfo beside {self.right_topic} (name it with --right-camera-info-topic)")
+                pick_topic(reader.topics, "camera_info", self.right_info_topic)
             if odom_topic and odom_topic not in reader.topics:
                 raise BagError(f"--odom-topic {odom_topic} is not in the bag; topics: {', '.join(sorted(reader.topics))}")
             lidar_name = pick_topic(reader.topics, "lidar", lidar_topic) if lidar else None
@@ -198,30 +258,52 @@ class BagSamples(DepthDataset):
                                                                               if self.context.errors else ""))
         # index pass: pairing, camera, scan and TF checks, without converting images or projecting scans
         self.names = []
-        for pair in self._pairs():
+        for pair, right_pair in self._pairs():
             try:
-                self._parts(pair)
+                self._parts(pair, right_pair)
             except (InputError, TfError) as err:
                 self.skipped.append((str(pair.stamp_ns), str(err)))
                 continue
             self.names.append(str(pair.stamp_ns))
 
     def _pairs(self) -> Iterator:
-        sync = StampSync(slop_ns=0, wait_ns=int(1e18), max_images=1000)
+        """(left pair, right pair or None) in time order: each image with its CameraInfo by stamp, and with a
+        right camera, the right one's pair of the same stamp (:class:`~gvdepth_ros.sync.StereoMatch`)."""
+        def sync():
+            return StampSync(slop_ns=0, wait_ns=int(1e18), max_images=1000)
+        syncs = {self.image_topic: sync()}
+        infos = {self.info_topic: syncs[self.image_topic]}
+        if self.right_topic:
+            syncs[self.right_topic] = infos[self.right_info_topic] = sync()
+        stereo = StereoMatch() if self.right_topic else None
+
+        def out(topic, pairs):
+            if stereo is None:
+                return [(pair, None) for pair in pairs]
+            return [x for pair in pairs for x in (stereo.add_left(pair) if topic == self.image_topic
+                                                  else stereo.add_right(pair))]
         window = (None, None) if self.span is None else widen(self.span, SHARD_MARGIN_NS)
         with BagReader(self.paths) as reader:
-            for item in reader.messages([self.image_topic, self.info_topic], *window):
+            for item in reader.messages(list(syncs) + list(infos), *window):
                 if item.message is None or (item.topic == self.image_topic and self.span is not None
                                             and not self.span[0] <= item.timestamp_ns < self.span[1]):
                     continue
                 stamp = stamp_to_ns(item.message.header.stamp)
-                yield from (sync.add_info(stamp, item.message) if item.topic == self.info_topic
-                            else sync.add_image(stamp, item.message))
-            yield from sync.flush()
+                if item.topic in infos:
+                    for topic, s in syncs.items():
+                        if s is infos[item.topic]:
+                            yield from out(topic, s.add_info(stamp, item.message))
+                else:
+                    yield from out(item.topic, syncs[item.topic].add_image(stamp, item.message))
+            for topic, s in syncs.items():
+                yield from out(topic, s.flush())
+            if stereo is not None:
+                yield from stereo.flush()
 
-    def _parts(self, pair):
-        """(image array, encoding, camera, scan, LiDAR-to-camera) of a pair, or InputError/TfError saying why it
-        is no sample. The image array is a view of the message: cheap enough for the index pass."""
+    def _parts(self, pair, right_pair=None):
+        """(image array, encoding, camera, scan, LiDAR-to-camera, right) of a pair (``right``: the right camera's
+        FrameInput and the baseline, or None without a right camera), or InputError/TfError saying why it is no
+        sample. The image array is a view of the message: cheap enough for the index pass."""
         if pair.info is None:
             raise InputError(pair.reason)
         height_m, pitch_rad = self.height_m, self.pitch_rad
@@ -230,29 +312,52 @@ class BagSamples(DepthDataset):
         frame = frame_input(pair.image, pair.info, height_m=height_m, pitch_rad=pitch_rad,
                             use_projection=self.use_projection, rectifiers=self._rectifiers)
         image, encoding, camera = frame.array, frame.encoding, frame.camera
+        right = None
+        if self.right_topic:
+            if right_pair is None:
+                raise InputError(f"no right image ({self.right_topic}) within 5 ms of the image stamp")
+            if right_pair.info is None:
+                raise InputError(f"right camera: {right_pair.reason}")
+            right_frame = frame_input(right_pair.image, right_pair.info, height_m=height_m, pitch_rad=pitch_rad,
+                                      use_projection=self.use_projection, rectifiers=self._rectifiers)
+            if right_frame.array.shape[:2] != image.shape[:2]:
+                raise InputError(f"the right image is {right_frame.array.shape[1]}x{right_frame.array.shape[0]}, "
+                                 f"the left {image.shape[1]}x{image.shape[0]}: not one rectified pair")
+            right = (right_frame, stereo_baseline_m(pair.info, right_pair.info))
         if not self.lidar:
-            return image, encoding, camera, None, None
+            return image, encoding, camera, None, None, right
         scan, offset_ms = self.context.nearest_scan(pair.stamp_ns)
         if abs(offset_ms) > self.max_lidar_offset_s * 1e3:
             raise InputError(f"nearest LiDAR scan is {offset_ms:.0f} ms away (max {self.max_lidar_offset_s * 1e3:.0f})")
         transform = self.lidar_to_camera if self.lidar_to_camera is not None else \
             self.context.tree.lookup(pair.image.header.frame_id, scan.frame_id)
-        return image, encoding, camera, scan, frame.raw_to_camera(transform)
+        return image, encoding, camera, scan, frame.raw_to_camera(transform), right
 
     def _stream(self) -> Iterator[Sample]:
+        from dataclasses import replace
+
+        from gvdepth_core.data.base import SourceFrame
+        from gvdepth_core.stereo import right_from_left
+
         wanted = set(self.names)
-        for pair in self._pairs():
+        for pair, right_pair in self._pairs():
             name = str(pair.stamp_ns)
             if name not in wanted:
                 continue
-            image, encoding, camera, scan, transform = self._parts(pair)
+            image, encoding, camera, scan, transform, right = self._parts(pair, right_pair)
             rgb = np.ascontiguousarray(image_to_rgb8(image, encoding))
             if scan is None:  # camera only: no depth, the neighbours teach it
-                yield Sample(name, rgb, camera, np.full(rgb.shape[:2], np.nan, np.float32), pair.stamp_ns,
-                             frames={"camera": pair.image.header.frame_id, "lidar": ""})
-                continue
-            yield lidar_sample(name, rgb, camera, scan.xyz, transform, pair.stamp_ns,
-                               {"camera": pair.image.header.frame_id, "lidar": scan.frame_id})
+                sample = Sample(name, rgb, camera, np.full(rgb.shape[:2], np.nan, np.float32), pair.stamp_ns,
+                                frames={"camera": pair.image.header.frame_id, "lidar": ""})
+            else:
+                sample = lidar_sample(name, rgb, camera, scan.xyz, transform, pair.stamp_ns,
+                                      {"camera": pair.image.header.frame_id, "lidar": scan.frame_id})
+            if right is not None:
+                frame, baseline = right
+                sample = replace(sample, right=SourceFrame(
+                    np.ascontiguousarray(image_to_rgb8(frame.array, frame.encoding)), camera,
+                    right_from_left(baseline), 0, "right"))
+            yield sample
 
     def __iter__(self) -> Iterator[Sample]:
         return self._stream()
@@ -274,7 +379,7 @@ class BagSamples(DepthDataset):
         return self._track
 
     def _camera_frame(self) -> str:
-        for pair in self._pairs():
+        for pair, _ in self._pairs():
             return pair.image.header.frame_id
         return ""
 

@@ -223,12 +223,14 @@ class BagWriter:
             header=self.header(stamp_ns, frame_id), format=f"{encoding}; {codec} compressed {stored}",
             data=data.ravel()), stamp_ns)
 
-    def camera_info(self, topic: str, camera: Camera, stamp_ns: int, frame_id: str, lens=None) -> None:
+    def camera_info(self, topic: str, camera: Camera, stamp_ns: int, frame_id: str, lens=None,
+                    baseline_m: float = 0.0) -> None:
         """CameraInfo of a pinhole camera, or with ``lens`` (a :class:`~gvdepth_core.rectify.Lens`) that of a raw
-        camera with a real lens whose rectified camera (P) is ``camera``."""
+        camera with a real lens whose rectified camera (P) is ``camera``; ``baseline_m``: the right camera of a
+        rectified stereo pair."""
         RoI = self._type("sensor_msgs/msg/RegionOfInterest")
         names = {"k": "K", "r": "R", "p": "P", "d": "D"} if self.storage == "rosbag1" else {}
-        fields = camera_info_fields(camera)
+        fields = camera_info_fields(camera, baseline_m)
         if lens is not None:
             fields.update(distortion_model=lens.model, d=np.asarray(lens.d, np.float64),
                           k=np.asarray(lens.K, np.float64), r=np.asarray(lens.R, np.float64))
