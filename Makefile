@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model stereo-long-run clean
 
 venv: $(STAMP)
 
@@ -65,6 +65,15 @@ long-run: venv
 		--for-minutes $(MINUTES) --out-dir out/train_long_video --keep-every 100
 	mkdir -p $(dir $(LONG_RUN_STATE)) && cp out/train_long_video/last.pt $(LONG_RUN_STATE)
 	$(PY) bench/learning_curve.py $(LONG_RUN_STATE) --name long_video
+
+# One session of issue 29's long run (configs/gvdepth_lite0_stereo_long.yaml: the long run continued with the right
+# camera as a view and a ground head), as long-run does for its own; its curve goes to stereo_long_curve.*.
+STEREO_LONG_STATE = runs/gvdepth_lite0_stereo_long/state.pt
+stereo-long-run: venv
+	$(VENV)/bin/gvdepth train $(if $(wildcard $(STEREO_LONG_STATE)),--resume $(STEREO_LONG_STATE),--config configs/gvdepth_lite0_stereo_long.yaml) \
+		--for-minutes $(MINUTES) --out-dir out/train_stereo_long
+	mkdir -p $(dir $(STEREO_LONG_STATE)) && cp out/train_stereo_long/last.pt $(STEREO_LONG_STATE)
+	$(PY) bench/learning_curve.py $(STEREO_LONG_STATE) --name stereo_long --out docs/results/stereo_long_curve
 
 # The long run's model (docs/models/gvdepth_lite0_long_video.md; not the default: DDAD's ground), from its committed
 # final state: fp16, no optimizer, 8.7 MB, to out/candidate/, with its INT8 calibration.

@@ -128,7 +128,8 @@ def layout_prior(checkpoint: Path) -> LayoutPrior:
 
 
 def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, dataset: DepthDataset,
-          backend: str = "torch") -> dict[str, Any]:
+          backend: str = "torch", also: Callable | None = None) -> dict[str, Any]:
+    """One model on one set at one height; ``also(sample, prediction, mask)`` sees every frame too."""
     predictor = Predictor(checkpoint, backend=backend, threads=threads, inference_height=height,
                           warn=lambda message: None)
     predictor.layout_prior = layout_prior(checkpoint)
@@ -142,6 +143,8 @@ def score(checkpoint: Path, vset: ValidationSet, height: str, threads: int, data
             scans(sample, pred, mask)
         if stereo is not None:
             stereo(sample, pred, mask)
+        if also is not None:
+            also(sample, pred, mask)
     start = time.perf_counter()
     summary, _ = evaluate(predictor, dataset, on_frame=on_frame)
     fused = summary["uncertainty"].get("fused", {})

@@ -50,8 +50,12 @@ MAX_GROUND_RISE = 0.005
 #: with a right camera the metric check is SGM stereo depth: a candidate's A.Rel against it at least this much lower
 #: (relative), in place of the photometric gain ...
 MIN_STEREO_GAIN = 0.01
-#: ... with its photometric error at most this much higher (relative)
+#: ... with its photometric error at most this much higher (relative), and its ground this much further from h/θ's
+#: (SGM checks the metric itself; the ground check only keeps the road on the plane: 0.02 is under half of what the
+#: analytic ground itself is off the LiDAR on drive 0005, and on that drive 0.005 refused a step 12% nearer the SGM
+#: depth with 28% less TAE: docs/results/adapt.md)
 MAX_PHOTOMETRIC_RISE = 0.01
+MAX_GROUND_RISE_WITH_STEREO = 0.02
 
 
 def adapt_steps(frames: int) -> int:
@@ -147,8 +151,9 @@ def beats(candidate: dict[str, Any], reference: dict[str, Any]) -> tuple[bool, s
     if finite(reference.get("tae")) and finite(candidate.get("tae")) and \
             candidate["tae"] > reference["tae"] * (1 + MAX_TAE_RISE):
         return False, f"TAE {candidate['tae']:.4f} vs {reference['tae']:.4f} (more than {MAX_TAE_RISE:.0%} worse)"
+    ground_rise = MAX_GROUND_RISE_WITH_STEREO if metric == "stereo" else MAX_GROUND_RISE
     if finite(reference.get("ground")) and finite(candidate.get("ground")) and \
-            candidate["ground"] > reference["ground"] + MAX_GROUND_RISE:
+            candidate["ground"] > reference["ground"] + ground_rise:
         return False, f"ground {candidate['ground']:.4f} vs {reference['ground']:.4f} (further from h/θ's ground)"
     if metric == "stereo":
         return True, f"stereo A.Rel {stereo_gain:+.1%} better, photometric {gain:+.1%}, TAE and ground kept"
@@ -277,7 +282,8 @@ def adapt_card(report: dict[str, Any]) -> str:
         lines += [row("stereo", "fused depth against SGM stereo depth of the right camera (A.Rel)"), "",
                   f"With the right camera the metric check is SGM stereo depth: a step must bring its A.Rel "
                   f"{MIN_STEREO_GAIN:.0%} lower or more (in place of the photometric gain), with the photometric error "
-                  f"at most {MAX_PHOTOMETRIC_RISE:.0%} higher; it adapted with the right image as a view and SGM depth "
+                  f"at most {MAX_PHOTOMETRIC_RISE:.0%} higher and the ground at most {MAX_GROUND_RISE_WITH_STEREO} "
+                  "further from h/θ's; it adapted with the right image as a view and SGM depth "
                   "as labels."]
     lines += ["", "| step | photometric | TAE | ground | stereo | beats the input |", "|---|---|---|---|---|---|"]
     lines += [f"| {h['step']} | {cell(h['photometric'])} | {cell(h['tae'])} | {cell(h['ground'])} | "

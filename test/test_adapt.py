@@ -147,6 +147,10 @@ def test_with_a_right_camera_a_candidate_must_beat_the_input_against_stereo_dept
     assert not better and "photometric" in why
     better, why = beats({"photometric": 0.1140, "tae": 0.170, "ground": 0.020, "stereo": 0.150}, reference)
     assert not better and "TAE" in why
+    # SGM checks the metric: the ground may move 0.02 (not 0.005) off h/θ's, never more
+    assert beats({"photometric": 0.1140, "tae": 0.120, "ground": 0.035, "stereo": 0.150}, reference)[0]
+    better, why = beats({"photometric": 0.1140, "tae": 0.120, "ground": 0.045, "stereo": 0.150}, reference)
+    assert not better and "ground" in why
     assert selection_key({"photometric": 0.1, "stereo": 0.3}) == 0.3 and selection_key({"photometric": 0.1}) == 0.1
 
 

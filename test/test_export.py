@@ -7,9 +7,16 @@ from gvdepth_core.geometry import Camera
 from gvdepth_core.model import OUTPUT_NAMES, build_model
 
 
-def test_one_onnx_file_serves_two_cameras_and_sizes(tmp_path):
+import pytest
+
+
+@pytest.mark.parametrize("ground_head", [False, True])
+def test_one_onnx_file_serves_two_cameras_and_sizes(tmp_path, ground_head):
     torch.manual_seed(0)
-    model = build_model(backbone="tiny", encoder_weights=None).eval()
+    model = build_model(backbone="tiny", encoder_weights=None, ground_head=ground_head).eval()
+    if ground_head:  # sure of the ground everywhere: the snap to the analytic depth is in the graph too
+        with torch.no_grad():
+            model.ground_head.mix[-1].bias.fill_(10.0)
     path = tmp_path / "gvdepth.onnx"
     export_onnx(model, path, sample_height=96, sample_width=320)
     assert not model.training, "export must leave the model in eval mode"

@@ -266,7 +266,7 @@ def test_a_confident_ground_head_gives_the_analytic_ground_depth_and_a_fresh_one
     assert torch.equal(before["depth"], fresh["depth"])  # p = 0.018 at the start: below the threshold everywhere
     assert fresh["ground_logit"].shape == fresh["depth"].shape
     with torch.no_grad():
-        model.ground_head[-1].bias.fill_(10.0)  # sure everywhere
+        model.ground_head.mix[-1].bias.fill_(10.0)  # sure everywhere
     out = run(model)
     ground = ground_depth_map(CAM.tensor()[None], 101, 333)
     below = torch.isfinite(ground) & (ground < 0.99 * 80.0)  # below the far row: the analytic depth is in range

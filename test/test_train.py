@@ -548,7 +548,7 @@ def test_train_only_fits_the_ground_head_on_frozen_features_and_it_learns_the_gr
     before, after = read_checkpoint(trained)["state_dict"], read_checkpoint(result.checkpoint)["state_dict"]
     for name, value in before.items():  # frozen: weights and BatchNorm statistics as they were
         assert torch.equal(after[name].float(), value.float()), name
-    assert float(after["ground_head.2.bias"]) != pytest.approx(-4.0)  # the head moved from its start
+    assert float(after["ground_head.mix.2.bias"]) != pytest.approx(-4.0)  # the head moved from its start
     assert result.last_losses["ground_head"] < 1.0  # from 2.0 (p = 0.018 on the ground) at the start
     with pytest.raises(ValueError, match="train_only: the model has no"):
         train(config(tmp_path, train_only=["ground_head"], steps=1), progress=False)

@@ -93,7 +93,7 @@ class ModelConfig:
     #: which moves an obstacle pixel's contact in proportion to the room below it, far in a few steps.
     #: ``absolute``: a sigmoid between the far and near ground rows (checkpoints before the field existed).
     vertical_row: str = "relative"
-    #: A ground head (fusion only): a small classifier of ground pixels on the decoder's last features; where it is
+    #: A ground head (fusion only): a small classifier of ground pixels (:class:`GroundHead`); where it is
     #: confident (:data:`GROUND_HEAD_THRESHOLD`) the fused depth is the analytic ground depth of h and θ, exact where
     #: the road is the plane, whatever the σ heads prefer (they learn the errors of the frames the network fits,
     #: and on frames it never saw they trust the focal cue on the ground: docs/results/finish_probes.md).
@@ -169,6 +169,27 @@ class Decoder(nn.Module):
         return x
 
 
+class GroundHead(nn.Module):
+    """Which pixels are ground: the encoder's stride-8 and stride-16 features (what the pixel looks like: road,
+    car, wall; a head on the decoder's last 16 depth channels alone snapped 30% of kitti_depth_gt's obstacle pixels
+    to the ground) reduced and brought to stride 2 beside the decoder's output (where it lies), then a small conv
+    head. Logits at stride 2."""
+
+    def __init__(self, encoder_channels: list[int], decoder_channels: int, width: int = 32):
+        super().__init__()
+        self.reduce = nn.ModuleList(nn.Conv2d(encoder_channels[i], 16, 1) for i in (2, 3))
+        self.mix = nn.Sequential(nn.Conv2d(decoder_channels + 32, width, 3, 1, 1), nn.ReLU(inplace=True),
+                                 nn.Conv2d(width, 1, 1))
+        with torch.no_grad():
+            self.mix[-1].bias.fill_(_GROUND_HEAD_INIT_BIAS)
+
+    def forward(self, x: Tensor, feats: list[Tensor]) -> Tensor:
+        size = x.shape[-2:]
+        looks = [F.interpolate(reduce(feats[i]), size=size, mode="bilinear", align_corners=False)
+                 for reduce, i in zip(self.reduce, (2, 3))]
+        return self.mix(torch.cat([x, *looks], dim=1))
+
+
 class CueUNet(nn.Module):
     """3 down / 3 up conv blocks at strides 2-16, then a 1x1 head with ``out_channels`` maps."""
 
@@ -227,9 +248,7 @@ class GVDepthModel(nn.Module):
         if config.ground_head:
             if rep != "fusion" or config.vertical_row != "relative":
                 raise ValueError("ground_head needs the fusion representation with the relative vertical row")
-            self.ground_head = nn.Sequential(nn.Conv2d(cue_in, 16, 3, 1, 1), nn.ReLU(inplace=True), nn.Conv2d(16, 1, 1))
-            with torch.no_grad():
-                self.ground_head[-1].bias.fill_(_GROUND_HEAD_INIT_BIAS)
+            self.ground_head = GroundHead(list(self.encoder.channels), cue_in)
         self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -301,7 +320,7 @@ class GVDepthModel(nn.Module):
             out["depth"] = fuse(out["depth_focal"], out["sigma_focal"], out["depth_vertical"], out["sigma_vertical"],
                                 on_ground)
         if self.ground_head is not None:
-            logit = _upsample(self.ground_head(x), height, width)
+            logit = _upsample(self.ground_head(x, feats), height, width)
             below_far = geometry.inverse_ground_ratio(v, camera) > 1.0 / cfg.far_ratio  # the analytic depth is in range
             analytic = camera[:, 4].view(-1, 1, 1, 1) / own  # own: the h/d of the ground at each pixel's row
             confident = (torch.sigmoid(logit) >= GROUND_HEAD_THRESHOLD) & below_far

@@ -1,0 +1,133 @@
+#!/usr/bin/env python3
+"""The ground where h and θ put it (issue 29): models with and without a ground head (configs/
+gvdepth_lite0_ground_head.yaml), and the head's threshold, on the held-out real sets and the training frames; writes
+docs/results/ground_head.{md,json}.
+
+    python bench/ground_head.py --model v2=gvdepth_core/models/gvdepth_lite0_kitti.pt \\
+        --model long_run=out/candidate/gvdepth_lite0_long_video.pt --model head=out/train_ground_head/last.pt \\
+        --thresholds 0.5,0.7,0.9,0.97
+
+Per set at 192 rows: fused A.Rel overall, on obstacles and near obstacles, on the ground (against the analytic h/θ
+depth beside it), and how many GT ground and obstacle pixels get the analytic ground depth (the fused depth within
+0.2% of it: what the head snaps, and what a fusion that trusts the vertical cue gives). A threshold applies to a
+model with a ground head only (the others are scored once).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from real_accuracy import REPO, region, score, validation_sets
+
+from gvdepth_core.checkpoint import load_checkpoint
+from gvdepth_core.model import network
+from gvdepth_core.scoring import RegionSplit, pixel_heights
+
+SETS = ("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
+FIT = ("train:kitti_city_0-89", "train:kitti_raw_0-54")
+#: the fused depth within this of the analytic ground depth counts as "given the analytic depth" (the depth map is
+#: upsampled from the network's rows, so an exact snap is not exactly the analytic depth of the image's row)
+SNAP_TOLERANCE = 0.002
+
+
+class AnalyticShare:
+    """Per region, the GT pixels whose fused depth is the analytic ground depth of their row."""
+
+    def __init__(self):
+        self.counts = {"ground": [0, 0], "obstacles": [0, 0]}
+        self.split = RegionSplit()
+
+    def __call__(self, sample, pred, mask) -> None:
+        index = np.flatnonzero(mask)
+        gt = sample.depth.reshape(-1)[index]
+        regions = self.split.split(pixel_heights(index, gt, sample.camera), gt)
+        rows = index // sample.camera.width
+        analytic = sample.camera.ground_depth(np.arange(sample.camera.height))[rows]
+        fused = pred.depth.reshape(-1)[index]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            snapped = np.abs(fused / analytic - 1.0) < SNAP_TOLERANCE
+        for name in self.counts:
+            self.counts[name][0] += int((snapped & regions[name]).sum())
+            self.counts[name][1] += int(regions[name].sum())
+
+    def summary(self) -> dict[str, float]:
+        return {name: taken / total if total else float("nan") for name, (taken, total) in self.counts.items()}
+
+
+def row(result: dict, share: dict) -> dict:
+    return {"fused": result["fused"]["abs_rel"], "obstacles": region(result, "obstacles", "fused"),
+            "near": region(result, "near_obstacles", "fused"), "ground": region(result, "ground", "fused"),
+            "ground_vertical": region(result, "ground", "vertical"), "analytic": region(result, "ground", "analytic"),
+            "ground_snapped": share["ground"], "obstacles_snapped": share["obstacles"],
+            "sky": result["sky"].get("published_fused", float("nan"))}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", action="append", required=True, metavar="NAME=PATH")
+    parser.add_argument("--thresholds", default=str(network.GROUND_HEAD_THRESHOLD))
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--notes", help="a text file of notes to add (one a line)")
+    parser.add_argument("--out", default=str(REPO / "docs" / "results" / "ground_head"))
+    args = parser.parse_args(argv)
+    models = dict(m.split("=", 1) for m in args.model)
+    thresholds = [float(t) for t in args.thresholds.split(",")]
+    sets = [s for s in validation_sets(1) if s.name in SETS + FIT]
+    datasets = {s.name: s.build() for s in sets}
+    results: dict[str, dict] = {}
+    default = network.GROUND_HEAD_THRESHOLD
+    for name, path in models.items():
+        has_head = load_checkpoint(path).ground_head is not None
+        for threshold in (thresholds if has_head else [None]):
+            key = name if threshold is None else f"{name} (p >= {threshold:g})"
+            network.GROUND_HEAD_THRESHOLD = default if threshold is None else threshold
+            started = time.monotonic()
+            results[key] = {"checkpoint": path, "threshold": threshold}
+            for vset in sets:
+                share = AnalyticShare()
+                results[key][vset.name] = row(score(Path(path), vset, "192", args.threads, datasets[vset.name],
+                                                    also=share), share.summary())
+            print(f"{key}: {time.monotonic() - started:.0f} s", flush=True)
+    network.GROUND_HEAD_THRESHOLD = default
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    out = Path(args.out)
+    report = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "models": results,
+              "notes": Path(args.notes).read_text().strip().splitlines() if args.notes else []}
+    out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
+    out.with_suffix(".md").write_text(markdown(report))
+    print(markdown(report))
+    return 0
+
+
+def markdown(report: dict) -> str:
+    f = (lambda x: f"{x:.3f}")
+    lines = ["# The ground where h and θ put it: a ground head", "",
+             f"`python bench/ground_head.py` at commit {report['commit']} ({report['date']}), 192 rows, fused A.Rel, "
+             "pixels pooled per region (ground: GT within 0.15 m of the h/θ plane; obstacles: 0.3 m or more above it and "
+             "nearer than 40 m; near: nearer than 20 m). Snapped: the share of the region's GT pixels whose fused depth is "
+             f"the analytic ground depth of their row (within {SNAP_TOLERANCE:.1%}). None of the held-out frames was "
+             "trained on by any model; the fit rows are training frames of the long run (v2 never saw the city drive).",
+             "", "| model | set | all | obstacles | near | ground: fused / vertical / analytic | ground / analytic | "
+             "snapped: ground / obstacles | real sky published |", "|---|---|---|---|---|---|---|---|---|"]
+    for key, result in report["models"].items():
+        for name in SETS + FIT:
+            r = result.get(name)
+            if not r:
+                continue
+            lines.append(f"| {key} | {name} | {f(r['fused'])} | {f(r['obstacles'])} | {f(r['near'])} | "
+                         f"{f(r['ground'])} / {f(r['ground_vertical'])} / {f(r['analytic'])} | "
+                         f"{r['ground'] / r['analytic']:.2f}× | {r['ground_snapped']:.0%} / {r['obstacles_snapped']:.1%} | "
+                         f"{r['sky']:.0%} |")
+    if report.get("notes"):
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
