@@ -5,12 +5,13 @@ docs/results/ground_head.{md,json}.
 
     python bench/ground_head.py --model v2=gvdepth_core/models/gvdepth_lite0_kitti.pt \\
         --model long_run=out/candidate/gvdepth_lite0_long_video.pt --model head=out/train_ground_head/last.pt \\
-        --thresholds 0.5,0.7,0.9,0.97
+        --settings 0.9:0.1,0.9:0.2,0.9:inf
 
 Per set at 192 rows: fused A.Rel overall, on obstacles and near obstacles, on the ground (against the analytic h/θ
 depth beside it), and how many GT ground and obstacle pixels get the analytic ground depth (the fused depth within
-0.2% of it: what the head snaps, and what a fusion that trusts the vertical cue gives). A threshold applies to a
-model with a ground head only (the others are scored once).
+0.2% of it: what the head snaps, and what a fusion that trusts the vertical cue gives). A setting
+``THRESHOLD:AGREEMENT`` (the head's probability, and how near the fused depth must already be to the analytic one;
+``inf``: no such check) applies to a model with a ground head only (the others are scored once).
 """
 from __future__ import annotations
 
@@ -71,30 +72,30 @@ def row(result: dict, share: dict) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", action="append", required=True, metavar="NAME=PATH")
-    parser.add_argument("--thresholds", default=str(network.GROUND_HEAD_THRESHOLD))
+    parser.add_argument("--settings", default=f"{network.GROUND_HEAD_THRESHOLD}:{network.GROUND_HEAD_AGREEMENT}")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--notes", help="a text file of notes to add (one a line)")
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "ground_head"))
     args = parser.parse_args(argv)
     models = dict(m.split("=", 1) for m in args.model)
-    thresholds = [float(t) for t in args.thresholds.split(",")]
+    settings = [tuple(float(x) for x in pair.split(":")) for pair in args.settings.split(",")]
     sets = [s for s in validation_sets(1) if s.name in SETS + FIT]
     datasets = {s.name: s.build() for s in sets}
     results: dict[str, dict] = {}
-    default = network.GROUND_HEAD_THRESHOLD
+    default = network.GROUND_HEAD_THRESHOLD, network.GROUND_HEAD_AGREEMENT
     for name, path in models.items():
         has_head = load_checkpoint(path).ground_head is not None
-        for threshold in (thresholds if has_head else [None]):
-            key = name if threshold is None else f"{name} (p >= {threshold:g})"
-            network.GROUND_HEAD_THRESHOLD = default if threshold is None else threshold
+        for setting in (settings if has_head else [None]):
+            key = name if setting is None else f"{name} (p ≥ {setting[0]:g}, within {setting[1]:g})"
+            network.GROUND_HEAD_THRESHOLD, network.GROUND_HEAD_AGREEMENT = setting or default
             started = time.monotonic()
-            results[key] = {"checkpoint": path, "threshold": threshold}
+            results[key] = {"checkpoint": path, "setting": setting}
             for vset in sets:
                 share = AnalyticShare()
                 results[key][vset.name] = row(score(Path(path), vset, "192", args.threads, datasets[vset.name],
                                                     also=share), share.summary())
             print(f"{key}: {time.monotonic() - started:.0f} s", flush=True)
-    network.GROUND_HEAD_THRESHOLD = default
+    network.GROUND_HEAD_THRESHOLD, network.GROUND_HEAD_AGREEMENT = default
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
     out = Path(args.out)
     report = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "models": results,

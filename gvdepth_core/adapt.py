@@ -47,15 +47,11 @@ MIN_PHOTOMETRIC_GAIN = 0.005
 MAX_TAE_RISE = 0.02
 #: ... and its fused depth on the input model's confident ground at most this much further (A.Rel) from h/θ's ground
 MAX_GROUND_RISE = 0.005
-#: with a right camera the metric check is SGM stereo depth: a candidate's A.Rel against it at least this much lower
-#: (relative), in place of the photometric gain ...
+#: with a right camera, also its A.Rel against SGM stereo depth at least this much lower (relative), on top of every
+#: other check: on drive 0005 the SGM check alone (with the ground let move 0.02) took a step 12% nearer the
+#: held-out frames' SGM depth that was 12% worse on their LiDAR (docs/results/adapt.md). A model fit to SGM labels
+#: agrees with SGM on frames it did not see too, errors and all.
 MIN_STEREO_GAIN = 0.01
-#: ... with its photometric error at most this much higher (relative), and its ground this much further from h/θ's
-#: (SGM checks the metric itself; the ground check only keeps the road on the plane: 0.02 is under half of what the
-#: analytic ground itself is off the LiDAR on drive 0005, and on that drive 0.005 refused a step 12% nearer the SGM
-#: depth with 28% less TAE: docs/results/adapt.md)
-MAX_PHOTOMETRIC_RISE = 0.01
-MAX_GROUND_RISE_WITH_STEREO = 0.02
 
 
 def adapt_steps(frames: int) -> int:
@@ -135,28 +131,23 @@ def beats(candidate: dict[str, Any], reference: dict[str, Any]) -> tuple[bool, s
     if not (finite(candidate.get("photometric")) and finite(reference.get("photometric"))):
         return False, "no photometric error on the held-out frames"
     gain = 1.0 - candidate["photometric"] / reference["photometric"]
-    metric = "photometric"
-    if finite(candidate.get("stereo")) and finite(reference.get("stereo")):  # a right camera: the metric check
-        metric = "stereo"
+    if gain < MIN_PHOTOMETRIC_GAIN:
+        return False, f"photometric {candidate['photometric']:.4f} vs {reference['photometric']:.4f} ({gain:+.1%}: " \
+                      f"under {MIN_PHOTOMETRIC_GAIN:.1%} better)"
+    stereo = finite(candidate.get("stereo")) and finite(reference.get("stereo"))  # a right camera
+    if stereo:
         stereo_gain = 1.0 - candidate["stereo"] / reference["stereo"]
         if stereo_gain < MIN_STEREO_GAIN:
             return False, f"stereo A.Rel {candidate['stereo']:.4f} vs {reference['stereo']:.4f} ({stereo_gain:+.1%}: " \
                           f"under {MIN_STEREO_GAIN:.0%} better)"
-        if -gain > MAX_PHOTOMETRIC_RISE:
-            return False, f"photometric {candidate['photometric']:.4f} vs {reference['photometric']:.4f} " \
-                          f"(more than {MAX_PHOTOMETRIC_RISE:.0%} worse)"
-    elif gain < MIN_PHOTOMETRIC_GAIN:
-        return False, f"photometric {candidate['photometric']:.4f} vs {reference['photometric']:.4f} ({gain:+.1%}: " \
-                      f"under {MIN_PHOTOMETRIC_GAIN:.1%} better)"
     if finite(reference.get("tae")) and finite(candidate.get("tae")) and \
             candidate["tae"] > reference["tae"] * (1 + MAX_TAE_RISE):
         return False, f"TAE {candidate['tae']:.4f} vs {reference['tae']:.4f} (more than {MAX_TAE_RISE:.0%} worse)"
-    ground_rise = MAX_GROUND_RISE_WITH_STEREO if metric == "stereo" else MAX_GROUND_RISE
     if finite(reference.get("ground")) and finite(candidate.get("ground")) and \
-            candidate["ground"] > reference["ground"] + ground_rise:
+            candidate["ground"] > reference["ground"] + MAX_GROUND_RISE:
         return False, f"ground {candidate['ground']:.4f} vs {reference['ground']:.4f} (further from h/θ's ground)"
-    if metric == "stereo":
-        return True, f"stereo A.Rel {stereo_gain:+.1%} better, photometric {gain:+.1%}, TAE and ground kept"
+    if stereo:
+        return True, f"photometric {gain:+.1%} and stereo A.Rel {stereo_gain:+.1%} better, TAE and ground kept"
     return True, f"photometric {gain:+.1%} better, TAE and ground kept"
 
 
@@ -280,10 +271,9 @@ def adapt_card(report: dict[str, Any]) -> str:
         row("ground", "fused depth against h/θ on confident ground (A.Rel)")]
     if report.get("stereo"):
         lines += [row("stereo", "fused depth against SGM stereo depth of the right camera (A.Rel)"), "",
-                  f"With the right camera the metric check is SGM stereo depth: a step must bring its A.Rel "
-                  f"{MIN_STEREO_GAIN:.0%} lower or more (in place of the photometric gain), with the photometric error "
-                  f"at most {MAX_PHOTOMETRIC_RISE:.0%} higher and the ground at most {MAX_GROUND_RISE_WITH_STEREO} "
-                  "further from h/θ's; it adapted with the right image as a view and SGM depth "
+                  f"With the right camera a step must also bring its A.Rel against SGM stereo depth "
+                  f"{MIN_STEREO_GAIN:.0%} lower or more, beside every check above (SGM alone is no proof: a model fit "
+                  "to SGM labels agrees with SGM on frames it did not see too, errors and all); it adapted with the right image as a view and SGM depth "
                   "as labels."]
     lines += ["", "| step | photometric | TAE | ground | stereo | beats the input |", "|---|---|---|---|---|---|"]
     lines += [f"| {h['step']} | {cell(h['photometric'])} | {cell(h['tae'])} | {cell(h['ground'])} | "

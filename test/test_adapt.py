@@ -134,22 +134,18 @@ def test_adapt_refuses_a_bag_without_ego_motion_and_names_what_is_missing(tmp_pa
         main(["adapt", str(bag), "--odom-topic", "/odom", "--out-dir", str(tmp_path / "out")])
 
 
-def test_with_a_right_camera_a_candidate_must_beat_the_input_against_stereo_depth():
+def test_with_a_right_camera_a_candidate_must_also_beat_the_input_against_stereo_depth():
     from gvdepth_core.adapt import beats, selection_key
 
     reference = {"photometric": 0.1140, "tae": 0.122, "ground": 0.020, "stereo": 0.200}
-    # the metric check decides: 10% closer to SGM depth with the photometric error a little higher is better
-    better, why = beats({"photometric": 0.1145, "tae": 0.120, "ground": 0.020, "stereo": 0.180}, reference)
+    better, why = beats({"photometric": 0.1100, "tae": 0.120, "ground": 0.021, "stereo": 0.180}, reference)
     assert better and "stereo" in why
     better, why = beats({"photometric": 0.1000, "tae": 0.120, "ground": 0.020, "stereo": 0.199}, reference)
     assert not better and "stereo A.Rel" in why  # a lower photometric error does not make up for it
-    better, why = beats({"photometric": 0.1200, "tae": 0.120, "ground": 0.020, "stereo": 0.150}, reference)
-    assert not better and "photometric" in why
-    better, why = beats({"photometric": 0.1140, "tae": 0.170, "ground": 0.020, "stereo": 0.150}, reference)
-    assert not better and "TAE" in why
-    # SGM checks the metric: the ground may move 0.02 (not 0.005) off h/θ's, never more
-    assert beats({"photometric": 0.1140, "tae": 0.120, "ground": 0.035, "stereo": 0.150}, reference)[0]
-    better, why = beats({"photometric": 0.1140, "tae": 0.120, "ground": 0.045, "stereo": 0.150}, reference)
+    better, why = beats({"photometric": 0.1145, "tae": 0.120, "ground": 0.020, "stereo": 0.150}, reference)
+    assert not better and "photometric" in why  # nor SGM agreement for the photometric error
+    # drive 0005's case: 12% nearer SGM, TAE down, but the road 0.009 off the plane (and worse on the LiDAR)
+    better, why = beats({"photometric": 0.1000, "tae": 0.085, "ground": 0.029, "stereo": 0.175}, reference)
     assert not better and "ground" in why
     assert selection_key({"photometric": 0.1, "stereo": 0.3}) == 0.3 and selection_key({"photometric": 0.1}) == 0.1
 

@@ -257,6 +257,7 @@ def test_pixels_the_vertical_cue_calls_ground_get_the_exact_ground_depth_and_sti
 
 def test_a_confident_ground_head_gives_the_analytic_ground_depth_and_a_fresh_one_changes_nothing():
     from gvdepth_core.geometry import ground_depth_map
+    from gvdepth_core.model import network
 
     torch.manual_seed(0)
     plain = build_model(backbone="tiny", encoder_weights=None).eval()
@@ -270,7 +271,11 @@ def test_a_confident_ground_head_gives_the_analytic_ground_depth_and_a_fresh_one
     out = run(model)
     ground = ground_depth_map(CAM.tensor()[None], 101, 333)
     below = torch.isfinite(ground) & (ground < 0.99 * 80.0)  # below the far row: the analytic depth is in range
-    assert torch.allclose(out["depth"][below], ground[below], rtol=1e-5)
-    assert torch.equal(out["depth"][~below], before["depth"][~below])  # above it the fusion keeps its depth
+    agrees = (before["depth"] / ground - 1).abs() <= network.GROUND_HEAD_AGREEMENT
+    snapped, kept = below & agrees, ~(below & agrees)
+    assert snapped.sum() > 1000 and (below & ~agrees).sum() > 1000  # both kinds of pixel are in the image
+    assert torch.allclose(out["depth"][snapped], ground[snapped], rtol=1e-5)
+    # above the far row, and where the fused depth is far from the plane's (a raised embankment), it is kept
+    assert torch.equal(out["depth"][kept], before["depth"][kept])
     with pytest.raises(ValueError, match="ground_head needs the fusion"):
         build_model(backbone="tiny", encoder_weights=None, ground_head=True, representation="focal")

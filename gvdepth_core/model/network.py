@@ -59,6 +59,10 @@ GROUND_FRACTION = 0.03
 #: The ground head's probability at or above which a pixel takes the analytic ground depth (a false "ground" on an
 #: obstacle costs more than a missed ground pixel, which keeps the fused depth).
 GROUND_HEAD_THRESHOLD = 0.9
+#: ... and where the fused depth is already within this (relative) of the analytic ground depth: the head knows
+#: what looks like ground, not whether it lies on the h/θ plane (a rail embankment 0.5 m above the road looks like
+#: ground, and its plane depth is 40% too far: docs/results/ground_head.md)
+GROUND_HEAD_AGREEMENT = 0.2
 #: The ground head's bias at start (p = 0.018): a head added to a trained model changes nothing until it has learnt.
 _GROUND_HEAD_INIT_BIAS = -4.0
 
@@ -323,7 +327,8 @@ class GVDepthModel(nn.Module):
             logit = _upsample(self.ground_head(x, feats), height, width)
             below_far = geometry.inverse_ground_ratio(v, camera) > 1.0 / cfg.far_ratio  # the analytic depth is in range
             analytic = camera[:, 4].view(-1, 1, 1, 1) / own  # own: the h/d of the ground at each pixel's row
-            confident = (torch.sigmoid(logit) >= GROUND_HEAD_THRESHOLD) & below_far
+            agrees = (out["depth"] / analytic - 1.0).abs() <= GROUND_HEAD_AGREEMENT
+            confident = (torch.sigmoid(logit) >= GROUND_HEAD_THRESHOLD) & below_far & agrees
             out["depth"] = torch.where(confident, analytic.expand_as(out["depth"]), out["depth"])
             return {**{name: out[name] for name in OUTPUT_NAMES}, "ground_logit": logit}
         elif cfg.representation in ("baseline", "focal"):
