@@ -5,7 +5,7 @@ docs/results/ground_head.{md,json}.
 
     python bench/ground_head.py --model v2=gvdepth_core/models/gvdepth_lite0_kitti.pt \\
         --model long_run=out/candidate/gvdepth_lite0_long_video.pt --model head=out/train_ground_head/last.pt \\
-        --settings 0.9:0.1,0.9:0.2,0.9:inf
+        --settings 0.9:0.1,0.9:0.2,0.9:inf --notes docs/results/ground_head_notes.txt
 
 Per set at 192 rows: fused A.Rel overall, on obstacles and near obstacles, on the ground (against the analytic h/θ
 depth beside it), and how many GT ground and obstacle pixels get the analytic ground depth (the fused depth within
@@ -76,7 +76,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--notes", help="a text file of notes to add (one a line)")
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "ground_head"))
+    parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
     args = parser.parse_args(argv)
+    out = Path(args.out)
+    if args.table_only:
+        report = json.loads(out.with_suffix(".json").read_text())
+        report["notes"] = Path(args.notes).read_text().strip().splitlines() if args.notes else report.get("notes", [])
+        out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
+        out.with_suffix(".md").write_text(markdown(report))
+        return 0
     models = dict(m.split("=", 1) for m in args.model)
     settings = [tuple(float(x) for x in pair.split(":")) for pair in args.settings.split(",")]
     sets = [s for s in validation_sets(1) if s.name in SETS + FIT]
@@ -97,7 +105,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{key}: {time.monotonic() - started:.0f} s", flush=True)
     network.GROUND_HEAD_THRESHOLD, network.GROUND_HEAD_AGREEMENT = default
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-    out = Path(args.out)
     report = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "models": results,
               "notes": Path(args.notes).read_text().strip().splitlines() if args.notes else []}
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))

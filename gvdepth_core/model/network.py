@@ -61,8 +61,9 @@ GROUND_FRACTION = 0.03
 GROUND_HEAD_THRESHOLD = 0.9
 #: ... and where the fused depth is already within this (relative) of the analytic ground depth: the head knows
 #: what looks like ground, not whether it lies on the h/θ plane (a rail embankment 0.5 m above the road looks like
-#: ground, and its plane depth is 40% too far: docs/results/ground_head.md)
-GROUND_HEAD_AGREEMENT = 0.2
+#: ground, and its plane depth is 40% too far). At 0.2 it snapped 14% of kitti_depth_gt's obstacle pixels, at 0.1
+#: 3% (docs/results/ground_head.md)
+GROUND_HEAD_AGREEMENT = 0.1
 #: The ground head's bias at start (p = 0.018): a head added to a trained model changes nothing until it has learnt.
 _GROUND_HEAD_INIT_BIAS = -4.0
 
