@@ -174,6 +174,9 @@ SUITES = {
         "stereo_both": ("+ both", lambda c: with_stereo(finishing(c), views=True, labels=True)),
         "rotation": ("real frames seen at another pitch (±2°) and roll (±1°) by rotation homographies, half of them",
                      lambda c: {**finishing(c), "rotation_deg": [2.0, 1.0], "rotation_probability": 0.5}),
+        "rotation_pitch": ("real frames seen at another pitch (±2°), no roll, half of them: the ground stays level, "
+                           "as the vertical cue's h/θ assumes", lambda c: {**finishing(c), "rotation_deg": [2.0, 0.0],
+                                                                          "rotation_probability": 0.5}),
     }),
 }
 TABLE_FORMAT = 2
