@@ -205,3 +205,11 @@ def test_a_frame_without_its_right_image_is_skipped_with_the_reason(tmp_path, wo
     stereo = BagSamples(bag, lidar=False, image_topic="/camera/image_raw", right_image_topic="/camera_right/image_raw")
     assert len(stereo) == 2 and len(stereo.skipped) == 1
     assert "no right image (/camera_right/image_raw) within 5 ms" in stereo.skipped[0][1]
+
+
+def test_replay_reads_the_left_camera_of_a_stereo_bag_with_the_camera_info_beside_it(tmp_path, world, predictor):
+    bag = tmp_path / "stereo"
+    write_samples(with_right_cameras(list(world), 0.54), bag, lidar=True)
+    options = ReplayOptions(height_m=HEIGHT_M, pitch_rad=PITCH_RAD, image_topic="/camera/image_raw")
+    summary = Replay([bag], predictor, options).run().summary()  # two CameraInfo topics: the left's is beside it
+    assert (summary["frames_total"], summary["frames_scored"]) == (3, 3), summary["skipped_reasons"]

@@ -74,6 +74,14 @@ def pick_topic(topics: dict[str, str], kind: str, given: str | None, required: b
                    f"name one with {flag}")
 
 
+def camera_info_topic_of(topics: dict[str, str], image_topic: str, given: str | None = None) -> str:
+    """The CameraInfo topic of an image topic: the one named (``--camera-info-topic``), else the one beside it, else
+    the bag's only one (a clear error where there are several and none beside it)."""
+    if given:
+        return pick_topic(topics, "camera_info", given)
+    return sibling_camera_info(image_topic, topics) or pick_topic(topics, "camera_info", None)
+
+
 def sibling_camera_info(image_topic: str, topics: dict[str, str]) -> str | None:
     """The CameraInfo topic beside an image topic, as image_transport names it (``/cam/image_raw`` and
     ``/cam/image_raw/compressed``: ``/cam/camera_info``), where the bag has it."""
@@ -230,8 +238,7 @@ class BagSamples(DepthDataset):
         with BagReader(self.paths) as reader:
             self.topics = dict(reader.topics)
             self.image_topic = pick_topic(reader.topics, "image", image_topic)
-            self.info_topic = camera_info_topic or sibling_camera_info(self.image_topic, reader.topics) or \
-                pick_topic(reader.topics, "camera_info", None)
+            self.info_topic = camera_info_topic_of(reader.topics, self.image_topic, camera_info_topic)
             if right and not right_image_topic:
                 raise BagError("stereo needs the right camera's image topic (--right-image-topic); the bag's image "
                                f"topics: {', '.join(_of_type(reader.topics, 'image') + _of_type(reader.topics, 'compressed_image'))}")

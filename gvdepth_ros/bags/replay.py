@@ -35,7 +35,7 @@ from ..conversions import (DEPTH_CAMERA_INFO_TOPIC, DEPTH_TOPICS, POINTS_TOPIC, 
                            frame_input, prediction_points, scan_frame_name)
 from ..settings import scan_config
 from ..sync import StampSync, stamp_to_ns
-from .frames import SHARD_MARGIN_NS, BagContext, BagError, pick_topic, widen
+from .frames import SHARD_MARGIN_NS, BagContext, BagError, camera_info_topic_of, pick_topic, widen
 from .io import BagReader, BagWriter
 from ..tf import StaticTfTree, TfError
 
@@ -155,7 +155,7 @@ class Replay:
             raise ReplayError(f"cannot open {', '.join(map(str, self.paths))}: {err}") from err
         with reader:
             image_topic = pick_topic(reader.topics, "image", opts.image_topic)
-            info_topic = pick_topic(reader.topics, "camera_info", opts.camera_info_topic)
+            info_topic = camera_info_topic_of(reader.topics, image_topic, opts.camera_info_topic)
             lidar_topic = pick_topic(reader.topics, "lidar", opts.lidar_topic, required=False)
             tf_topic = "/tf_static" if "/tf_static" in reader.topics else None
             if opts.odom_topic and opts.odom_topic not in reader.topics:
