@@ -6,6 +6,7 @@ docs/results/ground_head.{md,json}.
     python bench/ground_head.py --model v2=gvdepth_core/models/gvdepth_lite0_kitti.pt \\
         --model long_run=out/candidate/gvdepth_lite0_long_video.pt --model head=out/train_ground_head/last.pt \\
         --settings 0.9:0.1,0.9:0.2,0.9:inf --notes docs/results/ground_head_notes.txt
+    python bench/ground_head.py --model joint=runs/gvdepth_lite0_stereo_long/state.pt --add   # one more row
 
 Per set at 192 rows: fused A.Rel overall, on obstacles and near obstacles, on the ground (against the analytic h/θ
 depth beside it), and how many GT ground and obstacle pixels get the analytic ground depth (the fused depth within
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--notes", help="a text file of notes to add (one a line)")
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "ground_head"))
     parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
+    parser.add_argument("--add", action="store_true", help="add these models' rows to the stored JSON's (the others kept)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     if args.table_only:
@@ -105,6 +107,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{key}: {time.monotonic() - started:.0f} s", flush=True)
     network.GROUND_HEAD_THRESHOLD, network.GROUND_HEAD_AGREEMENT = default
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    for row_of_model in results.values():  # each row says where it was measured
+        row_of_model["commit"] = commit
+    if args.add and out.with_suffix(".json").is_file():
+        stored = json.loads(out.with_suffix(".json").read_text())
+        for row_of_model in stored["models"].values():
+            row_of_model.setdefault("commit", stored["commit"])
+        results = {**stored["models"], **results}
     report = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "models": results,
               "notes": Path(args.notes).read_text().strip().splitlines() if args.notes else []}
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
@@ -121,14 +130,14 @@ def markdown(report: dict) -> str:
              "nearer than 40 m; near: nearer than 20 m). Snapped: the share of the region's GT pixels whose fused depth is "
              f"the analytic ground depth of their row (within {SNAP_TOLERANCE:.1%}). None of the held-out frames was "
              "trained on by any model; the fit rows are training frames of the long run (v2 never saw the city drive).",
-             "", "| model | set | all | obstacles | near | ground: fused / vertical / analytic | ground / analytic | "
+             "", "| model (commit) | set | all | obstacles | near | ground: fused / vertical / analytic | ground / analytic | "
              "snapped: ground / obstacles | real sky published |", "|---|---|---|---|---|---|---|---|---|"]
     for key, result in report["models"].items():
         for name in SETS + FIT:
             r = result.get(name)
             if not r:
                 continue
-            lines.append(f"| {key} | {name} | {f(r['fused'])} | {f(r['obstacles'])} | {f(r['near'])} | "
+            lines.append(f"| {key} ({result.get('commit') or report['commit']}) | {name} | {f(r['fused'])} | {f(r['obstacles'])} | {f(r['near'])} | "
                          f"{f(r['ground'])} / {f(r['ground_vertical'])} / {f(r['analytic'])} | "
                          f"{r['ground'] / r['analytic']:.2f}× | {r['ground_snapped']:.0%} / {r['obstacles_snapped']:.1%} | "
                          f"{r['sky']:.0%} |")

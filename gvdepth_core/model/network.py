@@ -178,7 +178,8 @@ class GroundHead(nn.Module):
     """Which pixels are ground: the encoder's stride-8 and stride-16 features (what the pixel looks like: road,
     car, wall; a head on the decoder's last 16 depth channels alone snapped 30% of kitti_depth_gt's obstacle pixels
     to the ground) reduced and brought to stride 2 beside the decoder's output (where it lies), then a small conv
-    head. Logits at stride 2."""
+    head. It runs at stride 4 (the decoder's output averaged 2x2): at stride 2 its 3x3 conv over 48 channels cost
+    14% of the model's time, and whether a pixel is ground does not need the depth's resolution. Logits at stride 4."""
 
     def __init__(self, encoder_channels: list[int], decoder_channels: int, width: int = 32):
         super().__init__()
@@ -188,7 +189,10 @@ class GroundHead(nn.Module):
         with torch.no_grad():
             self.mix[-1].bias.fill_(_GROUND_HEAD_INIT_BIAS)
 
+    stride = 4
+
     def forward(self, x: Tensor, feats: list[Tensor]) -> Tensor:
+        x = F.avg_pool2d(x, 2)
         size = x.shape[-2:]
         looks = [F.interpolate(reduce(feats[i]), size=size, mode="bilinear", align_corners=False)
                  for reduce, i in zip(self.reduce, (2, 3))]
@@ -325,7 +329,7 @@ class GVDepthModel(nn.Module):
             out["depth"] = fuse(out["depth_focal"], out["sigma_focal"], out["depth_vertical"], out["sigma_vertical"],
                                 on_ground)
         if self.ground_head is not None:
-            logit = _upsample(self.ground_head(x, feats), height, width)
+            logit = _upsample(self.ground_head(x, feats), height, width, float(self.ground_head.stride))
             below_far = geometry.inverse_ground_ratio(v, camera) > 1.0 / cfg.far_ratio  # the analytic depth is in range
             analytic = camera[:, 4].view(-1, 1, 1, 1) / own  # own: the h/d of the ground at each pixel's row
             agrees = (out["depth"] / analytic - 1.0).abs() <= GROUND_HEAD_AGREEMENT
@@ -354,8 +358,8 @@ def _sigma(depth: Tensor, log_relative: Tensor) -> Tensor:
     return depth * torch.exp(log_relative.clamp(*_LOG_SIGMA_RANGE))
 
 
-def _upsample(x: Tensor, height: int, width: int) -> Tensor:
-    x = F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+def _upsample(x: Tensor, height: int, width: int, factor: float = 2.0) -> Tensor:
+    x = F.interpolate(x, scale_factor=factor, mode="bilinear", align_corners=False)
     return x[..., :height, :width]
 
 
