@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model stereo-long-run clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-run clean
 
 venv: $(STAMP)
 
@@ -55,21 +55,29 @@ candidate-model: venv baseline-model
 	$(PY) bench/model_card.py out/train_fit_mixed/last.pt --bundle out/candidate/gvdepth_lite0_kitti_fit_mixed.pt \
 		--card out/candidate/MODEL_CARD.md --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
 
-# One session of the long run (configs/gvdepth_lite0_long_video.yaml, issue 23): resumes the committed state where
-# there is one (exactly: optimizer, schedule, random state, data order), trains MINUTES, and replaces the state, to be
-# committed (one file, compact, ~26 MB; at most twice a session: git keeps every version).
+# The long run of issue 23 (configs/gvdepth_lite0_long_video.yaml) ended at step 6000; its final state is in git
+# history only (one committed training state at a time: issue 29's run below is the one in the tree) and
+# long-run-state restores it where every config and bench looks for it.
 LONG_RUN_STATE = runs/gvdepth_lite0_long_video/state.pt
+LONG_RUN_FINAL = c93774c2f188c2bd9943d3abaa8ccae927ec2c2e
 MINUTES ?= 100
-long-run: venv
+long-run-state:
+	@test -f $(LONG_RUN_STATE) || (mkdir -p $(dir $(LONG_RUN_STATE)) && \
+		git show $(LONG_RUN_FINAL):$(LONG_RUN_STATE) > $(LONG_RUN_STATE) && echo "restored $(LONG_RUN_STATE)")
+
+# One session of that run: resumes its state (exactly: optimizer, schedule, random state, data order), trains
+# MINUTES, and replaces the state.
+long-run: venv long-run-state
 	$(VENV)/bin/gvdepth train $(if $(wildcard $(LONG_RUN_STATE)),--resume $(LONG_RUN_STATE),--config configs/gvdepth_lite0_long_video.yaml) \
 		--for-minutes $(MINUTES) --out-dir out/train_long_video --keep-every 100
 	mkdir -p $(dir $(LONG_RUN_STATE)) && cp out/train_long_video/last.pt $(LONG_RUN_STATE)
 	$(PY) bench/learning_curve.py $(LONG_RUN_STATE) --name long_video
 
 # One session of issue 29's long run (configs/gvdepth_lite0_stereo_long.yaml: the long run continued with the right
-# camera as a view and a ground head), as long-run does for its own; its curve goes to stereo_long_curve.*.
+# camera as a view and a ground head), as long-run does for its own, its state committed (one file, compact, ~26 MB;
+# at most twice a session: git keeps every version); its curve goes to stereo_long_curve.*.
 STEREO_LONG_STATE = runs/gvdepth_lite0_stereo_long/state.pt
-stereo-long-run: venv
+stereo-long-run: venv long-run-state
 	$(VENV)/bin/gvdepth train $(if $(wildcard $(STEREO_LONG_STATE)),--resume $(STEREO_LONG_STATE),--config configs/gvdepth_lite0_stereo_long.yaml) \
 		--for-minutes $(MINUTES) --out-dir out/train_stereo_long
 	mkdir -p $(dir $(STEREO_LONG_STATE)) && cp out/train_stereo_long/last.pt $(STEREO_LONG_STATE)
@@ -77,7 +85,7 @@ stereo-long-run: venv
 
 # The long run's model (docs/models/gvdepth_lite0_long_video.md; not the default: DDAD's ground), from its committed
 # final state: fp16, no optimizer, 8.7 MB, to out/candidate/, with its INT8 calibration.
-long-run-model: venv
+long-run-model: venv long-run-state
 	$(PY) bench/model_card.py $(LONG_RUN_STATE) --bundle out/candidate/gvdepth_lite0_long_video.pt \
 		--card out/candidate/MODEL_CARD.md --results docs/results/long_run_accuracy.json \
 		--config configs/gvdepth_lite0_long_video.yaml --title "candidate model"

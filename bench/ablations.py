@@ -225,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown variants {unknown}; known: {', '.join(variants)}")
     base = yaml.safe_load(base_path.read_text())
     if not (REPO / base["init"]).is_file():
-        parser.error(f"the recipe's init {base['init']} is missing (`make init-model` restores the v1 recipe's)")
+        parser.error(f"the recipe's init {base['init']} is missing (`make init-model` restores the v1 recipe's, "
+                     "`make long-run-state` the long run's)")
     if args.table_only:
         stored = json.loads(Path(args.out).with_suffix(".json").read_text())
         args.steps = next(iter(stored["variants"].values()))["steps"]

@@ -8,7 +8,8 @@
 # 6000 steps at 1 thread is about 6 h of this CPU, across sessions:
 #   gvdepth train --config configs/gvdepth_lite0_long_video.yaml --for-minutes 100       # the first session
 #   gvdepth train --resume runs/gvdepth_lite0_long_video/state.pt --for-minutes 100      # every later one
-# The run's state is committed at runs/gvdepth_lite0_long_video/state.pt (compact: fp16 weights, bf16 moments).
+# The run ended at step 6000; its state (compact: fp16 weights, bf16 moments) is in git history, restored to
+# runs/gvdepth_lite0_long_video/state.pt by `make long-run-state`.
 init: gvdepth_core/models/gvdepth_lite0_kitti.pt
 data:
   - {format: kitti-raw, drive: ../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0005_sync, frames: [0, 89], video: [-1, 1], weight: 2.5}

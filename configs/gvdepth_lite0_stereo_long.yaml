@@ -6,7 +6,9 @@
 #   it gives the ground back on every held-out set): where it is sure, the fused depth is the analytic h/θ ground.
 # SGM labels and rotation homographies stay out: each cost more held-out sets than it helped in its probe.
 # Its first session (steps 0-~1350, 2026-12-21) ran the ground head at stride 2; it runs at stride 4 since (the same
-# weights: a 3x3 conv does not care about the resolution; 14% of the model's time at stride 2, ~5% at stride 4).
+# weights: a 3x3 conv does not care about the resolution; 14% of the model's time at stride 2, ~5% at stride 4), and
+# its validation points of that session snap without the agreement check (GROUND_HEAD_AGREEMENT came after it
+# started): kitti_depth_gt's obstacles read 0.25-0.28 there, ~0.19 with the check (docs/results/ground_head.md).
 # 6000 steps at 1 thread is about 6 h of this CPU, across sessions:
 #   gvdepth train --config configs/gvdepth_lite0_stereo_long.yaml --for-minutes 100 --out-dir out/train_stereo_long
 #   gvdepth train --resume runs/gvdepth_lite0_stereo_long/state.pt --for-minutes 100 --out-dir out/train_stereo_long
