@@ -148,7 +148,8 @@ class StereoCheck:
         if sample.name not in self.cache:
             self.cache[sample.name] = sample_stereo_depth(sample)
         stereo = self.cache[sample.name]
-        returned = np.isfinite(sample.depth) & (sample.depth > 0)
+        measured = sample.measured_depth  # a frame with SGM labels: where the sensor itself returned
+        returned = np.isfinite(measured) & (measured > 0)
         usable = stereo.valid & (stereo.confidence >= self.min_confidence) & ~blue_pixels(sample.image) & ~returned
         above = usable.copy()
         if returned.any():
