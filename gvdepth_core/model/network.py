@@ -177,9 +177,9 @@ class Decoder(nn.Module):
 class GroundHead(nn.Module):
     """Which pixels are ground: the encoder's stride-8 and stride-16 features (what the pixel looks like: road,
     car, wall; a head on the decoder's last 16 depth channels alone snapped 30% of kitti_depth_gt's obstacle pixels
-    to the ground) reduced and brought to stride 2 beside the decoder's output (where it lies), then a small conv
-    head. It runs at stride 4 (the decoder's output averaged 2x2): at stride 2 its 3x3 conv over 48 channels cost
-    14% of the model's time, and whether a pixel is ground does not need the depth's resolution. Logits at stride 4."""
+    to the ground), reduced and brought beside the decoder's output (where it lies) averaged to stride 4, then a
+    small conv head; logits at stride 4. At stride 2 its 3x3 conv over 48 channels cost 14% of the model's time, and
+    whether a pixel is ground does not need the depth's resolution."""
 
     def __init__(self, encoder_channels: list[int], decoder_channels: int, width: int = 32):
         super().__init__()
@@ -331,7 +331,7 @@ class GVDepthModel(nn.Module):
         if self.ground_head is not None:
             logit = _upsample(self.ground_head(x, feats), height, width, float(self.ground_head.stride))
             below_far = geometry.inverse_ground_ratio(v, camera) > 1.0 / cfg.far_ratio  # the analytic depth is in range
-            analytic = camera[:, 4].view(-1, 1, 1, 1) / own  # own: the h/d of the ground at each pixel's row
+            analytic = geometry.bounded_ground_depth(v, camera, cfg.near_ratio, cfg.far_ratio)
             agrees = (out["depth"] / analytic - 1.0).abs() <= GROUND_HEAD_AGREEMENT
             confident = (torch.sigmoid(logit) >= GROUND_HEAD_THRESHOLD) & below_far & agrees
             out["depth"] = torch.where(confident, analytic.expand_as(out["depth"]), out["depth"])
