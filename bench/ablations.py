@@ -19,7 +19,8 @@ Suites (configs as data: a base config and, per variant, what changes):
   the fused ground back on another vehicle's camera (DDAD): a term on the fused depth's ground offset, and
   synthetic cameras mounted at other heights
 - ``stereo`` -> docs/results/stereo_probes.{md,json}: the same, from the long run's final state, with issue 29's
-  signals: the right camera as a view, SGM labels, both, and rotation homographies of the real frames
+  signals: the right camera as a view, SGM labels, both, rotation homographies of the real frames and re-rendering
+  them at other mounting heights
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -82,6 +83,13 @@ def with_height_jitter(config: dict, metres: float) -> dict:
     """The config's synthetic cameras mounted at heights drawn within ``metres`` of each preset's."""
     return {**config, "data": [{**d, "height_jitter_m": metres} if d["format"] == "synthetic" else d
                                for d in config["data"]]}
+
+
+def with_height_change(config: dict, change_m: tuple[float, float]) -> dict:
+    """The finishing recipe with drive 0005's frames (the drive with a right camera) re-rendered at other mounting
+    heights, half of them."""
+    return {**with_stereo(finishing(config), surfaces=True), "height_change_m": list(change_m),
+            "height_change_probability": 0.5}
 
 
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
@@ -177,6 +185,9 @@ SUITES = {
         "rotation_pitch": ("real frames seen at another pitch (±2°), no roll, half of them: the ground stays level, "
                            "as the vertical cue's h/θ assumes", lambda c: {**finishing(c), "rotation_deg": [2.0, 0.0],
                                                                           "rotation_probability": 0.5}),
+        "height": ("drive 0005's frames re-rendered from a camera mounted 0.4 m lower to 0.3 m higher (LiDAR with SGM "
+                   "and the gaps between scan lines as the surface; what the new mounting sees that the old one did "
+                   "not is masked), half of them", lambda c: with_height_change(c, (-0.4, 0.3))),
     }),
 }
 TABLE_FORMAT = 2

@@ -116,6 +116,46 @@ def stereo_depth(left_rgb: np.ndarray, right_rgb: np.ndarray, camera: Camera, ba
     return StereoDepth(depth, np.where(keep, confidence, 0.0).astype(np.float32))
 
 
+#: gaps that :func:`filled_between` closes (pixels, down the columns and along the rows): KITTI's 64 beams leave
+#: about 5 rows between scan lines, on a road that SGM rarely matches (little texture, sunlit)
+SURFACE_GAP_PX = (8, 3)
+#: ... between two depths whose inverses differ by at most this share, beside what the ground plane's own inverse
+#: depth changes over the gap (the same surface, not an edge across the gap)
+SURFACE_STEP = 0.1
+
+
+def _fill_columns(depth: np.ndarray, max_gap: int, max_step: float, rate: float) -> np.ndarray:
+    """Gaps of at most ``max_gap`` pixels down each column between two depths of one surface (inverse depths within
+    ``max_step`` of each other plus ``rate`` per pixel of the gap), filled by linear interpolation of inverse depth
+    (exact on any plane: 1/z is affine in the pixel coordinates)."""
+    height = depth.shape[0]
+    known = np.isfinite(depth) & (depth > 0)
+    rows = np.broadcast_to(np.arange(height)[:, None], depth.shape)
+    above = np.maximum.accumulate(np.where(known, rows, -1), axis=0)
+    below = np.flip(np.minimum.accumulate(np.flip(np.where(known, rows, height), 0), axis=0), 0)
+    gap = ~known & (above >= 0) & (below < height) & (below - above - 1 <= max_gap)
+    cols = np.broadcast_to(np.arange(depth.shape[1])[None, :], depth.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inverse_above = 1.0 / depth[np.clip(above, 0, height - 1), cols]
+        inverse_below = 1.0 / depth[np.clip(below, 0, height - 1), cols]
+        gap &= np.abs(inverse_above - inverse_below) <= max_step * np.minimum(inverse_above, inverse_below) + \
+            rate * (below - above)
+        t = (rows - above) / np.maximum(below - above, 1)
+        filled = 1.0 / ((1 - t) * inverse_above + t * inverse_below)
+    return np.where(gap, filled, depth).astype(np.float32)
+
+
+def filled_between(depth: np.ndarray, camera: Camera, max_gap_px: tuple[int, int] = SURFACE_GAP_PX,
+                   max_step: float = SURFACE_STEP) -> np.ndarray:
+    """A sparse depth map (NaN where empty) with its short gaps closed, down the columns (up to ``max_gap_px[0]``)
+    and then along the rows (``max_gap_px[1]``), wherever the two depths across a gap are of one surface: the
+    surface between a LiDAR's scan lines. Down a column the ground's inverse depth changes by cos θ / (f_y h) a row,
+    so that much more is let through there; an edge stays open."""
+    ground_rate = np.cos(camera.pitch_rad) / (camera.fy * camera.height_m)
+    down = _fill_columns(depth, max_gap_px[0], max_step, ground_rate)
+    return np.ascontiguousarray(_fill_columns(down.T, max_gap_px[1], max_step, 0.0).T)
+
+
 def sample_stereo_depth(sample) -> StereoDepth:
     """:func:`stereo_depth` of a sample with a rectified right camera (``Sample.right``, at the baseline its
     ``source_from_target`` gives)."""

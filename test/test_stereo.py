@@ -156,7 +156,13 @@ def test_stereo_signals_add_the_right_view_and_fill_sgm_labels_where_the_lidar_i
     filled = np.isfinite(labelled.depth)
     assert filled.mean() > 0.5
     assert np.median(np.abs(labelled.depth[filled] - truth[filled]) / truth[filled]) < 0.02
-    with pytest.raises(ValueError, match="views and labels"):
+    surfaces = build_dataset({**entry, "stereo": {"surfaces": True}})[0]
+    assert surfaces.sources is None and surfaces.pseudo_labels is None  # the surface is no label
+    np.testing.assert_array_equal(surfaces.depth, views.depth)
+    labels = np.isfinite(labelled.depth)  # the same LiDAR with SGM, and the gaps between closed
+    np.testing.assert_array_equal(surfaces.surface_depth[labels], labelled.depth[labels])
+    assert np.isfinite(surfaces.surface_depth).sum() >= labels.sum()
+    with pytest.raises(ValueError, match="views, labels and surfaces"):
         build_dataset({**entry, "stereo": {"disparity": True}})
 
 
@@ -201,3 +207,27 @@ def test_the_stereo_check_scores_each_cue_where_the_lidar_is_empty_and_above_its
     assert above["vertical"]["answered"] == 0 and np.isnan(above["vertical"]["abs_rel"])
     pixels, _ = check.regions(sample)["above_lidar"]
     assert not pixels[lidar_row:].any()
+
+
+def test_the_surface_between_scan_lines_is_filled_on_one_plane_and_left_open_across_an_edge():
+    from gvdepth_core.stereo import filled_between
+
+    camera = Camera(400.0, 400.0, 199.5, 20.0, 400, 200, 1.6, 0.0)
+    rows = np.arange(camera.height, dtype=np.float64)[:, None]
+    with np.errstate(divide="ignore"):
+        ground = np.broadcast_to(camera.fy * camera.height_m / (rows - camera.cy), (camera.height, camera.width))
+    truth = np.where(rows > camera.cy + 5, ground, np.nan).astype(np.float32)
+    truth[:, 299:] = np.where(rows > camera.cy + 5, 6.0, np.nan)  # a wall 6 m ahead beside the road
+    scan = np.full(truth.shape, np.nan, np.float32)
+    scan[30::6] = truth[30::6]  # scan lines 6 rows apart, 5 empty rows between them
+    scan[:, 1::3] = np.nan  # and two columns of three empty along each line
+    filled = filled_between(scan, camera)
+    road = np.isfinite(truth[:, 20:280]) & (rows >= 30) & (rows <= 30 + 6 * 28)
+    np.testing.assert_allclose(filled[:, 20:280][road], truth[:, 20:280][road], rtol=1e-4)  # exact on a plane
+    wall = np.s_[31:35, 305:395]
+    np.testing.assert_allclose(filled[wall], 6.0)
+    # the empty column between the road (297) and the wall (299): no gap of one surface, except where the road is
+    # itself about 6 m away
+    assert np.isnan(filled[40:170, 298]).mean() > 0.8
+    far = filled_between(scan, camera, max_gap_px=(4, 3))  # lines 6 apart are more than a 4-pixel gap
+    assert np.isnan(far[31:35, 20:280]).all()

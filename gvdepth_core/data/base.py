@@ -49,6 +49,10 @@ class Sample:
     #: pixels whose depth is a pseudo-label (stereo matching), not a measurement: what depends on where the LiDAR
     #: returned (the no-return sky) reads the depth without them
     pseudo_labels: np.ndarray | None = None
+    #: depth of every surface the frame sees that a sensor measured or stereo matched (the LiDAR where it
+    #: returned, confident SGM elsewhere; NaN where neither): what re-rendering the frame from another mounting
+    #: (:func:`~gvdepth_core.training.augment.raised_view`) needs, not a label
+    surface_depth: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:

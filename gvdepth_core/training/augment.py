@@ -1,7 +1,8 @@
 """Training augmentation: random crop and resize with exact intrinsics, so that one camera setup looks like many
 (method.md, Training); exact pitch and roll changes of a real frame by rotation homographies (another mounting of
-the same camera, no depth needed); left-right flips that mirror c_x; photometric changes that leave the geometry
-alone."""
+the same camera, no depth needed); height changes by re-rendering a frame from its measured and stereo-matched
+surfaces, with what the new mounting sees and the old one did not masked; left-right flips that mirror c_x;
+photometric changes that leave the geometry alone."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -86,7 +87,36 @@ def mirrored(sample: Sample) -> Sample:
         flip(sample.right.image), sample.right.camera.mirrored(), FLIP_X @ sample.right.source_from_target @ FLIP_X,
         0, sample.right.name)
     return replace(sample, image=flip(sample.image), depth=flip(sample.depth), sky=flip(sample.sky),
+                   pseudo_labels=flip(sample.pseudo_labels), surface_depth=flip(sample.surface_depth),
                    camera=sample.camera.mirrored(), lidar=None, lidar_to_camera=None, sources=sources, right=right)
+
+
+def _reprojected(depth: np.ndarray, camera: Camera, move, footprint: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The points of a depth map moved by ``move`` (N x 3 optical-frame points -> the new camera's) and seen with
+    the same intrinsics: the new depth map (the nearest point wins a pixel, NaN where none lands) and, per pixel,
+    the flat index of the original pixel whose point it shows (-1 where none). ``footprint`` 2 lands each point on
+    the 2 x 2 pixels around it, so that a surface the new view stretches (up to 2x) leaves no cracks."""
+    height, width = depth.shape
+    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+    z = depth[v, u].astype(np.float64)
+    points = move(np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1))
+    ahead = points[:, 2] > 1e-3
+    points, origin = points[ahead], (v * width + u)[ahead]
+    x, y = camera.fx * points[:, 0] / points[:, 2] + camera.cx, camera.fy * points[:, 1] / points[:, 2] + camera.cy
+    if footprint == 1:
+        corners = [(np.rint(x), np.rint(y))]
+    else:
+        corners = [(np.floor(x) + dx, np.floor(y) + dy) for dx in (0, 1) for dy in (0, 1)]
+    cols, rows = (np.concatenate(c).astype(np.int64) for c in zip(*corners))
+    z, origin = np.tile(points[:, 2], len(corners)), np.tile(origin, len(corners))
+    inside = (cols >= 0) & (cols < width) & (rows >= 0) & (rows < height)
+    order = np.argsort(-z[inside], kind="stable")  # far first, so that the nearest point of a pixel is written last
+    out = np.full(depth.shape, np.nan, np.float32)
+    source = np.full(depth.shape, -1, np.int64)
+    rows, cols = rows[inside][order], cols[inside][order]
+    out[rows, cols] = z[inside][order]
+    source[rows, cols] = origin[inside][order]
+    return out, source
 
 
 def camera_rotation(pitch_change_rad: float, roll_rad: float = 0.0) -> np.ndarray:
@@ -105,6 +135,7 @@ def rotated_view(sample: Sample, pitch_change_rad: float, roll_rad: float = 0.0)
     rotated camera sees it at with its depth in that camera (nearest wins), the sky mask warped along, and the
     camera's pitch changed (a roll has no place in the camera's h/θ: the ground then tilts across the image, as it
     does on a camera mounted a little crooked). Pixels the original image did not cover are black, without depth.
+    Pseudo-label flags move with their points; the surface depth is dropped (re-render before turning).
     Video sources and the right camera keep their images; their motion from the target is turned with it."""
     R = camera_rotation(pitch_change_rad, roll_rad)
     camera = sample.camera
@@ -112,17 +143,9 @@ def rotated_view(sample: Sample, pitch_change_rad: float, roll_rad: float = 0.0)
     H = K @ R @ np.linalg.inv(K)
     size = (camera.width, camera.height)
     image = cv2.warpPerspective(sample.image, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    depth = np.full(sample.depth.shape, np.nan, np.float32)
-    v, u = np.nonzero(np.isfinite(sample.depth) & (sample.depth > 0))
-    z = sample.depth[v, u].astype(np.float64)
-    points = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1) @ R.T
-    ahead = points[:, 2] > 1e-3
-    points = points[ahead]
-    cols = np.rint(camera.fx * points[:, 0] / points[:, 2] + camera.cx).astype(np.int64)
-    rows = np.rint(camera.fy * points[:, 1] / points[:, 2] + camera.cy).astype(np.int64)
-    inside = (cols >= 0) & (cols < camera.width) & (rows >= 0) & (rows < camera.height)
-    order = np.argsort(-points[inside, 2])  # far first, so that the nearest point of a pixel is written last
-    depth[rows[inside][order], cols[inside][order]] = points[inside, 2][order]
+    depth, source = _reprojected(sample.depth, camera, lambda points: points @ R.T)
+    pseudo = None if sample.pseudo_labels is None else \
+        (source >= 0) & sample.pseudo_labels.reshape(-1)[np.maximum(source, 0)]
     sky = None if sample.sky is None else cv2.warpPerspective(sample.sky.astype(np.uint8), H, size,
                                                               flags=cv2.INTER_NEAREST).astype(bool)
     unturn = np.eye(4)
@@ -130,9 +153,68 @@ def rotated_view(sample: Sample, pitch_change_rad: float, roll_rad: float = 0.0)
 
     def turned(view):
         return None if view is None else replace(view, source_from_target=view.source_from_target @ unturn)
-    return replace(sample, image=image, depth=depth, sky=sky, camera=camera.with_pose(
-        pitch_rad=camera.pitch_rad + pitch_change_rad), lidar=None, lidar_to_camera=None,
-        sources=None if sample.sources is None else [turned(s) for s in sample.sources], right=turned(sample.right))
+    return replace(sample, image=image, depth=depth, sky=sky, pseudo_labels=pseudo, surface_depth=None,
+                   camera=camera.with_pose(pitch_rad=camera.pitch_rad + pitch_change_rad), lidar=None,
+                   lidar_to_camera=None, sources=None if sample.sources is None else [turned(s) for s in sample.sources],
+                   right=turned(sample.right))
+
+
+#: a re-rendered pixel is kept where the old view's surface, at the pixel its point came from, is within this share
+#: of the point's depth: elsewhere the new mounting sees something the old one did not (behind an obstacle)
+SURFACE_AGREEMENT = 0.08
+
+
+def raised_view(sample: Sample, height_change_m: float) -> Sample:
+    """``sample`` as the same camera mounted ``height_change_m`` higher (negative: lower) along the ground's normal
+    would have seen it, re-rendered from ``sample.surface_depth`` (LiDAR with stereo): each pixel of the new view
+    takes the colour of the old pixel its surface point came from (the surface splatted into the new view, nearest
+    first, then looked up back in the old view); where the new view sees what the old one did not (the ground
+    behind an obstacle, below the old image's bottom edge when lowered, surfaces neither LiDAR nor stereo measured)
+    the pixel has no depth nor sky label and its colour is filled in from around it. The sky (infinitely far) does
+    not move. The GT points are moved along and kept where the new view sees them. Video sources and the right
+    camera are dropped: a filled-in pixel is a photometric target that no source shows."""
+    if sample.surface_depth is None:
+        raise ValueError(f"{sample.name}: re-rendering at another height needs the frame's surface depth "
+                         "(stereo: {surfaces: true} on a reader with a right camera)")
+    camera = sample.camera
+    new_height = camera.height_m + float(height_change_m)
+    if new_height < 0.2:
+        raise ValueError(f"a camera {camera.height_m:.2f} m high lowered by {-height_change_m:.2f} m is under the "
+                         "ground's 0.2 m")
+    # the ground plane is n·p + h = 0 (geometry.py): a point's height above it stays, so p' = p - Δh n
+    normal = np.array([0.0, -np.cos(camera.pitch_rad), np.sin(camera.pitch_rad)])
+    shift = -float(height_change_m) * normal
+    surface, _ = _reprojected(sample.surface_depth, camera, lambda points: points + shift, footprint=2)
+    height, width = surface.shape
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    z_new = surface.astype(np.float64)
+    old = np.stack([(u - camera.cx) / camera.fx * z_new, (v - camera.cy) / camera.fy * z_new, z_new], -1) - shift
+    with np.errstate(invalid="ignore", divide="ignore"):
+        map_u = camera.fx * old[..., 0] / old[..., 2] + camera.cx
+        map_v = camera.fy * old[..., 1] / old[..., 2] + camera.cy
+    seen = np.isfinite(surface) & np.isfinite(map_u) & np.isfinite(map_v)
+    seen &= (map_u > -0.5) & (map_u < width - 0.5) & (map_v > -0.5) & (map_v < height - 0.5)
+    cols = np.clip(np.rint(np.nan_to_num(map_u)), 0, width - 1).astype(np.int64)
+    rows = np.clip(np.rint(np.nan_to_num(map_v)), 0, height - 1).astype(np.int64)
+    there = sample.surface_depth[rows, cols]
+    with np.errstate(invalid="ignore"):
+        seen &= np.abs(there - old[..., 2]) <= SURFACE_AGREEMENT * old[..., 2]
+    sky = None if sample.sky is None else sample.sky & ~seen  # infinitely far: the same pixel
+    unseen = ~seen if sky is None else ~(seen | sky)
+    map_u, map_v = np.where(seen, map_u, u).astype(np.float32), np.where(seen, map_v, v).astype(np.float32)
+    image = cv2.remap(sample.image, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    if unseen.any():
+        image = cv2.inpaint(np.ascontiguousarray(image), unseen.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+    depth, source = _reprojected(sample.depth, camera, lambda points: points + shift)
+    with np.errstate(invalid="ignore"):
+        visible = seen & (np.abs(depth - surface) <= SURFACE_AGREEMENT * surface)
+    depth = np.where(visible, depth, np.nan).astype(np.float32)
+    pseudo = None if sample.pseudo_labels is None else \
+        visible & sample.pseudo_labels.reshape(-1)[np.maximum(source, 0)]
+    return replace(sample, image=image, depth=depth, sky=sky, pseudo_labels=pseudo,
+                   surface_depth=np.where(seen, surface, np.nan).astype(np.float32),
+                   camera=camera.with_pose(height_m=new_height), lidar=None, lidar_to_camera=None, boxes=None,
+                   sources=None, right=None)
 
 
 def source_at_view_scale(source, view: View) -> tuple[np.ndarray, Camera]:

@@ -47,6 +47,11 @@ class TrainConfig:
     #: the one real camera; (0, 0) off
     rotation_deg: tuple[float, float] = (0.0, 0.0)
     rotation_probability: float = 0.5
+    #: (lowest, highest) change of the camera's mounting height in metres: each real frame that has a surface depth
+    #: (``stereo: {surfaces: true}``), with ``height_change_probability``, re-rendered from a camera that much
+    #: higher (augment.raised_view, drawn uniformly); (0, 0) off
+    height_change_m: tuple[float, float] = (0.0, 0.0)
+    height_change_probability: float = 0.5
     #: photometric augmentation (:class:`PhotometricConfig` fields), None for none
     photometric: dict[str, Any] | None = None
     #: weights only (a new optimizer and schedule) from this checkpoint; its model config, with the keys the
@@ -115,6 +120,14 @@ class TrainConfig:
         for spec in cfg.data:
             if float(spec.get("weight", 1.0)) <= 0:
                 raise ValueError(f"training config: data entry {spec} needs a positive 'weight'")
+        lo, hi = (float(x) for x in cfg.height_change_m)
+        if not (lo <= hi and 0.0 <= cfg.height_change_probability <= 1.0):
+            raise ValueError(f"height_change_m {cfg.height_change_m} must be (lowest, highest) and "
+                             f"height_change_probability {cfg.height_change_probability} in [0, 1]")
+        if (lo, hi) != (0.0, 0.0) and not any((spec.get("stereo") or {}).get("surfaces") for spec in cfg.data):
+            raise ValueError("height_change_m re-renders frames from their surface depth: give a data entry with a "
+                             "right camera 'stereo: {surfaces: true}'")
+        cfg.height_change_m = (lo, hi)
         lo, hi = cfg.crop_range
         if not 0 < lo <= hi <= 1:
             raise ValueError(f"crop_range {cfg.crop_range} must satisfy 0 < lo <= hi <= 1")

@@ -14,8 +14,8 @@ from ..data import open_format
 from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
 from ..quantize import DEFAULT_CALIBRATION_FRAMES
 from ..sky import blue_pixels, no_return_sky, replace_sky, scan_top_row
-from .augment import (PhotometricConfig, consistency_grid, mirrored, photometric, random_view, rotated_view,
-                      source_at_view_scale, view_of)
+from .augment import (PhotometricConfig, consistency_grid, mirrored, photometric, raised_view, random_view,
+                      rotated_view, source_at_view_scale, view_of)
 from .config import TrainConfig
 from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
 
@@ -29,11 +29,11 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     spec.pop("weight", None)  # the sampler's, not the reader's
     stereo = spec.pop("stereo", None)
     if stereo is not None:  # the right camera as a view and/or SGM labels: the reader must give Sample.right
-        unknown = set(stereo) - {"views", "labels"}
+        unknown = set(stereo) - {"views", "labels", "surfaces"}
         if unknown:
-            raise ValueError(f"'stereo' takes views and labels, got {sorted(unknown)}")
+            raise ValueError(f"'stereo' takes views, labels and surfaces, got {sorted(unknown)}")
         return StereoSignals(build_dataset({**spec, "right": True}), views=bool(stereo.get("views")),
-                             labels=bool(stereo.get("labels")))
+                             labels=bool(stereo.get("labels")), surfaces=bool(stereo.get("surfaces")))
     offsets = spec.pop("video", None)
     if offsets is not None:  # neighbours within the frame range only
         return VideoFrames(build_dataset(spec), offsets)
@@ -51,16 +51,17 @@ class StereoSignals(DepthDataset):
     terms the video already has); ``labels`` fills the pixels the LiDAR leaves empty with SGM depth that passes the
     left-right check at confidence 0.5 or more (:func:`~gvdepth_core.stereo.stereo_depth`): above the LiDAR's top
     row, far ground, moving objects, but not sky-blue pixels nor the LiDAR's no-return sky (SGM matches haze at
-    3-40 m and taught it as near: docs/results/stereo_probes.md). The LiDAR keeps its own pixels. The data entry ``stereo: {views: true,
-    labels: true}`` builds it."""
+    3-40 m and taught it as near: docs/results/stereo_probes.md). The LiDAR keeps its own pixels. ``surfaces`` keeps
+    the same LiDAR-with-SGM depth as ``Sample.surface_depth`` without making it a label: what re-rendering the frame
+    at another height needs (``height_change_m``). The data entry ``stereo: {views: true, labels: true}`` builds it."""
 
     #: SGM pixels kept as labels at this confidence or more
     MIN_CONFIDENCE = 0.5
 
-    def __init__(self, dataset: DepthDataset, views: bool = True, labels: bool = False):
-        if not (views or labels):
-            raise ValueError("stereo: give views, labels or both")
-        self.dataset, self.views, self.labels = dataset, views, labels
+    def __init__(self, dataset: DepthDataset, views: bool = True, labels: bool = False, surfaces: bool = False):
+        if not (views or labels or surfaces):
+            raise ValueError("stereo: give views, labels or surfaces")
+        self.dataset, self.views, self.labels, self.surfaces = dataset, views, labels, surfaces
         self.format_name, self.labelled = dataset.format_name, dataset.labelled
         self.names = list(dataset.names)
         self.sequential = getattr(dataset, "sequential", False)
@@ -71,22 +72,26 @@ class StereoSignals(DepthDataset):
     def _signals(self, sample: Sample) -> Sample:
         from dataclasses import replace
 
-        from ..stereo import sample_stereo_depth
+        from ..stereo import filled_between, sample_stereo_depth
 
         right = sample.right
         if right is None:
             raise ValueError(f"{sample.name}: no right camera (stereo needs a reader that gives one: kitti-raw)")
         depth, sources = sample.depth, sample.sources
-        if self.labels:
+        if self.labels or self.surfaces:
             stereo = sample_stereo_depth(sample)
             # SGM matches haze and clouds at 3-40 m: no label on what looks like sky (blue) or is the LiDAR's
             # no-return sky, which then stays a sky label (the no-return test reads the measured depth only)
             fill = ~np.isfinite(depth) & (stereo.confidence >= self.MIN_CONFIDENCE) & ~blue_pixels(sample.image)
             if sample.lidar is not None:
                 fill &= ~no_return_sky(sample.image, depth, sample.camera)
-            depth = np.where(fill, stereo.depth, depth).astype(np.float32)
-            pseudo = fill if sample.pseudo_labels is None else fill | sample.pseudo_labels
-            sample = replace(sample, pseudo_labels=pseudo)
+            surface = np.where(fill, stereo.depth, depth).astype(np.float32)
+            if self.surfaces:  # and the road between the scan lines, where SGM finds little texture
+                sample = replace(sample, surface_depth=filled_between(surface, sample.camera))
+            if self.labels:
+                depth = surface
+                pseudo = fill if sample.pseudo_labels is None else fill | sample.pseudo_labels
+                sample = replace(sample, pseudo_labels=pseudo)
         if self.views:
             sources = list(sources or []) + [right]
         return replace(sample, depth=depth, sources=sources, right=None)
@@ -213,6 +218,11 @@ def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generat
         has_video = use_video and bool(sample.sources)
         if cfg.sky_replacement > 0 and not has_video:
             sample = replace_sky(sample, rng, cfg.sky_replacement)
+        if any(cfg.height_change_m) and sample.surface_depth is not None \
+                and rng.random() < cfg.height_change_probability:
+            # another mounting height, re-rendered from LiDAR with stereo; the result has no video sources to teach
+            sample = raised_view(sample, rng.uniform(*cfg.height_change_m))
+            has_video = has_video and bool(sample.sources)
         if any(cfg.rotation_deg) and samples.index[int(index)][0].format_name != "synthetic" \
                 and rng.random() < cfg.rotation_probability:
             # real frames (the synthetic world renders any mounting itself): another pitch and roll of the camera
