@@ -188,6 +188,9 @@ SUITES = {
         "height": ("drive 0005's frames re-rendered from a camera mounted 0.4 m lower to 0.3 m higher (LiDAR with SGM "
                    "and the gaps between scan lines as the surface; what the new mounting sees that the old one did "
                    "not is masked), half of them", lambda c: with_height_change(c, (-0.4, 0.3))),
+        "height_pitch": ("both other mountings: the heights above and the pitches of rotation_pitch (±2°, every real "
+                         "frame, half of them)", lambda c: {**with_height_change(c, (-0.4, 0.3)),
+                                                             "rotation_deg": [2.0, 0.0], "rotation_probability": 0.5}),
     }),
 }
 TABLE_FORMAT = 2
