@@ -257,3 +257,61 @@ def test_the_data_mix_re_renders_frames_with_a_surface_and_leaves_the_others():
         assert (np.abs(heights - CAMERA.height_m) <= 0.3 + 1e-6).all()
     with pytest.raises(ValueError, match="surfaces: true"):
         TrainConfig.from_dict({"data": [{"format": "kitti-raw", "drive": "d"}], "height_change_m": [-0.3, 0.3]})
+
+
+def test_warped_and_filled_in_pixels_are_synthesised_and_no_photometric_target():
+    from gvdepth_core.data.base import DepthDataset
+    from gvdepth_core.training.augment import raised_view
+    from gvdepth_core.training.config import TrainConfig
+    from gvdepth_core.training.data import CachedSamples, micro_batch
+
+    turned = rotated_view(ground_sample(), math.radians(3.0))
+    # a camera pitched up sees above the old image's top edge: those rows are black and synthesised
+    shift = int(CAMERA.fy * math.tan(math.radians(3.0)))
+    middle = turned.synthesised[:, 300:340]  # (a homography: the corners move a little more)
+    assert middle[:shift - 1].all() and not middle[shift + 2:].any()
+    # everywhere: synthesised where the inverse homography falls outside the old image (to a pixel of its edge)
+    K = CAMERA.K
+    back = K @ camera_rotation(math.radians(3.0)).T @ np.linalg.inv(K)
+    v, u = np.mgrid[0:CAMERA.height, 0:CAMERA.width]
+    source = np.einsum("ij,jhw->ihw", back, np.stack([u, v, np.ones_like(u)]).astype(float))
+    col, row = source[0] / source[2], source[1] / source[2]
+    inside = (col > 0.5) & (col < CAMERA.width - 1.5) & (row > 0.5) & (row < CAMERA.height - 1.5)
+    outside = (col < -1.5) | (col > CAMERA.width + 0.5) | (row < -1.5) | (row > CAMERA.height + 0.5)
+    assert turned.synthesised[outside].all() and not turned.synthesised[inside].any()
+    assert (turned.image[outside] == 0).all()
+    raised = raised_view(wall_scene(), 0.3)
+    np.testing.assert_array_equal(raised.synthesised, ~np.isfinite(raised.surface_depth) & ~raised.sky)
+
+    class Video(DepthDataset):
+        format_name = "kitti-raw"
+        names = ["f"]
+
+        def load(self, name):
+            return ground_sample()
+
+    keeps = {}
+    for probability in (0.0, 1.0):
+        cfg = TrainConfig(batch_size=1, height_range=(64, 64), crop_range=(1.0, 1.0), rotation_deg=(3.0, 0.0),
+                          rotation_probability=probability, photometric=None, copy_paste=None,
+                          loss_weights={"silog": 1.0, "photo": 1.0})
+        batch = micro_batch(CachedSamples([Video()], [1.0]), cfg, np.random.default_rng(1), None)
+        keeps[probability] = batch.video[0].keep.numpy()
+    assert keeps[0.0].all() and 0.01 < 1 - keeps[1.0].mean() < 0.2
+
+
+def test_a_raised_view_moves_its_video_motion_to_the_new_mounting():
+    from dataclasses import replace
+
+    from gvdepth_core.training.augment import raised_view
+
+    motion = np.eye(4)
+    motion[:3, 3] = (0.1, 0.0, -0.8)
+    scene = replace(wall_scene(), sources=[SourceFrame(wall_scene().image, CAMERA, motion, 1, "next")])
+    raised = raised_view(scene, 0.3)
+    # a wall point in the new camera and in the old one: the source sees it at the same place either way
+    old_point = np.array([0.2, 0.5, WALL_M, 1.0])
+    normal = np.array([0.0, -math.cos(CAMERA.pitch_rad), math.sin(CAMERA.pitch_rad)])
+    new_point = old_point.copy()
+    new_point[:3] -= 0.3 * normal
+    np.testing.assert_allclose(raised.sources[0].source_from_target @ new_point, motion @ old_point, atol=1e-12)

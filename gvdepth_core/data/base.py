@@ -53,6 +53,9 @@ class Sample:
     #: returned, confident SGM elsewhere; NaN where neither): what re-rendering the frame from another mounting
     #: (:func:`~gvdepth_core.training.augment.raised_view`) needs, not a label
     surface_depth: np.ndarray | None = None
+    #: pixels of the image no camera recorded (a warp's empty border, a re-rendered view's filled-in holes): they
+    #: are no photometric target
+    synthesised: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:

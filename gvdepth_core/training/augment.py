@@ -88,6 +88,7 @@ def mirrored(sample: Sample) -> Sample:
         0, sample.right.name)
     return replace(sample, image=flip(sample.image), depth=flip(sample.depth), sky=flip(sample.sky),
                    pseudo_labels=flip(sample.pseudo_labels), surface_depth=flip(sample.surface_depth),
+                   synthesised=flip(sample.synthesised),
                    camera=sample.camera.mirrored(), lidar=None, lidar_to_camera=None, sources=sources, right=right)
 
 
@@ -134,8 +135,8 @@ def rotated_view(sample: Sample, pitch_change_rad: float, roll_rad: float = 0.0)
     homography ``K R K⁻¹`` (exact for any depth: a rotation has no parallax), each GT point moved to the pixel the
     rotated camera sees it at with its depth in that camera (nearest wins), the sky mask warped along, and the
     camera's pitch changed (a roll has no place in the camera's h/θ: the ground then tilts across the image, as it
-    does on a camera mounted a little crooked). Pixels the original image did not cover are black, without depth.
-    Pseudo-label flags move with their points; the surface depth is dropped (re-render before turning).
+    does on a camera mounted a little crooked). Pixels the original image did not cover are black, without depth, and
+    ``synthesised``. Pseudo-label flags move with their points; the surface depth is dropped (re-render before turning).
     Video sources and the right camera keep their images; their motion from the target is turned with it."""
     R = camera_rotation(pitch_change_rad, roll_rad)
     camera = sample.camera
@@ -148,12 +149,16 @@ def rotated_view(sample: Sample, pitch_change_rad: float, roll_rad: float = 0.0)
         (source >= 0) & sample.pseudo_labels.reshape(-1)[np.maximum(source, 0)]
     sky = None if sample.sky is None else cv2.warpPerspective(sample.sky.astype(np.uint8), H, size,
                                                               flags=cv2.INTER_NEAREST).astype(bool)
+    recorded = np.ones(sample.image.shape[:2], np.uint8) if sample.synthesised is None else \
+        (~sample.synthesised).astype(np.uint8)
+    synthesised = cv2.warpPerspective(recorded, H, size, flags=cv2.INTER_NEAREST) == 0
     unturn = np.eye(4)
     unturn[:3, :3] = R.T  # rotated-camera points back to the original camera's
 
     def turned(view):
         return None if view is None else replace(view, source_from_target=view.source_from_target @ unturn)
     return replace(sample, image=image, depth=depth, sky=sky, pseudo_labels=pseudo, surface_depth=None,
+                   synthesised=synthesised,
                    camera=camera.with_pose(pitch_rad=camera.pitch_rad + pitch_change_rad), lidar=None,
                    lidar_to_camera=None, sources=None if sample.sources is None else [turned(s) for s in sample.sources],
                    right=turned(sample.right))
@@ -170,9 +175,9 @@ def raised_view(sample: Sample, height_change_m: float) -> Sample:
     takes the colour of the old pixel its surface point came from (the surface splatted into the new view, nearest
     first, then looked up back in the old view); where the new view sees what the old one did not (the ground
     behind an obstacle, below the old image's bottom edge when lowered, surfaces neither LiDAR nor stereo measured)
-    the pixel has no depth nor sky label and its colour is filled in from around it. The sky (infinitely far) does
-    not move. The GT points are moved along and kept where the new view sees them. Video sources and the right
-    camera are dropped: a filled-in pixel is a photometric target that no source shows."""
+    the pixel has no depth nor sky label, its colour is filled in from around it and it is ``synthesised`` (no
+    photometric target). The sky (infinitely far) does not move. The GT points are moved along and kept where the
+    new view sees them; the motion to the video sources and the right camera starts from the new mounting."""
     if sample.surface_depth is None:
         raise ValueError(f"{sample.name}: re-rendering at another height needs the frame's surface depth "
                          "(stereo: {surfaces: true} on a reader with a right camera)")
@@ -211,10 +216,17 @@ def raised_view(sample: Sample, height_change_m: float) -> Sample:
     depth = np.where(visible, depth, np.nan).astype(np.float32)
     pseudo = None if sample.pseudo_labels is None else \
         visible & sample.pseudo_labels.reshape(-1)[np.maximum(source, 0)]
+    synthesised = unseen if sample.synthesised is None else unseen | (seen & sample.synthesised[rows, cols])
+    back = np.eye(4)
+    back[:3, 3] = -shift  # new-camera points back to the old camera's
+
+    def moved(view):
+        return None if view is None else replace(view, source_from_target=view.source_from_target @ back)
     return replace(sample, image=image, depth=depth, sky=sky, pseudo_labels=pseudo,
-                   surface_depth=np.where(seen, surface, np.nan).astype(np.float32),
+                   surface_depth=np.where(seen, surface, np.nan).astype(np.float32), synthesised=synthesised,
                    camera=camera.with_pose(height_m=new_height), lidar=None, lidar_to_camera=None, boxes=None,
-                   sources=None, right=None)
+                   sources=None if sample.sources is None else [moved(s) for s in sample.sources],
+                   right=moved(sample.right))
 
 
 def source_at_view_scale(source, view: View) -> tuple[np.ndarray, Camera]:

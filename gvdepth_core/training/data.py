@@ -220,9 +220,8 @@ def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generat
             sample = replace_sky(sample, rng, cfg.sky_replacement)
         if any(cfg.height_change_m) and sample.surface_depth is not None \
                 and rng.random() < cfg.height_change_probability:
-            # another mounting height, re-rendered from LiDAR with stereo; the result has no video sources to teach
+            # another mounting height, re-rendered from LiDAR with stereo
             sample = raised_view(sample, rng.uniform(*cfg.height_change_m))
-            has_video = has_video and bool(sample.sources)
         if any(cfg.rotation_deg) and samples.index[int(index)][0].format_name != "synthetic" \
                 and rng.random() < cfg.rotation_probability:
             # real frames (the synthetic world renders any mounting itself): another pitch and roll of the camera
@@ -232,6 +231,8 @@ def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generat
         if pasting is not None:
             sample = paste_random(sample, bank, pasting, rng)
         unchanged = np.all(sample.image == original, axis=-1) if has_video else None
+        if unchanged is not None and sample.synthesised is not None:  # a warp's border, a re-rendering's holes
+            unchanged &= ~sample.synthesised
         if cfg.flip and rng.random() < 0.5:
             sample = mirrored(sample)
             unchanged = None if unchanged is None else np.ascontiguousarray(unchanged[:, ::-1])
