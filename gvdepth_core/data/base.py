@@ -50,7 +50,8 @@ class Sample:
     #: returned (the no-return sky) reads the depth without them
     pseudo_labels: np.ndarray | None = None
     #: depth of every surface the frame sees that a sensor measured or stereo matched (the LiDAR where it
-    #: returned, confident SGM elsewhere; NaN where neither): what re-rendering the frame from another mounting
+    #: returned, confident SGM elsewhere, the gaps between scan lines closed; NaN where none of them): what
+    #: re-rendering the frame from another mounting
     #: (:func:`~gvdepth_core.training.augment.raised_view`) needs, not a label
     surface_depth: np.ndarray | None = None
     #: pixels of the image no camera recorded (a warp's empty border, a re-rendered view's filled-in holes): they

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ..data.base import Sample
-from ..geometry import Camera
+from ..geometry import Camera, project_points
 
 
 @dataclass
@@ -99,11 +99,10 @@ def _reprojected(depth: np.ndarray, camera: Camera, move, footprint: int = 1) ->
     the 2 x 2 pixels around it, so that a surface the new view stretches (up to 2x) leaves no cracks."""
     height, width = depth.shape
     v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
-    z = depth[v, u].astype(np.float64)
-    points = move(np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], 1))
+    points = move(camera.backproject(depth.astype(np.float64))[:, v, u].T)
     ahead = points[:, 2] > 1e-3
     points, origin = points[ahead], (v * width + u)[ahead]
-    x, y = camera.fx * points[:, 0] / points[:, 2] + camera.cx, camera.fy * points[:, 1] / points[:, 2] + camera.cy
+    x, y, _ = project_points(points, camera)
     if footprint == 1:
         corners = [(np.rint(x), np.rint(y))]
     else:
@@ -192,18 +191,15 @@ def raised_view(sample: Sample, height_change_m: float) -> Sample:
     surface, _ = _reprojected(sample.surface_depth, camera, lambda points: points + shift, footprint=2)
     height, width = surface.shape
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    z_new = surface.astype(np.float64)
-    old = np.stack([(u - camera.cx) / camera.fx * z_new, (v - camera.cy) / camera.fy * z_new, z_new], -1) - shift
-    with np.errstate(invalid="ignore", divide="ignore"):
-        map_u = camera.fx * old[..., 0] / old[..., 2] + camera.cx
-        map_v = camera.fy * old[..., 1] / old[..., 2] + camera.cy
+    old = camera.backproject(surface.astype(np.float64)).reshape(3, -1).T - shift  # each pixel's point, old camera
+    map_u, map_v, old_z = (a.reshape(height, width) for a in project_points(old, camera))
     seen = np.isfinite(surface) & np.isfinite(map_u) & np.isfinite(map_v)
     seen &= (map_u > -0.5) & (map_u < width - 0.5) & (map_v > -0.5) & (map_v < height - 0.5)
     cols = np.clip(np.rint(np.nan_to_num(map_u)), 0, width - 1).astype(np.int64)
     rows = np.clip(np.rint(np.nan_to_num(map_v)), 0, height - 1).astype(np.int64)
     there = sample.surface_depth[rows, cols]
     with np.errstate(invalid="ignore"):
-        seen &= np.abs(there - old[..., 2]) <= SURFACE_AGREEMENT * old[..., 2]
+        seen &= np.abs(there - old_z) <= SURFACE_AGREEMENT * old_z
     sky = None if sample.sky is None else sample.sky & ~seen  # infinitely far: the same pixel
     unseen = ~seen if sky is None else ~(seen | sky)
     map_u, map_v = np.where(seen, map_u, u).astype(np.float32), np.where(seen, map_v, v).astype(np.float32)
