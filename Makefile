@@ -75,11 +75,12 @@ long-run: venv long-run-state
 
 # One session of issue 29's long run (configs/gvdepth_lite0_stereo_long.yaml: the long run continued with the right
 # camera as a view and a ground head), as long-run does for its own, its state committed (one file, compact, ~26 MB;
-# at most twice a session: git keeps every version); its curve goes to stereo_long_curve.*.
+# at most twice a session: git keeps every version); its curve goes to stereo_long_curve.*. The weights every 100 steps
+# stay in out/train_stereo_long/ for `gvdepth average` (a session's end is one draw of a run that still moves).
 STEREO_LONG_STATE = runs/gvdepth_lite0_stereo_long/state.pt
 stereo-long-run: venv long-run-state
 	$(VENV)/bin/gvdepth train $(if $(wildcard $(STEREO_LONG_STATE)),--resume $(STEREO_LONG_STATE),--config configs/gvdepth_lite0_stereo_long.yaml) \
-		--for-minutes $(MINUTES) --out-dir out/train_stereo_long
+		--for-minutes $(MINUTES) --out-dir out/train_stereo_long --keep-every 100
 	mkdir -p $(dir $(STEREO_LONG_STATE)) && cp out/train_stereo_long/last.pt $(STEREO_LONG_STATE)
 	$(PY) bench/learning_curve.py $(STEREO_LONG_STATE) --name stereo_long --out docs/results/stereo_long_curve
 
