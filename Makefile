@@ -80,7 +80,7 @@ long-run: venv long-run-state
 STEREO_LONG_STATE = runs/gvdepth_lite0_stereo_long/state.pt
 stereo-long-run: venv long-run-state
 	$(VENV)/bin/gvdepth train $(if $(wildcard $(STEREO_LONG_STATE)),--resume $(STEREO_LONG_STATE),--config configs/gvdepth_lite0_stereo_long.yaml) \
-		--for-minutes $(MINUTES) --out-dir out/train_stereo_long --keep-every 100
+		--for-minutes $(MINUTES) --out-dir out/train_stereo_long --keep-every 100 $(if $(THREADS),--threads $(THREADS))
 	mkdir -p $(dir $(STEREO_LONG_STATE)) && cp out/train_stereo_long/last.pt $(STEREO_LONG_STATE)
 	$(PY) bench/learning_curve.py $(STEREO_LONG_STATE) --name stereo_long --out docs/results/stereo_long_curve
 

@@ -414,6 +414,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.keep_every < 0:
             raise SystemExit("--keep-every must be 0 (keep none) or a number of steps")
         cfg.keep_every = args.keep_every
+    if args.threads is not None:
+        if args.threads < 1:
+            raise SystemExit("--threads must be 1 or more")
+        cfg.threads = args.threads
     if args.for_minutes is not None and args.for_minutes <= 0:
         raise SystemExit("--for-minutes must be positive")
     result = train(cfg, resume=args.resume, stop_at_step=args.until_step,
@@ -773,6 +777,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-every", type=int, metavar="N", help="also keep the weights every N steps as "
                                                                 "OUT_DIR/stepNNNNNN.pt, for gvdepth average (a resumed "
                                                                 "run may turn it on)")
+    p.add_argument("--threads", type=int, metavar="N", help="torch threads for this session (default: the config's; a "
+                                                             "resumed run may change it)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("adapt", help="adapt the bundled model to a camera-only bag (no LiDAR: view synthesis with the "

@@ -109,3 +109,20 @@ def test_a_resumed_run_may_start_keeping_weights(tmp_path):
     assert [p.name for p in sorted((tmp_path / "run").glob("step*.pt"))] == ["step000003.pt", "step000004.pt"]
     with pytest.raises(SystemExit, match="keep-every"):
         main(["train", "--resume", str(first.checkpoint), "--keep-every", "-2"])
+
+
+def test_a_resumed_run_may_change_its_thread_count(tmp_path, monkeypatch):
+    from gvdepth_core.training import loop
+
+    cfg = TrainConfig.from_dict({"model": TINY, "data": [{"format": "synthetic", "preset": "kitti", "count": 3, "width": 96}],
+                                 "height_range": (32, 40), "batch_size": 1, "steps": 3, "checkpoint_every": 1,
+                                 "out_dir": str(tmp_path / "run")})
+    first = loop.train(cfg, progress=False, stop_at_step=1)
+    seen = []
+    real_set = torch.set_num_threads
+    monkeypatch.setattr(loop.torch, "set_num_threads", lambda n: (seen.append(n), real_set(n)))
+    assert main(["train", "--resume", str(first.checkpoint), "--threads", "2", "--until-step", "2"]) == 0
+    assert seen and seen[0] == 2
+    assert read_checkpoint(tmp_path / "run" / "last.pt")["extra"]["train_config"]["threads"] == 2
+    with pytest.raises(SystemExit, match="threads"):
+        main(["train", "--resume", str(first.checkpoint), "--threads", "0"])
