@@ -475,7 +475,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-speed", action="store_true")
     parser.add_argument("--notes", help="a text file of notes to add (one a line)")
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "real_accuracy"))
+    parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
     args = parser.parse_args(argv)
+    out = Path(args.out)
+    if args.table_only:  # notes written after the numbers: no second run of the sets
+        if not out.with_suffix(".json").is_file():
+            parser.error(f"--table-only needs a stored report, {out.with_suffix('.json')} is missing")
+        report = json.loads(out.with_suffix(".json").read_text())
+        report["notes"] = Path(args.notes).read_text().strip().splitlines() if args.notes else report.get("notes", [])
+        out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
+        out.with_suffix(".md").write_text(markdown(report))
+        return 0
     from tqdm import tqdm
 
     checkpoint = Path(args.checkpoint)
@@ -493,7 +503,6 @@ def main(argv: list[str] | None = None) -> int:
     rows = results[f"model {checkpoint.name}"]
     speed_result = None if args.no_speed else speed(checkpoint, Path(args.baseline) if len(models) > 1 else None)
     gate_row = next((r for r in rows if r["set"] == "kitti_raw_later" and r["height"] == default_height), None)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     preview = previews(models, sets, datasets, out.parent / f"{out.name}_preview.jpg")  # JPEG: a tenth of the PNG
     clouds = None
