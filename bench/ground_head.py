@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from real_accuracy import REPO, region, score, validation_sets
+from real_accuracy import REPO, region, rewrite_stored, score, validation_sets
 
 from gvdepth_core.checkpoint import load_checkpoint
 from gvdepth_core.model import network
@@ -82,10 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     if args.table_only:
-        report = json.loads(out.with_suffix(".json").read_text())
-        report["notes"] = Path(args.notes).read_text().strip().splitlines() if args.notes else report.get("notes", [])
-        out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
-        out.with_suffix(".md").write_text(markdown(report))
+        rewrite_stored(parser, out, args.notes, markdown)
         return 0
     models = dict(m.split("=", 1) for m in args.model)
     settings = [tuple(float(x) for x in pair.split(":")) for pair in args.settings.split(",")]

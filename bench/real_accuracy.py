@@ -464,6 +464,18 @@ def markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rewrite_stored(parser: argparse.ArgumentParser, out: Path, notes: str | None, render) -> None:
+    """``--table-only``: notes written after the numbers re-render a report from its stored JSON, no set scored
+    again (this bench's and the benches that build on it). Without a notes file the stored notes stay."""
+    stored = out.with_suffix(".json")
+    if not stored.is_file():
+        parser.error(f"--table-only needs a stored report, {stored} is missing")
+    report = json.loads(stored.read_text())
+    report["notes"] = Path(notes).read_text().strip().splitlines() if notes else report.get("notes", [])
+    stored.write_text(json.dumps(report, indent=1, default=float))
+    out.with_suffix(".md").write_text(render(report))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=str(BUNDLED_CHECKPOINT))
@@ -478,13 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    if args.table_only:  # notes written after the numbers: no second run of the sets
-        if not out.with_suffix(".json").is_file():
-            parser.error(f"--table-only needs a stored report, {out.with_suffix('.json')} is missing")
-        report = json.loads(out.with_suffix(".json").read_text())
-        report["notes"] = Path(args.notes).read_text().strip().splitlines() if args.notes else report.get("notes", [])
-        out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
-        out.with_suffix(".md").write_text(markdown(report))
+    if args.table_only:
+        rewrite_stored(parser, out, args.notes, markdown)
         return 0
     from tqdm import tqdm
 
