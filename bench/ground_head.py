@@ -29,7 +29,7 @@ from real_accuracy import REPO, region, rewrite_stored, score, validation_sets
 
 from gvdepth_core.checkpoint import load_checkpoint
 from gvdepth_core.model import network
-from gvdepth_core.scoring import RegionSplit, pixel_heights
+from gvdepth_core.scoring import RegionSplit, hidden_returns, pixel_heights
 
 SETS = ("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
 FIT = ("train:kitti_city_0-89", "train:kitti_raw_0-54")
@@ -43,6 +43,8 @@ class AnalyticShare:
 
     def __init__(self):
         self.counts = {"ground": [0, 0], "obstacles": [0, 0]}
+        # the ground without the returns the camera cannot see (scoring.hidden_returns): A.Rel sums and counts
+        self.screened = {"fused": 0.0, "analytic": 0.0, "seen": 0, "ground": 0}
         self.split = RegionSplit()
 
     def __call__(self, sample, pred, mask) -> None:
@@ -57,9 +59,19 @@ class AnalyticShare:
         for name in self.counts:
             self.counts[name][0] += int((snapped & regions[name]).sum())
             self.counts[name][1] += int(regions[name].sum())
+        ground = regions["ground"] & np.isfinite(fused)
+        seen = ground & ~hidden_returns(sample.depth).reshape(-1)[index]
+        self.screened["fused"] += float((np.abs(fused[seen] - gt[seen]) / gt[seen]).sum())
+        self.screened["analytic"] += float((np.abs(analytic[seen] - gt[seen]) / gt[seen]).sum())
+        self.screened["seen"] += int(seen.sum())
+        self.screened["ground"] += int(ground.sum())
 
     def summary(self) -> dict[str, float]:
-        return {name: taken / total if total else float("nan") for name, (taken, total) in self.counts.items()}
+        shares = {name: taken / total if total else float("nan") for name, (taken, total) in self.counts.items()}
+        seen, ground = self.screened["seen"], self.screened["ground"]
+        return {**shares, "ground_seen": self.screened["fused"] / seen if seen else float("nan"),
+                "analytic_seen": self.screened["analytic"] / seen if seen else float("nan"),
+                "ground_hidden": 1.0 - seen / ground if ground else float("nan")}
 
 
 def row(result: dict, share: dict) -> dict:
@@ -67,6 +79,8 @@ def row(result: dict, share: dict) -> dict:
             "near": region(result, "near_obstacles", "fused"), "ground": region(result, "ground", "fused"),
             "ground_vertical": region(result, "ground", "vertical"), "analytic": region(result, "ground", "analytic"),
             "ground_snapped": share["ground"], "obstacles_snapped": share["obstacles"],
+            "ground_seen": share["ground_seen"], "analytic_seen": share["analytic_seen"],
+            "ground_hidden": share["ground_hidden"],
             "sky": result["sky"].get("published_fused", float("nan"))}
 
 
@@ -119,16 +133,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def seen_ground(r: dict) -> str:
+    """The ground cell without the returns the camera cannot see ('-' for rows scored before it was measured)."""
+    if "ground_seen" not in r:
+        return "-"
+    return f"{r['ground_seen']:.3f} / {r['analytic_seen']:.3f} ({r['ground_hidden']:.1%})"
+
+
 def markdown(report: dict) -> str:
     f = (lambda x: f"{x:.3f}")
     lines = ["# The ground where h and θ put it: a ground head", "",
              f"`python bench/ground_head.py` at commit {report['commit']} ({report['date']}), 192 rows, fused A.Rel, "
              "pixels pooled per region (ground: GT within 0.15 m of the h/θ plane; obstacles: 0.3 m or more above it and "
              "nearer than 40 m; near: nearer than 20 m). Snapped: the share of the region's GT pixels whose fused depth is "
-             f"the analytic ground depth of their row (within {SNAP_TOLERANCE:.1%}). None of the held-out frames was "
+             f"the analytic ground depth of their row (within {SNAP_TOLERANCE:.1%}). Seen ground: the ground pixels "
+             "without the LiDAR returns the camera cannot see (a return 15% nearer within 4 px, at or above the "
+             "pixel's row: road seen over a car's roof; scoring.hidden_returns), fused and analytic A.Rel there and "
+             "the share of ground pixels left out. None of the held-out frames was "
              "trained on by any model; the fit rows are training frames of the long run (v2 never saw the city drive).",
              "", "| model (commit) | set | all | obstacles | near | ground: fused / vertical / analytic | ground / analytic | "
-             "snapped: ground / obstacles | real sky published |", "|---|---|---|---|---|---|---|---|---|"]
+             "seen ground: fused / analytic (hidden) | snapped: ground / obstacles | real sky published |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for key, result in report["models"].items():
         for name in SETS + FIT:
             r = result.get(name)
@@ -136,7 +161,8 @@ def markdown(report: dict) -> str:
                 continue
             lines.append(f"| {key} ({result.get('commit') or report['commit']}) | {name} | {f(r['fused'])} | {f(r['obstacles'])} | {f(r['near'])} | "
                          f"{f(r['ground'])} / {f(r['ground_vertical'])} / {f(r['analytic'])} | "
-                         f"{r['ground'] / r['analytic']:.2f}× | {r['ground_snapped']:.0%} / {r['obstacles_snapped']:.1%} | "
+                         f"{r['ground'] / r['analytic']:.2f}× | {seen_ground(r)} | "
+                         f"{r['ground_snapped']:.0%} / {r['obstacles_snapped']:.1%} | "
                          f"{r['sky']:.0%} |")
     if report.get("notes"):
         lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]

@@ -45,6 +45,22 @@ def data_lines(train_config: dict) -> list[str]:
     return lines
 
 
+def describe_training(extra: dict, train_config: dict) -> str:
+    """How long it trained: steps and time from a run's own checkpoint; for a `gvdepth average` file (no step or
+    time of its own), which steps of the run it is the mean of."""
+    averaged = extra.get("averaged_from")
+    if averaged:
+        steps = sorted(entry["step"] for entry in averaged if entry.get("step") is not None)
+        span = f"steps {steps[0]}-{steps[-1]}" if steps else "its checkpoints"
+        return (f"the mean of its weights at {span} ({len(averaged)} checkpoints, `gvdepth average`) of a "
+                f"{train_config['steps']}-step run")
+    seconds = extra.get("training_wall_time_s")
+    if seconds is None:
+        return f"{extra['step']} steps"
+    minutes = seconds / 60
+    return f"{extra['step']} steps, " + (f"{minutes / 60:.1f} h" if minutes > 120 else f"{minutes:.0f} min")
+
+
 def metric_table(rows: list[dict]) -> list[str]:
     out = ["| set | height | frames | fused | focal | vertical | fused AUSE / AURG |", "|---|---|---|---|---|---|---|"]
     for r in (r for r in rows if not r.get("training")):
@@ -93,8 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     results = json.loads(Path(args.results).read_text())
     rows = next(v for k, v in results["models"].items() if k.startswith("model"))
     params = sum(v.numel() for v in data["state_dict"].values() if v.is_floating_point()) / 1e6
-    minutes = data["extra"].get("training_wall_time_s", float("nan")) / 60
-    took = f"{minutes / 60:.1f} h" if minutes > 120 else f"{minutes:.0f} min"
+    trained = describe_training(data["extra"], cfg)
     results_name = Path(args.results).with_suffix(".md").name
     real_spans = "; ".join(f"{Path(str(d.get('drive') or d.get('root'))).name} frames {d['frames'][0]}-{d['frames'][1]}"
                            for d in cfg["data"] if d.get("frames"))
@@ -108,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             "**A small CPU-trained model, not the paper's**: a few thousand real frames would do far better than the "
             "few dozen it saw.", ""] + ([args.note, ""] if args.note else []) + [
             f"- Recipe: `gvdepth train --config {args.config}` (embedded in the checkpoint), "
-            f"initialised from `{cfg.get('init')}`; {data['extra']['step']} steps, {took} on the 2-core CPU "
+            f"initialised from `{cfg.get('init')}`; {trained} on the 2-core CPU "
             f"({cfg['threads']} threads), lr {cfg['lr']:g} → {cfg['lr_end']:g} (encoder ×{cfg['encoder_lr_scale']:g}), "
             f"at most {cfg['pixels_per_batch']} pixels per micro-batch of up to {cfg['batch_size']} samples.",
             f"- Resolution band: trained at {band['train_heights'][0]}-{band['train_heights'][1]} rows, crops "

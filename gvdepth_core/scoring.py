@@ -139,6 +139,24 @@ class RegionSplit:
                 "near_obstacles": obstacles & (gt < self.near_depth_m)}
 
 
+def hidden_returns(depth: np.ndarray, window_px: int = 4, nearer: float = 0.85) -> np.ndarray:
+    """The returns of a projected LiDAR depth map ``depth`` [H, W] (NaN or 0: no return) that the camera cannot
+    see: a return at most ``nearer`` times as far lies within ``window_px`` columns either side, at the pixel's row
+    or up to ``window_px`` rows above it. The LiDAR sits above and behind the camera, so it sees the road over a
+    car's roof where the camera sees the car (raw KITTI projections carry these; its annotated depth removes
+    them, Uhrig et al., 3DV 2017). Only rows above count: on a flat road the returns above a pixel are farther,
+    so a nearer one there stands in front of it."""
+    if depth.ndim != 2:
+        raise ValueError(f"hidden_returns: need a depth map [H, W], got shape {depth.shape}")
+    if window_px < 1 or not 0 < nearer < 1:
+        raise ValueError(f"hidden_returns: need window_px >= 1 and 0 < nearer < 1, got {window_px}, {nearer}")
+    returned = np.isfinite(depth) & (depth > 0)
+    far = np.where(returned, depth, np.inf)
+    padded = np.pad(far, ((window_px, 0), (window_px, window_px)), constant_values=np.inf)
+    nearest = np.lib.stride_tricks.sliding_window_view(padded, (window_px + 1, 2 * window_px + 1)).min(axis=(-1, -2))
+    return returned & (nearest <= nearer * far)
+
+
 def pixel_heights(index: np.ndarray, gt: np.ndarray, camera) -> np.ndarray:
     """Height above the ground plane (m) of the GT points at flat pixel indices ``index`` of an image of
     ``camera``'s size (``gt``: their depths)."""

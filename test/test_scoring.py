@@ -4,7 +4,7 @@ import pytest
 from gvdepth_core.geometry import Camera
 from gvdepth_core.metrics import compute_metrics
 from gvdepth_core.predictor import Prediction
-from gvdepth_core.scoring import ScoreBoard
+from gvdepth_core.scoring import ScoreBoard, hidden_returns
 
 
 def _prediction(maps: dict[str, np.ndarray]) -> Prediction:
@@ -196,3 +196,51 @@ def test_region_thresholds_are_validated():
         RegionSplit(ground_band_m=0.5, obstacle_height_m=0.3)
     with pytest.raises(ValueError, match="near_depth_m"):
         RegionSplit(near_depth_m=50.0, obstacle_max_depth_m=40.0)
+
+
+def _road_with_a_car():
+    """A sparse LiDAR map of a flat road seen by a camera at 1.65 m (f 720: depth 1188 / (row - 100) below the
+    horizon at row 100), a car's rear at 10 m on rows 160-219, columns 40-79, and two road returns the LiDAR saw over
+    the car that project inside it (the road behind it, 20 m and 25 m)."""
+    depth = np.full((240, 160), np.nan)
+    rows = np.arange(104, 240, 2)
+    depth[rows, ::3] = (1188.0 / (rows - 100.0))[:, None]
+    depth[160:220, 40:80] = np.nan
+    depth[160:220:2, 40:80:3] = 10.0
+    depth[170, 58], depth[190, 61] = 20.0, 25.0  # hidden: the car stands in front of them
+    return depth
+
+
+def test_hidden_returns_are_the_road_seen_over_a_car():
+    depth = _road_with_a_car()
+    hidden = hidden_returns(depth)
+    assert hidden[170, 58] and hidden[190, 61]
+    car = np.zeros(depth.shape, bool)
+    car[160:220, 40:80] = True
+    assert not hidden[car & (depth == 10.0)].any()  # the car itself
+    # the open road, farther than 4 px from the car, is seen, though beside the car it is farther than the car
+    away = np.ones(depth.shape, bool)
+    away[150:230, 36:84] = False
+    assert np.isfinite(depth[away]).sum() > 1000 and not hidden[away].any()
+    # the window's cost: road returns within 4 px beside the car, on rows where it is 15% nearer than them
+    assert hidden[170, 39] and not hidden[210, 39]  # row 210: the road is 10.8 m, the car 10 m
+
+
+def test_the_road_below_a_nearer_row_is_not_hidden():
+    """Only rows at or above a pixel count: the road below it is nearer on a flat road, and must not hide it."""
+    depth = _road_with_a_car()
+    depth[160:220, 40:80] = np.nan  # no car
+    assert not hidden_returns(depth).any()
+    # where the test looked below too, the far road would be hidden: 4 rows below row 104 the road is 50% nearer
+    assert np.nanmin(depth[106:109]) < 0.85 * np.nanmin(depth[104])
+
+
+@pytest.mark.parametrize("kwargs", [{"window_px": 0}, {"nearer": 1.0}, {"nearer": 0.0}])
+def test_hidden_returns_refuses_bad_settings(kwargs):
+    with pytest.raises(ValueError, match="hidden_returns"):
+        hidden_returns(_road_with_a_car(), **kwargs)
+
+
+def test_hidden_returns_needs_a_map():
+    with pytest.raises(ValueError, match="depth map"):
+        hidden_returns(np.ones((2, 3, 4)))
