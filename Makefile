@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-run stereo-long-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-run stereo-long-final stereo-long-model clean
 
 venv: $(STAMP)
 
@@ -93,16 +93,22 @@ long-run-model: venv long-run-state
 	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_long_video.pt    # the node's INT8 backend
 
 # Issue 29's run's final model (docs/models/gvdepth_lite0_stereo_long.md; not the default: the ground rule on sfnd
-# and DDAD): the mean of its weights at steps 5400-6000, committed (8.8 MB: the step files are not), bundled to
-# out/candidate/ with its INT8 calibration.
+# and DDAD): the mean of its weights at steps 5400-6000 (8.8 MB; the step files are not in git), in git history
+# only (the tree keeps one training state), restored by stereo-long-final and bundled to out/candidate/ with its
+# INT8 calibration.
 STEREO_LONG_MODEL = runs/gvdepth_lite0_stereo_long/final_mean.pt
-stereo-long-model: venv
+STEREO_LONG_FINAL = 92bbba8481a755e6ac352891cf997e5734debb14
+stereo-long-final:
+	@test -f $(STEREO_LONG_MODEL) || (mkdir -p $(dir $(STEREO_LONG_MODEL)) && \
+		git show $(STEREO_LONG_FINAL):$(STEREO_LONG_MODEL) > $(STEREO_LONG_MODEL) && echo "restored $(STEREO_LONG_MODEL)")
+
+stereo-long-model: venv stereo-long-final
 	$(PY) bench/model_card.py $(STEREO_LONG_MODEL) --bundle out/candidate/gvdepth_lite0_stereo_long.pt \
 		--card out/candidate/MODEL_CARD_stereo_long.md --results docs/results/stereo_long_accuracy.json \
 		--config configs/gvdepth_lite0_stereo_long.yaml --title "candidate model" \
 		--note "**Not the default** (v2 stays, \`gvdepth_core/models/gvdepth_lite0_kitti.pt\`): better than v2 on all, obstacles and near obstacles of every held-out set, but its ground misses issue 29's rule (within 1.3x, or 0.02 above, the analytic h/θ depth) on sfnd and DDAD, and on DDAD it is worse than v2's (docs/results/ground_head.md); its obstacle scan is better on the KITTI drives and worse on kitti_depth_gt (range A.Rel 0.338 against 0.237) and DDAD (20.9% phantom bearings against 1.0%). Issue 29's run: the long run continued for 6000 steps (9.0 h on this CPU over five sessions) with drive 0005's right camera as a view and a ground head. Opt in: \`-p checkpoint:=out/candidate/gvdepth_lite0_stereo_long.pt\` for the node, \`--checkpoint\` on the CLI." \
 		--reproduce "$$(printf '%s\n' 'make stereo-long-run MINUTES=130    # resumes the committed state; five sessions reached step 6000' \
-			'gvdepth average $$(ls out/train_stereo_long/step00*.pt | tail -7) --out $(STEREO_LONG_MODEL)    # steps 5400-6000' \
+			'gvdepth average $$(ls out/train_stereo_long/step00*.pt | tail -7) --out $(STEREO_LONG_MODEL)    # steps 5400-6000; make stereo-long-final restores the one scored here' \
 			'make stereo-long-model')"
 	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_stereo_long.pt    # the node's INT8 backend
 
