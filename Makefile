@@ -61,9 +61,10 @@ candidate-model: venv baseline-model
 LONG_RUN_STATE = runs/gvdepth_lite0_long_video/state.pt
 LONG_RUN_FINAL = c93774c2f188c2bd9943d3abaa8ccae927ec2c2e
 MINUTES ?= 100
+# $(call restore,PATH,COMMIT): PATH as committed at COMMIT, unless it is already there
+restore = @test -f $(1) || (mkdir -p $(dir $(1)) && git show $(2):$(1) > $(1) && echo "restored $(1)")
 long-run-state:
-	@test -f $(LONG_RUN_STATE) || (mkdir -p $(dir $(LONG_RUN_STATE)) && \
-		git show $(LONG_RUN_FINAL):$(LONG_RUN_STATE) > $(LONG_RUN_STATE) && echo "restored $(LONG_RUN_STATE)")
+	$(call restore,$(LONG_RUN_STATE),$(LONG_RUN_FINAL))
 
 # One session of that run: resumes its state (exactly: optimizer, schedule, random state, data order), trains
 # MINUTES, and replaces the state.
@@ -99,8 +100,7 @@ long-run-model: venv long-run-state
 STEREO_LONG_MODEL = runs/gvdepth_lite0_stereo_long/final_mean.pt
 STEREO_LONG_FINAL = 92bbba8481a755e6ac352891cf997e5734debb14
 stereo-long-final:
-	@test -f $(STEREO_LONG_MODEL) || (mkdir -p $(dir $(STEREO_LONG_MODEL)) && \
-		git show $(STEREO_LONG_FINAL):$(STEREO_LONG_MODEL) > $(STEREO_LONG_MODEL) && echo "restored $(STEREO_LONG_MODEL)")
+	$(call restore,$(STEREO_LONG_MODEL),$(STEREO_LONG_FINAL))
 
 stereo-long-model: venv stereo-long-final
 	$(PY) bench/model_card.py $(STEREO_LONG_MODEL) --bundle out/candidate/gvdepth_lite0_stereo_long.pt \
