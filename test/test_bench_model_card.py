@@ -1,13 +1,11 @@
 """bench/model_card.py: what a card says about how its model was trained, for a run's checkpoint and an average."""
 import importlib.util
-import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    sys.path.insert(0, str(REPO / "bench"))  # it imports real_accuracy's region helpers by name
     spec = importlib.util.spec_from_file_location("model_card_bench", REPO / "bench" / "model_card.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
