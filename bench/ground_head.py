@@ -39,7 +39,8 @@ SNAP_TOLERANCE = 0.002
 
 
 class AnalyticShare:
-    """Per region, the GT pixels whose fused depth is the analytic ground depth of their row."""
+    """Per region, the GT pixels whose fused depth is the analytic ground depth of their row; and the ground's
+    A.Rel without the returns the camera cannot see."""
 
     def __init__(self):
         self.counts = {"ground": [0, 0], "obstacles": [0, 0]}

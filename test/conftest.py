@@ -35,6 +35,31 @@ out_dir: {folder / 'run'}
     return config
 
 
+#: where :func:`road_with_a_car` puts the two road returns the LiDAR saw over the car (row, column)
+HIDDEN_BEHIND_CAR = ((170, 58), (190, 61))
+
+
+def road_with_a_car():
+    """A constructed frame: a camera 1.65 m up (f 720, horizon at row 100: the road about 1188 m / (row - 100)),
+    the sparse LiDAR depth of a flat road, a car's rear at 10 m on rows 160-219, columns 40-79, and the two road
+    returns of :data:`HIDDEN_BEHIND_CAR` that project inside the car (the road behind it, 17 m and 13 m).
+    Returns (camera, depth [240, 160])."""
+    import numpy as np
+
+    from gvdepth_core.geometry import Camera
+
+    camera = Camera(fx=720.0, fy=720.0, cx=80.0, cy=100.0, width=160, height=240, height_m=1.65, pitch_rad=0.0)
+    ground = camera.ground_depth(np.arange(240))
+    depth = np.full((240, 160), np.nan)
+    rows = np.arange(104, 240, 2)
+    depth[rows, ::3] = ground[rows, None]
+    depth[160:220, 40:80] = np.nan
+    depth[160:220:2, 40:80:3] = 10.0
+    for v, u in HIDDEN_BEHIND_CAR:
+        depth[v, u] = ground[v]
+    return camera, depth
+
+
 def require_shared(path: Path) -> Path:
     if not path.exists():
         pytest.skip(f"real-data test: {path} is absent (../shared/data is not beside this checkout)")

@@ -6,6 +6,8 @@ from gvdepth_core.metrics import compute_metrics
 from gvdepth_core.predictor import Prediction
 from gvdepth_core.scoring import ScoreBoard, hidden_returns
 
+from conftest import HIDDEN_BEHIND_CAR, road_with_a_car
+
 
 def _prediction(maps: dict[str, np.ndarray]) -> Prediction:
     h, w = maps["depth"].shape
@@ -198,23 +200,10 @@ def test_region_thresholds_are_validated():
         RegionSplit(near_depth_m=50.0, obstacle_max_depth_m=40.0)
 
 
-def _road_with_a_car():
-    """A sparse LiDAR map of a flat road seen by a camera at 1.65 m (f 720: depth 1188 / (row - 100) below the
-    horizon at row 100), a car's rear at 10 m on rows 160-219, columns 40-79, and two road returns the LiDAR saw over
-    the car that project inside it (the road behind it, 20 m and 25 m)."""
-    depth = np.full((240, 160), np.nan)
-    rows = np.arange(104, 240, 2)
-    depth[rows, ::3] = (1188.0 / (rows - 100.0))[:, None]
-    depth[160:220, 40:80] = np.nan
-    depth[160:220:2, 40:80:3] = 10.0
-    depth[170, 58], depth[190, 61] = 20.0, 25.0  # hidden: the car stands in front of them
-    return depth
-
-
 def test_hidden_returns_are_the_road_seen_over_a_car():
-    depth = _road_with_a_car()
+    depth = road_with_a_car()[1]
     hidden = hidden_returns(depth)
-    assert hidden[170, 58] and hidden[190, 61]
+    assert all(hidden[v, u] for v, u in HIDDEN_BEHIND_CAR)
     car = np.zeros(depth.shape, bool)
     car[160:220, 40:80] = True
     assert not hidden[car & (depth == 10.0)].any()  # the car itself
@@ -228,7 +217,7 @@ def test_hidden_returns_are_the_road_seen_over_a_car():
 
 def test_the_road_below_a_nearer_row_is_not_hidden():
     """Only rows at or above a pixel count: the road below it is nearer on a flat road, and must not hide it."""
-    depth = _road_with_a_car()
+    depth = road_with_a_car()[1]
     depth[160:220, 40:80] = np.nan  # no car
     assert not hidden_returns(depth).any()
     # where the test looked below too, the far road would be hidden: 4 rows below row 104 the road is 50% nearer
@@ -238,7 +227,7 @@ def test_the_road_below_a_nearer_row_is_not_hidden():
 @pytest.mark.parametrize("kwargs", [{"window_px": 0}, {"nearer": 1.0}, {"nearer": 0.0}])
 def test_hidden_returns_refuses_bad_settings(kwargs):
     with pytest.raises(ValueError, match="hidden_returns"):
-        hidden_returns(_road_with_a_car(), **kwargs)
+        hidden_returns(road_with_a_car()[1], **kwargs)
 
 
 def test_hidden_returns_needs_a_map():
