@@ -21,7 +21,10 @@ import math
 import os
 import pickle
 import resource
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -195,6 +198,25 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+@contextmanager
+def ctrl_c_deferred():
+    """Hold a Ctrl-C that arrives inside the block until the block is done, then raise it as usual: a shard
+    is stored and counted together, so an interrupted run's report and its store hold the same shards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread receives Python's signals
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught and callable(previous):
+            previous(signal.SIGINT, None)  # Python's handler: raises KeyboardInterrupt here
+        elif caught and previous == signal.SIG_DFL:
+            os.kill(os.getpid(), signal.SIGINT)
+
+
 def run_one(job: FleetJob, state: Any, shard: Shard, progress: Callable[[int], None]) -> ShardResult:
     """A shard on this worker, with an exception in the job turned into a failed result (the rest goes on)."""
     start, cpu = time.perf_counter(), time.process_time()
@@ -326,9 +348,10 @@ def run_fleet(job: FleetJob, sources: Sequence[str], *, workers: int = 1, ray_ad
                    backend="Ray, " + (f"cluster {ray_address}" if ray_address else "local cluster") if use_ray else "in-process")
 
     def finish(result: ShardResult) -> None:
-        results[result.shard] = result
-        if store:
-            store.save(result)
+        with ctrl_c_deferred():
+            if store:
+                store.save(result)
+            results[result.shard] = result
         tracker.shard_done(result)
 
     try:

@@ -2,6 +2,8 @@
 shard, resume keys, Ctrl-C, and no Ray import on the in-process path. Ray itself: test_ros_fleet.py."""
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass, field
@@ -128,6 +130,28 @@ def test_ctrl_c_keeps_the_finished_shards_and_resume_runs_only_the_rest(tmp_path
     rest = CountingJob()
     run = run_fleet(rest, ["a:5", "b:3"], shard_frames=2, store=ShardStore(tmp_path, rest))
     assert len(rest.ran) == 3 and sum(r.from_store for r in run.results) == 2 and run.frames == 8
+
+
+class CtrlCWhileSaving(ShardStore):
+    """Ctrl-C arrives while the second finished shard is being written to the store."""
+
+    saves = 0
+
+    def save(self, result):
+        self.saves += 1
+        if self.saves == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        super().save(result)
+
+
+def test_ctrl_c_while_a_shard_is_stored_leaves_the_report_and_the_store_with_the_same_shards(tmp_path):
+    job = CountingJob()
+    with pytest.raises(FleetInterrupted) as stopped:
+        run_fleet(job, ["a:8"], shard_frames=2, store=CtrlCWhileSaving(tmp_path, job))
+    kept = sorted(p.name for p in tmp_path.glob("*.pkl"))
+    reported = sorted(ShardStore(tmp_path, job)._path(r.shard).name for r in stopped.value.run.results)
+    assert len(job.ran) == 2 and kept == reported and len(kept) == 2  # the shard being saved finished both ways
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C works again afterwards
 
 
 def test_a_stored_file_cut_short_is_rerun(tmp_path):
