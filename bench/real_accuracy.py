@@ -288,8 +288,8 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
 
 def previews(models: dict[str, Path], sets: list[ValidationSet], datasets: dict[str, DepthDataset], out: Path) -> Path:
     """One frame per held-out real set: per model (side by side) the image, the LiDAR points and the fused depth at
-    its default height in one colour range per image, and σ/D (preview.depth_panel; black is NaN: beyond
-    max_depth, e.g. the sky, or no answer)."""
+    its default height in one colour range per image, the fused depth over the LiDAR's at its points, and σ/D
+    (preview.depth_panel; black is NaN: beyond max_depth, e.g. the sky, or no answer)."""
     import cv2
 
     from gvdepth_core.preview import depth_panel

@@ -46,7 +46,7 @@ def test_the_colour_range_follows_the_lidar_of_the_image_and_log_colours_span_it
     assert (colour[0, 3] == 0).all()
 
 
-def test_the_depth_panel_stacks_image_lidar_depth_bars_and_sigma(tmp_path):
+def test_the_depth_panel_stacks_image_lidar_depth_error_bars_and_sigma(tmp_path):
     from gvdepth_core.plots import preview_strip
     from gvdepth_core.preview import depth_panel
 
@@ -55,12 +55,58 @@ def test_the_depth_panel_stacks_image_lidar_depth_bars_and_sigma(tmp_path):
     gt[30:, ::4] = 10.0
     depth = np.full((50, 200), 12.0, np.float32)
     panel = depth_panel(rgb, gt, depth, np.full((50, 200), 0.1, np.float32), width=400)
-    assert panel.shape == (3 * 100 + 30 + 100 + 30, 400, 3)
+    assert panel.shape == (5 * 100 + 3 * 30, 400, 3)
     lidar_tile = panel[100:200].astype(int)
     coloured = lidar_tile.max(axis=2) - lidar_tile.min(axis=2) > 30  # the image is black, the label white
     assert coloured[60:].any() and not coloured[:55].any()  # points only where the LiDAR has them (rows 30-49)
-    assert depth_panel(rgb, gt, depth, width=400).shape == (3 * 100 + 30, 400, 3)  # without σ
+    assert depth_panel(rgb, gt, depth, width=400).shape == (4 * 100 + 2 * 30, 400, 3)  # without σ
     path = preview_strip([(rgb, depth, gt, np.full((50, 200), 0.1, np.float32)), (rgb, depth, gt)], tmp_path / "p.png",
                          tile_width=200)
     image = cv2.imread(str(path))
-    assert image.shape[1] == 2 * 204 and image.shape[0] == 3 * 50 + 30 + 50 + 30
+    assert image.shape[1] == 2 * 204 and image.shape[0] == 5 * 50 + 3 * 30
+
+
+def test_the_error_tile_is_red_where_too_far_blue_where_too_near_and_white_where_right():
+    from gvdepth_core.preview import depth_panel
+
+    rgb = np.zeros((40, 120, 3), np.uint8)
+    gt = np.full((40, 120), np.nan, np.float32)
+    gt[20:, ::3] = 10.0
+    depth = np.full((40, 120), 10.0, np.float32)
+    depth[:, :40] = 20.0  # twice the LiDAR's: too far
+    depth[:, 40:80] = 5.0  # half: too near
+    depth[:, 100:] = np.nan  # no depth where the LiDAR has a return: too far as well
+    panel = depth_panel(rgb, gt, depth, width=120)  # at the frame's own size: no resampling
+    error = panel[3 * 40 + 30: 4 * 40 + 30, :, :].astype(int)  # BGR
+    rows = slice(25, 40)
+    assert (error[rows, 3:37:3, 2] > 200).all() and (error[rows, 3:37:3, 0] < 60).all()  # red
+    assert (error[rows, 42:78:3, 0] > 200).all() and (error[rows, 42:78:3, 2] < 60).all()  # blue
+    right = error[rows, 81:99:3]
+    assert (right > 200).all()  # white
+    assert (error[rows, 102:120:3, 2] > 200).all() and (error[rows, 102:120:3, 0] < 60).all()
+
+
+def test_grown_points_keep_their_own_value_and_sign():
+    from gvdepth_core.preview import grow_points
+
+    values = np.full((5, 7), np.nan, np.float32)
+    values[2, 2], values[2, 4] = 0.5, 2.0
+    grown = grow_points(values, radius_px=1.0)
+    assert grown[2, 1] == 0.5 and grown[1, 2] == 0.5 and grown[2, 5] == 2.0 and grown[3, 4] == 2.0
+    assert np.isnan(grown[0, 0]) and np.isnan(grown[2, 0])  # beyond the radius: nothing
+    assert grown[2, 3] in (0.5, 2.0)  # between the two: one of them
+    side_by_side_points = np.full((3, 4), np.nan, np.float32)
+    side_by_side_points[1, 1], side_by_side_points[1, 2] = 0.5, 2.0
+    grown = grow_points(side_by_side_points)
+    assert grown[1, 1] == 0.5 and grown[1, 2] == 2.0  # neighbours do not overwrite a point (a max filter would)
+    assert np.isnan(grow_points(np.full((3, 3), np.nan, np.float32))).all()
+
+
+def test_the_depth_panel_refuses_an_error_scale_without_a_range():
+    import pytest
+
+    from gvdepth_core.preview import depth_panel
+
+    with pytest.raises(ValueError, match="error_limit"):
+        depth_panel(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4), np.float32), np.ones((4, 4), np.float32),
+                    error_limit=1.0)
