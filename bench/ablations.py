@@ -21,6 +21,8 @@ Suites (configs as data: a base config and, per variant, what changes):
 - ``stereo`` -> docs/results/stereo_probes.{md,json}: the same, from the long run's final state, with issue 29's
   signals: the right camera as a view, SGM labels, both, rotation homographies of the real frames and re-rendering
   them at other mounting heights
+- ``aspect`` -> docs/results/aspect_probes.{md,json}: the stereo long run's recipe continued from its final model,
+  with views narrower than the image (another camera's aspect ratio)
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -92,7 +94,14 @@ def with_height_change(config: dict, change_m: tuple[float, float]) -> dict:
             "height_change_probability": 0.5}
 
 
+def from_final_model(config: dict) -> dict:
+    """The stereo long run's recipe continued from its final model (`make stereo-long-final`) at a low learning rate
+    (1e-5 -> 1e-6): what a change buys the model of record, not a mid-run state."""
+    return {**config, "init": str(STEREO_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
+
+
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
+STEREO_LONG_FINAL = REPO / "runs" / "gvdepth_lite0_stereo_long" / "final_mean.pt"
 LONG_RUN_STATE = REPO / "runs" / "gvdepth_lite0_long_video" / "state.pt"
 #: suite -> (base config, output, variants: name -> (what it changes, the change as a function of a config dict))
 SUITES = {
@@ -192,6 +201,15 @@ SUITES = {
                          "frame, half of them)", lambda c: {**with_height_change(c, (-0.4, 0.3)),
                                                              "rotation_deg": [2.0, 0.0], "rotation_probability": 0.5}),
     }),
+    # narrower views: training sees KITTI's 3.3:1 frames only whole-width, DDAD's image is 1.6:1 (a central 1.6:1
+    # crop of the city's held-out frames, predicted from the crop alone, is 7-10% worse on its pixels than from the
+    # whole frame: out of the shapes it was trained on, not another camera)
+    "aspect": (REPO / "configs" / "gvdepth_lite0_stereo_long.yaml", "aspect_probes", {
+        "continue": ("the stereo long run's recipe continued from its final model (lr 1e-5 -> 1e-6): the baseline",
+                     lambda c: from_final_model(c)),
+        "narrow": ("+ views 0.45-1 of the image's aspect ratio per micro-batch (KITTI's 3.3:1 down to 1.5:1)",
+                   lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0]}),
+    }),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
@@ -199,7 +217,7 @@ TRAINING = ("train:kitti_raw_0-54", "train:kitti_object")
 #: a suite's own held-out and training sets where they are not the defaults above (the first: the video columns')
 SUITE_SETS = {"video": (("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01"),
                         ("train:kitti_city_0-89",))}
-SUITE_SETS["finish"] = SUITE_SETS["stereo"] = SUITE_SETS["video"]
+SUITE_SETS["finish"] = SUITE_SETS["stereo"] = SUITE_SETS["aspect"] = SUITE_SETS["video"]
 
 
 def summarise(row: dict) -> dict:

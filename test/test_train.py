@@ -350,6 +350,28 @@ def test_training_on_synthetic_sky_and_a_pixel_budget_runs(tmp_path):
     assert batch.sky.any() and not batch.video  # no video sources, no photometric targets
 
 
+def test_an_aspect_range_narrows_the_views_and_leaves_the_random_stream_alone_when_unset(tmp_path):
+    from gvdepth_core.training.data import CachedSamples, build_dataset, micro_batch
+
+    samples = CachedSamples([build_dataset(config(tmp_path).data[0])])
+    aspect = samples[0].image.shape[1] / samples[0].image.shape[0]
+    whole = dict(height_range=(64, 64), crop_range=(1.0, 1.0))
+    plain = micro_batch(samples, config(tmp_path, **whole), np.random.default_rng(0))
+    assert plain.images.shape[-1] == round(64 * aspect)
+    half = micro_batch(samples, config(tmp_path, **whole, aspect_range=(0.5, 0.5)), np.random.default_rng(0))
+    assert half.images.shape[-1] == round(64 * aspect * 0.5) and half.gt.shape[-1] == half.images.shape[-1]
+    # a narrower crop of the whole height: the same focal length, c_x within the narrower view
+    assert torch.allclose(half.cameras[:, 0], plain.cameras[:, 0]) and (half.cameras[:, 2] < half.images.shape[-1]).all()
+    drawn = [micro_batch(samples, config(tmp_path, height_range=(64, 64), aspect_range=(0.4, 1.0)),
+                         np.random.default_rng(seed)).images.shape[-1] for seed in range(8)]
+    assert min(drawn) >= round(64 * aspect * 0.4) and max(drawn) <= round(64 * aspect) and len(set(drawn)) > 2
+    again = micro_batch(samples, config(tmp_path, **whole), np.random.default_rng(0))
+    assert torch.equal(again.images, plain.images)
+    for bad in ((0.0, 1.0), (0.8, 0.5), (0.5, 1.2)):
+        with pytest.raises(ValueError, match="aspect_range"):
+            config(tmp_path, aspect_range=bad)
+
+
 def test_the_obstacle_term_scores_only_pixels_above_the_ground_plane():
     from gvdepth_core.training.losses import total_loss
 

@@ -38,6 +38,10 @@ class TrainConfig:
     inference_height: int | None = None
     #: crop heights as a fraction of the image (the crop is resized to the view's height, intrinsics exact)
     crop_range: tuple[float, float] = (0.6, 1.0)
+    #: view widths as a fraction of the image's own aspect ratio, drawn uniformly per micro-batch (e.g. (0.45, 1.0):
+    #: KITTI's 3.3:1 frames seen down to DDAD's 1.6:1, the narrower crops another camera's image is); None: the
+    #: image's aspect. Set, it draws once more per micro-batch, so a recipe without it keeps its random stream
+    aspect_range: tuple[float, float] | None = None
     #: at most this many pixels per micro-batch (fewer samples at large heights, at least one); None: batch_size
     pixels_per_batch: int | None = None
     #: left-right flips (c_x mirrored) with probability 0.5 per sample
@@ -131,6 +135,12 @@ class TrainConfig:
         lo, hi = cfg.crop_range
         if not 0 < lo <= hi <= 1:
             raise ValueError(f"crop_range {cfg.crop_range} must satisfy 0 < lo <= hi <= 1")
+        if cfg.aspect_range is not None:
+            lo, hi = (float(x) for x in cfg.aspect_range)
+            if not 0 < lo <= hi <= 1:
+                raise ValueError(f"aspect_range {cfg.aspect_range} must satisfy 0 < lo <= hi <= 1 (a fraction of the "
+                                 "image's aspect ratio: views are never wider than the image)")
+            cfg.aspect_range = (lo, hi)
         if cfg.train_only is not None and not cfg.train_only:
             raise ValueError("train_only: name at least one module (e.g. [ground_head]), or leave it out")
         if cfg.encoder_lr_scale < 0:

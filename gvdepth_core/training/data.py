@@ -200,13 +200,17 @@ class MicroBatch:
 
 def micro_batch(samples: CachedSamples, cfg: TrainConfig, rng: np.random.Generator,
                 bank: list[ObjectCrop] | None = None) -> MicroBatch:
-    """One micro-batch: views of one random size, the aspect ratio of its first sample's image; objects of
-    ``bank`` pasted per ``cfg.copy_paste``. Samples with video sources are never sky-replaced (the photometric
-    loss teaches their top), and pixels a paste changed are kept out of their photometric loss."""
+    """One micro-batch: views of one random size, the aspect ratio of its first sample's image (narrowed by a draw
+    within ``cfg.aspect_range``); objects of ``bank`` pasted per ``cfg.copy_paste``. Samples with video sources
+    are never sky-replaced (the photometric loss teaches their top), and pixels a paste changed are kept out of
+    their photometric loss."""
     height = int(rng.integers(cfg.height_range[0], cfg.height_range[1] + 1))
     indices = samples.draw(rng, cfg.batch_size)
     first_image = samples[int(indices[0])].image
-    size = (height, max(32, round(height * first_image.shape[1] / first_image.shape[0])))
+    aspect = first_image.shape[1] / first_image.shape[0]
+    if cfg.aspect_range is not None:
+        aspect *= rng.uniform(*cfg.aspect_range)
+    size = (height, max(32, round(height * aspect)))
     if cfg.pixels_per_batch:
         indices = indices[:max(1, min(cfg.batch_size, cfg.pixels_per_batch // (size[0] * size[1])))]
     colour = PhotometricConfig(**cfg.photometric) if cfg.photometric is not None else None
