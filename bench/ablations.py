@@ -21,8 +21,9 @@ Suites (configs as data: a base config and, per variant, what changes):
 - ``stereo`` -> docs/results/stereo_probes.{md,json}: the same, from the long run's final state, with issue 29's
   signals: the right camera as a view, SGM labels, both, rotation homographies of the real frames and re-rendering
   them at other mounting heights
-- ``aspect`` -> docs/results/aspect_probes.{md,json}: the stereo long run's recipe continued from its final model,
-  with views narrower than the image (another camera's aspect ratio)
+- ``final_model`` -> docs/results/final_model_probes.{md,json}: the stereo long run's recipe continued from its final
+  model, with views narrower than the image (another camera's aspect ratio) or photometric augmentation (another
+  camera's colours), each at two seeds (the spread between them is one probe's noise)
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -201,14 +202,21 @@ SUITES = {
                          "frame, half of them)", lambda c: {**with_height_change(c, (-0.4, 0.3)),
                                                              "rotation_deg": [2.0, 0.0], "rotation_probability": 0.5}),
     }),
-    # narrower views: training sees KITTI's 3.3:1 frames only whole-width, DDAD's image is 1.6:1 (a central 1.6:1
-    # crop of the city's held-out frames, predicted from the crop alone, is 7-10% worse on its pixels than from the
-    # whole frame: out of the shapes it was trained on, not another camera)
-    "aspect": (REPO / "configs" / "gvdepth_lite0_stereo_long.yaml", "aspect_probes", {
+    # what could close DDAD's gap, from the model of record: narrower views (training sees KITTI's 3.3:1 frames only
+    # whole-width, DDAD's image is 1.6:1; a central 1.6:1 crop of the city's held-out frames, predicted from the crop
+    # alone, is 7-10% worse on its pixels than from the whole frame) and another camera's colours
+    "final_model": (REPO / "configs" / "gvdepth_lite0_stereo_long.yaml", "final_model_probes", {
         "continue": ("the stereo long run's recipe continued from its final model (lr 1e-5 -> 1e-6): the baseline",
                      lambda c: from_final_model(c)),
         "narrow": ("+ views 0.45-1 of the image's aspect ratio per micro-batch (KITTI's 3.3:1 down to 1.5:1)",
                    lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0]}),
+        # the same two with another seed (other batches): how far one draw moves a 300-step probe
+        "continue_seed8": ("continue, seed 8", lambda c: {**from_final_model(c), "seed": 8}),
+        "narrow_seed8": ("narrow, seed 8", lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0], "seed": 8}),
+        # another camera's colours and sharpness (DDAD shrinks 6x to the network, KITTI 2x): the recipe has none
+        "colour": ("+ photometric augmentation (PhotometricConfig's defaults: brightness, contrast, saturation, gamma, "
+                   "blur, noise, JPEG; each view on its own)", lambda c: {**from_final_model(c), "photometric": {}}),
+        "colour_seed8": ("colour, seed 8", lambda c: {**from_final_model(c), "photometric": {}, "seed": 8}),
     }),
 }
 TABLE_FORMAT = 2
@@ -217,7 +225,7 @@ TRAINING = ("train:kitti_raw_0-54", "train:kitti_object")
 #: a suite's own held-out and training sets where they are not the defaults above (the first: the video columns')
 SUITE_SETS = {"video": (("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01"),
                         ("train:kitti_city_0-89",))}
-SUITE_SETS["finish"] = SUITE_SETS["stereo"] = SUITE_SETS["aspect"] = SUITE_SETS["video"]
+SUITE_SETS["finish"] = SUITE_SETS["stereo"] = SUITE_SETS["final_model"] = SUITE_SETS["video"]
 
 
 def summarise(row: dict) -> dict:
@@ -309,7 +317,7 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
     held_out, training = SUITE_SETS.get(args.suite, (HELD_OUT, TRAINING))
     fit_sets = "; ".join(s.removeprefix("train:") for s in training)
     video = first is not None and all(k in first.get(held_out[0], {}) for k in VIDEO_COLUMNS)
-    lines = [f"# {args.suite.capitalize()}", "",
+    lines = [f"# {args.suite.replace('_', ' ').capitalize()}", "",
              f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` at commit {commit}: each variant "
              f"fine-tunes `{(first or {}).get('init', base.get('init'))}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
              f"one choice changed (same seed), scored at {args.height} rows. Fused A.Rel, pixels pooled per region "

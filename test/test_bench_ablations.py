@@ -1,0 +1,47 @@
+"""bench/ablations.py: every suite's variants are valid recipes, and each changes only what it says."""
+import copy
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from gvdepth_core.training import TrainConfig
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    sys.path.insert(0, str(REPO / "bench"))  # it imports real_accuracy's helpers by name
+    spec = importlib.util.spec_from_file_location("ablations_bench", REPO / "bench" / "ablations.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+BENCH = _bench()
+
+
+@pytest.mark.parametrize("suite", sorted(BENCH.SUITES))
+def test_every_variant_of_a_suite_is_a_valid_recipe(suite):
+    base_path, _, variants = BENCH.SUITES[suite]
+    base = yaml.safe_load(base_path.read_text())
+    for name, (describe, change) in variants.items():
+        cfg = change(copy.deepcopy(base))
+        assert describe and isinstance(cfg, dict), name
+        TrainConfig.from_dict({**cfg, "steps": 10, "validation": []})  # raises on a bad key or range
+
+
+def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
+    base_path, _, variants = BENCH.SUITES["final_model"]
+    base = yaml.safe_load(base_path.read_text())
+    configs = {name: change(copy.deepcopy(base)) for name, (_, change) in variants.items()}
+    reference = configs["continue"]
+    assert reference["init"] == "runs/gvdepth_lite0_stereo_long/final_mean.pt" and reference["lr"] == 1.0e-5
+    changed = {name: {k for k in set(cfg) | set(reference) if cfg.get(k) != reference.get(k)}
+               for name, cfg in configs.items()}
+    assert changed == {"continue": set(), "narrow": {"aspect_range"}, "continue_seed8": {"seed"},
+                       "narrow_seed8": {"aspect_range", "seed"}, "colour": {"photometric"},
+                       "colour_seed8": {"photometric", "seed"}}
