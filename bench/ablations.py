@@ -213,6 +213,8 @@ SUITES = {
         # the same two with another seed (other batches): how far one draw moves a 300-step probe
         "continue_seed8": ("continue, seed 8", lambda c: {**from_final_model(c), "seed": 8}),
         "narrow_seed8": ("narrow, seed 8", lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0], "seed": 8}),
+        "continue_seed9": ("continue, seed 9", lambda c: {**from_final_model(c), "seed": 9}),
+        "narrow_seed9": ("narrow, seed 9", lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0], "seed": 9}),
         # another camera's colours and sharpness (DDAD shrinks 6x to the network, KITTI 2x): the recipe has none
         "colour": ("+ photometric augmentation (PhotometricConfig's defaults: brightness, contrast, saturation, gamma, "
                    "blur, noise, JPEG; each view on its own)", lambda c: {**from_final_model(c), "photometric": {}}),

@@ -202,8 +202,8 @@ def peak_rss_mb() -> float:
 def ctrl_c_deferred():
     """Hold a Ctrl-C that arrives inside the block until the block is done, then raise it as usual: a shard
     is stored and counted together, so an interrupted run's report and its store hold the same shards."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # only the main thread receives Python's signals
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
+        yield  # only the main thread receives Python's signals; a handler not set from Python could not be restored
         return
     caught: list[int] = []
     previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))

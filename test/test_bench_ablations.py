@@ -43,5 +43,6 @@ def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
     changed = {name: {k for k in set(cfg) | set(reference) if cfg.get(k) != reference.get(k)}
                for name, cfg in configs.items()}
     assert changed == {"continue": set(), "narrow": {"aspect_range"}, "continue_seed8": {"seed"},
-                       "narrow_seed8": {"aspect_range", "seed"}, "colour": {"photometric"},
+                       "narrow_seed8": {"aspect_range", "seed"}, "continue_seed9": {"seed"},
+                       "narrow_seed9": {"aspect_range", "seed"}, "colour": {"photometric"},
                        "colour_seed8": {"photometric", "seed"}}

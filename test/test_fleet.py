@@ -178,3 +178,21 @@ def test_the_in_process_path_never_imports_ray(tmp_path):
     result = subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "on 1 worker (in-process, no Ray)" in result.stdout
+
+
+def test_a_deferred_ctrl_c_keeps_an_ignored_sigint_ignored_and_raises_after_the_block_otherwise():
+    from gvdepth_core.fleet import ctrl_c_deferred
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with ctrl_c_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("the block finished first")
+    assert done == ["the block finished first"]
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with ctrl_c_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # ignored before, ignored after, nothing raised
+    finally:
+        signal.signal(signal.SIGINT, previous)
