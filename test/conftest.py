@@ -1,9 +1,12 @@
 """Shared fixtures. Real data is read by path from ../shared/data and skipped when absent."""
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 import tempfile
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 import torch
@@ -19,6 +22,17 @@ torch.set_num_threads(1)
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 # exported ONNX graphs are cached in a folder of the run's own (node subprocesses inherit it), not ~/.cache
 os.environ.setdefault("GVDEPTH_CACHE_DIR", tempfile.mkdtemp(prefix="gvdepth-cache-"))
+
+
+def load_bench(name: str) -> ModuleType:
+    """A script of bench/ as a module (bench/ is no package): on sys.path, for the scripts that import each other
+    by name, and in sys.modules, for the dataclasses that look their module up."""
+    sys.path.insert(0, str(REPO / "bench"))
+    spec = importlib.util.spec_from_file_location(f"{name}_bench", REPO / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def smoke_config(folder: Path, data: str) -> Path:

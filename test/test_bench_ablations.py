@@ -1,27 +1,14 @@
 """bench/ablations.py: every suite's variants are valid recipes, and each changes only what it says."""
 import copy
-import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
 import yaml
 
 from gvdepth_core.training import TrainConfig
 
-REPO = Path(__file__).resolve().parents[1]
+from conftest import load_bench
 
-
-def _bench():
-    sys.path.insert(0, str(REPO / "bench"))  # it imports real_accuracy's helpers by name
-    spec = importlib.util.spec_from_file_location("ablations_bench", REPO / "bench" / "ablations.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-BENCH = _bench()
+BENCH = load_bench("ablations")
 
 
 @pytest.mark.parametrize("suite", sorted(BENCH.SUITES))

@@ -1,26 +1,11 @@
 """bench/ground_head.py: the seen ground leaves out the LiDAR returns the camera cannot see, and only those."""
-import importlib.util
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
 from gvdepth_core.data.base import Sample
 
-from conftest import road_with_a_car
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _bench():
-    sys.path.insert(0, str(REPO / "bench"))  # it imports real_accuracy's helpers by name
-    spec = importlib.util.spec_from_file_location("ground_head_bench", REPO / "bench" / "ground_head.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
+from conftest import load_bench, road_with_a_car
 
 def test_the_seen_ground_leaves_out_the_road_seen_over_a_car(monkeypatch):
     camera, depth = road_with_a_car()  # two road returns the LiDAR saw over a car at 10 m
@@ -29,7 +14,7 @@ def test_the_seen_ground_leaves_out_the_road_seen_over_a_car(monkeypatch):
     predicted = np.repeat(np.nan_to_num(ground, nan=80.0, posinf=80.0)[:, None], 160, axis=1)
     predicted[160:220, 40:80] = 10.0
     sample = Sample("road", np.zeros((240, 160, 3), np.uint8), camera, depth)
-    bench = _bench()
+    bench = load_bench("ground_head")
     share = bench.AnalyticShare()
     share(sample, SimpleNamespace(depth=predicted), np.isfinite(depth))
     summary = share.summary()

@@ -1,19 +1,9 @@
 """bench/model_card.py: what a card says about how its model was trained, for a run's checkpoint and an average."""
-import importlib.util
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("model_card_bench", REPO / "bench" / "model_card.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
+from conftest import load_bench
 
 def test_a_run_checkpoint_gives_its_steps_and_time():
-    bench = _bench()
+    bench = load_bench("model_card")
     assert bench.describe_training({"step": 6000, "training_wall_time_s": 9.04 * 3600}, {"steps": 6000}) == \
         "6000 steps, 9.0 h"
     assert bench.describe_training({"step": 400, "training_wall_time_s": 570.0}, {"steps": 400}) == "400 steps, 10 min"
@@ -21,7 +11,7 @@ def test_a_run_checkpoint_gives_its_steps_and_time():
 
 
 def test_an_average_says_which_steps_it_is_the_mean_of():
-    bench = _bench()
+    bench = load_bench("model_card")
     extra = {"averaged_from": [{"file": f"step{s:06d}.pt", "step": s} for s in (5600, 5400, 6000)]}
     # no step of its own: the card must not claim one (nor a training time it does not carry)
     assert bench.describe_training(extra, {"steps": 6000}) == \

@@ -1,26 +1,18 @@
 """bench/real_accuracy.py: notes added after a run re-render its report without scoring the sets again."""
-import importlib.util
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
+
+from conftest import load_bench
 
 REPO = Path(__file__).resolve().parents[1]
 STORED = REPO / "docs" / "results" / "stereo_check"  # a committed report of the current format
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("real_accuracy_bench", REPO / "bench" / "real_accuracy.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_table_only_rewrites_the_markdown_with_new_notes(tmp_path):
-    bench = _bench()
+    bench = load_bench("real_accuracy")
     out = tmp_path / "report"
     shutil.copy(STORED.with_suffix(".json"), out.with_suffix(".json"))
     stored = json.loads(out.with_suffix(".json").read_text())
@@ -37,7 +29,7 @@ def test_table_only_rewrites_the_markdown_with_new_notes(tmp_path):
 
 
 def test_table_only_keeps_the_stored_notes_without_a_notes_file(tmp_path):
-    bench = _bench()
+    bench = load_bench("real_accuracy")
     out = tmp_path / "report"
     shutil.copy(STORED.with_suffix(".json"), out.with_suffix(".json"))
     assert bench.main(["--table-only", "--out", str(out)]) == 0
@@ -45,7 +37,7 @@ def test_table_only_keeps_the_stored_notes_without_a_notes_file(tmp_path):
 
 
 def test_table_only_without_a_stored_report_is_a_clear_error(tmp_path, capsys):
-    bench = _bench()
+    bench = load_bench("real_accuracy")
     with pytest.raises(SystemExit):
         bench.main(["--table-only", "--out", str(tmp_path / "missing")])
     assert "needs a stored report" in capsys.readouterr().err
