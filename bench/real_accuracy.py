@@ -444,8 +444,9 @@ def markdown(report: dict[str, Any]) -> str:
     if report.get("preview"):
         lines += ["", "## Previews", "", f"![previews]({report['preview']}) — per held-out real set and model (side by "
                   "side): the image, the LiDAR points and the fused depth at the default height in one log colour range "
-                  "per image (the bar below them, red near), then σ/D; black is NaN: beyond max_depth (e.g. the sky) or "
-                  "no answer."]
+                  "per image (the bar below them, red near), the fused depth over the LiDAR's at its points (blue too "
+                  "near, white right, red too far), then σ/D; black is NaN: beyond max_depth (e.g. the sky) or no "
+                  "answer."]
     if report.get("points"):
         lines += ["", "## Point clouds", "", f"![points]({report['points']}) — the published points of DDAD scene_01's "
                   "first frame per model, from the side and from above (every point is a pixel with a fused depth "
