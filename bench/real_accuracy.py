@@ -444,9 +444,10 @@ def markdown(report: dict[str, Any]) -> str:
     if report.get("preview"):
         lines += ["", "## Previews", "", f"![previews]({report['preview']}) — per held-out real set and model (side by "
                   "side): the image, the LiDAR points and the fused depth at the default height in one log colour range "
-                  "per image (the bar below them, red near), the fused depth over the LiDAR's at its points (blue too "
-                  "near, white right, red too far), then σ/D; black is NaN: beyond max_depth (e.g. the sky) or no "
-                  "answer."]
+                  "per image (the bar below them, red near), "
+                  + ("the fused depth over the LiDAR's at its points (blue too near, white right, red too far), "
+                     if report.get("preview_error_row") else "")
+                  + "then σ/D; black is NaN: beyond max_depth (e.g. the sky) or no answer."]
     if report.get("points"):
         lines += ["", "## Point clouds", "", f"![points]({report['points']}) — the published points of DDAD scene_01's "
                   "first frame per model, from the side and from above (every point is a pixel with a fused depth "
@@ -522,7 +523,7 @@ def main(argv: list[str] | None = None) -> int:
               "sets": {s.name: s.describe for s in sets}, "models": results,
               "targets": targets(rows, default_height, speed_result), "speed": speed_result,
               "gate": {"set": "kitti_raw_later", "height": default_height, "rows": gate_row["gate"]} if gate_row else None,
-              "preview": preview.name, "points": clouds,
+              "preview": preview.name, "preview_error_row": True, "points": clouds,
               "notes": Path(args.notes).read_text().strip().splitlines() if args.notes else []}
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
     out.with_suffix(".md").write_text(markdown(report))

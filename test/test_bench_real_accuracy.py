@@ -41,3 +41,11 @@ def test_table_only_without_a_stored_report_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench.main(["--table-only", "--out", str(tmp_path / "missing")])
     assert "needs a stored report" in capsys.readouterr().err
+
+
+def test_the_preview_caption_names_the_error_row_only_for_a_preview_that_has_it():
+    bench = load_bench("real_accuracy")
+    report = json.loads(STORED.with_suffix(".json").read_text())  # rendered before the row existed
+    row = "the fused depth over the LiDAR's at its points"
+    assert report.get("preview") and row not in bench.markdown(report)
+    assert row in bench.markdown({**report, "preview_error_row": True})
