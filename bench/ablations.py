@@ -23,7 +23,7 @@ Suites (configs as data: a base config and, per variant, what changes):
   them at other mounting heights
 - ``final_model`` -> docs/results/final_model_probes.{md,json}: the stereo long run's recipe continued from its final
   model, with views narrower than the image (another camera's aspect ratio) or photometric augmentation (another
-  camera's colours), each at two seeds (the spread between them is one probe's noise)
+  camera's colours), each at two or three seeds (the spread between them is one probe's noise)
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -99,6 +99,15 @@ def from_final_model(config: dict) -> dict:
     """The stereo long run's recipe continued from its final model (`make stereo-long-final`) at a low learning rate
     (1e-5 -> 1e-6): what a change buys the model of record, not a mid-run state."""
     return {**config, "init": str(STEREO_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
+
+
+def at_seeds(variants: dict, seeds: dict[str, tuple[int, ...]]) -> dict:
+    """``variants`` plus, for each name in ``seeds``, the same change at each other seed (other batches): how far
+    one draw moves a probe."""
+    extra = {f"{name}_seed{seed}": (f"{name}, seed {seed}",
+                                    lambda c, change=variants[name][1], seed=seed: {**change(c), "seed": seed})
+             for name, names_seeds in seeds.items() for seed in names_seeds}
+    return {**variants, **extra}
 
 
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
@@ -205,21 +214,15 @@ SUITES = {
     # what could close DDAD's gap, from the model of record: narrower views (training sees KITTI's 3.3:1 frames only
     # whole-width, DDAD's image is 1.6:1; a central 1.6:1 crop of the city's held-out frames, predicted from the crop
     # alone, is 7-10% worse on its pixels than from the whole frame) and another camera's colours
-    "final_model": (REPO / "configs" / "gvdepth_lite0_stereo_long.yaml", "final_model_probes", {
+    "final_model": (REPO / "configs" / "gvdepth_lite0_stereo_long.yaml", "final_model_probes", at_seeds({
         "continue": ("the stereo long run's recipe continued from its final model (lr 1e-5 -> 1e-6): the baseline",
                      lambda c: from_final_model(c)),
         "narrow": ("+ views 0.45-1 of the image's aspect ratio per micro-batch (KITTI's 3.3:1 down to 1.5:1)",
                    lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0]}),
-        # the same two with another seed (other batches): how far one draw moves a 300-step probe
-        "continue_seed8": ("continue, seed 8", lambda c: {**from_final_model(c), "seed": 8}),
-        "narrow_seed8": ("narrow, seed 8", lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0], "seed": 8}),
-        "continue_seed9": ("continue, seed 9", lambda c: {**from_final_model(c), "seed": 9}),
-        "narrow_seed9": ("narrow, seed 9", lambda c: {**from_final_model(c), "aspect_range": [0.45, 1.0], "seed": 9}),
         # another camera's colours and sharpness (DDAD shrinks 6x to the network, KITTI 2x): the recipe has none
         "colour": ("+ photometric augmentation (PhotometricConfig's defaults: brightness, contrast, saturation, gamma, "
                    "blur, noise, JPEG; each view on its own)", lambda c: {**from_final_model(c), "photometric": {}}),
-        "colour_seed8": ("colour, seed 8", lambda c: {**from_final_model(c), "photometric": {}, "seed": 8}),
-    }),
+    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,)})),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")

@@ -27,7 +27,8 @@ os.environ.setdefault("GVDEPTH_CACHE_DIR", tempfile.mkdtemp(prefix="gvdepth-cach
 def load_bench(name: str) -> ModuleType:
     """A script of bench/ as a module (bench/ is no package): on sys.path, for the scripts that import each other
     by name, and in sys.modules, for the dataclasses that look their module up."""
-    sys.path.insert(0, str(REPO / "bench"))
+    if str(REPO / "bench") not in sys.path:
+        sys.path.insert(0, str(REPO / "bench"))
     spec = importlib.util.spec_from_file_location(f"{name}_bench", REPO / "bench" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
