@@ -101,6 +101,13 @@ def from_final_model(config: dict) -> dict:
     return {**config, "init": str(STEREO_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
 
 
+def with_hidden_returns_dropped(config: dict) -> dict:
+    """The recipe with every LiDAR entry's hidden returns left out of its labels (the synthetic frames are rendered,
+    and have none)."""
+    return {**config, "data": [d if d["format"] == "synthetic" else {**d, "drop_hidden_returns": True}
+                               for d in config["data"]]}
+
+
 def at_seeds(variants: dict, seeds: dict[str, tuple[int, ...]]) -> dict:
     """``variants`` plus, for each name in ``seeds``, the same change at each other seed (other batches): how far
     one draw moves a probe."""
@@ -222,7 +229,11 @@ SUITES = {
         # another camera's colours and sharpness (DDAD shrinks 6x to the network, KITTI 2x): the recipe has none
         "colour": ("+ photometric augmentation (PhotometricConfig's defaults: brightness, contrast, saturation, gamma, "
                    "blur, noise, JPEG; each view on its own)", lambda c: {**from_final_model(c), "photometric": {}}),
-    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,)})),
+        # the city's near-obstacle error is on objects' top edges, at the background's depth: where a raw LiDAR
+        # projection labels a car's roof line with the road seen over it
+        "screened": ("+ the LiDAR returns the camera cannot see left out of the labels (drop_hidden_returns on "
+                     "every LiDAR entry)", lambda c: with_hidden_returns_dropped(from_final_model(c))),
+    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8,)})),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")

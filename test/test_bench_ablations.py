@@ -32,4 +32,9 @@ def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
     assert changed == {"continue": set(), "narrow": {"aspect_range"}, "continue_seed8": {"seed"},
                        "narrow_seed8": {"aspect_range", "seed"}, "continue_seed9": {"seed"},
                        "narrow_seed9": {"aspect_range", "seed"}, "colour": {"photometric"},
-                       "colour_seed8": {"photometric", "seed"}}
+                       "colour_seed8": {"photometric", "seed"}, "screened": {"data"},
+                       "screened_seed8": {"data", "seed"}}
+    # screened: every LiDAR entry drops its hidden returns, nothing else in the entries moves
+    for entry, before in zip(configs["screened"]["data"], reference["data"]):
+        lidar = before["format"] != "synthetic"
+        assert entry == ({**before, "drop_hidden_returns": True} if lidar else before)

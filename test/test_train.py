@@ -574,3 +574,62 @@ def test_train_only_fits_the_ground_head_on_frozen_features_and_it_learns_the_gr
     assert result.last_losses["ground_head"] < 1.0  # from 2.0 (p = 0.018 on the ground) at the start
     with pytest.raises(ValueError, match="train_only: the model has no"):
         train(config(tmp_path, train_only=["ground_head"], steps=1), progress=False)
+
+
+class _OneLidarFrame:
+    """A stand-in reader: one constructed LiDAR frame (conftest.road_with_a_car) or, with ``lidar=False``, the same
+    depth as if rendered."""
+
+    format_name, labelled = "constructed", False
+
+    def __init__(self, lidar: bool = True):
+        from conftest import road_with_a_car
+
+        self.camera, self.depth = road_with_a_car()
+        self.names, self.lidar = ["0"], lidar
+
+    def __len__(self):
+        return 1
+
+    def ego_motion(self):
+        return None
+
+    def load(self, name):
+        from gvdepth_core.data.base import Sample
+
+        image = np.zeros((*self.depth.shape, 3), np.uint8)
+        return Sample(name, image, self.camera, self.depth.astype(np.float32),
+                      lidar=np.zeros((1, 4), np.float32) if self.lidar else None)
+
+
+def test_hidden_returns_are_dropped_from_lidar_labels_and_nothing_else():
+    from conftest import HIDDEN_BEHIND_CAR
+
+    from gvdepth_core.training.data import HiddenReturnsDropped
+
+    reader = _OneLidarFrame()
+    screened = HiddenReturnsDropped(reader).load("0")
+    before = reader.depth
+    dropped = np.isfinite(before) & ~np.isfinite(screened.depth)
+    assert all(dropped[v, u] for v, u in HIDDEN_BEHIND_CAR)  # the road seen over the car's roof
+    assert not dropped[160:220, 40:80][before[160:220, 40:80] == 10.0].any()  # the car's own returns stay
+    kept = np.isfinite(screened.depth)
+    np.testing.assert_array_equal(screened.depth[kept], before[kept].astype(np.float32))
+    assert dropped.sum() < 0.05 * np.isfinite(before).sum()  # beside the car only
+    with pytest.raises(ValueError, match="drop_hidden_returns needs LiDAR depth"):
+        HiddenReturnsDropped(_OneLidarFrame(lidar=False)).load("0")
+
+
+def test_a_data_entry_drops_hidden_returns_under_every_other_wrapper(kitti_city_drive):
+    from gvdepth_core.scoring import hidden_returns
+    from gvdepth_core.training import build_dataset
+
+    entry = {"format": "kitti-raw", "drive": str(kitti_city_drive), "frames": [10, 11], "ego_motion": "none"}
+    plain = build_dataset(entry)[0]
+    screened = build_dataset({**entry, "drop_hidden_returns": True, "stereo": {"views": True}})[0]
+    hidden = hidden_returns(plain.depth)
+    assert hidden.sum() > 100  # a city street: cars, a van
+    np.testing.assert_array_equal(np.isfinite(screened.depth), np.isfinite(plain.depth) & ~hidden)
+    assert [s.name for s in screened.sources] == ["right"]
+    with pytest.raises(ValueError, match="drop_hidden_returns needs LiDAR depth"):
+        build_dataset({"format": "synthetic", "count": 1, "width": 64, "drop_hidden_returns": True})[0]

@@ -24,7 +24,8 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     """A dataset from a config entry: ``{format: synthetic, preset: kitti, count: 200, width: 320, seed: 0}``,
     ``{format: kitti-object, path: ...}``, ``{format: ddad, path: ...}`` or ``{format: bag, paths: ...}``; ``frames:
     [first, last]`` keeps a time range, ``video: [-1, 1]`` gives each frame its neighbours at those offsets (within
-    the range) for view synthesis."""
+    the range) for view synthesis, ``drop_hidden_returns: true`` leaves out the LiDAR returns the camera cannot
+    see (:class:`HiddenReturnsDropped`)."""
     spec = dict(spec)
     spec.pop("weight", None)  # the sampler's, not the reader's
     stereo = spec.pop("stereo", None)
@@ -42,7 +43,45 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
         if len(frames) != 2:
             raise ValueError(f"'frames' must be [first, last] (last null: to the end), got {frames}")
         return FrameRange(build_dataset(spec), int(frames[0]), None if frames[1] is None else int(frames[1]))
+    if spec.pop("drop_hidden_returns", False):  # on the reader's own samples, before any label is built on them
+        return HiddenReturnsDropped(open_format(spec.pop("format"), **spec))
     return open_format(spec.pop("format"), **spec)
+
+
+class HiddenReturnsDropped(DepthDataset):
+    """A LiDAR dataset without the returns the camera cannot see (:func:`~gvdepth_core.scoring.hidden_returns`):
+    the LiDAR sits above and behind the camera and sees the road over a car's roof where the camera sees the roof,
+    so a raw projection labels the top edge of every car with the road's depth behind it (KITTI's annotated depth
+    removes these points; the city's near-obstacle error is on exactly those top edges,
+    docs/results/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
+    The data entry's ``drop_hidden_returns: true`` builds it."""
+
+    def __init__(self, dataset: DepthDataset):
+        self.dataset = dataset
+        self.format_name, self.labelled = dataset.format_name, dataset.labelled
+        self.names = list(dataset.names)
+        self.sequential = getattr(dataset, "sequential", False)
+
+    def ego_motion(self):
+        return self.dataset.ego_motion()
+
+    def _screened(self, sample: Sample) -> Sample:
+        from dataclasses import replace
+
+        from ..scoring import hidden_returns
+
+        if sample.lidar is None:  # a dense (rendered or stereo) depth has no hidden returns, and its edges would read as some
+            raise ValueError(f"{sample.name}: drop_hidden_returns needs LiDAR depth, and this "
+                             f"{self.format_name} sample has none")
+        hidden = hidden_returns(sample.depth)
+        return replace(sample, depth=np.where(hidden, np.nan, sample.depth).astype(sample.depth.dtype))
+
+    def load(self, name: str) -> Sample:
+        return self._screened(self.dataset.load(name))
+
+    def __iter__(self):
+        for sample in self.dataset:
+            yield self._screened(sample)
 
 
 class StereoSignals(DepthDataset):
