@@ -233,7 +233,9 @@ SUITES = {
         # projection labels a car's roof line with the road seen over it
         "screened": ("+ the LiDAR returns the camera cannot see left out of the labels (drop_hidden_returns on "
                      "every LiDAR entry)", lambda c: with_hidden_returns_dropped(from_final_model(c))),
-    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8,)})),
+        "screened_narrow": ("screened and narrow together", lambda c: {
+            **with_hidden_returns_dropped(from_final_model(c)), "aspect_range": [0.45, 1.0]}),
+    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8, 9)})),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
@@ -295,6 +297,8 @@ def main(argv: list[str] | None = None) -> int:
     stored = json.loads(out_json.read_text()) if out_json.is_file() else {}
     # variants measured before (this table's format only), so that --only adds to them
     results = stored["variants"] if stored.get("format") == TABLE_FORMAT else {}
+    for row in results.values():  # rows stored before each kept its own commit were measured at the table's
+        row.setdefault("commit", stored["commit"])
     for name in names:
         describe, change = variants[name]
         cfg = change(copy.deepcopy(base))
@@ -316,14 +320,29 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint = train(TrainConfig.from_dict(cfg), progress=True).checkpoint
             minutes = (time.monotonic() - start) / 60
         rows = {s.name: summarise(score(checkpoint, s, args.height, args.threads, datasets[s.name])) for s in sets}
-        results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, "init": cfg["init"], **rows}
+        results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, "init": cfg["init"],
+                         "commit": head_commit(), **rows}
         write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
 
 
+def head_commit() -> str:
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                          text=True).stdout.strip()
+
+
+def measured_at(results: dict, commit: str) -> str:
+    """Where the table's rows were measured: one commit, or each commit with its rows (``--only`` adds rows later)."""
+    by_commit: dict[str, list[str]] = {}
+    for name, row in results.items():
+        by_commit.setdefault(row.get("commit", commit), []).append(name)
+    if len(by_commit) <= 1:
+        return f"at commit {next(iter(by_commit), commit)}"
+    return "at commits " + ", ".join(f"{c} ({', '.join(names)})" for c, names in by_commit.items())
+
+
 def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, commit: str | None = None) -> None:
-    commit = commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
-                                      text=True).stdout.strip()
+    commit = commit or head_commit()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"format": TABLE_FORMAT, "commit": commit, "base_config": str(base_path.relative_to(REPO)),
@@ -334,7 +353,7 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
     fit_sets = "; ".join(s.removeprefix("train:") for s in training)
     video = first is not None and all(k in first.get(held_out[0], {}) for k in VIDEO_COLUMNS)
     lines = [f"# {args.suite.replace('_', ' ').capitalize()}", "",
-             f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` at commit {commit}: each variant "
+             f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` {measured_at(results, commit)}: each variant "
              f"fine-tunes `{(first or {}).get('init', base.get('init'))}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
              f"one choice changed (same seed), scored at {args.height} rows. Fused A.Rel, pixels pooled per region "
              "(obstacles: ≥ 0.3 m above the h/θ plane, < 40 m; near: < 20 m). Held-out: frames no variant trained on; "

@@ -33,8 +33,17 @@ def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
                        "narrow_seed8": {"aspect_range", "seed"}, "continue_seed9": {"seed"},
                        "narrow_seed9": {"aspect_range", "seed"}, "colour": {"photometric"},
                        "colour_seed8": {"photometric", "seed"}, "screened": {"data"},
-                       "screened_seed8": {"data", "seed"}}
+                       "screened_seed8": {"data", "seed"}, "screened_seed9": {"data", "seed"},
+                       "screened_narrow": {"data", "aspect_range"}}
     # screened: every LiDAR entry drops its hidden returns, nothing else in the entries moves
     for entry, before in zip(configs["screened"]["data"], reference["data"]):
         lidar = before["format"] != "synthetic"
         assert entry == ({**before, "drop_hidden_returns": True} if lidar else before)
+
+
+def test_a_table_names_the_commit_of_each_row_when_rows_were_added_later():
+    one = {"a": {"commit": "1111111"}, "b": {"commit": "1111111"}}
+    assert BENCH.measured_at(one, "9999999") == "at commit 1111111"
+    assert BENCH.measured_at({"a": {}}, "9999999") == "at commit 9999999"  # stored before rows kept a commit
+    added = {**one, "c": {"commit": "2222222"}, "d": {}}
+    assert BENCH.measured_at(added, "1111111") == "at commits 1111111 (a, b, d), 2222222 (c)"
