@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-run stereo-long-final stereo-long-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run stereo-long-final stereo-long-model clean
 
 venv: $(STAMP)
 
@@ -55,35 +55,46 @@ candidate-model: venv baseline-model
 	$(PY) bench/model_card.py out/train_fit_mixed/last.pt --bundle out/candidate/gvdepth_lite0_kitti_fit_mixed.pt \
 		--card out/candidate/MODEL_CARD.md --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
 
-# The long run of issue 23 (configs/gvdepth_lite0_long_video.yaml) ended at step 6000; its final state is in git
-# history only (one committed training state at a time: issue 29's run below is the one in the tree) and
-# long-run-state restores it where every config and bench looks for it.
+# The long run of issue 23 (configs/gvdepth_lite0_long_video.yaml) and issue 29's first run
+# (configs/gvdepth_lite0_stereo_long.yaml) both ended at step 6000; their final states are in git history only (one
+# committed training state at a time: the run still going, below, is the one in the tree), restored where every
+# config and bench looks for them.
 LONG_RUN_STATE = runs/gvdepth_lite0_long_video/state.pt
 LONG_RUN_FINAL = c93774c2f188c2bd9943d3abaa8ccae927ec2c2e
+STEREO_LONG_STATE = runs/gvdepth_lite0_stereo_long/state.pt
+STEREO_LONG_STATE_FINAL = 3e967d390e5e77f0927262008ca1c3d096f0fc87
 MINUTES ?= 100
 # $(call restore,PATH,COMMIT): PATH as committed at COMMIT, unless it is already there
 restore = @test -f $(1) || (mkdir -p $(dir $(1)) && git show $(2):$(1) > $(1) && echo "restored $(1)")
 long-run-state:
 	$(call restore,$(LONG_RUN_STATE),$(LONG_RUN_FINAL))
+stereo-long-state:
+	$(call restore,$(STEREO_LONG_STATE),$(STEREO_LONG_STATE_FINAL))
 
-# One session of that run: resumes its state (exactly: optimizer, schedule, random state, data order), trains
-# MINUTES, and replaces the state.
+# $(call train_session,CONFIG,STATE,OUT_DIR,CURVE_ARGS): one session of a long run: resumes STATE (exactly:
+# optimizer, schedule, random state, data order) or starts CONFIG, trains MINUTES (THREADS: its thread count),
+# keeps the weights every 100 steps in OUT_DIR for `gvdepth average` (a session's end is one draw of a run that
+# still moves), replaces STATE (one file, compact, ~26 MB; commit it at most twice a session: git keeps every
+# version) and draws the run's learning curve (bench/learning_curve.py CURVE_ARGS).
+define train_session
+	$(VENV)/bin/gvdepth train $(if $(wildcard $(2)),--resume $(2),--config $(1)) \
+		--for-minutes $(MINUTES) --out-dir $(3) --keep-every 100 $(if $(THREADS),--threads $(THREADS))
+	mkdir -p $(dir $(2)) && cp $(3)/last.pt $(2)
+	$(PY) bench/learning_curve.py $(2) $(4)
+endef
+
 long-run: venv long-run-state
-	$(VENV)/bin/gvdepth train $(if $(wildcard $(LONG_RUN_STATE)),--resume $(LONG_RUN_STATE),--config configs/gvdepth_lite0_long_video.yaml) \
-		--for-minutes $(MINUTES) --out-dir out/train_long_video --keep-every 100
-	mkdir -p $(dir $(LONG_RUN_STATE)) && cp out/train_long_video/last.pt $(LONG_RUN_STATE)
-	$(PY) bench/learning_curve.py $(LONG_RUN_STATE) --name long_video
+	$(call train_session,configs/gvdepth_lite0_long_video.yaml,$(LONG_RUN_STATE),out/train_long_video,--name long_video)
 
-# One session of issue 29's long run (configs/gvdepth_lite0_stereo_long.yaml: the long run continued with the right
-# camera as a view and a ground head), as long-run does for its own, its state committed (one file, compact, ~26 MB;
-# at most twice a session: git keeps every version); its curve goes to stereo_long_curve.*. The weights every 100 steps
-# stay in out/train_stereo_long/ for `gvdepth average` (a session's end is one draw of a run that still moves).
-STEREO_LONG_STATE = runs/gvdepth_lite0_stereo_long/state.pt
-stereo-long-run: venv long-run-state
-	$(VENV)/bin/gvdepth train $(if $(wildcard $(STEREO_LONG_STATE)),--resume $(STEREO_LONG_STATE),--config configs/gvdepth_lite0_stereo_long.yaml) \
-		--for-minutes $(MINUTES) --out-dir out/train_stereo_long --keep-every 100 $(if $(THREADS),--threads $(THREADS))
-	mkdir -p $(dir $(STEREO_LONG_STATE)) && cp out/train_stereo_long/last.pt $(STEREO_LONG_STATE)
-	$(PY) bench/learning_curve.py $(STEREO_LONG_STATE) --name stereo_long --out docs/results/stereo_long_curve
+# Issue 29's first run: the long run continued with the right camera as a view and a ground head.
+stereo-long-run: venv long-run-state stereo-long-state
+	$(call train_session,configs/gvdepth_lite0_stereo_long.yaml,$(STEREO_LONG_STATE),out/train_stereo_long,--name stereo_long --out docs/results/stereo_long_curve)
+
+# Issue 29's second run (configs/gvdepth_lite0_screened_long.yaml): the first run's final model continued with the
+# LiDAR returns the camera cannot see left out of the labels; its state is the one in the tree.
+SCREENED_LONG_STATE = runs/gvdepth_lite0_screened_long/state.pt
+screened-long-run: venv stereo-long-final
+	$(call train_session,configs/gvdepth_lite0_screened_long.yaml,$(SCREENED_LONG_STATE),out/train_screened_long,--name screened_long --out docs/results/screened_long_curve)
 
 # The long run's model (docs/models/gvdepth_lite0_long_video.md; not the default: DDAD's ground), from its committed
 # final state: fp16, no optimizer, 8.7 MB, to out/candidate/, with its INT8 calibration.
