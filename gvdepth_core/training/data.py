@@ -48,13 +48,9 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     return open_format(spec.pop("format"), **spec)
 
 
-class HiddenReturnsDropped(DepthDataset):
-    """A LiDAR dataset without the returns the camera cannot see (:func:`~gvdepth_core.scoring.hidden_returns`):
-    the LiDAR sits above and behind the camera and sees the road over a car's roof where the camera sees the roof,
-    so a raw projection labels the top edge of every car with the road's depth behind it (KITTI's annotated depth
-    removes these points; the city's near-obstacle error is on exactly those top edges,
-    docs/results/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
-    The data entry's ``drop_hidden_returns: true`` builds it."""
+class MappedSamples(DepthDataset):
+    """Another dataset's samples, each changed by :meth:`apply` (the same names, format and ego-motion): what a data
+    entry's per-sample signals build on."""
 
     def __init__(self, dataset: DepthDataset):
         self.dataset = dataset
@@ -62,29 +58,21 @@ class HiddenReturnsDropped(DepthDataset):
         self.names = list(dataset.names)
         self.sequential = getattr(dataset, "sequential", False)
 
+    def apply(self, sample: Sample) -> Sample:
+        raise NotImplementedError
+
     def ego_motion(self):
         return self.dataset.ego_motion()
 
-    def _screened(self, sample: Sample) -> Sample:
-        from dataclasses import replace
-
-        from ..scoring import hidden_returns
-
-        if sample.lidar is None:  # a dense (rendered or stereo) depth has no hidden returns, and its edges would read as some
-            raise ValueError(f"{sample.name}: drop_hidden_returns needs LiDAR depth, and this "
-                             f"{self.format_name} sample has none")
-        hidden = hidden_returns(sample.depth)
-        return replace(sample, depth=np.where(hidden, np.nan, sample.depth).astype(sample.depth.dtype))
-
     def load(self, name: str) -> Sample:
-        return self._screened(self.dataset.load(name))
+        return self.apply(self.dataset.load(name))
 
     def __iter__(self):
         for sample in self.dataset:
-            yield self._screened(sample)
+            yield self.apply(sample)
 
 
-class StereoSignals(DepthDataset):
+class StereoSignals(MappedSamples):
     """A dataset with a rectified right camera (``Sample.right``) as training signals: ``views`` adds the right image
     to the sample's view-synthesis sources (left-right view synthesis at the known baseline, with the photometric
     terms the video already has); ``labels`` fills the pixels the LiDAR leaves empty with SGM depth that passes the
@@ -100,15 +88,10 @@ class StereoSignals(DepthDataset):
     def __init__(self, dataset: DepthDataset, views: bool = True, labels: bool = False, surfaces: bool = False):
         if not (views or labels or surfaces):
             raise ValueError("stereo: give views, labels or surfaces")
-        self.dataset, self.views, self.labels, self.surfaces = dataset, views, labels, surfaces
-        self.format_name, self.labelled = dataset.format_name, dataset.labelled
-        self.names = list(dataset.names)
-        self.sequential = getattr(dataset, "sequential", False)
+        super().__init__(dataset)
+        self.views, self.labels, self.surfaces = views, labels, surfaces
 
-    def ego_motion(self):
-        return self.dataset.ego_motion()
-
-    def _signals(self, sample: Sample) -> Sample:
+    def apply(self, sample: Sample) -> Sample:
         from dataclasses import replace
 
         from ..stereo import filled_between, sample_stereo_depth
@@ -135,12 +118,25 @@ class StereoSignals(DepthDataset):
             sources = list(sources or []) + [right]
         return replace(sample, depth=depth, sources=sources, right=None)
 
-    def load(self, name: str) -> Sample:
-        return self._signals(self.dataset.load(name))
 
-    def __iter__(self):
-        for sample in self.dataset:
-            yield self._signals(sample)
+class HiddenReturnsDropped(MappedSamples):
+    """A LiDAR dataset without the returns the camera cannot see (:func:`~gvdepth_core.scoring.hidden_returns`):
+    the LiDAR sits above and behind the camera and sees the road over a car's roof where the camera sees the roof,
+    so a raw projection labels the top edge of every car with the road's depth behind it (KITTI's annotated depth
+    removes these points; the city's near-obstacle error is on exactly those top edges,
+    docs/results/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
+    The data entry's ``drop_hidden_returns: true`` builds it."""
+
+    def apply(self, sample: Sample) -> Sample:
+        from dataclasses import replace
+
+        from ..scoring import hidden_returns
+
+        if sample.lidar is None:  # a dense (rendered or stereo) depth has no hidden returns, and its edges would read as some
+            raise ValueError(f"{sample.name}: drop_hidden_returns needs LiDAR depth, and this "
+                             f"{self.format_name} sample has none")
+        hidden = hidden_returns(sample.depth)
+        return replace(sample, depth=np.where(hidden, np.nan, sample.depth).astype(sample.depth.dtype))
 
 
 def spec_name(spec: dict[str, Any]) -> str:
