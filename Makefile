@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run stereo-long-final stereo-long-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model clean
 
 venv: $(STAMP)
 
@@ -95,6 +95,13 @@ stereo-long-run: venv long-run-state stereo-long-state
 SCREENED_LONG_STATE = runs/gvdepth_lite0_screened_long/state.pt
 screened-long-run: venv stereo-long-final
 	$(call train_session,configs/gvdepth_lite0_screened_long.yaml,$(SCREENED_LONG_STATE),out/train_screened_long,--name screened_long --out docs/results/screened_long_curve)
+
+# Its final model: the mean of its weights at steps 2000-2500 (gvdepth average; the step files are not in git), in
+# git history only, restored here.
+SCREENED_LONG_MODEL = runs/gvdepth_lite0_screened_long/final_mean.pt
+SCREENED_LONG_FINAL = 67a7f5cb9ec2d63ac835d9132e6a3e811d7a2565
+screened-long-final:
+	$(call restore,$(SCREENED_LONG_MODEL),$(SCREENED_LONG_FINAL))
 
 # The long run's model (docs/models/gvdepth_lite0_long_video.md; not the default: DDAD's ground), from its committed
 # final state: fp16, no optimizer, 8.7 MB, to out/candidate/, with its INT8 calibration.
