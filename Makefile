@@ -57,7 +57,7 @@ candidate-model: venv baseline-model
 
 # The long run of issue 23 (configs/gvdepth_lite0_long_video.yaml) and issue 29's first run
 # (configs/gvdepth_lite0_stereo_long.yaml) both ended at step 6000; their final states are in git history only (one
-# committed training state at a time: the run still going, below, is the one in the tree), restored where every
+# committed training state at a time: the latest run's, below, is the one in the tree), restored where every
 # config and bench looks for them.
 LONG_RUN_STATE = runs/gvdepth_lite0_long_video/state.pt
 LONG_RUN_FINAL = c93774c2f188c2bd9943d3abaa8ccae927ec2c2e
