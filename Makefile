@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model clean
 
 venv: $(STAMP)
 
@@ -102,6 +102,19 @@ SCREENED_LONG_MODEL = runs/gvdepth_lite0_screened_long/final_mean.pt
 SCREENED_LONG_FINAL = 67a7f5cb9ec2d63ac835d9132e6a3e811d7a2565
 screened-long-final:
 	$(call restore,$(SCREENED_LONG_MODEL),$(SCREENED_LONG_FINAL))
+
+# Bundled to out/candidate/ with its card (docs/models/gvdepth_lite0_screened_long.md) and INT8 calibration: the
+# opt-in model of README (not the default: the ground rule on sfnd and DDAD).
+screened-long-model: venv screened-long-final
+	$(PY) bench/model_card.py $(SCREENED_LONG_MODEL) --bundle out/candidate/gvdepth_lite0_screened_long.pt \
+		--card out/candidate/MODEL_CARD_screened_long.md --results docs/results/screened_long_accuracy.json \
+		--config configs/gvdepth_lite0_screened_long.yaml --title "candidate model" \
+		--note "$(SCREENED_LONG_NOTE)" \
+		--reproduce "$$(printf '%s\n' 'make stereo-long-final    # the first run'"'"'s final model, where this run starts' \
+			'make screened-long-run MINUTES=130    # resumes the committed state; two sessions reached step 2500' \
+			'gvdepth average $$(ls out/train_screened_long/step00*.pt | tail -6) --out $(SCREENED_LONG_MODEL)    # steps 2000-2500; make screened-long-final restores the one scored here' \
+			'make screened-long-model')"
+	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_screened_long.pt    # the node's INT8 backend
 
 # The long run's model (docs/models/gvdepth_lite0_long_video.md; not the default: DDAD's ground), from its committed
 # final state: fp16, no optimizer, 8.7 MB, to out/candidate/, with its INT8 calibration.

@@ -101,10 +101,11 @@ def from_final_model(config: dict) -> dict:
     return {**config, "init": str(STEREO_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
 
 
-def with_hidden_returns_dropped(config: dict) -> dict:
+def with_hidden_returns_dropped(config: dict, window_px: int | None = None) -> dict:
     """The recipe with every LiDAR entry's hidden returns left out of its labels (the synthetic frames are rendered,
-    and have none)."""
-    return {**config, "data": [d if d["format"] == "synthetic" else {**d, "drop_hidden_returns": True}
+    and have none), looked for within ``window_px`` (default: scoring.hidden_returns')."""
+    screen = True if window_px is None else {"window_px": window_px}
+    return {**config, "data": [d if d["format"] == "synthetic" else {**d, "drop_hidden_returns": screen}
                                for d in config["data"]]}
 
 
@@ -235,7 +236,11 @@ SUITES = {
                      "every LiDAR entry)", lambda c: with_hidden_returns_dropped(from_final_model(c))),
         "screened_narrow": ("screened and narrow together", lambda c: {
             **with_hidden_returns_dropped(from_final_model(c)), "aspect_range": [0.45, 1.0]}),
-    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8, 9)})),
+        # beside a car the LiDAR, 27 cm behind the camera, sees road the camera does not: on the city's held-out
+        # frames SGM stereo disagrees (> 10%) with 52% of the ground returns an 8 px window adds, 3% of those kept
+        "screened_wide": ("screened, the nearer return looked for within 8 px instead of 4",
+                          lambda c: with_hidden_returns_dropped(from_final_model(c), window_px=8)),
+    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8, 9), "screened_wide": (8, 9)})),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")

@@ -139,7 +139,11 @@ class RegionSplit:
                 "near_obstacles": obstacles & (gt < self.near_depth_m)}
 
 
-def hidden_returns(depth: np.ndarray, window_px: int = 4, nearer: float = 0.85) -> np.ndarray:
+#: how far (px) :func:`hidden_returns` looks for the nearer return that hides one
+HIDDEN_WINDOW_PX = 4
+
+
+def hidden_returns(depth: np.ndarray, window_px: int = HIDDEN_WINDOW_PX, nearer: float = 0.85) -> np.ndarray:
     """The returns of a projected LiDAR depth map ``depth`` [H, W] (NaN or 0: no return) that the camera cannot
     see: a return at most ``nearer`` times as far lies within ``window_px`` columns either side, at the pixel's row
     or up to ``window_px`` rows above it. The LiDAR sits above and behind the camera, so it sees the road over a

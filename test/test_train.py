@@ -620,6 +620,22 @@ def test_hidden_returns_are_dropped_from_lidar_labels_and_nothing_else():
         HiddenReturnsDropped(_OneLidarFrame(lidar=False)).load("0")
 
 
+def test_a_wider_window_drops_the_road_farther_beside_the_car():
+    from gvdepth_core.training.data import HiddenReturnsDropped
+
+    before = _OneLidarFrame().depth
+    assert np.isfinite(before[170, 33]) and before[170, 33] > 1.5 * 10.0  # road 7 px left of the car, 17 m
+    default = HiddenReturnsDropped(_OneLidarFrame()).load("0").depth
+    wide = HiddenReturnsDropped(_OneLidarFrame(), window_px=8).load("0").depth
+    assert np.isfinite(default[170, 33]) and not np.isfinite(wide[170, 33])
+    assert not np.isfinite(default[170, 36]) and not np.isfinite(wide[170, 36])  # 4 px: both
+    assert np.isfinite(wide[170, 30])  # 10 px away: neither
+    assert (np.isfinite(wide) <= np.isfinite(default)).all()  # the wider window drops a superset
+    for bad in (0, 2.5, True, "8"):
+        with pytest.raises(ValueError, match="window_px must be a whole number"):
+            HiddenReturnsDropped(_OneLidarFrame(), window_px=bad)
+
+
 def test_a_data_entry_drops_hidden_returns_under_every_other_wrapper(kitti_city_drive):
     from gvdepth_core.scoring import hidden_returns
     from gvdepth_core.training import build_dataset
@@ -633,3 +649,8 @@ def test_a_data_entry_drops_hidden_returns_under_every_other_wrapper(kitti_city_
     assert [s.name for s in screened.sources] == ["right"]
     with pytest.raises(ValueError, match="drop_hidden_returns needs LiDAR depth"):
         build_dataset({"format": "synthetic", "count": 1, "width": 64, "drop_hidden_returns": True})[0]
+    wide = build_dataset({**entry, "drop_hidden_returns": {"window_px": 8}})[0]
+    np.testing.assert_array_equal(np.isfinite(wide.depth), np.isfinite(plain.depth) & ~hidden_returns(plain.depth, 8))
+    for bad in ({"window": 8}, "yes", 8):
+        with pytest.raises(ValueError, match="'drop_hidden_returns' takes true or"):
+            build_dataset({**entry, "drop_hidden_returns": bad})

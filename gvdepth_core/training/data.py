@@ -13,6 +13,7 @@ import torch
 from ..data import open_format
 from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
 from ..quantize import DEFAULT_CALIBRATION_FRAMES
+from ..scoring import HIDDEN_WINDOW_PX, hidden_returns
 from ..sky import blue_pixels, no_return_sky, replace_sky, scan_top_row
 from .augment import (PhotometricConfig, consistency_grid, mirrored, photometric, raised_view, random_view,
                       rotated_view, source_at_view_scale, view_of)
@@ -43,8 +44,13 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
         if len(frames) != 2:
             raise ValueError(f"'frames' must be [first, last] (last null: to the end), got {frames}")
         return FrameRange(build_dataset(spec), int(frames[0]), None if frames[1] is None else int(frames[1]))
-    if spec.pop("drop_hidden_returns", False):  # on the reader's own samples, before any label is built on them
-        return HiddenReturnsDropped(open_format(spec.pop("format"), **spec))
+    screen = spec.pop("drop_hidden_returns", False)
+    if screen:  # on the reader's own samples, before any label is built on them
+        if screen is True:
+            screen = {}
+        if not isinstance(screen, dict) or set(screen) - {"window_px"}:
+            raise ValueError(f"'drop_hidden_returns' takes true or {{window_px: N}}, got {screen!r}")
+        return HiddenReturnsDropped(open_format(spec.pop("format"), **spec), **screen)
     return open_format(spec.pop("format"), **spec)
 
 
@@ -125,17 +131,22 @@ class HiddenReturnsDropped(MappedSamples):
     so a raw projection labels the top edge of every car with the road's depth behind it (KITTI's annotated depth
     removes these points; the city's near-obstacle error is on exactly those top edges,
     docs/results/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
-    The data entry's ``drop_hidden_returns: true`` builds it."""
+    The data entry's ``drop_hidden_returns: true`` builds it; ``{window_px: N}`` widens the window that looks for
+    the nearer return (4 px; beside a car the LiDAR, 27 cm behind the camera, also sees road the camera does not)."""
+
+    def __init__(self, dataset: DepthDataset, window_px: int = HIDDEN_WINDOW_PX):
+        super().__init__(dataset)
+        if not isinstance(window_px, int) or isinstance(window_px, bool) or window_px < 1:
+            raise ValueError(f"drop_hidden_returns: window_px must be a whole number of pixels >= 1, got {window_px!r}")
+        self.window_px = window_px
 
     def apply(self, sample: Sample) -> Sample:
         from dataclasses import replace
 
-        from ..scoring import hidden_returns
-
         if sample.lidar is None:  # a dense (rendered or stereo) depth has no hidden returns, and its edges would read as some
             raise ValueError(f"{sample.name}: drop_hidden_returns needs LiDAR depth, and this "
                              f"{self.format_name} sample has none")
-        hidden = hidden_returns(sample.depth)
+        hidden = hidden_returns(sample.depth, window_px=self.window_px)
         return replace(sample, depth=np.where(hidden, np.nan, sample.depth).astype(sample.depth.dtype))
 
 
