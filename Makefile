@@ -103,11 +103,12 @@ SCREENED_LONG_FINAL = 67a7f5cb9ec2d63ac835d9132e6a3e811d7a2565
 screened-long-final:
 	$(call restore,$(SCREENED_LONG_MODEL),$(SCREENED_LONG_FINAL))
 
-# Bundled to out/candidate/ with its card (docs/models/gvdepth_lite0_screened_long.md) and INT8 calibration: the
-# opt-in model of README (not the default: the ground rule on sfnd and DDAD).
+# Bundled to out/candidate/ with its INT8 calibration, and its card written to docs/models/: the opt-in model of
+# README (not the default: the ground rule on sfnd and DDAD).
+SCREENED_LONG_NOTE = **Not the default** (v2 stays, \`gvdepth_core/models/gvdepth_lite0_kitti.pt\`): better than v2 and than issue 29's first run's model on all, obstacles and near obstacles of every held-out set, but its ground misses issue 29's rule (within 1.3x, or 0.02 above, the analytic h/θ depth) on sfnd (0.076 against 0.037) and DDAD (0.075 against 0.066; v2 0.050); its obstacle scan is better on the KITTI drives and worse on kitti_depth_gt (range A.Rel 0.311 against 0.237) and DDAD (25.2% phantom bearings against 1.0%: its sky at the image's top). Issue 29's second run: the first run's final model continued for 2500 steps with the LiDAR returns the camera cannot see left out of the labels. Opt in: \`-p checkpoint:=out/candidate/gvdepth_lite0_screened_long.pt\` for the node, \`--checkpoint\` on the CLI.
 screened-long-model: venv screened-long-final
 	$(PY) bench/model_card.py $(SCREENED_LONG_MODEL) --bundle out/candidate/gvdepth_lite0_screened_long.pt \
-		--card out/candidate/MODEL_CARD_screened_long.md --results docs/results/screened_long_accuracy.json \
+		--card docs/models/gvdepth_lite0_screened_long.md --results docs/results/screened_long_accuracy.json \
 		--config configs/gvdepth_lite0_screened_long.yaml --title "candidate model" \
 		--note "$(SCREENED_LONG_NOTE)" \
 		--reproduce "$$(printf '%s\n' 'make stereo-long-final    # the first run'"'"'s final model, where this run starts' \
