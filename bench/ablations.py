@@ -35,13 +35,13 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import yaml
 
+from provenance import head_commit
 from real_accuracy import REPO, region, score, validation_sets
 
 from gvdepth_core.model.network import WIDTHS
@@ -329,11 +329,6 @@ def main(argv: list[str] | None = None) -> int:
                          "commit": head_commit(), **rows}
         write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
-
-
-def head_commit() -> str:
-    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
-                          text=True).stdout.strip()
 
 
 def measured_at(results: dict, commit: str) -> str:

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from ablations import VIDEO_COLUMNS, summarise
+from provenance import head_commit
 from real_accuracy import REPO, score, validation_sets
 
 from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, read_checkpoint
@@ -78,8 +78,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def write(results: dict, args: argparse.Namespace, names: list[str], commit: str | None = None) -> None:
-    commit = commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
-                                      text=True).stdout.strip()
+    commit = commit or head_commit()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps({"commit": commit, "height": args.height, "candidates": results},

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 import sys
 import tempfile
 import time
@@ -22,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from provenance import REPO, head_commit
+
 from gvdepth_core.data.base import DepthDataset, Sample
 from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld
 from gvdepth_core.evaluate import evaluate
@@ -29,7 +30,6 @@ from gvdepth_core.model import REPRESENTATIONS
 from gvdepth_core.predictor import Predictor
 from gvdepth_core.training import TrainConfig, train
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 class NoisyPose(DepthDataset):
@@ -53,13 +53,6 @@ class Cached(DepthDataset):
 
     def load(self, name: str) -> Sample:
         return self._samples[self.names.index(name)]
-
-
-def commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-    except OSError:
-        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.analyse:
         analyse(Path(args.analyse), budget, args.threads, Path(args.out))
         return 0
-    start, started_at = time.time(), commit()  # the code this run executes (HEAD may move while it runs)
+    start, started_at = time.time(), head_commit(short=False)  # the code this run executes (HEAD may move while it runs)
     tests = {p: Cached(SyntheticWorld(p, budget["eval_count"], width=budget["width"], seed=1000, lidar=True))
              for p in PRESETS}
     runs, extra = [], {"resolution": [], "calibration_noise": []}
@@ -194,7 +187,7 @@ def analyse(work: Path, budget: dict, threads: int, out: Path) -> None:
                      f"{r['focal_better_share']:.2f} | {r['sigma_error_rank_corr_focal']:.2f} | "
                      f"{r['sigma_error_rank_corr_vertical']:.2f} |")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "cross_camera_analysis.json").write_text(json.dumps({"commit": commit(), "work": str(work), "rows": rows}, indent=2))
+    (out / "cross_camera_analysis.json").write_text(json.dumps({"commit": head_commit(short=False), "work": str(work), "rows": rows}, indent=2))
     (out / "cross_camera_analysis.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'cross_camera_analysis.md'}")
 

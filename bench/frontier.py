@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from pathlib import Path
 
+from provenance import head_commit
 from real_accuracy import REPO, region, score, validation_sets
 
 from gvdepth_core.benchmark import compare_latency, pareto_front
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             row["within_tolerance"] = all(row["sets"][s][k] <= ref["sets"][s][k] * (1 + args.tolerance)
                                           for s in ref["sets"] for k in ("fused", "near_obstacles"))
     front = pareto_front({n: (r["median_ms"], r["mean_obstacles"]) for n, r in rows.items() if "mean_obstacles" in r})
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     report = {"commit": commit, "command": " ".join(f"--model {m}" for m in args.model), "threads": args.threads,
               "rounds": args.rounds, "runs": args.runs, "models": rows, "frontier": front,
               "reference": args.reference, "tolerance": args.tolerance}

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from provenance import head_commit
 from real_accuracy import REPO, region, rewrite_stored, score, validation_sets
 
 from gvdepth_core.checkpoint import load_checkpoint
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
                                                     also=share), share.summary())
             print(f"{key}: {time.monotonic() - started:.0f} s", flush=True)
     network.GROUND_HEAD_THRESHOLD, network.GROUND_HEAD_AGREEMENT = default
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     for row_of_model in results.values():  # each row says where it was measured
         row_of_model["commit"] = commit
     if args.add and out.with_suffix(".json").is_file():

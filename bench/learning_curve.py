@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
+from provenance import REPO, head_commit
+
 from gvdepth_core.checkpoint import read_checkpoint
 
-REPO = Path(__file__).resolve().parents[1]
 COLUMNS = ("abs_rel", "ground", "obstacles", "near_obstacles", "photometric_above_lidar")
 
 
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     figure = plot(curves, out.with_suffix(".png"))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     lines = ["# Learning curve", "", f"Made by `python bench/learning_curve.py` at commit {commit} ({time.strftime('%Y-%m-%d')}) "
              "from the validation points each checkpoint carries (fused A.Rel; frames never trained on).", ""]
     for name, curve in curves.items():

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -22,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+from provenance import REPO, head_commit
+
 sys.path.insert(0, str(REPO / "test"))
 from harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id  # noqa: E402
 
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     cache = Path(tempfile.mkdtemp(prefix="gvdepth_cache_"))
     cold = one_start(cache)
     warm = [one_start(cache) for _ in range(args.rounds)]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     result = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "cold": cold, "warm": warm,
               "warm_median": {k: statistics.median(r[k] for r in warm) for k in ("first_depth_s", "rss_mb",
                                                                                      "rss_mb_after_5s", "shmem_mb_after_5s")}}

@@ -13,10 +13,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from provenance import REPO, head_commit
 
 from gvdepth_core.checkpoint import bundled_checkpoint
 from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld
@@ -24,7 +25,6 @@ from gvdepth_core.predictor import Predictor
 from gvdepth_ros.bags.convert import write_samples
 from gvdepth_ros.bags.replay import Replay, ReplayOptions
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
             summary = Replay([bag], predictor, options).run().summary()
             rows[name] = {cue: summary["metrics"][cue] for cue in ("fused", "focal", "vertical")}
             rows[name]["frames"] = summary["frames_scored"]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     pitches = [math.degrees(world.pitch_change(i)) for i in range(args.frames)]
     lines = ["# What odometry pitch buys", "",
              f"`python bench/odometry_pitch.py` at commit {commit}, `{Path(args.checkpoint).name}` at its default height: "

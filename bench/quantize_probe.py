@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -20,9 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from provenance import REPO, head_commit
+
 from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT
 
-REPO = Path(__file__).resolve().parents[1]
 CITY = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0005_sync"
 
 
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows.values():
         row["ms_median"] = float(np.median(row["times_ms"]))
         row["ratio"] = float(np.median(np.array(row["times_ms"]) / base))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     lines = ["# INT8 with ONNX Runtime: the probe", "",
              f"Made by `python bench/quantize_probe.py` at commit {commit} ({time.strftime('%Y-%m-%d')}), model "
              f"`{Path(args.checkpoint).name}`, its predictor graph at 192×636, 1 thread, {args.rounds} interleaved rounds "

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from provenance import head_commit
 from real_accuracy import CITY, REPO
 
 from gvdepth_core.training.augment import raised_view
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                 strip.append(tinted)
         rows.append(row)
         pictures.append(np.concatenate(strip, 1))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     out = Path(args.out)
     out.with_suffix(".json").write_text(json.dumps({"commit": commit, "drive": str(CITY.name), "rows": rows}, indent=1))
     picture = np.concatenate(pictures, 0)

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -40,6 +39,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from provenance import REPO, head_commit
 
 from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, load_checkpoint, read_checkpoint
 from gvdepth_core.data.base import DepthDataset, FrameRange
@@ -50,7 +51,6 @@ from gvdepth_core.predictor import Predictor
 from gvdepth_core.sky import RealSkyCheck, SkyCheck
 from gvdepth_core.stereo import StereoCheck
 
-REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 DRIVE = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_sfnd_sync"
 CITY = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0005_sync"
@@ -517,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
     clouds = None
     if "ddad_scene_01" in datasets:
         clouds = point_clouds(models, datasets["ddad_scene_01"][0], out.parent / f"{out.name}_points_ddad.png").name
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     report = {"checkpoint": str(checkpoint.relative_to(REPO) if checkpoint.is_relative_to(REPO) else checkpoint),
               "commit": commit, "date": time.strftime("%Y-%m-%d"), "default_height": int(default_height),
               "sets": {s.name: s.describe for s in sets}, "models": results,

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from provenance import REPO, head_commit
 
 from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT
 from gvdepth_core.data.base import FrameRange
@@ -25,7 +26,6 @@ from gvdepth_core.data.kitti import KittiRaw
 from gvdepth_core.predictor import Predictor
 from gvdepth_core.scan import ScanConfig, ScanTally, obstacle_scan, score_scan
 
-REPO = Path(__file__).resolve().parents[1]
 RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
 #: the held-out stretches (later than every training frame of the long run and of v2)
 SETS = {"sfnd 60-76": (RAW / "2011_09_26_drive_sfnd_sync", 60, 76), "city 90-109": (RAW / "2011_09_26_drive_0005_sync", 90, 109)}
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
             times[stride].append((time.perf_counter() - start) * 1000)
     rows = [{"stride": stride, "ms_median": float(np.median(times[stride])), **tallies[stride].summary()}
             for stride in STRIDES]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    commit = head_commit()
     report = {"checkpoint": str(args.checkpoint), "commit": commit, "date": time.strftime("%Y-%m-%d"), "gate": gate,
               "config": config.__dict__, "rows": rows, "per_set": per_set}
     lines = [f"# The obstacle scan: cost and accuracy", "",
