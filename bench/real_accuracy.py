@@ -202,6 +202,57 @@ def speed(checkpoint: Path, baseline: Path | None, repeats: int = 15) -> dict[st
             "default_ms": med["default"], "baseline_ms": med["baseline"], "ratio": med["default"] / med["baseline"]}
 
 
+#: issue 29's rule for replacing the default model: on every held-out real set, better than the default on all,
+#: obstacles and near obstacles, and its fused ground within this factor of the analytic h/θ ground's A.Rel, or
+#: this much above it (whichever is larger)
+GROUND_RULE = (1.3, 0.02)
+
+
+def default_rule(report: dict[str, Any]) -> dict[str, Any] | None:
+    """Issue 29's rule, per held-out real set at the default height, for a report whose baseline is the bundled
+    default (None otherwise): whether the model may replace it."""
+    baseline = report["models"].get(f"baseline {BUNDLED_CHECKPOINT.name}")
+    model = next((rows for name, rows in report["models"].items() if name.startswith("model ")), None)
+    if baseline is None or model is None:
+        return None
+    height = str(report["default_height"])
+    base = {r["set"]: r for r in baseline if r["height"] == height}
+    sets = {}
+    for r in model:
+        if r["height"] != height or not r["real"] or r["training"] or r["set"] not in base:
+            continue
+        pairs = {"all": (r["fused"]["abs_rel"], base[r["set"]]["fused"]["abs_rel"]),
+                 **{which: (region(r, which, "fused"), region(base[r["set"]], which, "fused"))
+                    for which in ("obstacles", "near_obstacles")}}
+        ground, analytic = region(r, "ground", "fused"), region(r, "ground", "analytic")
+        limit = max(GROUND_RULE[0] * analytic, analytic + GROUND_RULE[1])
+        sets[r["set"]] = {**{k: list(v) for k, v in pairs.items()}, "ground": [ground, analytic, limit],
+                          "met": all(m < b for m, b in pairs.values()) and ground <= limit}
+    return {"sets": sets, "met": bool(sets) and all(s["met"] for s in sets.values())}
+
+
+def default_rule_lines(report: dict[str, Any]) -> list[str]:
+    """The markdown section of :func:`default_rule` (none without the bundled default as the baseline)."""
+    rule = default_rule(report)
+    if not rule:
+        return []
+    factor, margin = GROUND_RULE
+    lines = ["", "## Can it be the default? (issue 29's rule)", "",
+             f"On every held-out real set at {report['default_height']} rows: better than the bundled default "
+             f"(`{BUNDLED_CHECKPOINT.name}`, the baseline here) on all, obstacles and near obstacles, and the fused "
+             f"ground within max({factor:g}×, +{margin:g}) of the analytic h/θ ground. "
+             f"**{'Yes' if rule['met'] else 'No'}.**", "",
+             "| set | all: model / default | obstacles | near obstacles | ground: fused / analytic (limit) | met |",
+             "|---|---|---|---|---|---|"]
+    for name, r in rule["sets"].items():
+        cells = [f"{m:.3f} / {b:.3f}" + ("" if m < b else " **worse**")
+                 for m, b in (r["all"], r["obstacles"], r["near_obstacles"])]
+        ground, analytic, limit = r["ground"]
+        cells.append(f"{ground:.3f} / {analytic:.3f} ({limit:.3f})" + ("" if ground <= limit else " **over**"))
+        lines.append(f"| {name} | {' | '.join(cells)} | {'yes' if r['met'] else '**no**'} |")
+    return lines
+
+
 def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict | None) -> list[dict[str, Any]]:
     """The issue's targets, each with its measured value and whether it is met."""
     at = {(r["set"], r["height"]): r for r in rows}
@@ -366,6 +417,7 @@ def markdown(report: dict[str, Any]) -> str:
     lines += [f"- `{name}`: {text}" for name, text in report["sets"].items()]
     lines += ["", "## Targets", "", "| what | measured | target | met |", "|---|---|---|---|"]
     lines += [f"| {t['what']} | {t['value']} | {t['target']} | {'yes' if t['met'] else '**no**'} |" for t in report["targets"]]
+    lines += default_rule_lines(report)
     for model, rows in report["models"].items():
         lines += ["", f"## {model}", "", "A.Rel / RMS (m) / δ1 over every scored pixel (frames averaged):", "",
                   "| set | height | frames | fused | focal | vertical | AUSE / AURG fused | AURG focal / vertical |",

@@ -49,3 +49,44 @@ def test_the_preview_caption_names_the_error_row_only_for_a_preview_that_has_it(
     row = "the fused depth over the LiDAR's at its points"
     assert report.get("preview") and row not in bench.markdown(report)
     assert row in bench.markdown({**report, "preview_error_row": True})
+
+
+def _row(name, fused, obstacles, near, ground, analytic, height="192", real=True, training=False):
+    return {"set": name, "height": height, "real": real, "training": training, "fused": {"abs_rel": fused},
+            "regions": {"obstacles": {"fused": {"abs_rel": obstacles}}, "near_obstacles": {"fused": {"abs_rel": near}},
+                        "ground": {"fused": {"abs_rel": ground}, "analytic": {"abs_rel": analytic}}}}
+
+
+def _report(model_rows, baseline_name="gvdepth_lite0_kitti.pt"):
+    default = [_row("sfnd", 0.12, 0.13, 0.13, 0.08, 0.017), _row("ddad", 0.5, 0.9, 1.0, 0.05, 0.046),
+               _row("sfnd", 0.2, 0.2, 0.2, 0.2, 0.017, height="128")]
+    return {"default_height": 192, "models": {"model candidate.pt": model_rows, f"baseline {baseline_name}": default}}
+
+
+def test_the_default_rule_wants_every_set_better_and_the_ground_near_the_analytic():
+    bench = load_bench("real_accuracy")
+    # the ground limit is max(1.3x, +0.02): 0.037 where the analytic is 0.017, 0.066 where it is 0.046, 0.13 at 0.1
+    passing = [_row("sfnd", 0.09, 0.09, 0.09, 0.036, 0.017), _row("ddad", 0.4, 0.6, 0.7, 0.065, 0.046),
+               _row("sfnd", 0.5, 0.5, 0.5, 0.5, 0.017, height="128"),  # another height: not the rule's
+               _row("train:sfnd", 0.5, 0.5, 0.5, 0.5, 0.017, training=True)]  # training frames: not the rule's
+    rule = bench.default_rule(_report(passing))
+    assert rule["met"] and set(rule["sets"]) == {"sfnd", "ddad"}
+    assert rule["sets"]["sfnd"]["ground"] == pytest.approx([0.036, 0.017, 0.037])
+    assert rule["sets"]["ddad"]["ground"][2] == pytest.approx(0.066)
+    report = _report(passing)
+    report["models"]["baseline gvdepth_lite0_kitti.pt"][1] = _row("ddad", 0.5, 0.9, 1.0, 0.05, 0.1)
+    report["models"]["model candidate.pt"][1] = _row("ddad", 0.4, 0.6, 0.7, 0.125, 0.1)
+    assert bench.default_rule(report)["sets"]["ddad"]["ground"][2] == pytest.approx(0.13)
+    ground_over = [passing[0], _row("ddad", 0.4, 0.6, 0.7, 0.067, 0.046)]
+    assert not bench.default_rule(_report(ground_over))["met"]
+    near_worse = [_row("sfnd", 0.09, 0.09, 0.14, 0.03, 0.017), passing[1]]
+    rule = bench.default_rule(_report(near_worse))
+    assert not rule["met"] and not rule["sets"]["sfnd"]["met"] and rule["sets"]["ddad"]["met"]
+    markdown_lines = "\n".join(bench.default_rule_lines(_report(near_worse)))
+    assert "## Can it be the default? (issue 29's rule)" in markdown_lines and "**No.**" in markdown_lines
+    assert "| sfnd | 0.090 / 0.120 | 0.090 / 0.130 | 0.140 / 0.130 **worse** |" in markdown_lines
+
+
+def test_the_default_rule_needs_the_bundled_default_as_the_baseline():
+    bench = load_bench("real_accuracy")
+    assert bench.default_rule(_report([_row("sfnd", 0.09, 0.09, 0.09, 0.03, 0.017)], "v1.pt")) is None
