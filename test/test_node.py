@@ -172,8 +172,11 @@ def test_the_lifecycle_node_publishes_only_while_active(ros, kitti_frame, tiny_c
         peer.wait_for(lambda: peer.image_pub.get_subscription_count() == 0, 30, "the input to go")
         before = peer.count("depth")
         peer.send(image_message(image, "bgr8", 3 * SEC), camera_info_message(camera, 3 * SEC))
-        diagnostics = peer.wait_diagnostics(lambda d: d.get("active") == "false")
-        assert peer.count("depth") == before and int(diagnostics["frames_out"]) == 1
+        # the newest diagnostics may still be the inactive node's from before activation (a loaded machine delays
+        # the 1 Hz timer past the short active phase): wait for the inactive node's after its one frame
+        peer.wait_diagnostics(lambda d: d.get("active") == "false" and d.get("frames_out") == "1",
+                              what="the deactivated node's diagnostics, one frame out")
+        assert peer.count("depth") == before
         assert peer.lifecycle("cleanup") == "unconfigured"
         peer.wait_for(lambda: peer.subscriptions["depth"].get_publisher_count() == 0, 30, "the outputs to go")
         assert peer.lifecycle("shutdown") == "finalized"
