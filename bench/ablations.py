@@ -304,6 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     results = stored["variants"] if stored.get("format") == TABLE_FORMAT else {}
     for row in results.values():  # rows stored before each kept its own commit were measured at the table's
         row.setdefault("commit", stored["commit"])
+    running = head_commit()  # the code this run executes (HEAD may move while it trains)
     for name in names:
         describe, change = variants[name]
         cfg = change(copy.deepcopy(base))
@@ -326,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
             minutes = (time.monotonic() - start) / 60
         rows = {s.name: summarise(score(checkpoint, s, args.height, args.threads, datasets[s.name])) for s in sets}
         results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, "init": cfg["init"],
-                         "commit": head_commit(), **rows}
+                         "commit": running, **rows}
         write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
 
