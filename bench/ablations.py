@@ -101,10 +101,10 @@ def from_final_model(config: dict) -> dict:
     return {**config, "init": str(STEREO_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
 
 
-def with_hidden_returns_dropped(config: dict, window_px: int | None = None) -> dict:
+def with_hidden_returns_dropped(config: dict, **window: int) -> dict:
     """The recipe with every LiDAR entry's hidden returns left out of its labels (the synthetic frames are rendered,
-    and have none), looked for within ``window_px`` (default: scoring.hidden_returns')."""
-    screen = True if window_px is None else {"window_px": window_px}
+    and have none), looked for within ``window`` (window_px, rows_above_px; default: scoring.hidden_returns')."""
+    screen = window or True
     return {**config, "data": [d if d["format"] == "synthetic" else {**d, "drop_hidden_returns": screen}
                                for d in config["data"]]}
 
@@ -240,7 +240,12 @@ SUITES = {
         # frames SGM stereo disagrees (> 10%) with 52% of the ground returns an 8 px window adds, 3% of those kept
         "screened_wide": ("screened, the nearer return looked for within 8 px instead of 4",
                           lambda c: with_hidden_returns_dropped(from_final_model(c), window_px=8)),
-    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8, 9), "screened_wide": (8, 9)})),
+        # the wider window costs the ground (it drops road returns beside cars that stereo confirms); looking only
+        # farther up (8 rows above, 4 columns either side) adds the returns stereo disagrees with most (64%)
+        "screened_tall": ("screened, the nearer return looked for up to 8 rows above instead of 4 (4 columns either side)",
+                          lambda c: with_hidden_returns_dropped(from_final_model(c), rows_above_px=8)),
+    }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8, 9), "screened_wide": (8, 9),
+        "screened_tall": (8, 9)})),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")

@@ -143,21 +143,24 @@ class RegionSplit:
 HIDDEN_WINDOW_PX = 4
 
 
-def hidden_returns(depth: np.ndarray, window_px: int = HIDDEN_WINDOW_PX, nearer: float = 0.85) -> np.ndarray:
+def hidden_returns(depth: np.ndarray, window_px: int = HIDDEN_WINDOW_PX, nearer: float = 0.85,
+                   rows_above_px: int | None = None) -> np.ndarray:
     """The returns of a projected LiDAR depth map ``depth`` [H, W] (NaN or 0: no return) that the camera cannot
     see: a return at most ``nearer`` times as far lies within ``window_px`` columns either side, at the pixel's row
-    or up to ``window_px`` rows above it. The LiDAR sits above and behind the camera, so it sees the road over a
-    car's roof where the camera sees the car (raw KITTI projections carry these; its annotated depth removes
-    them, Uhrig et al., 3DV 2017). Only rows above count: on a flat road the returns above a pixel are farther,
-    so a nearer one there stands in front of it."""
+    or up to ``rows_above_px`` rows above it (default: ``window_px``). The LiDAR sits above and behind the camera, so
+    it sees the road over a car's roof where the camera sees the car (raw KITTI projections carry these; its
+    annotated depth removes them, Uhrig et al., 3DV 2017). Only rows above count: on a flat road the returns above a
+    pixel are farther, so a nearer one there stands in front of it."""
     if depth.ndim != 2:
         raise ValueError(f"hidden_returns: need a depth map [H, W], got shape {depth.shape}")
-    if window_px < 1 or not 0 < nearer < 1:
-        raise ValueError(f"hidden_returns: need window_px >= 1 and 0 < nearer < 1, got {window_px}, {nearer}")
+    rows_above_px = window_px if rows_above_px is None else rows_above_px
+    if window_px < 1 or rows_above_px < 0 or not 0 < nearer < 1:
+        raise ValueError(f"hidden_returns: need window_px >= 1, rows_above_px >= 0 and 0 < nearer < 1, got "
+                         f"{window_px}, {rows_above_px}, {nearer}")
     returned = np.isfinite(depth) & (depth > 0)
     far = np.where(returned, depth, np.inf)
-    padded = np.pad(far, ((window_px, 0), (window_px, window_px)), constant_values=np.inf)
-    nearest = np.lib.stride_tricks.sliding_window_view(padded, (window_px + 1, 2 * window_px + 1)).min(axis=(-1, -2))
+    padded = np.pad(far, ((rows_above_px, 0), (window_px, window_px)), constant_values=np.inf)
+    nearest = np.lib.stride_tricks.sliding_window_view(padded, (rows_above_px + 1, 2 * window_px + 1)).min(axis=(-1, -2))
     return returned & (nearest <= nearer * far)
 
 

@@ -35,7 +35,9 @@ def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
                        "colour_seed8": {"photometric", "seed"}, "screened": {"data"},
                        "screened_seed8": {"data", "seed"}, "screened_seed9": {"data", "seed"},
                        "screened_narrow": {"data", "aspect_range"}, "screened_wide": {"data"},
-                       "screened_wide_seed8": {"data", "seed"}, "screened_wide_seed9": {"data", "seed"}}
+                       "screened_wide_seed8": {"data", "seed"}, "screened_wide_seed9": {"data", "seed"},
+                       "screened_tall": {"data"}, "screened_tall_seed8": {"data", "seed"},
+                       "screened_tall_seed9": {"data", "seed"}}
     # screened: every LiDAR entry drops its hidden returns, nothing else in the entries moves
     for entry, before in zip(configs["screened"]["data"], reference["data"]):
         lidar = before["format"] != "synthetic"
@@ -43,6 +45,9 @@ def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
     for entry, before in zip(configs["screened_wide"]["data"], reference["data"]):
         lidar = before["format"] != "synthetic"
         assert entry == ({**before, "drop_hidden_returns": {"window_px": 8}} if lidar else before)
+    for entry, before in zip(configs["screened_tall"]["data"], reference["data"]):
+        assert entry == ({**before, "drop_hidden_returns": {"rows_above_px": 8}}
+                         if before["format"] != "synthetic" else before)
 
 
 def test_a_table_names_the_commit_of_each_row_when_rows_were_added_later():

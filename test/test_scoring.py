@@ -224,7 +224,7 @@ def test_the_road_below_a_nearer_row_is_not_hidden():
     assert np.nanmin(depth[106:109]) < 0.85 * np.nanmin(depth[104])
 
 
-@pytest.mark.parametrize("kwargs", [{"window_px": 0}, {"nearer": 1.0}, {"nearer": 0.0}])
+@pytest.mark.parametrize("kwargs", [{"window_px": 0}, {"nearer": 1.0}, {"nearer": 0.0}, {"rows_above_px": -1}])
 def test_hidden_returns_refuses_bad_settings(kwargs):
     with pytest.raises(ValueError, match="hidden_returns"):
         hidden_returns(road_with_a_car()[1], **kwargs)

@@ -632,8 +632,26 @@ def test_a_wider_window_drops_the_road_farther_beside_the_car():
     assert np.isfinite(wide[170, 30])  # 10 px away: neither
     assert (np.isfinite(wide) <= np.isfinite(default)).all()  # the wider window drops a superset
     for bad in (0, 2.5, True, "8"):
-        with pytest.raises(ValueError, match="window_px must be a whole number"):
+        with pytest.raises(ValueError, match="must be whole numbers of pixels"):
             HiddenReturnsDropped(_OneLidarFrame(), window_px=bad)
+    with pytest.raises(ValueError, match="must be whole numbers of pixels"):
+        HiddenReturnsDropped(_OneLidarFrame(), rows_above_px=-1)
+
+
+def test_more_rows_above_drop_the_road_seen_deeper_inside_a_car():
+    """A sparse LiDAR hits a car's rear on few rows: road seen over the roof can project 6 rows below the car's
+    nearest return above it, beyond the default window's 4 rows."""
+    from gvdepth_core.training.data import HiddenReturnsDropped
+
+    reader = _OneLidarFrame()
+    reader.depth[161:220, 40:80] = np.nan  # the car's returns on its top row (160) only
+    reader.depth[166, 43] = reader.depth[170, 46] = 13.0  # road behind it, 6 and 10 rows down
+    default = HiddenReturnsDropped(reader).load("0").depth
+    tall = HiddenReturnsDropped(reader, rows_above_px=8).load("0").depth
+    assert np.isfinite(default[166, 43]) and not np.isfinite(tall[166, 43])
+    assert np.isfinite(tall[170, 46])  # 10 rows below the car's return: neither
+    assert np.isfinite(tall[170, 33])  # road 7 px beside the car: the columns stay at 4 either side
+    assert (np.isfinite(tall) <= np.isfinite(default)).all()
 
 
 def test_a_data_entry_drops_hidden_returns_under_every_other_wrapper(kitti_city_drive):
@@ -651,6 +669,9 @@ def test_a_data_entry_drops_hidden_returns_under_every_other_wrapper(kitti_city_
         build_dataset({"format": "synthetic", "count": 1, "width": 64, "drop_hidden_returns": True})[0]
     wide = build_dataset({**entry, "drop_hidden_returns": {"window_px": 8}})[0]
     np.testing.assert_array_equal(np.isfinite(wide.depth), np.isfinite(plain.depth) & ~hidden_returns(plain.depth, 8))
+    tall = build_dataset({**entry, "drop_hidden_returns": {"rows_above_px": 8}})[0]
+    np.testing.assert_array_equal(np.isfinite(tall.depth),
+                                  np.isfinite(plain.depth) & ~hidden_returns(plain.depth, rows_above_px=8))
     for bad in ({"window": 8}, "yes", 8):
         with pytest.raises(ValueError, match="'drop_hidden_returns' takes true or"):
             build_dataset({**entry, "drop_hidden_returns": bad})

@@ -48,8 +48,8 @@ def build_dataset(spec: dict[str, Any]) -> DepthDataset:
     if screen:  # on the reader's own samples, before any label is built on them
         if screen is True:
             screen = {}
-        if not isinstance(screen, dict) or set(screen) - {"window_px"}:
-            raise ValueError(f"'drop_hidden_returns' takes true or {{window_px: N}}, got {screen!r}")
+        if not isinstance(screen, dict) or set(screen) - {"window_px", "rows_above_px"}:
+            raise ValueError(f"'drop_hidden_returns' takes true or {{window_px: N, rows_above_px: M}}, got {screen!r}")
         return HiddenReturnsDropped(open_format(spec.pop("format"), **spec), **screen)
     return open_format(spec.pop("format"), **spec)
 
@@ -131,14 +131,19 @@ class HiddenReturnsDropped(MappedSamples):
     so a raw projection labels the top edge of every car with the road's depth behind it (KITTI's annotated depth
     removes these points; the city's near-obstacle error is on exactly those top edges,
     docs/results/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
-    The data entry's ``drop_hidden_returns: true`` builds it; ``{window_px: N}`` widens the window that looks for
-    the nearer return (4 px; beside a car the LiDAR, 27 cm behind the camera, also sees road the camera does not)."""
+    The data entry's ``drop_hidden_returns: true`` builds it; ``{window_px: N, rows_above_px: M}`` widens the window
+    that looks for the nearer return (4 px either side, and as many rows above; beside a car the LiDAR, 27 cm behind
+    the camera, also sees road the camera does not, and over a roof it sees more rows of road than 4)."""
 
-    def __init__(self, dataset: DepthDataset, window_px: int = HIDDEN_WINDOW_PX):
+    def __init__(self, dataset: DepthDataset, window_px: int = HIDDEN_WINDOW_PX, rows_above_px: int | None = None):
         super().__init__(dataset)
-        if not isinstance(window_px, int) or isinstance(window_px, bool) or window_px < 1:
-            raise ValueError(f"drop_hidden_returns: window_px must be a whole number of pixels >= 1, got {window_px!r}")
-        self.window_px = window_px
+        def whole(value, least: int) -> bool:
+            return isinstance(value, int) and not isinstance(value, bool) and value >= least
+
+        if not whole(window_px, 1) or not (rows_above_px is None or whole(rows_above_px, 0)):
+            raise ValueError("drop_hidden_returns: window_px (>= 1) and rows_above_px (>= 0) must be whole numbers of "
+                             f"pixels, got {window_px!r} and {rows_above_px!r}")
+        self.window_px, self.rows_above_px = window_px, rows_above_px
 
     def apply(self, sample: Sample) -> Sample:
         from dataclasses import replace
@@ -146,7 +151,7 @@ class HiddenReturnsDropped(MappedSamples):
         if sample.lidar is None:  # a dense (rendered or stereo) depth has no hidden returns, and its edges would read as some
             raise ValueError(f"{sample.name}: drop_hidden_returns needs LiDAR depth, and this "
                              f"{self.format_name} sample has none")
-        hidden = hidden_returns(sample.depth, window_px=self.window_px)
+        hidden = hidden_returns(sample.depth, window_px=self.window_px, rows_above_px=self.rows_above_px)
         return replace(sample, depth=np.where(hidden, np.nan, sample.depth).astype(sample.depth.dtype))
 
 
