@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run clean
 
 venv: $(STAMP)
 
@@ -96,6 +96,10 @@ SCREENED_LONG_STATE = runs/gvdepth_lite0_screened_long/state.pt
 screened-long-run: venv stereo-long-final
 	$(call train_session,configs/gvdepth_lite0_screened_long.yaml,$(SCREENED_LONG_STATE),out/train_screened_long,--name screened_long --out docs/results/screened_long_curve)
 
+SCREENED_LONG_STATE_FINAL = 67a7f5cb9ec2d63ac835d9132e6a3e811d7a2565
+screened-long-state:
+	$(call restore,$(SCREENED_LONG_STATE),$(SCREENED_LONG_STATE_FINAL))
+
 # Its final model: the mean of its weights at steps 2000-2500 (gvdepth average; the step files are not in git), in
 # git history only, restored here.
 SCREENED_LONG_MODEL = runs/gvdepth_lite0_screened_long/final_mean.pt
@@ -143,6 +147,12 @@ stereo-long-model: venv stereo-long-final
 			'gvdepth average $$(ls out/train_stereo_long/step00*.pt | tail -7) --out $(STEREO_LONG_MODEL)    # steps 5400-6000; make stereo-long-final restores the one scored here' \
 			'make stereo-long-model')"
 	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_stereo_long.pt    # the node's INT8 backend
+
+# Issue 29's third run (configs/gvdepth_lite0_screened_tall_long.yaml): the second run's final model continued with
+# the screen looking 8 rows above a return instead of 4; its state is the one in the tree.
+SCREENED_TALL_STATE = runs/gvdepth_lite0_screened_tall_long/state.pt
+screened-tall-run: venv screened-long-final
+	$(call train_session,configs/gvdepth_lite0_screened_tall_long.yaml,$(SCREENED_TALL_STATE),out/train_screened_tall_long,--name screened_tall_long --out docs/results/screened_tall_long_curve)
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json
