@@ -91,7 +91,7 @@ stereo-long-run: venv long-run-state stereo-long-state
 	$(call train_session,configs/gvdepth_lite0_stereo_long.yaml,$(STEREO_LONG_STATE),out/train_stereo_long,--name stereo_long --out docs/results/stereo_long_curve)
 
 # Issue 29's second run (configs/gvdepth_lite0_screened_long.yaml): the first run's final model continued with the
-# LiDAR returns the camera cannot see left out of the labels; its state is the one in the tree.
+# LiDAR returns the camera cannot see left out of the labels; it ended at step 2500, its final state in git history.
 SCREENED_LONG_STATE = runs/gvdepth_lite0_screened_long/state.pt
 screened-long-run: venv stereo-long-final
 	$(call train_session,configs/gvdepth_lite0_screened_long.yaml,$(SCREENED_LONG_STATE),out/train_screened_long,--name screened_long --out docs/results/screened_long_curve)
