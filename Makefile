@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run screened-tall-final clean
 
 venv: $(STAMP)
 
@@ -153,6 +153,12 @@ stereo-long-model: venv stereo-long-final
 SCREENED_TALL_STATE = runs/gvdepth_lite0_screened_tall_long/state.pt
 screened-tall-run: venv screened-long-final
 	$(call train_session,configs/gvdepth_lite0_screened_tall_long.yaml,$(SCREENED_TALL_STATE),out/train_screened_tall_long,--name screened_tall_long --out docs/results/screened_tall_long_curve)
+
+# Its final model: the mean of its weights at steps 1200-1500 (gvdepth average), in git history only, restored here.
+SCREENED_TALL_MODEL = runs/gvdepth_lite0_screened_tall_long/final_mean.pt
+SCREENED_TALL_FINAL = 8b4569913319e456e1f14ee64f1d005557878000
+screened-tall-final:
+	$(call restore,$(SCREENED_TALL_MODEL),$(SCREENED_TALL_FINAL))
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json
