@@ -133,10 +133,12 @@ class HiddenReturnsDropped(MappedSamples):
     docs/results/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
     The data entry's ``drop_hidden_returns: true`` builds it; ``{window_px: N, rows_above_px: M}`` widens the window
     that looks for the nearer return (4 px either side, and as many rows above; beside a car the LiDAR, 27 cm behind
-    the camera, also sees road the camera does not, and over a roof it sees more rows of road than 4)."""
+    the camera, also sees road the camera does not, and a sparse scan can put road seen over a roof more than 4 rows
+    below the car's nearest return)."""
 
     def __init__(self, dataset: DepthDataset, window_px: int = HIDDEN_WINDOW_PX, rows_above_px: int | None = None):
         super().__init__(dataset)
+
         def whole(value, least: int) -> bool:
             return isinstance(value, int) and not isinstance(value, bool) and value >= least
 
