@@ -144,7 +144,16 @@ class CtrlCWhileSaving(ShardStore):
         super().save(result)
 
 
-def test_ctrl_c_while_a_shard_is_stored_leaves_the_report_and_the_store_with_the_same_shards(tmp_path):
+@pytest.fixture
+def ctrl_c_raises():
+    """Python's own SIGINT handler for the test: a run started in the background (nohup, `cmd &`) inherits SIGINT
+    ignored, and Ctrl-C would raise nothing there."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_while_a_shard_is_stored_leaves_the_report_and_the_store_with_the_same_shards(tmp_path, ctrl_c_raises):
     job = CountingJob()
     with pytest.raises(FleetInterrupted) as stopped:
         run_fleet(job, ["a:8"], shard_frames=2, store=CtrlCWhileSaving(tmp_path, job))
@@ -180,7 +189,7 @@ def test_the_in_process_path_never_imports_ray(tmp_path):
     assert "on 1 worker (in-process, no Ray)" in result.stdout
 
 
-def test_a_deferred_ctrl_c_keeps_an_ignored_sigint_ignored_and_raises_after_the_block_otherwise():
+def test_a_deferred_ctrl_c_keeps_an_ignored_sigint_ignored_and_raises_after_the_block_otherwise(ctrl_c_raises):
     from gvdepth_core.fleet import ctrl_c_deferred
 
     done = []
