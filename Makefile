@@ -96,14 +96,12 @@ SCREENED_LONG_STATE = runs/gvdepth_lite0_screened_long/state.pt
 screened-long-run: venv stereo-long-final
 	$(call train_session,configs/gvdepth_lite0_screened_long.yaml,$(SCREENED_LONG_STATE),out/train_screened_long,--name screened_long --out docs/results/screened_long_curve)
 
-SCREENED_LONG_STATE_FINAL = 67a7f5cb9ec2d63ac835d9132e6a3e811d7a2565
-screened-long-state:
-	$(call restore,$(SCREENED_LONG_STATE),$(SCREENED_LONG_STATE_FINAL))
-
-# Its final model: the mean of its weights at steps 2000-2500 (gvdepth average; the step files are not in git), in
-# git history only, restored here.
+# Its final state and its final model (the mean of its weights at steps 2000-2500, gvdepth average; the step files
+# are not in git) were committed together, and are in git history only, restored here.
 SCREENED_LONG_MODEL = runs/gvdepth_lite0_screened_long/final_mean.pt
 SCREENED_LONG_FINAL = 67a7f5cb9ec2d63ac835d9132e6a3e811d7a2565
+screened-long-state:
+	$(call restore,$(SCREENED_LONG_STATE),$(SCREENED_LONG_FINAL))
 screened-long-final:
 	$(call restore,$(SCREENED_LONG_MODEL),$(SCREENED_LONG_FINAL))
 

@@ -31,7 +31,6 @@ from gvdepth_core.predictor import Predictor
 from gvdepth_core.training import TrainConfig, train
 
 
-
 class NoisyPose(DepthDataset):
     """A dataset whose cameras get Gaussian noise on h (metres) and θ (degrees): calibration errors."""
 

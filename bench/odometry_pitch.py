@@ -26,7 +26,6 @@ from gvdepth_ros.bags.convert import write_samples
 from gvdepth_ros.bags.replay import Replay, ReplayOptions
 
 
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=str(bundled_checkpoint()))
