@@ -24,6 +24,9 @@ Suites (configs as data: a base config and, per variant, what changes):
 - ``final_model`` -> docs/results/final_model_probes.{md,json}: the stereo long run's recipe continued from its final
   model, with views narrower than the image (another camera's aspect ratio) or photometric augmentation (another
   camera's colours), each at two or three seeds (the spread between them is one probe's noise)
+- ``scales`` -> docs/results/scale_probes.{md,json}: the second run's recipe continued from the opt-in candidate
+  (its final model), with views at more image scales than its 160-224 rows of 0.85-1 crops; the held-out sets are
+  also scored at 128 / 256 / native rows, for the spread of the fused A.Rel over input sizes
 
 Scored at 192 rows (see real_accuracy.py): fused A.Rel overall and on obstacles and near obstacles of
 kitti_raw_later, kitti_depth_gt and ddad_scene_01, the training fit (fused and obstacles on the training frames),
@@ -42,7 +45,7 @@ from pathlib import Path
 import yaml
 
 from provenance import head_commit
-from real_accuracy import REPO, region, score, validation_sets
+from real_accuracy import HEIGHTS, REPO, region, score, validation_sets
 
 from gvdepth_core.model.network import WIDTHS
 from gvdepth_core.training import TrainConfig, train
@@ -101,6 +104,12 @@ def from_final_model(config: dict) -> dict:
     return {**config, "init": str(STEREO_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
 
 
+def from_candidate(config: dict) -> dict:
+    """The second run's recipe continued from its final model, README's opt-in candidate (`make
+    screened-long-final`), at the final-model probes' learning rate (1e-5 -> 1e-6)."""
+    return {**config, "init": str(SCREENED_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
+
+
 def with_hidden_returns_dropped(config: dict, **window: int) -> dict:
     """The recipe with every LiDAR entry's hidden returns left out of its labels (the synthetic frames are rendered,
     and have none), looked for within ``window`` (window_px, rows_above_px; default: scoring.hidden_returns')."""
@@ -121,6 +130,7 @@ def at_seeds(variants: dict, seeds: dict[str, tuple[int, ...]]) -> dict:
 V1_RECIPE = REPO / "configs" / "gvdepth_lite0_kitti_real.yaml"
 STEREO_LONG_FINAL = REPO / "runs" / "gvdepth_lite0_stereo_long" / "final_mean.pt"
 LONG_RUN_STATE = REPO / "runs" / "gvdepth_lite0_long_video" / "state.pt"
+SCREENED_LONG_FINAL = REPO / "runs" / "gvdepth_lite0_screened_long" / "final_mean.pt"
 #: suite -> (base config, output, variants: name -> (what it changes, the change as a function of a config dict))
 SUITES = {
     "candidates": (REPO / "configs" / "gvdepth_lite0_kitti_obstacles.yaml", "recipe_candidates", {
@@ -246,6 +256,16 @@ SUITES = {
                           lambda c: with_hidden_returns_dropped(from_final_model(c), rows_above_px=8)),
     }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8, 9), "screened_wide": (8, 9),
         "screened_tall": (8, 9)})),
+    # the candidate's fused A.Rel doubles from 192 rows to native on sfnd (0.088 -> 0.138; the focal cue 0.095 ->
+    # 0.395): it trained on 0.43-0.70 of KITTI's native scale, and the node lets a user pick any height
+    "scales": (REPO / "configs" / "gvdepth_lite0_screened_long.yaml", "scale_probes", at_seeds({
+        "continue": ("the second run's recipe continued from its final model (lr 1e-5 -> 1e-6): the baseline",
+                     lambda c: from_candidate(c)),
+        "crops": ("+ crops 0.45-1 of the image's height (scales 0.43-0.70 of KITTI's native -> 0.43-1.33)",
+                  lambda c: {**from_candidate(c), "crop_range": [0.45, 1.0]}),
+        "scales": ("+ crops 0.45-1 and views of 128-224 rows (scales 0.34-1.33 of KITTI's native)",
+                   lambda c: {**from_candidate(c), "crop_range": [0.45, 1.0], "height_range": [128, 224]}),
+    }, {})),
 }
 TABLE_FORMAT = 2
 HELD_OUT = ("kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
@@ -253,7 +273,9 @@ TRAINING = ("train:kitti_raw_0-54", "train:kitti_object")
 #: a suite's own held-out and training sets where they are not the defaults above (the first: the video columns')
 SUITE_SETS = {"video": (("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01"),
                         ("train:kitti_city_0-89",))}
-SUITE_SETS["finish"] = SUITE_SETS["stereo"] = SUITE_SETS["final_model"] = SUITE_SETS["video"]
+SUITE_SETS["finish"] = SUITE_SETS["stereo"] = SUITE_SETS["final_model"] = SUITE_SETS["scales"] = SUITE_SETS["video"]
+#: suites whose held-out sets are scored at every height of real_accuracy's, not only the table's
+SPREAD_SUITES = ("scales",)
 
 
 def summarise(row: dict) -> dict:
@@ -331,10 +353,24 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint = train(TrainConfig.from_dict(cfg), progress=True).checkpoint
             minutes = (time.monotonic() - start) / 60
         rows = {s.name: summarise(score(checkpoint, s, args.height, args.threads, datasets[s.name])) for s in sets}
+        if args.suite in SPREAD_SUITES:
+            for s in sets:
+                if s.name in held_out:
+                    rows[s.name]["by_height"] = {h: rows[s.name]["fused"] if h == args.height else
+                                                 score(checkpoint, s, h, args.threads, datasets[s.name])["fused"]["abs_rel"]
+                                                 for h in HEIGHTS}
         results[name] = {"describe": describe, "steps": args.steps, "train_minutes": minutes, "init": cfg["init"],
                          "commit": running, **rows}
         write(results, base, base_path, args)  # after every variant, so an interrupted run keeps what it measured
     return 0
+
+
+def spread_cell(row: dict, sets: tuple[str, ...]) -> str:
+    """Per set, the largest fused A.Rel over the heights a row was scored at divided by the smallest."""
+    def one(by_height: dict[str, float]) -> str:
+        values = list(by_height.values())
+        return f"{max(values) / min(values):.2f}× ({min(values):.3f}-{max(values):.3f})"
+    return "; ".join(one(row[s]["by_height"]) if "by_height" in row.get(s, {}) else "-" for s in sets)
 
 
 def measured_at(results: dict, commit: str) -> str:
@@ -358,6 +394,7 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
     held_out, training = SUITE_SETS.get(args.suite, (HELD_OUT, TRAINING))
     fit_sets = "; ".join(s.removeprefix("train:") for s in training)
     video = first is not None and all(k in first.get(held_out[0], {}) for k in VIDEO_COLUMNS)
+    spread = first is not None and all("by_height" in first.get(s, {}) for s in held_out)
     lines = [f"# {args.suite.replace('_', ' ').capitalize()}", "",
              f"`python bench/ablations.py --suite {args.suite} --steps {args.steps}` {measured_at(results, commit)}: each variant "
              f"fine-tunes `{(first or {}).get('init', base.get('init'))}` for {args.steps} steps with the recipe of `{base_path.relative_to(REPO)}` and "
@@ -371,8 +408,9 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
              f"| variant | what changes | fit: fused / obstacles ({fit_sets}) | "
              + " | ".join(f"{s}: fused / obstacles / near" for s in held_out)
              + (f" | {held_out[0]}: photometric all / above LiDAR / TAE" if video else "")
-             + " | Δ | ground fused / analytic (kitti_depth_gt; ddad_scene_01) | DDAD real sky published |",
-             "|---|---|---|" + "---|" * (len(held_out) + video) + "---|---|---|"]
+             + " | Δ | ground fused / analytic (kitti_depth_gt; ddad_scene_01) | DDAD real sky published |"
+             + (f" spread over {' / '.join(HEIGHTS)} rows ({'; '.join(held_out)}) |" if spread else ""),
+             "|---|---|---|" + "---|" * (len(held_out) + video + spread) + "---|---|---|"]
     for name, r in results.items():
         fit = "; ".join(f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])}" for s in training if s in r)
         cells = [f"{f(r[s]['fused'])} / {f(r[s]['obstacles_fused'])} / {f(r[s]['near_obstacles_fused'])}" if s in r else "-"
@@ -387,7 +425,9 @@ def write(results: dict, base: dict, base_path: Path, args: argparse.Namespace, 
         ground = "; ".join(f"{f(r[s]['ground_fused'])} / {f(r[s]['ground_analytic'])}" if s in r else "-"
                            for s in ("kitti_depth_gt", "ddad_scene_01"))
         sky = f"{r['ddad_scene_01']['sky']:.0%}" if "ddad_scene_01" in r else "-"
-        lines.append(f"| {name} | {r['describe']} | {fit} | " + " | ".join(cells) + f" | {delta} | {ground} | {sky} |")
+        spreads = f" {spread_cell(r, held_out)} |" if spread else ""
+        lines.append(f"| {name} | {r['describe']} | {fit} | " + " | ".join(cells) + f" | {delta} | {ground} | {sky} |"
+                     + spreads)
     if first is not None:
         prior = [f"{s} {f(first[s]['obstacles_prior'])} / {f(first[s]['near_obstacles_prior'])}" for s in held_out if s in first]
         lines += ["", "The layout prior on the same pixels (obstacles / near obstacles): " + "; ".join(prior) + "."]

@@ -56,3 +56,20 @@ def test_a_table_names_the_commit_of_each_row_when_rows_were_added_later():
     assert BENCH.measured_at({"a": {}}, "9999999") == "at commit 9999999"  # stored before rows kept a commit
     added = {**one, "c": {"commit": "2222222"}, "d": {}}
     assert BENCH.measured_at(added, "1111111") == "at commits 1111111 (a, b, d), 2222222 (c)"
+
+
+def test_the_scale_probes_start_from_the_candidate_and_change_only_the_views():
+    base_path, _, variants = BENCH.SUITES["scales"]
+    base = yaml.safe_load(base_path.read_text())
+    configs = {name: change(copy.deepcopy(base)) for name, (_, change) in variants.items()}
+    reference = configs["continue"]
+    assert reference["init"] == "runs/gvdepth_lite0_screened_long/final_mean.pt" and reference["lr"] == 1.0e-5
+    changed = {name: {k: cfg[k] for k in set(cfg) | set(reference) if cfg.get(k) != reference.get(k)}
+               for name, cfg in configs.items()}
+    assert changed == {"continue": {}, "crops": {"crop_range": [0.45, 1.0]},
+                       "scales": {"crop_range": [0.45, 1.0], "height_range": [128, 224]}}
+
+
+def test_the_spread_over_heights_is_the_largest_over_the_smallest_and_a_set_without_heights_shows_a_dash():
+    row = {"a": {"by_height": {"128": 0.2, "192": 0.1, "256": 0.11, "native": 0.15}}, "b": {"fused": 0.1}}
+    assert BENCH.spread_cell(row, ("a", "b")) == "2.00× (0.100-0.200); -"
