@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             "few dozen it saw.", ""] + ([args.note, ""] if args.note else []) + [
             f"- Recipe: `gvdepth train --config {args.config}` (embedded in the checkpoint), "
             f"initialised from `{cfg.get('init')}`; {trained} on the 2-core CPU "
-            f"({cfg['threads']} threads), lr {cfg['lr']:g} → {cfg['lr_end']:g} (encoder ×{cfg['encoder_lr_scale']:g}), "
+            f"({cfg['threads']} threads in its last session), lr {cfg['lr']:g} → {cfg['lr_end']:g} (encoder ×{cfg['encoder_lr_scale']:g}), "
             f"at most {cfg['pixels_per_batch']} pixels per micro-batch of up to {cfg['batch_size']} samples.",
             f"- Resolution band: trained at {band['train_heights'][0]}-{band['train_heights'][1]} rows, crops "
             f"{cfg['crop_range'][0]:g}-{cfg['crop_range'][1]:g} of the image; recommended (default) inference height "
