@@ -21,10 +21,15 @@ def test_every_variant_of_a_suite_is_a_valid_recipe(suite):
         TrainConfig.from_dict({**cfg, "steps": 10, "validation": []})  # raises on a bad key or range
 
 
-def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
-    base_path, _, variants = BENCH.SUITES["final_model"]
+def suite_configs(suite: str) -> dict[str, dict]:
+    """Each variant of ``suite`` as the config dict it trains."""
+    base_path, _, variants = BENCH.SUITES[suite]
     base = yaml.safe_load(base_path.read_text())
-    configs = {name: change(copy.deepcopy(base)) for name, (_, change) in variants.items()}
+    return {name: change(copy.deepcopy(base)) for name, (_, change) in variants.items()}
+
+
+def test_the_final_model_probes_change_one_thing_each_from_the_final_model():
+    configs = suite_configs("final_model")
     reference = configs["continue"]
     assert reference["init"] == "runs/gvdepth_lite0_stereo_long/final_mean.pt" and reference["lr"] == 1.0e-5
     changed = {name: {k for k in set(cfg) | set(reference) if cfg.get(k) != reference.get(k)}
@@ -59,9 +64,7 @@ def test_a_table_names_the_commit_of_each_row_when_rows_were_added_later():
 
 
 def test_the_scale_probes_start_from_the_candidate_and_change_only_the_views():
-    base_path, _, variants = BENCH.SUITES["scales"]
-    base = yaml.safe_load(base_path.read_text())
-    configs = {name: change(copy.deepcopy(base)) for name, (_, change) in variants.items()}
+    configs = suite_configs("scales")
     reference = configs["continue"]
     assert reference["init"] == "runs/gvdepth_lite0_screened_long/final_mean.pt" and reference["lr"] == 1.0e-5
     changed = {name: {k: cfg[k] for k in set(cfg) | set(reference) if cfg.get(k) != reference.get(k)}
