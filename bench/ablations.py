@@ -256,8 +256,8 @@ SUITES = {
                           lambda c: with_hidden_returns_dropped(from_final_model(c), rows_above_px=8)),
     }, {"continue": (8, 9), "narrow": (8, 9), "colour": (8,), "screened": (8, 9), "screened_wide": (8, 9),
         "screened_tall": (8, 9)})),
-    # the candidate's fused A.Rel doubles from 192 rows to native on sfnd (0.088 -> 0.138; the focal cue 0.095 ->
-    # 0.395): it trained on 0.43-0.70 of KITTI's native scale, and the node lets a user pick any height
+    # the candidate's fused A.Rel on sfnd is 0.088 at 192 rows, 0.181 at 128 and 0.138 at native (its focal cue 0.095
+    # -> 0.395): it trained on 0.43-0.70 of KITTI's native scale, and the node lets a user pick any height
     "scales": (REPO / "configs" / "gvdepth_lite0_screened_long.yaml", "scale_probes", at_seeds({
         "continue": ("the second run's recipe continued from its final model (lr 1e-5 -> 1e-6): the baseline",
                      lambda c: from_candidate(c)),
