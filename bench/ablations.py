@@ -98,16 +98,21 @@ def with_height_change(config: dict, change_m: tuple[float, float]) -> dict:
             "height_change_probability": 0.5}
 
 
+def continued(config: dict, init: Path) -> dict:
+    """The recipe continued from the model ``init`` at a finishing learning rate (1e-5 -> 1e-6): what a change buys
+    that model, not a mid-run state."""
+    return {**config, "init": str(init.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
+
+
 def from_final_model(config: dict) -> dict:
-    """The stereo long run's recipe continued from its final model (`make stereo-long-final`) at a low learning rate
-    (1e-5 -> 1e-6): what a change buys the model of record, not a mid-run state."""
-    return {**config, "init": str(STEREO_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
+    """The stereo long run's recipe continued from its final model (`make stereo-long-final`)."""
+    return continued(config, STEREO_LONG_FINAL)
 
 
 def from_candidate(config: dict) -> dict:
     """The second run's recipe continued from its final model, README's opt-in candidate (`make
-    screened-long-final`), at the final-model probes' learning rate (1e-5 -> 1e-6)."""
-    return {**config, "init": str(SCREENED_LONG_FINAL.relative_to(REPO)), "lr": 1.0e-5, "lr_end": 1.0e-6}
+    screened-long-final`)."""
+    return continued(config, SCREENED_LONG_FINAL)
 
 
 def with_hidden_returns_dropped(config: dict, **window: int) -> dict:
