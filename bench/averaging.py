@@ -21,7 +21,7 @@ from ablations import VIDEO_COLUMNS, summarise
 from provenance import head_commit
 from real_accuracy import REPO, score, validation_sets
 
-from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, read_checkpoint
+from gvdepth_core.inference.checkpoint import BUNDLED_CHECKPOINT, read_checkpoint
 from gvdepth_core.training.averaging import write_average
 
 HELD_OUT = ("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")

@@ -25,9 +25,9 @@ from provenance import REPO, head_commit
 
 from gvdepth_core.data.base import DepthDataset, Sample
 from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld
-from gvdepth_core.evaluate import evaluate
+from gvdepth_core.evaluation.evaluate import evaluate
 from gvdepth_core.model import REPRESENTATIONS
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.inference.predictor import Predictor
 from gvdepth_core.training import TrainConfig, train
 
 
@@ -138,8 +138,8 @@ def analyse(work: Path, budget: dict, threads: int, out: Path) -> None:
     lower Σ is the cue with the lower error (pixels where the cues differ by over 5%); and the rank
     correlation between Σ and the actual error of each cue.
     """
-    from gvdepth_core.metrics import valid_mask
-    from gvdepth_core.scoring import DEPTH_BINS_M
+    from gvdepth_core.evaluation.metrics import valid_mask
+    from gvdepth_core.evaluation.scoring import DEPTH_BINS_M
 
     def ranks(x):
         return np.argsort(np.argsort(x)).astype(np.float64)

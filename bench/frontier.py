@@ -6,7 +6,7 @@
                                                              # writes docs/results/frontier.{md,json}
 
 Every architecture (Lite0/1/2 encoders, the default and the wide decoder) is timed side by side with onnxruntime at
-2 threads on a KITTI frame (375x1242) resized to 192 rows (gvdepth_core.benchmark.compare_latency: rounds of
+2 threads on a KITTI frame (375x1242) resized to 192 rows (gvdepth_core.evaluation.benchmark.compare_latency: rounds of
 interleaved runs, ratios within a round, medians); latency does not depend on the weights, so the untrained ones are
 timed as built. Trained checkpoints (--model NAME=PATH[@ROWS][:BACKEND]) are timed at their inference height (ROWS,
 else the checkpoint's own) on their backend (onnxruntime, else onnxruntime-int8 from the checkpoint's calibration)
@@ -24,12 +24,12 @@ from pathlib import Path
 from provenance import head_commit
 from real_accuracy import REPO, region, score, validation_sets
 
-from gvdepth_core.benchmark import compare_latency, pareto_front
-from gvdepth_core.checkpoint import load_checkpoint
+from gvdepth_core.evaluation.benchmark import compare_latency, pareto_front
+from gvdepth_core.inference.checkpoint import load_checkpoint
 from gvdepth_core.model import build_model
 from gvdepth_core.model.network import WIDTHS
-from gvdepth_core.quantize import read_calibration
-from gvdepth_core.resolution import network_size
+from gvdepth_core.inference.quantize import read_calibration
+from gvdepth_core.inference.resolution import network_size
 
 ARCHITECTURES = {f"lite{n} {label}": {"backbone": f"tf_efficientnet_lite{n}", **widths}
                  for n in (0, 1, 2) for label, widths in WIDTHS.items()}

@@ -27,9 +27,9 @@ import numpy as np
 from provenance import head_commit
 from real_accuracy import REPO, region, rewrite_stored, score, validation_sets
 
-from gvdepth_core.checkpoint import load_checkpoint
+from gvdepth_core.inference.checkpoint import load_checkpoint
 from gvdepth_core.model import network
-from gvdepth_core.scoring import RegionSplit, hidden_returns, pixel_heights
+from gvdepth_core.evaluation.scoring import RegionSplit, hidden_returns, pixel_heights
 
 SETS = ("kitti_city_later", "kitti_raw_later", "kitti_depth_gt", "ddad_scene_01")
 FIT = ("train:kitti_city_0-89", "train:kitti_raw_0-54")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from provenance import REPO, head_commit
 
-from gvdepth_core.checkpoint import read_checkpoint
+from gvdepth_core.inference.checkpoint import read_checkpoint
 
 COLUMNS = ("abs_rel", "ground", "obstacles", "near_obstacles", "photometric_above_lidar")
 

@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from gvdepth_core.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from gvdepth_core.inference.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "docs" / "results" / "real_accuracy.json"

@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gvdepth_core.checkpoint import bundled_checkpoint, save_checkpoint
+from gvdepth_core.inference.checkpoint import bundled_checkpoint, save_checkpoint
 from gvdepth_core.demo import kitti_like_camera, make_demo_frame
 from gvdepth_core.model import build_model
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.inference.predictor import Predictor
 from gvdepth_ros.cdr import image_bytes
 from gvdepth_ros.settings import SPECS
 
@@ -48,7 +48,7 @@ SEC = 1_000_000_000
 def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duration_s: float, base_ns: int,
                   compressed: bool = False, lens=None) -> dict:
     """``compressed``: the image as a JPEG CompressedImage on image/compressed; ``lens``: the CameraInfo of a raw camera
-    with that :class:`~gvdepth_core.rectify.Lens` (the node rectifies every frame)."""
+    with that :class:`~gvdepth_core.inference.rectify.Lens` (the node rectifies every frame)."""
     sent: dict[int, float] = {}
     start_count = peer.count("depth")
     period = 1.0 / rate_hz
@@ -155,7 +155,7 @@ def soak(args: argparse.Namespace) -> int:
     given = {"backend": args.backend, "threads": args.threads, "inference_workers": args.workers}
     lens = None
     if args.distorted:  # a raw camera with barrel distortion whose rectified camera (P) is the frame's
-        from gvdepth_core.rectify import Lens, distort_image
+        from gvdepth_core.inference.rectify import Lens, distort_image
 
         lens = Lens.from_arrays("plumb_bob", (-0.25, 0.07, 0.0005, -0.0005, 0.0),
                                 [camera.fx * 1.04, 0, camera.cx + 2, 0, camera.fy * 1.04, camera.cy - 1.5, 0, 0, 1],

@@ -26,7 +26,7 @@ from provenance import REPO, head_commit
 sys.path.insert(0, str(REPO / "test"))
 from harness import NodeProcess, Peer, camera_info_message, image_message, next_domain_id  # noqa: E402
 
-from gvdepth_core.camera import Camera  # noqa: E402
+from gvdepth_core.geometry.camera import Camera  # noqa: E402
 from gvdepth_ros.settings import SPECS  # noqa: E402
 
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 from provenance import REPO, head_commit
 
-from gvdepth_core.checkpoint import bundled_checkpoint
+from gvdepth_core.inference.checkpoint import bundled_checkpoint
 from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.inference.predictor import Predictor
 from gvdepth_ros.bags.convert import write_samples
 from gvdepth_ros.bags.replay import Replay, ReplayOptions
 

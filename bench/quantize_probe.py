@@ -21,7 +21,7 @@ import numpy as np
 
 from provenance import REPO, head_commit
 
-from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT
+from gvdepth_core.inference.checkpoint import BUNDLED_CHECKPOINT
 
 CITY = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0005_sync"
 
@@ -38,10 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     from gvdepth_core.data.kitti import KittiRaw
-    from gvdepth_core.export import export_graph
-    from gvdepth_core.checkpoint import load_checkpoint
+    from gvdepth_core.inference.export import export_graph
+    from gvdepth_core.inference.checkpoint import load_checkpoint
     from gvdepth_core.model.graph import PredictionGraph
-    from gvdepth_core.quantize import network_feed
+    from gvdepth_core.inference.quantize import network_feed
 
     work = Path(tempfile.mkdtemp(prefix="gvdepth_int8_"))
     fp32 = work / "fp32.onnx"

@@ -42,14 +42,14 @@ import numpy as np
 
 from provenance import REPO, head_commit
 
-from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, load_checkpoint, read_checkpoint
+from gvdepth_core.inference.checkpoint import BUNDLED_CHECKPOINT, load_checkpoint, read_checkpoint
 from gvdepth_core.data.base import DepthDataset, FrameRange
-from gvdepth_core.evaluate import evaluate
-from gvdepth_core.layout_prior import LayoutPrior
+from gvdepth_core.evaluation.evaluate import evaluate
+from gvdepth_core.inference.layout_prior import LayoutPrior
 from gvdepth_core.training.data import fit_layout_prior
-from gvdepth_core.predictor import Predictor
-from gvdepth_core.sky import RealSkyCheck, SkyCheck
-from gvdepth_core.stereo import StereoCheck
+from gvdepth_core.inference.predictor import Predictor
+from gvdepth_core.training.sky import RealSkyCheck, SkyCheck
+from gvdepth_core.training.stereo import StereoCheck
 
 SHARED = REPO.parent / "shared" / "data"
 DRIVE = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_sfnd_sync"
@@ -163,12 +163,12 @@ class ScanCheck:
     returns, per frame, pooled by bearing."""
 
     def __init__(self, gate: float | None):
-        from gvdepth_core.scan import ScanTally
+        from gvdepth_core.inference.scan import ScanTally
 
         self.gate, self.tally = gate, ScanTally()
 
     def __call__(self, sample, pred, mask) -> None:
-        from gvdepth_core.scan import obstacle_scan, score_scan
+        from gvdepth_core.inference.scan import obstacle_scan, score_scan
 
         published = pred.network_gated_depth(self.gate or 0.0)  # what the node reads
         reference = np.where(mask, sample.depth, np.nan)
@@ -183,7 +183,7 @@ def region(row: dict[str, Any], name: str, cue: str, metric: str = "abs_rel") ->
 def speed(checkpoint: Path, baseline: Path | None, repeats: int = 15) -> dict[str, Any]:
     """Median predict() time (onnxruntime, 1 thread, a 375x1242 frame): the model and the baseline, each at its own
     default height, alternating."""
-    from gvdepth_core.geometry import Camera
+    from gvdepth_core.geometry.formulas import Camera
 
     camera = Camera(721.5, 721.5, 609.6, 172.9, 1242, 375, 1.65, 0.0)
     image = np.random.default_rng(0).integers(0, 256, (375, 1242, 3), dtype=np.uint8)
@@ -343,7 +343,7 @@ def previews(models: dict[str, Path], sets: list[ValidationSet], datasets: dict[
     (preview.depth_panel; black is NaN: beyond max_depth, e.g. the sky, or no answer)."""
     import cv2
 
-    from gvdepth_core.preview import depth_panel
+    from gvdepth_core.evaluation.preview import depth_panel
 
     predictors = {name: Predictor(path, threads=2, warn=lambda m: None) for name, path in models.items()}
     tiles = []
@@ -374,7 +374,7 @@ def point_clouds(models: dict[str, Path], sample, out: Path) -> Path:
     import matplotlib.pyplot as plt
     import torch
 
-    from gvdepth_core.geometry import backproject, height_above_ground
+    from gvdepth_core.geometry.formulas import backproject, height_above_ground
 
     columns = []
     for name, path in models.items():

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gvdepth_core.checkpoint import bundled_checkpoint, save_checkpoint
+from gvdepth_core.inference.checkpoint import bundled_checkpoint, save_checkpoint
 from gvdepth_core.model import build_model
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.inference.predictor import Predictor
 from gvdepth_ros.bags.io import BagReader
 from gvdepth_ros.bags.replay import Replay, ReplayOptions
 from gvdepth_ros.bags.sample import write_sample_bag

@@ -32,10 +32,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from gvdepth_core.calibrate import calibrate_from_motion, calibration_from_fits, fit_ground_plane  # noqa: E402
-from gvdepth_core.checkpoint import bundled_checkpoint  # noqa: E402
+from gvdepth_core.inference.checkpoint import bundled_checkpoint  # noqa: E402
 from gvdepth_core.data.base import FrameRange  # noqa: E402
-from gvdepth_core.predictor import Predictor  # noqa: E402
-from gvdepth_core.rectify import Lens  # noqa: E402
+from gvdepth_core.inference.predictor import Predictor  # noqa: E402
+from gvdepth_core.inference.rectify import Lens  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
 DRIVE = SHARED / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0005_sync"
@@ -77,7 +77,7 @@ def undistorted_beforehand(samples, lens_of):
     import cv2
     from dataclasses import replace
 
-    from gvdepth_core.rectify import distort_image
+    from gvdepth_core.inference.rectify import distort_image
 
     for sample in samples:
         lens = lens_of(sample.camera)

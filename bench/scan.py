@@ -20,11 +20,11 @@ import numpy as np
 
 from provenance import REPO, head_commit
 
-from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT
+from gvdepth_core.inference.checkpoint import BUNDLED_CHECKPOINT
 from gvdepth_core.data.base import FrameRange
 from gvdepth_core.data.kitti import KittiRaw
-from gvdepth_core.predictor import Predictor
-from gvdepth_core.scan import ScanConfig, ScanTally, obstacle_scan, score_scan
+from gvdepth_core.inference.predictor import Predictor
+from gvdepth_core.inference.scan import ScanConfig, ScanTally, obstacle_scan, score_scan
 
 RAW = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
 #: the held-out stretches (later than every training frame of the long run and of v2)

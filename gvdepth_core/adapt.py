@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from .data.base import DepthDataset
-from .quantize import DEFAULT_CALIBRATION_FRAMES, calibrate, spread_frames
+from .inference.quantize import DEFAULT_CALIBRATION_FRAMES, calibrate, spread_frames
 
 #: the share of the frames (the first, in time) adapted on; the rest is reported on
 ADAPT_SHARE = 0.8
@@ -65,7 +65,7 @@ class SelectionSet:
     vertical cue calls ground and its fusion trusts there (σ_Y ≤ σ_F): a fixed set of pixels, so that a model that
     keeps the photometric error but bends the road away from the plane that makes it metric is seen. With
     ``stereo`` (the frames carry a right camera) also the fused depth against SGM stereo depth
-    (:class:`~gvdepth_core.stereo.StereoCheck`, every textured pixel): a metric check without a LiDAR."""
+    (:class:`~gvdepth_core.training.stereo.StereoCheck`, every textured pixel): a metric check without a LiDAR."""
 
     def __init__(self, dataset: DepthDataset, stereo: bool = False):
         from .data.base import with_neighbours
@@ -82,9 +82,9 @@ class SelectionSet:
         (A.Rel, None without a right camera), frames."""
         import numpy as np
 
-        from .predictor import Predictor
-        from .stereo import StereoCheck
-        from .video_metrics import SequenceScorer, video_summary
+        from .inference.predictor import Predictor
+        from .training.stereo import StereoCheck
+        from .evaluation.video_metrics import SequenceScorer, video_summary
 
         predictor = Predictor(model, threads=threads, warn=lambda _: None)
         sequence, per_frame, errors = SequenceScorer(), [], []
@@ -170,7 +170,7 @@ def adapt(video: dict[str, Any], count: int, out_dir: str | Path, steps: int | N
     ``video`` names a right camera (a rectified stereo partner): it adapts with the right image as a view and SGM
     depth as labels (:class:`~gvdepth_core.training.data.StereoSignals`) and chooses by the held-out frames' A.Rel
     against SGM depth."""
-    from .checkpoint import bundled_checkpoint, save_checkpoint
+    from .inference.checkpoint import bundled_checkpoint, save_checkpoint
     from .training import adapt_config, bundled_recipe, build_dataset, train
 
     bundled = bundled_checkpoint()
@@ -227,8 +227,8 @@ def adapt(video: dict[str, Any], count: int, out_dir: str | Path, steps: int | N
 
 def lidar_scores(lidar: dict[str, Any], adapted: tuple[int, int], held_out: tuple[int, int], bundled, chosen):
     """Fused A.Rel (all pixels, near obstacles) of the input and the chosen model on the LiDAR of both parts."""
-    from .evaluate import evaluate
-    from .predictor import Predictor
+    from .evaluation.evaluate import evaluate
+    from .inference.predictor import Predictor
     from .training import build_dataset
 
     out: dict[str, Any] = {}

@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import torch
 
-from .geometry import Camera, project_points, row_for_ground_ratio
+from .geometry.formulas import Camera, project_points, row_for_ground_ratio
 
 
 def kitti_like_camera(width: int = 1242) -> Camera:

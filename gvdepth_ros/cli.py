@@ -8,7 +8,7 @@ import platform
 import sys
 from pathlib import Path
 
-from gvdepth_core.resolution import InferenceHeight
+from gvdepth_core.inference.resolution import InferenceHeight
 
 from .sources import data_format_names, frame_range, open_dataset
 
@@ -80,7 +80,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     except Exception as err:
         rclpy_state = f"not found ({type(err).__name__}: {err})"
     print(f"rclpy          {rclpy_state}")
-    from gvdepth_core.checkpoint import bundled_checkpoint
+    from gvdepth_core.inference.checkpoint import bundled_checkpoint
 
     print(f"bundled model  {bundled_checkpoint() or 'none yet (an untrained model is used)'}")
     print("backbones:")
@@ -90,28 +90,28 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def _model_from_args(args: argparse.Namespace):
-    from gvdepth_core.predictor import PredictorSpec
+    from gvdepth_core.inference.predictor import PredictorSpec
 
     return PredictorSpec(checkpoint=args.checkpoint, backbone=args.backbone).load_model(
         warn=lambda message: print(f"note: {message}", file=sys.stderr))
 
 
 def cmd_bench_model(args: argparse.Namespace) -> int:
-    from gvdepth_core.benchmark import format_table, run_model_benchmark
-    from gvdepth_core.predictor import PredictorSpec
+    from gvdepth_core.evaluation.benchmark import format_table, run_model_benchmark
+    from gvdepth_core.inference.predictor import PredictorSpec
 
     model = _model_from_args(args)
     if args.resolutions:
         resolutions = [tuple(int(v) for v in r.split("x")) for r in args.resolutions.split(",")]
     else:  # the height the node and evaluate would run it at (on a KITTI frame) first, then a low and a high one
-        from gvdepth_core.resolution import InferenceHeight
+        from gvdepth_core.inference.resolution import InferenceHeight
 
         preferred = InferenceHeight.parse(args.inference_height).rows(model.resolution, KITTI_ROWS)
         resolutions = list(dict.fromkeys([(preferred, round(preferred * 1242 / 375)), (96, 320), (384, 1280)]))
     backends = args.backends.split(",")
     calibration = None
     if "onnxruntime-int8" in backends:
-        from gvdepth_core.quantize import read_calibration
+        from gvdepth_core.inference.quantize import read_calibration
 
         checkpoint = PredictorSpec(checkpoint=args.checkpoint).resolved_checkpoint()
         if checkpoint is None:
@@ -132,8 +132,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import cv2
 
     from gvdepth_core.demo import kitti_like_camera, make_demo_frame
-    from gvdepth_core.predictor import PredictorSpec
-    from gvdepth_core.preview import colorize_depth, side_by_side
+    from gvdepth_core.inference.predictor import PredictorSpec
+    from gvdepth_core.evaluation.preview import colorize_depth, side_by_side
 
     camera = kitti_like_camera()
     frame = make_demo_frame(camera)
@@ -184,7 +184,7 @@ def _lidar_to_camera(value: str | None):
 
 
 def _predictor_spec(args: argparse.Namespace, threads: int | None = None):
-    from gvdepth_core.predictor import PredictorSpec
+    from gvdepth_core.inference.predictor import PredictorSpec
 
     if args.checkpoint and not Path(args.checkpoint).is_file():  # before the fleet starts, not in each worker
         raise FileNotFoundError(f"checkpoint not found: {args.checkpoint}")
@@ -260,7 +260,7 @@ def _exit_code(run, frames_scored: int) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from gvdepth_core.scoring import format_report
+    from gvdepth_core.evaluation.scoring import format_report
     from gvdepth_ros.bags.replay import ReplayOptions, write_replay_reports
     from gvdepth_ros.fleet import ReplayJob, output_bag_paths
 
@@ -508,8 +508,8 @@ def bag_spec(bags: list[str], settings, frames: str | None) -> dict:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from gvdepth_core.evaluate import write_evaluation
-    from gvdepth_core.scoring import format_report
+    from gvdepth_core.evaluation.evaluate import write_evaluation
+    from gvdepth_core.evaluation.scoring import format_report
     from gvdepth_ros.fleet import EvaluateJob
 
     from .sources import expand_sources
@@ -533,8 +533,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_quantize(args: argparse.Namespace) -> int:
-    from gvdepth_core.checkpoint import bundled_checkpoint
-    from gvdepth_core.quantize import calibrate, spread_frames
+    from gvdepth_core.inference.checkpoint import bundled_checkpoint
+    from gvdepth_core.inference.quantize import calibrate, spread_frames
     from gvdepth_core.training.data import training_frames
 
     checkpoint = args.checkpoint or bundled_checkpoint()
@@ -650,7 +650,7 @@ def height_option(p: argparse.ArgumentParser) -> None:
 
 
 def inference_options(p: argparse.ArgumentParser) -> None:
-    from gvdepth_core.predictor import BACKENDS
+    from gvdepth_core.inference.predictor import BACKENDS
 
     from .settings import SPECS
 

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from gvdepth_core.camera import Camera, CameraError
-from gvdepth_core.predictor import InputError
-from gvdepth_core.rectify import Lens, LensError, RectifierCache
+from gvdepth_core.geometry.camera import Camera, CameraError
+from gvdepth_core.inference.predictor import InputError
+from gvdepth_core.inference.rectify import Lens, LensError, RectifierCache
 
 #: bytes per pixel and numpy dtype / channel count per sensor_msgs/Image encoding this package reads or writes.
 ENCODINGS = {
@@ -385,7 +385,7 @@ def prediction_points(pred: Any, array: np.ndarray, encoding: str, *, stride: in
     ``rgb`` packed float32 with ``rgb``): every ``stride``-th pixel of the fused depth, up to ``max_range`` and,
     with ``max_relative_uncertainty`` > 0, at most that σ/D. ``organized`` keeps the strided grid (invalid points
     NaN); else only the valid points, in row order. The node and replay's output bags share it."""
-    from gvdepth_core.predictor import image_to_rgb8
+    from gvdepth_core.inference.predictor import image_to_rgb8
 
     depth = pred.depth[::stride, ::stride]
     xyz = pred.camera.subsample(stride).backproject(depth)
@@ -410,12 +410,12 @@ SCAN_FRAME_SUFFIX = "_ground"
 
 
 def scan_frame_name(optical_frame: str, scan_frame_id: str = "") -> str:
-    """The ground-aligned frame the scan is published in (:func:`gvdepth_core.scan.ground_from_optical`)."""
+    """The ground-aligned frame the scan is published in (:func:`gvdepth_core.inference.scan.ground_from_optical`)."""
     return scan_frame_id or f"{optical_frame or 'camera'}{SCAN_FRAME_SUFFIX}"
 
 
 def laser_scan_fields(scan: Any, scan_time_s: float = 0.0) -> dict[str, Any]:
-    """sensor_msgs/LaserScan fields (all but the header) of a :class:`gvdepth_core.scan.Scan`, for rclpy and
+    """sensor_msgs/LaserScan fields (all but the header) of a :class:`gvdepth_core.inference.scan.Scan`, for rclpy and
     rosbags messages alike. A camera sees every bearing at once: time_increment is 0."""
     return {"angle_min": float(scan.angle_min), "angle_max": float(scan.angle_max),
             "angle_increment": float(scan.angle_increment), "time_increment": 0.0, "scan_time": float(scan_time_s),
@@ -429,7 +429,7 @@ def static_transform_message(header: Any, child: str, transform: np.ndarray):
     from geometry_msgs.msg import TransformStamped
     from tf2_msgs.msg import TFMessage
 
-    from gvdepth_core.transforms import quaternion_from_matrix
+    from gvdepth_core.geometry.transforms import quaternion_from_matrix
 
     stamped = TransformStamped()
     stamped.header.stamp, stamped.header.frame_id, stamped.child_frame_id = header.stamp, header.frame_id, child

@@ -2,7 +2,7 @@
 
 Each job plans a source into shards (a bag by receive-time spans of its images, a dataset by frame index),
 runs a shard with the same per-frame code as the single-source tools (:class:`~gvdepth_ros.bags.replay.Replay`,
-:func:`~gvdepth_core.evaluate.score_sample`, :func:`~gvdepth_core.calibrate.fit_ground_plane`), and merges
+:func:`~gvdepth_core.evaluation.evaluate.score_sample`, :func:`~gvdepth_core.calibrate.fit_ground_plane`), and merges
 the shards in plan order into the single-source report's shape, plus a per-source table.
 """
 from __future__ import annotations
@@ -16,11 +16,11 @@ import numpy as np
 
 from gvdepth_core.calibrate import Calibration, PlaneFit, calibration_from_fits, fit_ground_plane
 from gvdepth_core.data.base import FrameRange, with_neighbours
-from gvdepth_core.evaluate import evaluation_summary, score_sample
+from gvdepth_core.evaluation.evaluate import evaluation_summary, score_sample
 from gvdepth_core.fleet import FleetJob, FleetRun, Shard, ShardResult, index_shards, time_shards
-from gvdepth_core.predictor import PredictorSpec
-from gvdepth_core.scoring import ScoreBoard, source_table
-from gvdepth_core.video_metrics import SequenceScorer
+from gvdepth_core.inference.predictor import PredictorSpec
+from gvdepth_core.evaluation.scoring import ScoreBoard, source_table
+from gvdepth_core.evaluation.video_metrics import SequenceScorer
 
 from .bags.frames import BagError, pick_topic
 from .bags.io import BagReader, concatenate_bags

@@ -1,6 +1,6 @@
 """gvdepth_node: live fused depth, per-cue depth and uncertainty, and a point cloud from Image + CameraInfo.
 
-A thin rclpy layer over :class:`gvdepth_core.predictor.Predictor`: message conversions come from
+A thin rclpy layer over :class:`gvdepth_core.inference.predictor.Predictor`: message conversions come from
 :mod:`gvdepth_ros.conversions` (outputs are published as bytes from :mod:`gvdepth_ros.cdr`), pairing from
 :mod:`gvdepth_ros.sync`, parameters from
 :mod:`gvdepth_ros.settings`. Subscription callbacks only pair and enqueue; worker threads
@@ -29,14 +29,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan, PointCloud2
 
-from gvdepth_core.checkpoint import CheckpointError, bundled_checkpoint
-from gvdepth_core.gate import applied_gate
-from gvdepth_core.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, usable_backend,
+from gvdepth_core.inference.checkpoint import CheckpointError, bundled_checkpoint
+from gvdepth_core.inference.gate import applied_gate
+from gvdepth_core.inference.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, usable_backend,
                                     responsive_gil)
-from gvdepth_core.preview import colorize_depth
-from gvdepth_core.rectify import RectifierCache
-from gvdepth_core.scan import ground_from_optical, obstacle_scan
-from gvdepth_core.transforms import mounting_from_transform
+from gvdepth_core.inference.colour import colorize_depth
+from gvdepth_core.inference.rectify import RectifierCache
+from gvdepth_core.inference.scan import ground_from_optical, obstacle_scan
+from gvdepth_core.geometry.transforms import mounting_from_transform
 
 from .cdr import image_bytes, serialize_pointcloud2
 from .tf import TfError, TransformBuffer

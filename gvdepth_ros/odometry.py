@@ -9,7 +9,7 @@ import threading
 from collections import deque
 from typing import Any
 
-from gvdepth_core.predictor import InputError
+from gvdepth_core.inference.predictor import InputError
 
 from .conversions import pitch_from_quaternion
 from .sync import stamp_to_ns

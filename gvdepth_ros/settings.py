@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
-from gvdepth_core.gate import applied_gate
-from gvdepth_core.resolution import InferenceHeight
+from gvdepth_core.inference.gate import applied_gate
+from gvdepth_core.inference.resolution import InferenceHeight
 
 
 @dataclass(frozen=True)
@@ -117,9 +117,9 @@ NodeSettings = make_dataclass("NodeSettings", [(s.name, s.kind, s.default) for s
 
 
 def scan_config(settings):
-    """The :class:`~gvdepth_core.scan.ScanConfig` of the ``scan_*`` parameters (ValueError for an inconsistent pair,
+    """The :class:`~gvdepth_core.inference.scan.ScanConfig` of the ``scan_*`` parameters (ValueError for an inconsistent pair,
     such as scan_min_height >= scan_max_height)."""
-    from gvdepth_core.scan import ScanConfig
+    from gvdepth_core.inference.scan import ScanConfig
 
     return ScanConfig(settings.scan_min_height, settings.scan_max_height, settings.scan_angle_increment,
                       settings.scan_range_min, settings.scan_range_max)

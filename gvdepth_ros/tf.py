@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from gvdepth_core.transforms import rigid_transform
+from gvdepth_core.geometry.transforms import rigid_transform
 
 
 class TfError(LookupError):

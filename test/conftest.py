@@ -61,7 +61,7 @@ def road_with_a_car():
     Returns (camera, depth [240, 160])."""
     import numpy as np
 
-    from gvdepth_core.geometry import Camera
+    from gvdepth_core.geometry.formulas import Camera
 
     camera = Camera(fx=720.0, fy=720.0, cx=80.0, cy=100.0, width=160, height=240, height_m=1.65, pitch_rad=0.0)
     ground = camera.ground_depth(np.arange(240))
@@ -101,6 +101,6 @@ def tiny_model():
 
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tmp_path_factory, tiny_model) -> Path:
-    from gvdepth_core.checkpoint import save_checkpoint
+    from gvdepth_core.inference.checkpoint import save_checkpoint
 
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", tiny_model)

@@ -30,7 +30,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan, PointCloud2
 
-from gvdepth_core.geometry import Camera
+from gvdepth_core.geometry.formulas import Camera
 
 from gvdepth_ros.conversions import array_to_image_fields, camera_info_fields
 

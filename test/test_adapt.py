@@ -9,7 +9,7 @@ import torch
 from gvdepth_core.adapt import AdaptError, split_frames
 from gvdepth_core.data.egomotion import PoseTrack
 from gvdepth_core.data.synthetic import SyntheticWorld
-from gvdepth_core.geometry import rigid_transform
+from gvdepth_core.geometry.formulas import rigid_transform
 from gvdepth_ros.bags.convert import write_samples
 from gvdepth_ros.cli import main
 
@@ -27,7 +27,7 @@ def test_the_split_is_by_time_and_leaves_each_part_two_frames():
 @pytest.fixture
 def bundled(tmp_path, monkeypatch):
     """A tiny model standing in for the bundled one, carrying a small recipe as the bundled model carries its own."""
-    from gvdepth_core import checkpoint
+    from gvdepth_core.inference import checkpoint
     from gvdepth_core.model import build_model
 
     torch.manual_seed(0)
@@ -109,8 +109,8 @@ def test_adapt_keeps_the_best_step_stops_early_and_calibrates_it(tmp_path, bundl
     # every 5 steps; patience 3: three evaluations without a better step end the run at step 20 of its 40
     assert len(report["history"]) == 4 and report["steps"] == 20 and report["steps_planned"] == 40
     assert "/tf" in report["ego_motion"]
-    from gvdepth_core.checkpoint import read_checkpoint
-    from gvdepth_core.quantize import read_calibration
+    from gvdepth_core.inference.checkpoint import read_checkpoint
+    from gvdepth_core.inference.quantize import read_calibration
 
     chosen = read_checkpoint(out / "model.pt")
     assert chosen["extra"]["step"] == report["chosen_step"]

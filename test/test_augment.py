@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from gvdepth_core.camera import Camera
+from gvdepth_core.geometry.camera import Camera
 from gvdepth_core.data.base import Sample, SourceFrame
 from gvdepth_core.training.augment import camera_rotation, rotated_view
 

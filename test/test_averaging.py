@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from gvdepth_core.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
+from gvdepth_core.inference.checkpoint import CheckpointError, load_checkpoint, read_checkpoint, save_checkpoint
 from gvdepth_core.model import build_model
 from gvdepth_core.training import TrainConfig
 from gvdepth_core.training.averaging import average_checkpoints, write_average

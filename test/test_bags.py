@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gvdepth_core.data.kitti import KittiObject
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.inference.predictor import Predictor
 from gvdepth_ros.bags.convert import lidar_points, write_samples
 from gvdepth_ros.bags.io import BagReader
 from gvdepth_ros.bags.replay import Replay, ReplayError, ReplayOptions
@@ -83,7 +83,7 @@ def test_a_bare_mcap_from_the_mcap_writer_replays_the_same(tmp_path, samples, pr
               "float64 x\nfloat64 y\nfloat64 z\n"
               "================================================================================\nMSG: geometry_msgs/Quaternion\n"
               "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n" + deps.lstrip("\n"))
-    from gvdepth_core.geometry import quaternion_from_matrix
+    from gvdepth_core.geometry.formulas import quaternion_from_matrix
 
     path = tmp_path / "foreign.mcap"
     with path.open("wb") as f:
@@ -278,7 +278,7 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     for parent, child, transform in source.transforms():
         np.testing.assert_allclose(copied.lookup(parent, child), transform, atol=1e-9)
     # the obstacle scan the node would publish, in the ground frame under the camera, its transform beside it
-    from gvdepth_core.scan import ground_from_optical, obstacle_scan
+    from gvdepth_core.inference.scan import ground_from_optical, obstacle_scan
 
     with open(sorted(Path(tmp_path / "plain").glob("*.mcap"))[0], "rb") as f:
         scans = [m for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(

@@ -7,7 +7,7 @@ import pytest
 from gvdepth_core.data.base import VideoFrames
 from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
 from gvdepth_core.data.synthetic import SyntheticWorld
-from gvdepth_core.geometry import rigid_transform
+from gvdepth_core.geometry.formulas import rigid_transform
 from gvdepth_ros.bags.convert import write_samples
 from gvdepth_ros.bags.frames import BagSamples
 from gvdepth_ros.bags.io import BagWriter

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from gvdepth_core.data.synthetic import SyntheticWorld
-from gvdepth_core.predictor import Predictor
-from gvdepth_core.rectify import Lens
+from gvdepth_core.inference.predictor import Predictor
+from gvdepth_core.inference.rectify import Lens
 from gvdepth_ros.bags.convert import robot_mounting, write_robot_bag, write_samples
 from gvdepth_ros.bags.frames import BagError, BagSamples
 from gvdepth_ros.bags.replay import Replay, ReplayOptions
@@ -164,7 +164,7 @@ def with_right_cameras(samples, baseline_m: float, missing: int | None = None):
     from dataclasses import replace
 
     from gvdepth_core.data.base import SourceFrame
-    from gvdepth_core.stereo import right_from_left
+    from gvdepth_core.training.stereo import right_from_left
 
     return [replace(s, right=None if i == missing else SourceFrame(
         np.ascontiguousarray(samples[(i + 1) % len(samples)].image), s.camera, right_from_left(baseline_m), 0, "right"))
@@ -173,7 +173,7 @@ def with_right_cameras(samples, baseline_m: float, missing: int | None = None):
 
 @pytest.mark.parametrize("image_format", ["raw", "jpeg"])
 def test_a_stereo_bag_gives_each_frame_its_right_camera_at_the_camera_infos_baseline(tmp_path, world, image_format):
-    from gvdepth_core.stereo import right_from_left
+    from gvdepth_core.training.stereo import right_from_left
     from gvdepth_ros.bags.frames import stereo_partner
 
     samples = with_right_cameras(list(world), 0.54)

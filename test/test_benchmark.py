@@ -1,6 +1,6 @@
 import pytest
 
-from gvdepth_core.benchmark import compare_latency, pareto_front
+from gvdepth_core.evaluation.benchmark import compare_latency, pareto_front
 from gvdepth_core.model import build_model
 
 
@@ -41,10 +41,10 @@ def test_compare_latency_times_a_calibrated_model_in_int8(tmp_path, tiny_checkpo
     """An INT8 row runs the quantized graph (and says so); asking for INT8 without a calibration is refused."""
     import shutil
 
-    from gvdepth_core.benchmark import run_model_benchmark
-    from gvdepth_core.checkpoint import load_checkpoint
+    from gvdepth_core.evaluation.benchmark import run_model_benchmark
+    from gvdepth_core.inference.checkpoint import load_checkpoint
     from gvdepth_core.data import open_format
-    from gvdepth_core.quantize import calibrate, read_calibration
+    from gvdepth_core.inference.quantize import calibrate, read_calibration
 
     checkpoint = shutil.copy(tiny_checkpoint, tmp_path / "tiny.pt")
     calibrate(checkpoint, list(open_format("synthetic", preset="kitti", count=2, width=256, seed=2)), rows=64)

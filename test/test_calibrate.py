@@ -7,7 +7,7 @@ from conftest import SHARED_DATA, require_shared
 from gvdepth_core.calibrate import calibrate, fit_ground_plane
 from gvdepth_core.data.ddad import DDADScene
 from gvdepth_core.data.kitti import KittiObject
-from gvdepth_core.geometry import transform_points
+from gvdepth_core.geometry.formulas import transform_points
 
 
 def synthetic_scan(height_m, pitch_rad, seed=0):
@@ -97,7 +97,7 @@ def ground_video(height_m: float, pitch_rad: float, frames: int = 6, step_m: flo
                  rows: int = 200, yaw_per_frame_deg: float = 0.2):
     """A camera at ``height_m``, pitched ``pitch_rad``, driving forward ``step_m`` a frame (turning slightly) over a
     textured ground plane with a textured wall 40 m ahead: RGB frames (Samples) and world_from_camera poses."""
-    from gvdepth_core.camera import Camera
+    from gvdepth_core.geometry.camera import Camera
     from gvdepth_core.data.base import Sample
 
     camera = Camera(400.0, 400.0, width / 2 - 0.5, rows * 0.4, width, rows, height_m, pitch_rad)

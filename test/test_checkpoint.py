@@ -1,8 +1,8 @@
 import pytest
 import torch
 
-from gvdepth_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from gvdepth_core.geometry import Camera
+from gvdepth_core.inference.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from gvdepth_core.geometry.formulas import Camera
 from gvdepth_core.model import build_model
 from gvdepth_core.model.network import WIDTHS
 
@@ -72,7 +72,7 @@ def test_the_bundled_model_loads_offline_and_runs(monkeypatch):
     """Only that it is there, fp16, the documented architecture and runnable: never its accuracy."""
     import socket
 
-    from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT, bundled_checkpoint
+    from gvdepth_core.inference.checkpoint import BUNDLED_CHECKPOINT, bundled_checkpoint
 
     if bundled_checkpoint() is None:
         pytest.skip("no bundled model in this checkout")
@@ -90,8 +90,8 @@ def test_the_bundled_model_loads_offline_and_runs(monkeypatch):
 
 
 def test_a_checkpoint_records_its_resolution_band_and_older_files_get_the_stated_fallback(tmp_path, tiny_model):
-    from gvdepth_core.checkpoint import LEGACY_BAND, read_checkpoint
-    from gvdepth_core.resolution import ResolutionBand
+    from gvdepth_core.inference.checkpoint import LEGACY_BAND, read_checkpoint
+    from gvdepth_core.inference.resolution import ResolutionBand
 
     band = ResolutionBand((96, 384), 192)
     loaded = load_checkpoint(save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=band))
@@ -116,7 +116,7 @@ def test_a_checkpoint_records_its_resolution_band_and_older_files_get_the_stated
 def test_a_checkpoint_from_before_relative_vertical_rows_keeps_its_absolute_parameterisation(tmp_path):
     """Files written before ``vertical_row`` existed were trained with the absolute C_Y sigmoid: loading one
     must give that model (same outputs), not reinterpret its head as relative offsets."""
-    from gvdepth_core.checkpoint import read_checkpoint
+    from gvdepth_core.inference.checkpoint import read_checkpoint
 
     torch.manual_seed(0)
     absolute = build_model(backbone="tiny", encoder_weights=None, vertical_row="absolute").eval()

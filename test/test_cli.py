@@ -75,7 +75,7 @@ def test_evaluate_says_why_a_frame_range_does_not_fit(tiny_checkpoint, capsys):
 def test_train_init_fine_tunes_from_a_checkpoint(tmp_path, tiny_checkpoint, capsys):
     from conftest import smoke_config
 
-    from gvdepth_core.checkpoint import read_checkpoint
+    from gvdepth_core.inference.checkpoint import read_checkpoint
 
     config = smoke_config(tmp_path, '[{format: synthetic, preset: kitti, count: 2, width: 64}]')
     assert main(["train", "--config", str(config), "--init", str(tiny_checkpoint), "--steps", "1",
@@ -91,7 +91,7 @@ def test_train_bag_shortcut_fine_tunes_on_a_bags_earlier_frames(tmp_path, tiny_c
     beside the recipe's synthetic frames at the recipe's share, initialised from a checkpoint."""
     from conftest import REPO, smoke_config
 
-    from gvdepth_core.checkpoint import read_checkpoint
+    from gvdepth_core.inference.checkpoint import read_checkpoint
     from gvdepth_core.training import TrainConfig, finetune_config
     from gvdepth_ros.cli import bag_spec
     from gvdepth_ros.settings import tool_settings

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from gvdepth_core.geometry import Camera
-from gvdepth_core.predictor import InputError
+from gvdepth_core.geometry.formulas import Camera
+from gvdepth_core.inference.predictor import InputError
 from gvdepth_ros.conversions import (array_to_image_fields, camera_for_image, camera_from_camera_info,
                                      image_to_array, pitch_from_quaternion, pointcloud2_fields, pointcloud2_to_array)
 
@@ -205,7 +205,7 @@ def distorted_info(model="plumb_bob", d=(-0.3, 0.1, 0.0, 0.0, 0.0), width=320, h
 
 
 def test_a_distorted_camera_info_rectifies_to_p_and_a_pinhole_one_passes_through():
-    from gvdepth_core.rectify import Lens, distort_image
+    from gvdepth_core.inference.rectify import Lens, distort_image
     from gvdepth_ros.conversions import frame_input
 
     info = distorted_info()
@@ -253,7 +253,7 @@ def test_an_unknown_distortion_model_is_refused_never_a_silent_pinhole():
 def test_the_stereo_baseline_comes_from_the_two_camera_infos_projections():
     from types import SimpleNamespace
 
-    from gvdepth_core.camera import Camera
+    from gvdepth_core.geometry.camera import Camera
     from gvdepth_ros.conversions import NotAStereoPair, camera_info_fields, stereo_baseline_m
 
     camera = Camera(721.5, 721.5, 609.6, 172.9, 1242, 375, 1.65, 0.0)

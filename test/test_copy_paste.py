@@ -6,7 +6,7 @@ import torch
 
 from gvdepth_core.training.copy_paste import CopyPasteConfig, Placement, cut_objects, paste, paste_random, pasted_points, place
 from gvdepth_core.data.base import ObjectBox, Sample
-from gvdepth_core.geometry import Camera, ground_depth
+from gvdepth_core.geometry.formulas import Camera, ground_depth
 
 
 def _ground(camera: Camera) -> np.ndarray:

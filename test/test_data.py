@@ -4,7 +4,7 @@ import pytest
 from conftest import SHARED_DATA, require_shared
 from gvdepth_core.data.ddad import DDADScene
 from gvdepth_core.data.kitti import KittiObject
-from gvdepth_core.geometry import project_points
+from gvdepth_core.geometry.formulas import project_points
 
 DDAD_SCENE = SHARED_DATA / "ddad_format" / "test_scene" / "scene_01"
 

@@ -7,7 +7,7 @@ import pytest
 from gvdepth_core.data.base import VideoFrames
 from gvdepth_core.data.egomotion import (EARTH_RADIUS_M, EgoMotionError, PoseTrack, oxts_camera_track, oxts_imu_poses,
                                          read_kitti_transform, read_oxts, relative_motion)
-from gvdepth_core.geometry import rigid_transform
+from gvdepth_core.geometry.formulas import rigid_transform
 
 
 def _record(lat, lon, alt=100.0, roll=0.0, pitch=0.0, yaw=0.0):

@@ -5,8 +5,8 @@ import pytest
 
 from conftest import smoke_config
 from gvdepth_core.data.synthetic import SyntheticWorld
-from gvdepth_core.evaluate import evaluate, write_evaluation
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.evaluation.evaluate import evaluate, write_evaluation
+from gvdepth_core.inference.predictor import Predictor
 from gvdepth_ros.cli import main
 
 KEYS = {"abs_rel", "sq_rel", "rmse", "rmse_log", "silog", "a1", "a2", "a3"}

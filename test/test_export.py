@@ -2,8 +2,8 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-from gvdepth_core.export import export_onnx
-from gvdepth_core.geometry import Camera
+from gvdepth_core.inference.export import export_onnx
+from gvdepth_core.geometry.formulas import Camera
 from gvdepth_core.model import OUTPUT_NAMES, build_model
 
 
@@ -41,9 +41,9 @@ def test_the_exported_graph_is_cached_by_content_and_a_corrupt_cache_is_rebuilt(
                                                                                caplog):
     import numpy as np
 
-    from gvdepth_core import export
-    from gvdepth_core.geometry import Camera
-    from gvdepth_core.predictor import Predictor
+    from gvdepth_core.inference import export
+    from gvdepth_core.geometry.formulas import Camera
+    from gvdepth_core.inference.predictor import Predictor
 
     monkeypatch.setenv("GVDEPTH_CACHE_DIR", str(tmp_path / "cache"))
     image = np.random.default_rng(0).integers(0, 256, (48, 160, 3), dtype=np.uint8)
@@ -72,7 +72,7 @@ def test_the_exported_graph_is_cached_by_content_and_a_corrupt_cache_is_rebuilt(
 
 
 def test_a_cache_that_cannot_be_written_is_skipped_with_a_log_line(tmp_path, tiny_model, caplog):
-    from gvdepth_core.export import cached_graph
+    from gvdepth_core.inference.export import cached_graph
     from gvdepth_core.model import OnnxWrapper, OUTPUT_NAMES
 
     blocked = tmp_path / "file"

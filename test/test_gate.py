@@ -1,6 +1,6 @@
 import pytest
 
-from gvdepth_core.gate import MODEL_GATE, applied_gate
+from gvdepth_core.inference.gate import MODEL_GATE, applied_gate
 
 
 def test_minus_one_is_the_models_gate_zero_is_off_and_a_positive_value_is_itself():

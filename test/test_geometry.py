@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from gvdepth_core import geometry as g
-from gvdepth_core.geometry import Camera, CameraError
+from gvdepth_core.geometry import formulas as g
+from gvdepth_core.geometry.formulas import Camera, CameraError
 
 DT = torch.float64
 
@@ -295,8 +295,7 @@ def test_the_cameras_numpy_ground_depth_and_ray_angle_equal_the_torch_formulas(p
     the layout prior); they are geometry's formulas."""
     import math
 
-    from gvdepth_core import geometry
-
+    from gvdepth_core.geometry import formulas as geometry
     camera = Camera(700.0, 710.0, 600.0, 180.0, 1242, 375, 1.6, math.radians(pitch_deg))
     rows = np.arange(375, dtype=np.float64)
     cam = camera.tensor(torch.float64)[None]

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from gvdepth_core.data.base import Sample
-from gvdepth_core.geometry import Camera
-from gvdepth_core.layout_prior import LayoutPrior, angle_below_horizon
+from gvdepth_core.geometry.formulas import Camera
+from gvdepth_core.inference.layout_prior import LayoutPrior, angle_below_horizon
 
 
 def _ground_sample(camera: Camera, wall_m: float | None = None) -> Sample:
@@ -48,7 +48,7 @@ def test_a_prior_fitted_on_flat_ground_gives_the_ground_depth_on_another_camera(
 
 
 def test_the_prior_round_trips_through_a_checkpoint_and_refuses_other_bins(tmp_path):
-    from gvdepth_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+    from gvdepth_core.inference.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
     from gvdepth_core.model import build_model
 
     prior = LayoutPrior.fit([_ground_sample(Camera(700.0, 700.0, 600.0, 180.0, 1200, 370, 1.65, 0.0), wall_m=20.0)])

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from gvdepth_core.data.kitti import KittiObject
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.inference.predictor import Predictor
 from gvdepth_ros.bags import mcap_file
 from gvdepth_ros.bags.convert import write_samples
 from gvdepth_ros.bags.io import BagReader

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from gvdepth_core.metrics import compute_metrics, garg_crop_mask
+from gvdepth_core.evaluation.metrics import compute_metrics, garg_crop_mask
 
 
 def test_metrics_match_hand_computed_values():
@@ -50,7 +50,7 @@ def test_sparsification_has_the_known_answer_on_a_constructed_case():
     """Errors 0..1 spread evenly (A.Rel against GT 1): removing a fraction f of the worst leaves mean (1 - f)/2,
     so the oracle's area over [0, 0.99] is 0.2525 and random removal stays at 0.5. An uncertainty that orders
     pixels as the error does has AUSE 0 and AURG 0.2475; the reversed one AURG -0.2475; a constant error 0."""
-    from gvdepth_core.metrics import sparsification
+    from gvdepth_core.evaluation.metrics import sparsification
 
     gt = np.ones(10_000)
     pred = 1.0 + np.linspace(0.0, 1.0, 10_000)
@@ -73,7 +73,7 @@ def test_sparsification_has_the_known_answer_on_a_constructed_case():
 
 
 def test_gate_table_reports_the_share_kept_and_the_error_each_side():
-    from gvdepth_core.metrics import gate_table
+    from gvdepth_core.evaluation.metrics import gate_table
 
     gt = np.ones(4)
     pred = np.array([1.1, 1.2, 2.0, 3.0])
@@ -84,7 +84,7 @@ def test_gate_table_reports_the_share_kept_and_the_error_each_side():
 
 
 def test_binned_sparsification_matches_the_exact_curves():
-    from gvdepth_core.metrics import PixelHistogram, binned_sparsification, sparsification
+    from gvdepth_core.evaluation.metrics import PixelHistogram, binned_sparsification, sparsification
 
     rng = np.random.default_rng(5)
     gt = rng.uniform(2, 70, 200_000)
@@ -107,7 +107,7 @@ def test_binned_sparsification_matches_the_exact_curves():
 
 
 def test_pooled_histograms_are_identical_in_any_grouping():
-    from gvdepth_core.metrics import PixelHistogram
+    from gvdepth_core.evaluation.metrics import PixelHistogram
 
     rng = np.random.default_rng(1)
     key, value = rng.lognormal(0, 2, 30_000), rng.random(30_000) * 10

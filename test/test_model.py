@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from gvdepth_core.geometry import Camera
+from gvdepth_core.geometry.formulas import Camera
 from gvdepth_core.model import OUTPUT_NAMES, REPRESENTATIONS, ModelConfig, build_model
 
 REPO = Path(__file__).resolve().parents[1]
@@ -136,7 +136,7 @@ def test_the_absolute_vertical_head_starts_at_the_depth_prior_for_any_camera():
 
 
 def _ground_and_above(cam: Camera, model) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    from gvdepth_core.geometry import ground_depth_map
+    from gvdepth_core.geometry.formulas import ground_depth_map
 
     depth = run(model, camera=cam)["depth_vertical"]
     ground = ground_depth_map(cam.tensor()[None], cam.height, cam.width)
@@ -183,7 +183,7 @@ def test_a_fraction_vertical_row_moves_the_contact_a_fraction_of_the_way_to_the_
     """``fraction`` C_Y: σ(y) → 0 is the pixel's own ground row (the analytic depth below the far row), σ(y) → 1
     the near bound, and in between h/d moves that fraction of the room left below the pixel; it starts 2% of the
     way."""
-    from gvdepth_core.geometry import inverse_ground_ratio, pixel_grid, vct, vct_bounds
+    from gvdepth_core.geometry.formulas import inverse_ground_ratio, pixel_grid, vct, vct_bounds
 
     cam = Camera(300.0, 300.0, 160.0, 45.0, 333, 101, 1.65, -0.02)
     model = build_model(backbone="tiny", encoder_weights=None, representation="vertical", vertical_row="fraction").eval()
@@ -238,7 +238,7 @@ def test_a_model_whose_vertical_cue_calls_everything_ground_publishes_the_vertic
 
 
 def test_pixels_the_vertical_cue_calls_ground_get_the_exact_ground_depth_and_still_train():
-    from gvdepth_core.geometry import ground_depth_map
+    from gvdepth_core.geometry.formulas import ground_depth_map
 
     torch.manual_seed(0)
     model = build_model(backbone="tiny", encoder_weights=None).train()
@@ -256,7 +256,7 @@ def test_pixels_the_vertical_cue_calls_ground_get_the_exact_ground_depth_and_sti
 
 
 def test_a_confident_ground_head_gives_the_analytic_ground_depth_and_a_fresh_one_changes_nothing():
-    from gvdepth_core.geometry import ground_depth_map
+    from gvdepth_core.geometry.formulas import ground_depth_map
     from gvdepth_core.model import network
 
     torch.manual_seed(0)

@@ -19,8 +19,8 @@ import pytest
 pytest.importorskip("rclpy", reason="rclpy (ros-jazzy-rclpy wheels) not installed")
 
 from gvdepth_core.data.kitti import KittiCalib  # noqa: E402
-from gvdepth_core.geometry import project_points  # noqa: E402
-from gvdepth_core.predictor import Predictor  # noqa: E402
+from gvdepth_core.geometry.formulas import project_points  # noqa: E402
+from gvdepth_core.inference.predictor import Predictor  # noqa: E402
 from gvdepth_ros.conversions import image_to_array, pointcloud2_to_array  # noqa: E402
 from harness import (NodeProcess, Peer, camera_info_message, compressed_message, image_message,  # noqa: E402
                      next_domain_id, odometry_message, ros_environment)
@@ -127,7 +127,7 @@ def test_kitti_frame_gives_every_output_with_the_input_header(ros, kitti_frame, 
     np.testing.assert_allclose(z, depth[rows, cols], rtol=1e-5)
 
     # the obstacle scan: the published depth's, in the ground frame under the camera, stamped as the image
-    from gvdepth_core.scan import ScanConfig, obstacle_scan
+    from gvdepth_core.inference.scan import ScanConfig, obstacle_scan
 
     scan = peer.received["obstacle_scan"][0]
     assert scan.header.frame_id == "camera_optical_ground"
@@ -394,7 +394,7 @@ def test_uncertainty_gates_drop_points_and_depth_above_the_relative_threshold(ro
 
 def test_a_checkpoints_recommended_gate_applies_at_the_default_settings(ros, kitti_frame, tiny_checkpoint, tmp_path):
     """points/depth_max_relative_uncertainty default to -1: the checkpoint's recommended σ/D gate (none: all)."""
-    from gvdepth_core.checkpoint import load_checkpoint, save_checkpoint
+    from gvdepth_core.inference.checkpoint import load_checkpoint, save_checkpoint
 
     image, camera = kitti_frame
     reference = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01)
@@ -413,8 +413,8 @@ def test_a_checkpoints_recommended_gate_applies_at_the_default_settings(ros, kit
 
 def test_an_inference_height_outside_the_models_band_is_reported_once(ros, kitti_frame, tmp_path, tiny_model):
     """A checkpoint records its band; a height outside it still runs, with a WARN on /diagnostics naming it."""
-    from gvdepth_core.checkpoint import save_checkpoint
-    from gvdepth_core.resolution import ResolutionBand
+    from gvdepth_core.inference.checkpoint import save_checkpoint
+    from gvdepth_core.inference.resolution import ResolutionBand
 
     image, camera = kitti_frame
     banded = save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=ResolutionBand((64, 128), 96))
@@ -466,7 +466,7 @@ def test_a_compressed_distorted_camera_gives_depth_in_the_rectified_camera_with_
     """image_transport=compressed: JPEG CompressedImage on image/compressed from a camera with plumb_bob distortion;
     depth is the predictor's on the rectified image, in P's camera, and depth/camera_info carries that camera
     (distortion-free, depth's size, depth's header). A corrupt JPEG and an unknown lens are counted, not silent."""
-    from gvdepth_core.rectify import distort_image
+    from gvdepth_core.inference.rectify import distort_image
     from gvdepth_ros.conversions import camera_info_lens, frame_input
 
     image, camera = kitti_frame

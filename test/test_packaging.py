@@ -69,11 +69,41 @@ def import_chain(start: str, forbidden: str) -> list[str] | None:
     return None
 
 
-@pytest.mark.parametrize("module", ["predictor", "checkpoint", "export", "quantize", "layout_prior", "rectify",
-                                    "camera", "transforms", "scan"])
-def test_the_inference_path_imports_nothing_from_training(module):
-    chain = import_chain(f"gvdepth_core.{module}", "gvdepth_core.training")
+INFERENCE_PATH = sorted(f"inference.{p.stem}" for p in (REPO / "gvdepth_core" / "inference").glob("*.py")
+                        if p.stem != "__init__") + ["geometry.camera", "geometry.transforms"]
+
+
+@pytest.mark.parametrize("module", INFERENCE_PATH)
+@pytest.mark.parametrize("forbidden", ["training", "evaluation"])
+def test_the_inference_path_imports_nothing_from_training_or_evaluation(module, forbidden):
+    chain = import_chain(f"gvdepth_core.{module}", f"gvdepth_core.{forbidden}")
     assert chain is None, " -> ".join(chain)
+
+
+def test_the_node_imports_nothing_from_training_or_evaluation():
+    """gvdepth_ros.node's own imports of the core, followed through the core."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse((REPO / "gvdepth_ros" / "node.py").read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("gvdepth_core"):
+            found |= {node.module} | {f"{node.module}.{alias.name}" for alias in node.names}
+    starts = sorted(m for m in found if _core_module_file(m))
+    assert "gvdepth_core.inference.predictor" in starts
+    for start in starts:
+        for forbidden in ("gvdepth_core.training", "gvdepth_core.evaluation"):
+            chain = import_chain(start, forbidden)
+            assert chain is None, " -> ".join(chain)
+
+
+def test_the_core_has_at_most_ten_top_level_modules_and_no_import_circle():
+    top = sorted(p.stem for p in (REPO / "gvdepth_core").glob("*.py"))
+    assert len(top) <= 10, top
+    modules = [".".join(p.relative_to(REPO).with_suffix("").parts).removesuffix(".__init__")
+               for p in (REPO / "gvdepth_core").rglob("*.py")]
+    for module in modules:
+        for other in core_imports(module):
+            assert module not in core_imports(other) or other == module, f"{module} <-> {other}"
 
 
 def test_the_import_chain_check_finds_a_real_chain():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from gvdepth_core.geometry import Camera
-from gvdepth_core.predictor import InputError, Predictor, image_to_rgb
+from gvdepth_core.geometry.formulas import Camera
+from gvdepth_core.inference.predictor import InputError, Predictor, image_to_rgb
 
 CAM = Camera(240.0, 240.0, 160.0, 50.0, 320, 100, 1.65, -0.01)
 
@@ -116,7 +116,7 @@ def test_non_finite_non_positive_and_too_far_outputs_become_nan(backend):
 
 
 def test_image_to_rgb8_for_every_encoding():
-    from gvdepth_core.predictor import image_to_rgb8
+    from gvdepth_core.inference.predictor import image_to_rgb8
 
     rgb = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
     assert image_to_rgb8(rgb, "rgb8") is rgb
@@ -142,8 +142,8 @@ def test_a_predictor_caps_numpys_blas_pool_at_one_thread(tiny_checkpoint):
 
 
 def test_the_default_inference_height_is_the_models_and_a_height_outside_its_band_is_said_once(tmp_path, tiny_model):
-    from gvdepth_core.checkpoint import save_checkpoint
-    from gvdepth_core.resolution import InferenceHeight, ResolutionBand
+    from gvdepth_core.inference.checkpoint import save_checkpoint
+    from gvdepth_core.inference.resolution import InferenceHeight, ResolutionBand
 
     path = save_checkpoint(tmp_path / "banded.pt", tiny_model, resolution=ResolutionBand((48, 96), 64))
     said = []
@@ -175,7 +175,7 @@ def test_the_default_inference_height_is_the_models_and_a_height_outside_its_ban
 
 
 def test_fused_sigma_lies_below_both_cues_and_gating_masks_by_relative_uncertainty(predictor):
-    from gvdepth_core.predictor import fused_sigma
+    from gvdepth_core.inference.predictor import fused_sigma
 
     np.testing.assert_allclose(fused_sigma(np.array([1.0, 2.0, np.nan]), np.array([1.0, 6.0, 3.0])), [0.5, 1.5, 3.0])
     pred = predictor.predict(frame(), CAM)
@@ -202,7 +202,7 @@ def test_a_cached_graph_runs_without_importing_torch(tmp_path, tiny_checkpoint, 
 
     if backend == "onnxruntime-int8":
         from gvdepth_core.data import open_format
-        from gvdepth_core.quantize import calibrate
+        from gvdepth_core.inference.quantize import calibrate
 
         tiny_checkpoint = shutil.copy(tiny_checkpoint, tmp_path / "tiny.pt")
         calibrate(tiny_checkpoint, list(open_format("synthetic", preset="kitti", count=2, width=320, seed=1)), rows=64)
@@ -210,16 +210,16 @@ def test_a_cached_graph_runs_without_importing_torch(tmp_path, tiny_checkpoint, 
 import json, sys
 import numpy as np
 import gvdepth_ros.node  # everything the node imports
-from gvdepth_core.camera import Camera
-from gvdepth_core.predictor import Predictor
+from gvdepth_core.geometry.camera import Camera
+from gvdepth_core.inference.predictor import Predictor
 p = Predictor({str(tiny_checkpoint)!r}, backend={backend!r}, inference_height=64)
 image = np.random.default_rng(0).integers(0, 256, (96, 320, 3), dtype=np.uint8)
 pred = p.predict(image, Camera(300.0, 300.0, 160.0, 48.0, 320, 96, 1.65, 0.0))
 depth = pred.depth
 # every per-frame output the node makes: points (gated), the scan, the preview, the scan frame's transform
-from gvdepth_core.preview import colorize_depth
-from gvdepth_core.scan import ScanConfig, ground_from_optical, obstacle_scan
-from gvdepth_core.transforms import quaternion_from_matrix
+from gvdepth_core.inference.colour import colorize_depth
+from gvdepth_core.inference.scan import ScanConfig, ground_from_optical, obstacle_scan
+from gvdepth_core.geometry.transforms import quaternion_from_matrix
 from gvdepth_ros.conversions import prediction_points
 prediction_points(pred, image, "rgb8", max_relative_uncertainty=0.2, rgb=True)
 obstacle_scan(pred.network_gated_depth(0.2), pred.network_camera, ScanConfig())
@@ -239,8 +239,8 @@ print(json.dumps({{"torch": "torch" in sys.modules, "timm": "timm" in sys.module
 
 
 def test_the_fused_sigma_is_kept_until_a_cue_sigma_is_substituted():
-    from gvdepth_core.camera import Camera
-    from gvdepth_core.predictor import Prediction
+    from gvdepth_core.geometry.camera import Camera
+    from gvdepth_core.inference.predictor import Prediction
 
     camera = Camera(100.0, 100.0, 4.0, 3.0, 8, 6, 1.65, 0.0)
     maps = {name: np.full((6, 8), value, np.float32) for name, value in

@@ -1,7 +1,7 @@
 import cv2
 import numpy as np
 
-from gvdepth_core.preview import colorize_depth, side_by_side
+from gvdepth_core.evaluation.preview import colorize_depth, side_by_side
 
 TURBO = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0]
 
@@ -32,7 +32,7 @@ def test_side_by_side_resizes_to_the_first_width():
 
 
 def test_the_colour_range_follows_the_lidar_of_the_image_and_log_colours_span_it():
-    from gvdepth_core.preview import colorize_log, depth_range
+    from gvdepth_core.evaluation.preview import colorize_log, depth_range
 
     gt = np.full((10, 100), np.nan, np.float32)
     gt[5] = np.linspace(4.0, 40.0, 100)
@@ -47,8 +47,8 @@ def test_the_colour_range_follows_the_lidar_of_the_image_and_log_colours_span_it
 
 
 def test_the_depth_panel_stacks_image_lidar_depth_error_bars_and_sigma(tmp_path):
-    from gvdepth_core.plots import preview_strip
-    from gvdepth_core.preview import depth_panel
+    from gvdepth_core.evaluation.plots import preview_strip
+    from gvdepth_core.evaluation.preview import depth_panel
 
     rgb = np.zeros((50, 200, 3), np.uint8)
     gt = np.full((50, 200), np.nan, np.float32)
@@ -67,7 +67,7 @@ def test_the_depth_panel_stacks_image_lidar_depth_error_bars_and_sigma(tmp_path)
 
 
 def test_the_error_tile_is_red_where_too_far_blue_where_too_near_and_white_where_right():
-    from gvdepth_core.preview import depth_panel
+    from gvdepth_core.evaluation.preview import depth_panel
 
     rgb = np.zeros((40, 120, 3), np.uint8)
     gt = np.full((40, 120), np.nan, np.float32)
@@ -87,7 +87,7 @@ def test_the_error_tile_is_red_where_too_far_blue_where_too_near_and_white_where
 
 
 def test_grown_points_keep_their_own_value_and_sign():
-    from gvdepth_core.preview import grow_points
+    from gvdepth_core.evaluation.preview import grow_points
 
     values = np.full((5, 7), np.nan, np.float32)
     values[2, 2], values[2, 4] = 0.5, 2.0
@@ -105,7 +105,7 @@ def test_grown_points_keep_their_own_value_and_sign():
 def test_the_depth_panel_refuses_an_error_scale_without_a_range():
     import pytest
 
-    from gvdepth_core.preview import depth_panel
+    from gvdepth_core.evaluation.preview import depth_panel
 
     with pytest.raises(ValueError, match="error_limit"):
         depth_panel(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4), np.float32), np.ones((4, 4), np.float32),

@@ -1,4 +1,4 @@
-"""INT8 calibration and the onnxruntime-int8 backend (gvdepth_core/quantize.py)."""
+"""INT8 calibration and the onnxruntime-int8 backend (gvdepth_core/inference/quantize.py)."""
 from __future__ import annotations
 
 import json
@@ -7,10 +7,10 @@ import shutil
 import numpy as np
 import pytest
 
-from gvdepth_core.checkpoint import BUNDLED_CHECKPOINT
+from gvdepth_core.inference.checkpoint import BUNDLED_CHECKPOINT
 from gvdepth_core.data import open_format
-from gvdepth_core.predictor import Predictor
-from gvdepth_core.quantize import (CALIBRATION_VERSION, CalibrationError, calibrate, calibration_path, int8_nodes,
+from gvdepth_core.inference.predictor import Predictor
+from gvdepth_core.inference.quantize import (CALIBRATION_VERSION, CalibrationError, calibrate, calibration_path, int8_nodes,
                                    quantize_graph, read_calibration, spread_frames)
 from gvdepth_core.training.data import training_frames
 
@@ -37,8 +37,8 @@ def test_calibrate_records_its_checkpoint_frames_and_a_range_for_every_quantized
     assert record["checkpoint"] == "tiny.pt"
     import onnx
 
-    from gvdepth_core.checkpoint import load_checkpoint
-    from gvdepth_core.export import export_graph
+    from gvdepth_core.inference.checkpoint import load_checkpoint
+    from gvdepth_core.inference.export import export_graph
     from gvdepth_core.model.graph import PredictionGraph
 
     graph = onnx.load_from_string(export_graph(PredictionGraph(load_checkpoint(calibrated_tiny), 80.0), ("maps",)))
@@ -54,8 +54,8 @@ def test_the_encoder_stays_in_fp32(calibrated_tiny):
     """Every encoder convolution reads a float tensor that no DequantizeLinear produced (fp32 weights too)."""
     import onnx
 
-    from gvdepth_core.checkpoint import load_checkpoint
-    from gvdepth_core.export import export_graph
+    from gvdepth_core.inference.checkpoint import load_checkpoint
+    from gvdepth_core.inference.export import export_graph
     from gvdepth_core.model.graph import PredictionGraph
 
     fp32 = export_graph(PredictionGraph(load_checkpoint(calibrated_tiny), 80.0), ("maps",))
@@ -92,8 +92,8 @@ def test_a_calibration_of_another_checkpoint_or_format_is_refused(tmp_path, cali
 
 
 def test_ranges_of_another_export_are_refused(calibrated_tiny):
-    from gvdepth_core.checkpoint import load_checkpoint
-    from gvdepth_core.export import export_graph
+    from gvdepth_core.inference.checkpoint import load_checkpoint
+    from gvdepth_core.inference.export import export_graph
     from gvdepth_core.model.graph import PredictionGraph
 
     record = read_calibration(calibrated_tiny)

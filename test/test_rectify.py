@@ -1,8 +1,8 @@
-"""Real lenses (gvdepth_core/rectify.py): a pinhole render distorted with known coefficients rectifies back."""
+"""Real lenses (gvdepth_core/inference/rectify.py): a pinhole render distorted with known coefficients rectifies back."""
 import numpy as np
 import pytest
 
-from gvdepth_core.rectify import Lens, LensError, Rectifier, RectifierCache, distort_image
+from gvdepth_core.inference.rectify import Lens, LensError, Rectifier, RectifierCache, distort_image
 
 WIDTH, HEIGHT = 320, 200
 K = [250.0, 0.0, 160.0, 0.0, 252.0, 98.0, 0.0, 0.0, 1.0]

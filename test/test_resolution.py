@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from gvdepth_core.resolution import MIN_ROWS, InferenceHeight, ResolutionBand, network_size
+from gvdepth_core.inference.resolution import MIN_ROWS, InferenceHeight, ResolutionBand, network_size
 
 
 def test_the_band_checks_its_heights_and_the_training_config_uses_it():

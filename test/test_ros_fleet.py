@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from gvdepth_core.calibrate import calibrate
-from gvdepth_core.evaluate import evaluate
+from gvdepth_core.evaluation.evaluate import evaluate
 from gvdepth_core.fleet import run_fleet
-from gvdepth_core.predictor import PredictorSpec
-from gvdepth_core.scoring import ScoreBoard
+from gvdepth_core.inference.predictor import PredictorSpec
+from gvdepth_core.evaluation.scoring import ScoreBoard
 from gvdepth_ros.bags.io import BagReader
 from gvdepth_ros.bags.replay import Replay, ReplayOptions, replay_summary
 from gvdepth_ros.bags.sample import write_sample_bag

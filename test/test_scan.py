@@ -1,12 +1,12 @@
-"""gvdepth_core.scan: the obstacle scan of a constructed depth image with a known answer."""
+"""gvdepth_core.inference.scan: the obstacle scan of a constructed depth image with a known answer."""
 import math
 
 import numpy as np
 import pytest
 import torch
 
-from gvdepth_core.geometry import Camera, ground_depth_map
-from gvdepth_core.scan import ScanConfig, bearing_limits, ground_from_optical, obstacle_scan, score_scan
+from gvdepth_core.geometry.formulas import Camera, ground_depth_map
+from gvdepth_core.inference.scan import ScanConfig, bearing_limits, ground_from_optical, obstacle_scan, score_scan
 
 
 def ground_image(camera):
@@ -71,7 +71,7 @@ def test_on_a_pitched_camera_the_ground_stays_out_of_the_scan_and_the_frame_is_l
 
 
 def test_scoring_a_scan_counts_misses_and_phantoms():
-    from gvdepth_core.scan import Scan
+    from gvdepth_core.inference.scan import Scan
 
     reference = Scan(np.array([5.0, 10.0, 15.0, np.inf, np.nan, 8.0], np.float32), -0.1, 0.1, 0.04, 0.3, 40)
     predicted = Scan(np.array([5.5, 20.0, np.inf, 3.0, 4.0, 3.0], np.float32), -0.1, 0.1, 0.04, 0.3, 40)

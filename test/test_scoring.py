@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from gvdepth_core.geometry import Camera
-from gvdepth_core.metrics import compute_metrics
-from gvdepth_core.predictor import Prediction
-from gvdepth_core.scoring import ScoreBoard, hidden_returns
+from gvdepth_core.geometry.formulas import Camera
+from gvdepth_core.evaluation.metrics import compute_metrics
+from gvdepth_core.inference.predictor import Prediction
+from gvdepth_core.evaluation.scoring import ScoreBoard, hidden_returns
 
 from conftest import HIDDEN_BEHIND_CAR, road_with_a_car
 
@@ -35,7 +35,7 @@ def test_scores_on_the_masked_pixels_equal_full_image_metrics():
 
 
 def test_boards_pooled_from_parts_equal_one_board_and_the_exact_gate_table():
-    from gvdepth_core.metrics import gate_table
+    from gvdepth_core.evaluation.metrics import gate_table
 
     rng = np.random.default_rng(9)
     shape = (30, 50)
@@ -70,7 +70,7 @@ def test_boards_pooled_from_parts_equal_one_board_and_the_exact_gate_table():
 def _street():
     """A 1.5 m high, level camera over flat ground, and a wall 10 m ahead standing on it in columns 40-79; GT
     everywhere (dense), so the region of every pixel is known from the construction."""
-    from gvdepth_core.geometry import Camera
+    from gvdepth_core.geometry.formulas import Camera
 
     camera = Camera(fx=100.0, fy=100.0, cx=60.0, cy=40.0, width=120, height=80, height_m=1.5, pitch_rad=0.0)
     v = np.arange(80, dtype=np.float64)[:, None].repeat(120, axis=1)
@@ -85,8 +85,8 @@ def _street():
 
 
 def test_regions_split_ground_and_obstacles_by_height_above_the_plane_and_score_each():
-    from gvdepth_core.layout_prior import LayoutPrior
-    from gvdepth_core.scoring import RegionSplit, pixel_heights
+    from gvdepth_core.inference.layout_prior import LayoutPrior
+    from gvdepth_core.evaluation.scoring import RegionSplit, pixel_heights
 
     camera, gt, wall = _street()
     valid = np.isfinite(gt) & (gt <= 80.0)
@@ -139,7 +139,7 @@ def test_the_oracle_takes_the_better_cue_per_pixel_so_the_fusions_loss_shows():
     """Constructed maps: on the wall the focal cue is 10% too far and the vertical cue 50% too near; on the ground the
     vertical cue is exact and the focal cue 30% too far. The fusion (their mean here) loses to the oracle, which is
     exactly the better cue in each region."""
-    from gvdepth_core.scoring import oracle_cue
+    from gvdepth_core.evaluation.scoring import oracle_cue
 
     camera, gt, wall = _street()
     valid = np.isfinite(gt) & (gt <= 80.0)
@@ -156,7 +156,7 @@ def test_the_oracle_takes_the_better_cue_per_pixel_so_the_fusions_loss_shows():
     ground = table["ground"]
     assert ground["oracle"]["abs_rel"] <= min(ground["focal"]["abs_rel"], ground["vertical"]["abs_rel"]) + 1e-9
     assert ground["oracle"]["pixels"] == ground["fused"]["pixels"]
-    from gvdepth_core.scoring import format_report
+    from gvdepth_core.evaluation.scoring import format_report
 
     report = format_report({"frames_total": 1, "frames_scored": 1, "metrics": {}, "regions": table}, "t")
     assert "oracle A.Rel" in report and "the better cue" in report
@@ -166,7 +166,7 @@ def test_the_oracle_takes_the_better_cue_per_pixel_so_the_fusions_loss_shows():
 
 
 def test_region_pools_merge_like_one_board_and_appear_in_the_report():
-    from gvdepth_core.scoring import format_report
+    from gvdepth_core.evaluation.scoring import format_report
 
     camera, gt, wall = _street()
     rng = np.random.default_rng(1)
@@ -192,7 +192,7 @@ def test_region_pools_merge_like_one_board_and_appear_in_the_report():
 
 
 def test_region_thresholds_are_validated():
-    from gvdepth_core.scoring import RegionSplit
+    from gvdepth_core.evaluation.scoring import RegionSplit
 
     with pytest.raises(ValueError, match="ground_band_m"):
         RegionSplit(ground_band_m=0.5, obstacle_height_m=0.3)

@@ -1,8 +1,8 @@
 import numpy as np
 
-from gvdepth_core.geometry import Camera
-from gvdepth_core.predictor import Prediction
-from gvdepth_core.sky import RealSkyCheck, blue_pixels, no_return_sky, sky_candidates
+from gvdepth_core.geometry.formulas import Camera
+from gvdepth_core.inference.predictor import Prediction
+from gvdepth_core.training.sky import RealSkyCheck, blue_pixels, no_return_sky, sky_candidates
 
 
 def _frame():
@@ -60,7 +60,7 @@ def test_the_check_counts_published_sky_in_the_top_of_the_image():
 
 
 def test_the_unobserved_top_is_above_the_scan_and_the_horizon_and_away_from_returns():
-    from gvdepth_core.sky import unobserved_top
+    from gvdepth_core.training.sky import unobserved_top
 
     camera, image, depth = _frame()  # scan's upper edge row 30 (the wall), horizon row 50
     top = unobserved_top(depth, camera, margin_px=4)
@@ -75,7 +75,7 @@ def test_sky_replacement_paints_and_labels_the_unobserved_top_of_real_frames_onl
     from dataclasses import replace
 
     from gvdepth_core.data.base import Sample
-    from gvdepth_core.sky import replace_sky, unobserved_top
+    from gvdepth_core.training.sky import replace_sky, unobserved_top
 
     camera, image, depth = _frame()
     real = Sample("real", image, camera, depth, lidar=np.zeros((1, 3)), lidar_to_camera=np.eye(4))

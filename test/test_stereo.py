@@ -1,11 +1,11 @@
-"""Stereo (gvdepth_core/stereo.py) and the KITTI raw right camera: the warp at the baseline, SGM depth with its
+"""Stereo (gvdepth_core/training/stereo.py) and the KITTI raw right camera: the warp at the baseline, SGM depth with its
 left-right check, image_03 as PNG and JPEG."""
 import cv2
 import numpy as np
 import pytest
 
-from gvdepth_core.camera import Camera
-from gvdepth_core.stereo import left_right_consistent, right_from_left, stereo_depth
+from gvdepth_core.geometry.camera import Camera
+from gvdepth_core.training.stereo import left_right_consistent, right_from_left, stereo_depth
 
 CAMERA = Camera(500.0, 500.0, 199.5, 99.5, 400, 200, 1.6, 0.0)
 BASELINE = 0.5
@@ -167,7 +167,7 @@ def test_stereo_signals_add_the_right_view_and_fill_sgm_labels_where_the_lidar_i
 
 
 def test_stereo_labels_stay_out_of_the_sky_and_leave_its_no_return_label_as_the_lidar_gives_it(kitti_city_drive):
-    from gvdepth_core.sky import blue_pixels
+    from gvdepth_core.training.sky import blue_pixels
     from gvdepth_core.training.data import build_dataset, label_real_sky
 
     entry = {"format": "kitti-raw", "drive": str(kitti_city_drive), "frames": [100, 100], "ego_motion": "none"}
@@ -188,7 +188,7 @@ def test_the_stereo_check_scores_each_cue_where_the_lidar_is_empty_and_above_its
     from types import SimpleNamespace
 
     from gvdepth_core.data.kitti import KittiRaw
-    from gvdepth_core.stereo import StereoCheck
+    from gvdepth_core.training.stereo import StereoCheck
 
     sample = KittiRaw(write_drive(tmp_path, ".png"), right=True, ego_motion="none")[0]
     _, _, truth, _ = constructed_pair()
@@ -210,7 +210,7 @@ def test_the_stereo_check_scores_each_cue_where_the_lidar_is_empty_and_above_its
 
 
 def test_the_surface_between_scan_lines_is_filled_on_one_plane_and_left_open_across_an_edge():
-    from gvdepth_core.stereo import filled_between
+    from gvdepth_core.training.stereo import filled_between
 
     camera = Camera(400.0, 400.0, 199.5, 20.0, 400, 200, 1.6, 0.0)
     rows = np.arange(camera.height, dtype=np.float64)[:, None]

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from gvdepth_core import geometry as g
+from gvdepth_core.geometry import formulas as g
 from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld, cast, preset_camera, sample_scene
 
 

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from gvdepth_core.geometry import rigid_transform, transform_points
+from gvdepth_core.geometry.formulas import rigid_transform, transform_points
 from gvdepth_ros.tf import StaticTfTree, TfError
 
 
@@ -73,7 +73,7 @@ LINK_FROM_OPTICAL = pose(np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]]))
 def robot_tree(height_m: float, pitch_rad: float, roll_rad: float, body_pitch: float = 0.0):
     """base_footprint -> base_link -> camera_link -> camera_optical_frame, with the camera mounted at ``height_m``
     above the ground looking ``pitch_rad`` (negative: down) and rolled ``roll_rad`` (REP-103, about forward)."""
-    from gvdepth_core.transforms import quaternion_from_matrix
+    from gvdepth_core.geometry.transforms import quaternion_from_matrix
 
     ground_from_link = pose(rotation("y", -pitch_rad) @ rotation("x", roll_rad), (1.2, 0.1, height_m))
     ground_from_base = pose(rotation("y", body_pitch) @ rotation("z", 0.3), (0.05, -0.02, 0.35))  # any body pose
@@ -87,7 +87,7 @@ def robot_tree(height_m: float, pitch_rad: float, roll_rad: float, body_pitch: f
 
 @pytest.mark.parametrize("height_m, pitch_deg, roll_deg", [(1.65, 0.0, 0.0), (1.5, -3.0, 2.0), (0.4, 5.0, -1.5)])
 def test_h_and_theta_from_a_tf_tree_equal_the_params_they_encode(height_m, pitch_deg, roll_deg):
-    from gvdepth_core.transforms import mounting_from_transform
+    from gvdepth_core.geometry.transforms import mounting_from_transform
 
     tree = robot_tree(height_m, math.radians(pitch_deg), math.radians(roll_deg))
     h, pitch, roll = mounting_from_transform(tree.lookup("base_footprint", "camera_optical_frame"))
@@ -99,8 +99,8 @@ def test_h_and_theta_from_a_tf_tree_equal_the_params_they_encode(height_m, pitch
 def test_the_tf_pitch_puts_the_ground_where_the_camera_model_does():
     """Ground points of the TF tree's ground frame, seen by the camera, have the analytic ground depth of their row
     at the TF's h and θ: the sign of the pitch is the node's."""
-    from gvdepth_core.camera import Camera
-    from gvdepth_core.transforms import mounting_from_transform
+    from gvdepth_core.geometry.camera import Camera
+    from gvdepth_core.geometry.transforms import mounting_from_transform
 
     tree = robot_tree(1.4, math.radians(-4.0), 0.0)
     optical_from_ground = tree.lookup("camera_optical_frame", "base_footprint")
@@ -114,7 +114,7 @@ def test_the_tf_pitch_puts_the_ground_where_the_camera_model_does():
 
 
 def test_the_transform_buffer_takes_the_newest_dynamic_edge_over_the_static_chain():
-    from gvdepth_core.transforms import mounting_from_transform, quaternion_from_matrix
+    from gvdepth_core.geometry.transforms import mounting_from_transform, quaternion_from_matrix
     from gvdepth_ros.tf import TransformBuffer
 
     buffer = TransformBuffer()

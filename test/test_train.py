@@ -10,9 +10,9 @@ import torch
 import yaml
 
 from gvdepth_core.training.augment import consistency_grid, random_view
-from gvdepth_core.checkpoint import load_checkpoint, read_checkpoint
+from gvdepth_core.inference.checkpoint import load_checkpoint, read_checkpoint
 from gvdepth_core.data.synthetic import SyntheticWorld
-from gvdepth_core.geometry import project_points
+from gvdepth_core.geometry.formulas import project_points
 from gvdepth_core.training.losses import consistency_loss, silog_loss, uncertainty_l1_loss
 from gvdepth_core.model import REPRESENTATIONS
 from gvdepth_core.training import TrainConfig, train
@@ -93,7 +93,7 @@ def test_a_resumed_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path):
     """Optimizer, schedule, random state and data order all continue: 2 + 2 steps give the 4-step run's weights."""
     data = [{"format": "synthetic", "preset": "kitti", "count": 4, "width": 96}]
     # an init whose architecture differs from the defaults in fields the config does not name (as v2's does)
-    from gvdepth_core.checkpoint import save_checkpoint
+    from gvdepth_core.inference.checkpoint import save_checkpoint
     from gvdepth_core.model import build_model
 
     torch.manual_seed(1)
@@ -396,7 +396,7 @@ def test_the_obstacle_term_scores_only_pixels_above_the_ground_plane():
 
 
 def test_the_ground_term_is_the_vertical_cues_offset_from_each_ground_pixels_own_row():
-    from gvdepth_core import geometry
+    from gvdepth_core.geometry import formulas as geometry
     from gvdepth_core.training.losses import ground_loss, total_loss
 
     cam = torch.tensor([[200.0, 200.0, 32.0, 16.0, 1.65, 0.0]])
@@ -524,7 +524,7 @@ def test_video_frames_train_with_the_photometric_terms_and_flips_keep_the_motion
     with pytest.raises(ValueError, match="loss_weights"):
         config(tmp_path, loss_weights={"photometric": 1.0})
     # photo_region: above_lidar keeps the photometric term to the rows above the scan's top row
-    from gvdepth_core.sky import scan_top_row
+    from gvdepth_core.training.sky import scan_top_row
     from gvdepth_core.training.data import CachedSamples, build_dataset, micro_batch
 
     samples = CachedSamples([build_dataset(spec)])
@@ -558,7 +558,7 @@ def test_validation_points_make_a_learning_curve_that_survives_a_resume_and_leav
 
 
 def test_train_only_fits_the_ground_head_on_frozen_features_and_it_learns_the_ground(tmp_path):
-    from gvdepth_core.checkpoint import save_checkpoint
+    from gvdepth_core.inference.checkpoint import save_checkpoint
     from gvdepth_core.model import build_model
 
     torch.manual_seed(0)
@@ -655,7 +655,7 @@ def test_more_rows_above_drop_the_road_seen_deeper_inside_a_car():
 
 
 def test_a_data_entry_drops_hidden_returns_under_every_other_wrapper(kitti_city_drive):
-    from gvdepth_core.scoring import hidden_returns
+    from gvdepth_core.evaluation.scoring import hidden_returns
     from gvdepth_core.training import build_dataset
 
     entry = {"format": "kitti-raw", "drive": str(kitti_city_drive), "frames": [10, 11], "ego_motion": "none"}

@@ -1,10 +1,10 @@
-"""gvdepth_core.video_metrics: TAE and the photometric error on a constructed sequence with a known answer (the
+"""gvdepth_core.evaluation.video_metrics: TAE and the photometric error on a constructed sequence with a known answer (the
 plane-and-box scene of test_warp, ray-cast from two camera poses), and on the real city drive."""
 import numpy as np
 import pytest
 
 from gvdepth_core.data.base import Sample, SourceFrame
-from gvdepth_core.video_metrics import SequenceScorer, photometric_errors, video_summary, warped_abs_rel
+from gvdepth_core.evaluation.video_metrics import SequenceScorer, photometric_errors, video_summary, warped_abs_rel
 from test_warp import CAMERA, MOTION, raycast, rays, render
 
 
@@ -60,9 +60,9 @@ def test_a_sequence_scores_the_photometric_error_and_tae_of_consecutive_frames()
 def test_evaluate_scores_a_drive_with_ego_motion_on_video(kitti_city_drive, tiny_checkpoint):
     from gvdepth_core.data.base import FrameRange
     from gvdepth_core.data.kitti import KittiRaw
-    from gvdepth_core.evaluate import evaluate
-    from gvdepth_core.predictor import Predictor
-    from gvdepth_core.scoring import format_report
+    from gvdepth_core.evaluation.evaluate import evaluate
+    from gvdepth_core.inference.predictor import Predictor
+    from gvdepth_core.evaluation.scoring import format_report
 
     summary, _ = evaluate(Predictor(tiny_checkpoint, inference_height=64), FrameRange(KittiRaw(kitti_city_drive), 30, 32))
     video = summary["video"]

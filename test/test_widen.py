@@ -81,7 +81,7 @@ def test_narrowing_a_widened_model_gives_the_narrow_model_back():
 
 def test_training_starts_a_narrower_model_from_a_wider_init(tmp_path):
     """A config with narrower widths than its init prunes the init (the student of a wider model)."""
-    from gvdepth_core.checkpoint import load_checkpoint, save_checkpoint
+    from gvdepth_core.inference.checkpoint import load_checkpoint, save_checkpoint
     from gvdepth_core.training import TrainConfig, train
 
     narrow = narrow_model()

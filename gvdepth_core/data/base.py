@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import Camera, sparse_depth, transform_points
+from ..geometry.formulas import Camera, sparse_depth, transform_points
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..geometry import Camera, rigid_transform
+from ..geometry.formulas import Camera, rigid_transform
 from .base import DepthDataset, Sample, lidar_sample
 
 #: DDAD's front camera as calibrated in the GVDepth paper: h 1.459 m, θ -0.519°.

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import quaternion_from_matrix, rigid_transform
+from ..geometry.formulas import quaternion_from_matrix, rigid_transform
 
 #: WGS84 equatorial radius (m), as the KITTI devkit's Mercator conversion uses it
 EARTH_RADIUS_M = 6378137.0

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import yaml
 
-from ..geometry import Camera
+from ..geometry.formulas import Camera
 from .base import DepthDataset, Sample
 from .kitti import KITTI_HEIGHT_M
 

@@ -8,7 +8,7 @@ import numpy as np
 
 import cv2
 
-from ..geometry import Camera
+from ..geometry.formulas import Camera
 from .base import DepthDataset, ObjectBox, Sample, lidar_sample
 
 #: KITTI's camera height (setup documentation) and a level pitch; the paper calibrates 1.659 m, -0.664°.
@@ -184,7 +184,7 @@ def tracklet_boxes(objects, velo_to_camera: np.ndarray, camera: Camera) -> list[
     """The image boxes of a frame's tracklets (:func:`read_tracklets`): the projected corners' extent clipped to the
     image, the bottom centre's depth, and the share of the projected box outside the image as its truncation.
     Objects behind the camera or wholly outside the image are left out."""
-    from ..geometry import project_points, transform_points
+    from ..geometry.formulas import project_points, transform_points
 
     boxes = []
     for kind, corners, bottom, occlusion in objects:
@@ -306,7 +306,7 @@ class KittiRaw(DepthDataset):
 
     def right_view(self, name: str, camera: Camera):
         """The right camera's image of frame ``name`` (``image_03``, PNG, else JPEG) as a view at the baseline."""
-        from ..stereo import right_from_left
+        from ..training.stereo import right_from_left
         from .base import SourceFrame
 
         for suffix in (".png", ".jpg"):

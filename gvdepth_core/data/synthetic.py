@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import Camera, transform_points
+from ..geometry.formulas import Camera, transform_points
 from .base import DepthDataset, Sample, lidar_sample
 
 
@@ -287,7 +287,7 @@ def lidar_rows_cols(camera: Camera, columns: int = 400) -> tuple[np.ndarray, np.
 
 _log = logging.getLogger("gvdepth.synthetic")
 #: the code a rendered frame depends on: a change to any of these renders every frame again
-_RENDER_SOURCES = (Path(__file__), Path(__file__).parents[1] / "camera.py")
+_RENDER_SOURCES = (Path(__file__), Path(__file__).parents[1] / "geometry" / "camera.py")
 
 
 def render_key(*identity: object) -> str:

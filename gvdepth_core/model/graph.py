@@ -1,4 +1,4 @@
-"""What a :class:`~gvdepth_core.predictor.Predictor` runs, and exports for onnxruntime."""
+"""What a :class:`~gvdepth_core.inference.predictor.Predictor` runs, and exports for onnxruntime."""
 from __future__ import annotations
 
 import math

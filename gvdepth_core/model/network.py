@@ -11,7 +11,7 @@ gedepth    D = A·D_G + (1 - A)·D_R, ground depth blended with residual depth b
 ========== =====================================================================================
 
 The network input is RGB in [0, 1], [B, 3, H, W], any H and W (padded to the encoder stride inside),
-and a camera tensor [B, 6] (see :mod:`gvdepth_core.geometry`). Σ is an L1 error scale in metres; the
+and a camera tensor [B, 6] (see :mod:`gvdepth_core.geometry.formulas`). Σ is an L1 error scale in metres; the
 heads predict it relative to the depth (Σ = D·exp(s)), so it follows the depth's scale.
 """
 from __future__ import annotations
@@ -24,9 +24,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .. import geometry
+from ..geometry import formulas as geometry
 from ..config import from_section
-from ..resolution import ResolutionBand
+from ..inference.resolution import ResolutionBand
 from .encoders import build_encoder
 
 REPRESENTATIONS = ("baseline", "focal", "vertical", "fusion", "gedepth")
@@ -228,7 +228,7 @@ class GVDepthModel(nn.Module):
         self.config = config
         #: the heights it was trained on and is best run at (set when loaded or trained; None when just built)
         self.resolution: ResolutionBand | None = None
-        #: the :class:`~gvdepth_core.layout_prior.LayoutPrior` of its real training frames (set when loaded or trained)
+        #: the :class:`~gvdepth_core.inference.layout_prior.LayoutPrior` of its real training frames (set when loaded or trained)
         self.layout_prior = None
         #: the σ/D above which its card says not to trust its fused depth (the node's gates at -1 apply it; None:
         #: no recommendation, publish all). Set when loaded, or when bundled (bench/model_card.py --gate).

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ..data.base import Sample
-from ..geometry import Camera, project_points
+from ..geometry.formulas import Camera, project_points
 
 
 @dataclass
@@ -123,7 +123,7 @@ def camera_rotation(pitch_change_rad: float, roll_rad: float = 0.0) -> np.ndarra
     """3x3: old optical-frame points to the optical frame of the same camera pitched up by ``pitch_change_rad`` (the
     sign of camera_pitch: the ground normal ``[0, -cos θ, sin θ]`` becomes that of θ + change) and then rolled by
     ``roll_rad`` about its optical axis (REP-103, positive lifts the camera's left side)."""
-    from ..transforms import axis_rotation
+    from ..geometry.transforms import axis_rotation
 
     # points turn against the camera: its pitch up is -δ about x, its roll -φ about the optical axis (z)
     return axis_rotation("z", -roll_rad) @ axis_rotation("x", -pitch_change_rad)

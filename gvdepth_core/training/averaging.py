@@ -8,8 +8,7 @@ from typing import Any
 
 import torch
 
-from ..checkpoint import (CheckpointError, checkpoint_layout_prior, checkpoint_model_config,
-                          checkpoint_recommended_gate, float_state, read_checkpoint, resolution_band, save_checkpoint)
+from ..inference.checkpoint import (CheckpointError, checkpoint_layout_prior, checkpoint_model_config, checkpoint_recommended_gate, float_state, read_checkpoint, resolution_band, save_checkpoint)
 from ..model import GVDepthModel, ModelConfig
 
 

@@ -9,10 +9,10 @@ from typing import Any
 
 import yaml
 
-from ..checkpoint import read_checkpoint
+from ..inference.checkpoint import read_checkpoint
 from ..config import from_section
 from ..model import ModelConfig
-from ..resolution import ResolutionBand
+from ..inference.resolution import ResolutionBand
 from .augment import PhotometricConfig
 from .losses import ViewSynthesisConfig
 from .copy_paste import CopyPasteConfig
@@ -82,10 +82,10 @@ class TrainConfig:
     #: geometry-aware copy-paste of labelled objects (:class:`~gvdepth_core.training.copy_paste.CopyPasteConfig` fields),
     #: cut from the training frames that have labels; None for none
     copy_paste: dict[str, Any] | None = None
-    #: label the sky of real LiDAR frames (:func:`~gvdepth_core.sky.no_return_sky`) for the sky loss
+    #: label the sky of real LiDAR frames (:func:`~gvdepth_core.training.sky.no_return_sky`) for the sky loss
     real_sky: bool = False
     #: per real LiDAR sample, the probability of painting a labelled sky over the top of the image that no return
-    #: describes (:func:`~gvdepth_core.sky.replace_sky`); 0 for never
+    #: describes (:func:`~gvdepth_core.training.sky.replace_sky`); 0 for never
     sky_replacement: float = 0.0
     #: where the ``photo`` loss applies on frames with LiDAR: ``all`` pixels, or ``above_lidar`` (the rows above the
     #: scan's top row, which no return supervises; frames without LiDAR are taught everywhere either way)
@@ -185,7 +185,7 @@ class TrainConfig:
 def bundled_recipe() -> TrainConfig:
     """The training config the bundled model was trained with (it travels in its checkpoint): what a fine-tune on
     a user's own frames starts from."""
-    from ..checkpoint import bundled_checkpoint
+    from ..inference.checkpoint import bundled_checkpoint
 
     bundled = bundled_checkpoint()
     recipe = read_checkpoint(bundled)["extra"].get("train_config") if bundled else None
@@ -205,7 +205,7 @@ def adapt_config(recipe: TrainConfig, video: dict[str, Any], steps: int = 200, o
     gentle schedule, one checkpoint at the end."""
     from dataclasses import replace
 
-    from ..checkpoint import bundled_checkpoint
+    from ..inference.checkpoint import bundled_checkpoint
 
     if "video" not in video:
         raise ValueError(f"adapt: the data entry {video} has no 'video' offsets")
@@ -232,7 +232,7 @@ def finetune_config(recipe: TrainConfig, real: dict[str, Any]) -> TrainConfig:
     teach the sky). Copy-paste goes (it needs labelled objects)."""
     from dataclasses import replace
 
-    from ..checkpoint import bundled_checkpoint
+    from ..inference.checkpoint import bundled_checkpoint
 
     share = sum(float(d.get("weight", 1.0)) for d in recipe.data if d["format"] != "synthetic")
     synthetic = [d for d in recipe.data if d["format"] == "synthetic"]

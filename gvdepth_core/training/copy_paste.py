@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from ..data.base import ObjectBox, Sample
-from ..geometry import height_map, row_for_ground_ratio
+from ..geometry.formulas import height_map, row_for_ground_ratio
 
 
 @dataclass

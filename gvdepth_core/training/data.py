@@ -12,11 +12,10 @@ import torch
 
 from ..data import open_format
 from ..data.base import DepthDataset, FrameRange, Sample, VideoFrames
-from ..quantize import DEFAULT_CALIBRATION_FRAMES
-from ..scoring import HIDDEN_WINDOW_PX, hidden_returns
-from ..sky import blue_pixels, no_return_sky, replace_sky, scan_top_row
-from .augment import (PhotometricConfig, consistency_grid, mirrored, photometric, raised_view, random_view,
-                      rotated_view, source_at_view_scale, view_of)
+from ..inference.quantize import DEFAULT_CALIBRATION_FRAMES
+from ..evaluation.scoring import HIDDEN_WINDOW_PX, hidden_returns
+from .sky import blue_pixels, no_return_sky, replace_sky, scan_top_row
+from .augment import (PhotometricConfig, consistency_grid, mirrored, photometric, raised_view, random_view, rotated_view, source_at_view_scale, view_of)
 from .config import TrainConfig
 from .copy_paste import CopyPasteConfig, ObjectCrop, cut_objects, paste_random
 
@@ -82,7 +81,7 @@ class StereoSignals(MappedSamples):
     """A dataset with a rectified right camera (``Sample.right``) as training signals: ``views`` adds the right image
     to the sample's view-synthesis sources (left-right view synthesis at the known baseline, with the photometric
     terms the video already has); ``labels`` fills the pixels the LiDAR leaves empty with SGM depth that passes the
-    left-right check at confidence 0.5 or more (:func:`~gvdepth_core.stereo.stereo_depth`): above the LiDAR's top
+    left-right check at confidence 0.5 or more (:func:`~gvdepth_core.training.stereo.stereo_depth`): above the LiDAR's top
     row, far ground, moving objects, but not sky-blue pixels nor the LiDAR's no-return sky (SGM matches haze at
     3-40 m and taught it as near: docs/results/stereo_probes.md). The LiDAR keeps its own pixels. ``surfaces`` keeps
     the same LiDAR-with-SGM depth as ``Sample.surface_depth`` without making it a label: what re-rendering the frame
@@ -100,7 +99,7 @@ class StereoSignals(MappedSamples):
     def apply(self, sample: Sample) -> Sample:
         from dataclasses import replace
 
-        from ..stereo import filled_between, sample_stereo_depth
+        from .stereo import filled_between, sample_stereo_depth
 
         right = sample.right
         if right is None:
@@ -126,7 +125,7 @@ class StereoSignals(MappedSamples):
 
 
 class HiddenReturnsDropped(MappedSamples):
-    """A LiDAR dataset without the returns the camera cannot see (:func:`~gvdepth_core.scoring.hidden_returns`):
+    """A LiDAR dataset without the returns the camera cannot see (:func:`~gvdepth_core.evaluation.scoring.hidden_returns`):
     the LiDAR sits above and behind the camera and sees the road over a car's roof where the camera sees the roof,
     so a raw projection labels the top edge of every car with the road's depth behind it (KITTI's annotated depth
     removes these points; the city's near-obstacle error is on exactly those top edges,
@@ -204,7 +203,7 @@ class CachedSamples:
 
 
 def label_real_sky(sample: Sample) -> Sample:
-    """A real LiDAR frame (no sky of its own) with the no-return sky labelled (:func:`~gvdepth_core.sky.no_return_sky`)."""
+    """A real LiDAR frame (no sky of its own) with the no-return sky labelled (:func:`~gvdepth_core.training.sky.no_return_sky`)."""
     if sample.sky is not None or sample.lidar is None:
         return sample
     from dataclasses import replace
@@ -333,9 +332,9 @@ def real_training_data(train_config: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def fit_layout_prior(train_config: dict[str, Any]):
-    """The :class:`~gvdepth_core.layout_prior.LayoutPrior` of the real frames a training config names (the frames a
+    """The :class:`~gvdepth_core.inference.layout_prior.LayoutPrior` of the real frames a training config names (the frames a
     checkpoint was trained on)."""
-    from ..layout_prior import LayoutPrior
+    from ..inference.layout_prior import LayoutPrior
 
     specs = real_training_data(train_config)
     if not specs:
@@ -351,8 +350,8 @@ def training_frames(checkpoint: str | Path, count: int = DEFAULT_CALIBRATION_FRA
     """``count`` frames spread evenly over the real datasets of the checkpoint's own training recipe (its paths read
     as training reads them, from the working directory) and a description of each; synthetic sets are skipped (the
     ranges are for real images). Raises :class:`CalibrationError` when no real training set is readable here."""
-    from ..checkpoint import read_checkpoint
-    from ..quantize import CalibrationError, spread_frames
+    from ..inference.checkpoint import read_checkpoint
+    from ..inference.quantize import CalibrationError, spread_frames
 
     recipe = (read_checkpoint(checkpoint).get("extra") or {}).get("train_config") or {}
     datasets, names, missing = [], [], []

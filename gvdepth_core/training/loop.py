@@ -18,9 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from .. import geometry
-from ..checkpoint import (checkpoint_layout_prior, checkpoint_model_config, checkpoint_recommended_gate, float_state,
-                          read_checkpoint, save_checkpoint)
+from ..geometry import formulas as geometry
+from ..inference.checkpoint import (checkpoint_layout_prior, checkpoint_model_config, checkpoint_recommended_gate, float_state, read_checkpoint, save_checkpoint)
 from ..model import GVDepthModel, ModelConfig
 from ..model.widen import is_wider, narrowed, needs_widening, widened
 from .config import TrainConfig
@@ -261,9 +260,9 @@ def check_resumable(cfg: TrainConfig, data: dict[str, Any], path: str | Path) ->
 def validate(model: GVDepthModel, validation: list, cfg: TrainConfig, step: int) -> dict[str, Any]:
     """A point of the learning curve: fused A.Rel, overall and per region, on each validation set at the run's
     inference height (the model in eval mode, then back in training mode; no random state is touched)."""
-    from ..evaluate import evaluate
-    from ..predictor import Predictor
-    from ..scoring import REGIONS
+    from ..evaluation.evaluate import evaluate
+    from ..inference.predictor import Predictor
+    from ..evaluation.scoring import REGIONS
 
     threads = torch.get_num_threads()
     model.eval()
@@ -287,7 +286,7 @@ def validate(model: GVDepthModel, validation: list, cfg: TrainConfig, step: int)
 def _layout_prior(samples: CachedSamples):
     """The layout prior of the run's recorded frames (the baseline its checkpoints are scored against), from the
     samples already loaded for training; None for a run on synthetic frames alone."""
-    from ..layout_prior import LayoutPrior
+    from ..inference.layout_prior import LayoutPrior
 
     real = [i for i, (dataset, _) in enumerate(samples.index) if dataset.format_name != "synthetic"]
     try:

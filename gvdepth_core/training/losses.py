@@ -31,7 +31,7 @@ class ViewSynthesisConfig:
     """The robust parts of the photometric loss, each a switch so that what it buys can be measured (Monodepth2's
     ablations): ``automask`` (drop pixels a source explains better unwarped), ``minimum`` (the per-pixel minimum over
     the sources; False: their mean over the sources that see the pixel) and ``ssim_weight`` (the SSIM share of the
-    error; 0 for L1 alone). The metric of :mod:`gvdepth_core.video_metrics` keeps the defaults whatever a run trains
+    error; 0 for L1 alone). The metric of :mod:`gvdepth_core.evaluation.video_metrics` keeps the defaults whatever a run trains
     with."""
 
     automask: bool = True
@@ -227,7 +227,7 @@ def total_loss(out_1: dict[str, Tensor], out_2: dict[str, Tensor] | None, gt: Te
                obstacles: Tensor | None = None, ground: Tensor | None = None,
                ground_depth: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
     """The weighted sum and its parts (as floats for logging). ``obstacles``: the GT pixels standing above the
-    ground plane (:func:`~gvdepth_core.geometry.height_map`), for the ``obstacle`` weight; ``ground``: the GT pixels
+    ground plane (:func:`~gvdepth_core.geometry.formulas.height_map`), for the ``obstacle`` weight; ``ground``: the GT pixels
     on it and ``ground_depth`` the analytic ground depth map, for the ``ground`` and ``ground_fused`` weights; with
     a ground head (``ground_logit`` in ``out_1``) ``ground`` and ``obstacles`` (and ``sky``) label it, for the
     ``ground_head`` weight."""

@@ -3,7 +3,7 @@ predicted depth, moved by the target-to-source camera motion and projected into 
 that frame to sample its colour. With the motion in metres (odometry, OXTS, /tf) the photometric error is
 minimised at the metric depth itself: no median scaling anywhere.
 
-Pixel centres sit at integer coordinates (as everywhere in :mod:`gvdepth_core.geometry`); grids are for
+Pixel centres sit at integer coordinates (as everywhere in :mod:`gvdepth_core.geometry.formulas`); grids are for
 ``grid_sample(..., align_corners=False)``, where pixel u of a W-wide image is at ``(u + 0.5) / W * 2 - 1``.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ..geometry import _unpack, backproject
+from ..geometry.formulas import _unpack, backproject
 
 #: points closer than this to the source camera's plane (m) project nowhere
 MIN_SOURCE_DEPTH_M = 1e-3

@@ -101,7 +101,7 @@ ROBOT_FRAMES = ("base_footprint", "base_link", "camera_link", "camera_optical_fr
 def robot_mounting(height_m: float, pitch_rad: float, roll_rad: float = 0.0, forward_m: float = 1.2) -> np.ndarray:
     """``T_footprint_optical``: a camera ``forward_m`` ahead of base_footprint (on the ground, z up), ``height_m`` above
     it, looking ``pitch_rad`` down (negative) and rolled ``roll_rad`` (REP-103, about forward), optical frame."""
-    from gvdepth_core.transforms import axis_rotation
+    from gvdepth_core.geometry.transforms import axis_rotation
 
     out = np.eye(4)
     # about y (left) positive is nose down; then the roll about forward; then the link (x fwd) <- optical (z fwd)
@@ -115,12 +115,12 @@ def write_robot_bag(samples: Iterable[Sample], out: str | Path, *, lens_of=None,
                     progress: Callable[[int], None] | None = None) -> int:
     """A bag as a robot records it: images as image_transport's compressed plugin writes them
     (``/camera/image_raw/compressed``; ``image_format`` raw for sensor_msgs/Image), the raw camera's own CameraInfo
-    (``lens_of(camera)``: its :class:`~gvdepth_core.rectify.Lens`, the images distorted with it; None: pinhole), the
+    (``lens_of(camera)``: its :class:`~gvdepth_core.inference.rectify.Lens`, the images distorted with it; None: pinhole), the
     LiDAR in ``lidar_link`` and /tf_static from the robot's description: base_footprint -> base_link ->
     camera_link -> camera_optical_frame, base_link -> lidar_link. ``mounting`` (T_footprint_optical, e.g.
     :func:`robot_mounting`) defaults to each first sample's camera height and pitch. Made for benchmarks and tests:
     real frames recorded the way robots record them."""
-    from gvdepth_core.rectify import distort_image
+    from gvdepth_core.inference.rectify import distort_image
 
     footprint, base, link, optical, lidar = ROBOT_FRAMES
     count = 0

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
-from gvdepth_core.geometry import rigid_transform
+from gvdepth_core.geometry.formulas import rigid_transform
 
 from ..sync import stamp_to_ns
 from .io import BagReader
@@ -122,6 +122,6 @@ class GroundMounting:
 
     def at(self, camera_frame: str, stamp_ns: int) -> tuple[float, float, float]:
         """(height m, pitch rad, roll rad) of ``camera_frame`` at ``stamp_ns``."""
-        from gvdepth_core.transforms import mounting_from_transform
+        from gvdepth_core.geometry.transforms import mounting_from_transform
 
         return mounting_from_transform(self.transform(camera_frame, stamp_ns))

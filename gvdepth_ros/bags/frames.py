@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from gvdepth_core.data.base import DepthDataset, Sample, lidar_sample
-from gvdepth_core.predictor import InputError, image_to_rgb8
+from gvdepth_core.inference.predictor import InputError, image_to_rgb8
 
-from gvdepth_core.rectify import RectifierCache
+from gvdepth_core.inference.rectify import RectifierCache
 
 from ..conversions import frame_input, pointcloud2_to_array, stereo_baseline_m
 from ..odometry import PitchHistory, odometry_pitch
@@ -344,7 +344,7 @@ class BagSamples(DepthDataset):
         from dataclasses import replace
 
         from gvdepth_core.data.base import SourceFrame
-        from gvdepth_core.stereo import right_from_left
+        from gvdepth_core.training.stereo import right_from_left
 
         wanted = set(self.names)
         for pair, right_pair in self._pairs():

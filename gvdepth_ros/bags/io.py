@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from gvdepth_core.geometry import Camera, quaternion_from_matrix
+from gvdepth_core.geometry.formulas import Camera, quaternion_from_matrix
 
 from ..conversions import array_to_image_fields, camera_info_fields, pointcloud2_fields
 from . import mcap_file
@@ -225,7 +225,7 @@ class BagWriter:
 
     def camera_info(self, topic: str, camera: Camera, stamp_ns: int, frame_id: str, lens=None,
                     baseline_m: float = 0.0) -> None:
-        """CameraInfo of a pinhole camera, or with ``lens`` (a :class:`~gvdepth_core.rectify.Lens`) that of a raw
+        """CameraInfo of a pinhole camera, or with ``lens`` (a :class:`~gvdepth_core.inference.rectify.Lens`) that of a raw
         camera with a real lens whose rectified camera (P) is ``camera``; ``baseline_m``: the right camera of a
         rectified stereo pair."""
         RoI = self._type("sensor_msgs/msg/RegionOfInterest")
@@ -249,7 +249,7 @@ class BagWriter:
                    self._type("sensor_msgs/msg/PointCloud2")(header=self.header(stamp_ns, frame_id), **fields), stamp_ns)
 
     def laser_scan(self, topic: str, scan, stamp_ns: int, frame_id: str) -> None:
-        """A sensor_msgs/LaserScan of a :class:`gvdepth_core.scan.Scan`."""
+        """A sensor_msgs/LaserScan of a :class:`gvdepth_core.inference.scan.Scan`."""
         from ..conversions import laser_scan_fields
 
         self.write(topic, "sensor_msgs/msg/LaserScan",

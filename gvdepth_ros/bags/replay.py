@@ -19,17 +19,17 @@ from typing import Any
 
 import numpy as np
 
-from gvdepth_core.geometry import sparse_depth, transform_points
-from gvdepth_core.scan import ScanConfig, ground_from_optical, obstacle_scan, score_scan
-from gvdepth_core.video_metrics import SequenceScorer, video_summary
-from gvdepth_core.metrics import METRIC_NAMES, garg_crop_mask
-from gvdepth_core.scoring import CUES, ScoreBoard, format_report, skipped_reasons
-from gvdepth_core.gate import MODEL_GATE, applied_gate
-from gvdepth_core.predictor import InputError, Prediction, Predictor, image_to_rgb8, responsive_gil
+from gvdepth_core.geometry.formulas import sparse_depth, transform_points
+from gvdepth_core.inference.scan import ScanConfig, ground_from_optical, obstacle_scan, score_scan
+from gvdepth_core.evaluation.video_metrics import SequenceScorer, video_summary
+from gvdepth_core.evaluation.metrics import METRIC_NAMES, garg_crop_mask
+from gvdepth_core.evaluation.scoring import CUES, ScoreBoard, format_report, skipped_reasons
+from gvdepth_core.inference.gate import MODEL_GATE, applied_gate
+from gvdepth_core.inference.predictor import InputError, Prediction, Predictor, image_to_rgb8, responsive_gil
 
 from ..odometry import PitchHistory
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
-from gvdepth_core.rectify import RectifierCache
+from gvdepth_core.inference.rectify import RectifierCache
 
 from ..conversions import (DEPTH_CAMERA_INFO_TOPIC, DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, depth_topic_map,
                            frame_input, prediction_points, scan_frame_name)
@@ -101,7 +101,7 @@ class FrameResult:
     pose_source: str = "parameter"
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
     bag: str = ""  # the source it came from: frames of two bags with the same stamps stay apart
-    #: on a bag with ego-motion: the photometric error and TAE (gvdepth_core.video_metrics), else empty
+    #: on a bag with ego-motion: the photometric error and TAE (gvdepth_core.evaluation.video_metrics), else empty
     video: dict[str, float | None] = field(default_factory=dict)
 
     def row(self) -> dict[str, Any]:

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from .camera import Camera
-from .scoring import CUES
+from ..geometry.camera import Camera
+from ..evaluation.scoring import CUES
 
 #: where SGM depth is kept as a label (m): nearer, the disparity range runs out; farther, a pixel of disparity is
 #: more than 10% of the depth (KITTI: f b = 389 px m; at 40 m, 9.7 px of disparity)

@@ -18,12 +18,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .fleet import file_digest
+from ..fleet import file_digest
 
 if TYPE_CHECKING:
     import onnx
 
-    from .data.base import Sample
+    from ..data.base import Sample
 
 CALIBRATION_SUFFIX = ".int8.json"
 #: the calibration file's format; a file of another version is refused (measure it again)
@@ -148,6 +148,15 @@ def read_calibration(checkpoint: str | Path, path: str | Path | None = None) -> 
         raise CalibrationError(f"{path} was measured on another checkpoint ({record.get('checkpoint')}, a different "
                                f"file from {checkpoint}): make it again with `gvdepth quantize {checkpoint}`")
     return record
+
+
+def quantized_predictor_graph(model, max_depth_m: float = 80.0, calibration: dict[str, Any] | None = None) -> bytes:
+    """The graph a Predictor runs (:func:`~gvdepth_core.inference.export.export_predictor_graph`), quantized to INT8
+    from ``calibration`` (a record of :func:`read_calibration`) when one is given."""
+    from .export import export_predictor_graph
+
+    graph = export_predictor_graph(model, max_depth_m)
+    return graph if calibration is None else quantize_graph(graph, calibration)
 
 
 def quantize_graph(fp32_graph: bytes, calibration: dict[str, Any]) -> bytes:

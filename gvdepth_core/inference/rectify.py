@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import Camera, CameraError
+from ..geometry.camera import Camera, CameraError
 
 #: ROS distortion models this module rectifies (sensor_msgs/distortion_models.hpp) and their coefficient counts
 #: (plumb_bob: k1 k2 p1 p2 k3; rational_polynomial: + k4 k5 k6; equidistant, OpenCV's fisheye: k1 k2 k3 k4)

@@ -18,11 +18,11 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from .camera import Camera
+from ..geometry.camera import Camera
 from .resolution import InferenceHeight, ResolutionBand, network_size
 
 if TYPE_CHECKING:  # torch loads only where a model runs in it or a graph is exported: a cached graph needs neither
-    from .model import GVDepthModel
+    from ..model import GVDepthModel
 
 #: Image encodings :meth:`Predictor.predict` accepts (sensor_msgs/Image names). 16-bit mono is scaled
 #: by 1/65535; cameras that put 12 bits in a 16-bit container should be rescaled by the caller.
@@ -162,7 +162,7 @@ class Prediction:
 
     def gated_depth(self, max_relative_uncertainty: float) -> np.ndarray:
         """The fused depth with NaN where σ/D exceeds ``max_relative_uncertainty`` (0 or less: ungated; resolve
-        a setting of -1 with :func:`gvdepth_core.gate.applied_gate` first)."""
+        a setting of -1 with :func:`gvdepth_core.inference.gate.applied_gate` first)."""
         if max_relative_uncertainty <= 0:
             return self.depth
         with np.errstate(invalid="ignore"):
@@ -231,7 +231,7 @@ class Predictor:
     ``model``: a :class:`GVDepthModel` or a checkpoint path. ``backend``: ``torch``, ``onnxruntime`` (the model is
     exported once, with the camera as a graph input, and cached) or ``onnxruntime-int8`` (that graph quantized from
     the checkpoint's INT8 calibration, which must lie beside it: a checkpoint path only, CPU only). ``inference_height``
-    (:class:`~gvdepth_core.resolution.InferenceHeight`: -1, the default, the height the checkpoint's resolution
+    (:class:`~gvdepth_core.inference.resolution.InferenceHeight`: -1, the default, the height the checkpoint's resolution
     band recommends; 0 native size; else rows): resize the image to it (width keeps the aspect ratio), with the
     intrinsics mapped exactly, and resample the outputs back.
     A height outside the band the model was trained on works, but is said once: a log warning and
@@ -272,7 +272,7 @@ class Predictor:
         self.calibration: dict | None = None
         self._variant: tuple = ()
         if backend == "onnxruntime-int8":
-            from .fleet import file_digest
+            from ..fleet import file_digest
             from .quantize import calibration_path, read_calibration
 
             self.calibration = read_calibration(model)
@@ -300,7 +300,7 @@ class Predictor:
         import torch
 
         from .checkpoint import load_checkpoint
-        from .model.graph import PredictionGraph
+        from ..model.graph import PredictionGraph
 
         path = model if isinstance(model, (str, Path)) else None
         self.model = load_checkpoint(model) if path is not None else model.eval()
@@ -315,10 +315,11 @@ class Predictor:
         self._graph = PredictionGraph(self.model, self.max_depth_m).to(self.device).eval()
         if self.backend not in ONNX_BACKENDS:
             return
-        from .export import cached_graph, export_predictor_graph, keep_checkpoint_graph
+        from .export import cached_graph, keep_checkpoint_graph
+        from .quantize import quantized_predictor_graph
 
         if path is not None and self.device == "cpu":  # kept by the file's bytes, with the facts a later start needs
-            graph = export_predictor_graph(self.model.cpu(), self.max_depth_m, self.calibration)
+            graph = quantized_predictor_graph(self.model.cpu(), self.max_depth_m, self.calibration)
             keep_checkpoint_graph(path, self.max_depth_m, graph, self.model, variant=self._variant)
         else:  # a model in memory: kept by its weights
             graph = cached_graph(self._graph.cpu(), ("maps",), lambda data: data)
@@ -406,7 +407,7 @@ class PredictorSpec:
     backbone: str = "tf_efficientnet_lite0"
     backend: str = "onnxruntime"
     threads: int | None = 1
-    inference_height: int = InferenceHeight.MODEL  # an :class:`~gvdepth_core.resolution.InferenceHeight` value
+    inference_height: int = InferenceHeight.MODEL  # an :class:`~gvdepth_core.inference.resolution.InferenceHeight` value
     max_depth_m: float = 80.0
 
     def resolved_checkpoint(self) -> str | None:
@@ -423,13 +424,13 @@ class PredictorSpec:
         checkpoint = self.resolved_checkpoint()
         if checkpoint:
             return load_checkpoint(checkpoint)
-        from .model import build_model
+        from ..model import build_model
 
         if warn:
             warn(f"no checkpoint given and none bundled: using an untrained {self.backbone} model "
                  f"(ImageNet encoder where available)")
         torch.manual_seed(0)
-        from .model.encoders import LITE_IMAGENET
+        from ..model.encoders import LITE_IMAGENET
 
         return build_model(backbone=self.backbone,
                            encoder_weights="imagenet" if self.backbone in LITE_IMAGENET else None)
@@ -444,7 +445,7 @@ class PredictorSpec:
 
     def identity(self) -> dict:
         """What changes the predictions (the checkpoint's bytes and the settings; not the thread count)."""
-        from .fleet import file_digest
+        from ..fleet import file_digest
 
         checkpoint = self.resolved_checkpoint()
         return {"model": file_digest([Path(checkpoint)]) if checkpoint else f"untrained {self.backbone} seed 0",

@@ -15,10 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import (FIXED_POINT_SCALE, METRIC_NAMES, PixelHistogram, binned_sparsification,
-                      compute_metrics, fixed_point_sums)
-from .predictor import Prediction
-from .scan import ScanTally
+from .metrics import (FIXED_POINT_SCALE, METRIC_NAMES, PixelHistogram, binned_sparsification, compute_metrics, fixed_point_sums)
+from ..inference.predictor import Prediction
+from ..inference.scan import ScanTally
 
 CUES = {"fused": "depth", "focal": "depth_focal", "vertical": "depth_vertical"}
 DEPTH_BINS_M = (0.0, 10.0, 20.0, 40.0, 80.0)
@@ -169,7 +168,7 @@ def pixel_heights(index: np.ndarray, gt: np.ndarray, camera) -> np.ndarray:
     ``camera``'s size (``gt``: their depths)."""
     import torch
 
-    from .geometry import backproject_pixels, height_above_ground
+    from ..geometry.formulas import backproject_pixels, height_above_ground
 
     v, u = (torch.from_numpy(a.astype(np.float64)).reshape(1, 1, 1, -1) for a in np.divmod(index, camera.width))
     cam = camera.tensor(torch.float64)[None]
@@ -268,7 +267,7 @@ class ScoreBoard:
               camera=None, prior=None) -> dict[str, dict]:
         """Metrics per cue over ``mask`` (the same pixels for every cue); cues the model lacks are left out.
         With the frame's ``camera`` (h and θ) the pixels are also pooled by region (:class:`RegionSplit`), with
-        the analytic ground depth and the :class:`~gvdepth_core.layout_prior.LayoutPrior` ``prior`` beside the
+        the analytic ground depth and the :class:`~gvdepth_core.inference.layout_prior.LayoutPrior` ``prior`` beside the
         cues.
 
         The masked pixels are gathered once and everything after works on them alone: LiDAR ground truth
@@ -309,7 +308,7 @@ class ScoreBoard:
     def _region_values(pred: Prediction, index: np.ndarray, camera, prior) -> dict[str, np.ndarray]:
         import torch
 
-        from .geometry import ground_depth
+        from ..geometry.formulas import ground_depth
 
         values = {cue: getattr(pred, attr).reshape(-1)[index] for cue, attr in CUES.items()
                   if np.isfinite(getattr(pred, attr)).any()}
@@ -356,7 +355,7 @@ class ScoreBoard:
 
     def uncertainty(self) -> dict[str, dict[str, Any]]:
         """Per cue (fused Σ and each cue's own), over all scored pixels pooled: the A.Rel and RMS sparsification
-        curves with AUSE/AURG (:func:`~gvdepth_core.metrics.binned_sparsification`), and for the fused depth
+        curves with AUSE/AURG (:func:`~gvdepth_core.evaluation.metrics.binned_sparsification`), and for the fused depth
         the σ/D gate table (what each threshold keeps, and A.Rel kept, removed and over all)."""
         return {cue: pool.uncertainty(gate=cue == "fused") for cue, pool in self._ordered() if pool.by_sigma.pixels}
 

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from .data.base import DepthDataset, Sample, with_neighbours
+from ..data.base import DepthDataset, Sample, with_neighbours
 from .metrics import valid_mask
-from .predictor import Prediction, Predictor
+from ..inference.predictor import Prediction, Predictor
 from .scoring import CUES, ScoreBoard, format_report, skipped_reasons
 from .video_metrics import SequenceScorer, video_summary
 

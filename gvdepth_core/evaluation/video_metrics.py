@@ -14,10 +14,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .data.base import Sample
-from .sky import scan_top_row
-from .training.losses import UNSEEN_ERROR, reprojection_errors
-from .training.warp import source_pixels
+from ..data.base import Sample
+from ..training.sky import scan_top_row
+from ..training.losses import UNSEEN_ERROR, reprojection_errors
+from ..training.warp import source_pixels
 
 #: the keys a scored frame's ``video`` entry holds (None where the frame could not give one)
 VIDEO_METRICS = ("photometric", "photometric_above_lidar", "tae")

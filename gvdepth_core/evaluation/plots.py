@@ -65,7 +65,7 @@ def plot_sparsification(uncertainty: dict[str, dict], path: str | Path) -> Path:
 
 
 def preview_strip(rows: list[tuple], path: str | Path, tile_width: int = 640) -> Path:
-    """Frames side by side, each a :func:`~gvdepth_core.preview.depth_panel` (image, LiDAR points and fused depth in
+    """Frames side by side, each a :func:`~gvdepth_core.evaluation.preview.depth_panel` (image, LiDAR points and fused depth in
     one colour range, fused over LiDAR at its points, σ/D); ``rows`` of (RGB, depth, GT) or (RGB, depth, GT, σ/D)."""
     panels = [depth_panel(row[0], row[2], row[1], row[3] if len(row) > 3 else None, width=tile_width) for row in rows]
     height = max(p.shape[0] for p in panels)

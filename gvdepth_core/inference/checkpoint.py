@@ -6,11 +6,11 @@ from typing import Any
 
 from typing import TYPE_CHECKING
 
-from . import __version__
+from .. import __version__
 from .resolution import ResolutionBand
 
 if TYPE_CHECKING:  # torch and the model load on first use: the cached-graph inference path needs neither
-    from .model import GVDepthModel
+    from ..model import GVDepthModel
 
 FORMAT = "gvdepth-checkpoint"
 FORMAT_VERSION = 1
@@ -86,7 +86,7 @@ def load_checkpoint(path: str | Path, *, expect: dict[str, Any] | None = None) -
     ``expect`` optionally names config values the caller needs (e.g. ``{"representation": "fusion"}``);
     a mismatch, or weights that do not fit the described architecture, raise :class:`CheckpointError`.
     """
-    from .model import GVDepthModel, ModelConfig
+    from ..model import GVDepthModel, ModelConfig
 
     data = read_checkpoint(path)
     try:
@@ -124,7 +124,7 @@ def checkpoint_recommended_gate(data: dict[str, Any], path: str | Path = "checkp
 
 
 def checkpoint_layout_prior(data: dict[str, Any], path: str | Path = "checkpoint"):
-    """The read checkpoint's :class:`~gvdepth_core.layout_prior.LayoutPrior`, None where it records none."""
+    """The read checkpoint's :class:`~gvdepth_core.inference.layout_prior.LayoutPrior`, None where it records none."""
     if not data.get("layout_prior"):
         return None
     from .layout_prior import LayoutPrior
@@ -141,7 +141,7 @@ def checkpoint_model_config(data: dict[str, Any]) -> dict[str, Any]:
 
 
 #: The bundled model (its card: models/MODEL_CARD.md).
-BUNDLED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "gvdepth_lite0_kitti.pt"
+BUNDLED_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "gvdepth_lite0_kitti.pt"
 
 
 def bundled_checkpoint() -> Path | None:

@@ -1,6 +1,6 @@
 """The pinhole camera with its pose over the ground plane: plain numbers, no torch, so that the inference path can
 describe a frame without importing the training stack. The formulas over cameras live in
-:mod:`gvdepth_core.geometry`, which re-exports these names."""
+:mod:`gvdepth_core.geometry.formulas`, which re-exports these names."""
 from __future__ import annotations
 
 import math
@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from . import DEFAULT_CAMERA_HEIGHT_M
+from .. import DEFAULT_CAMERA_HEIGHT_M
 
 if TYPE_CHECKING:
     import torch

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .camera import Camera
+from ..geometry.camera import Camera
 
 #: angle below the horizon (degrees; negative above it), binned in 0.25° steps
 ANGLE_RANGE_DEG = (-30.0, 60.0)

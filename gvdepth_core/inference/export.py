@@ -11,12 +11,12 @@ from pathlib import Path
 
 from typing import TYPE_CHECKING
 
-from . import DEFAULT_CAMERA_HEIGHT_M, cache_dir
+from .. import DEFAULT_CAMERA_HEIGHT_M, cache_dir
 
 if TYPE_CHECKING:
     import torch
 
-    from .model import GVDepthModel
+    from ..model import GVDepthModel
 
 ONNX_OPSET = 17
 ONNX_INPUTS = ("image", "camera")
@@ -30,7 +30,7 @@ def export_onnx(model: GVDepthModel, path: str | Path | None = None, *, sample_h
     (fx, fy, cx, cy, height_m, pitch_rad); B, H and W are dynamic. Outputs: :data:`OUTPUT_NAMES`.
     The sample size only traces the graph; padding to the encoder stride is computed in the graph.
     """
-    from .model import OUTPUT_NAMES, OnnxWrapper
+    from ..model import OUTPUT_NAMES, OnnxWrapper
 
     return export_graph(OnnxWrapper(model), OUTPUT_NAMES, path, sample_height=sample_height, sample_width=sample_width)
 
@@ -66,22 +66,19 @@ def export_graph(module: torch.nn.Module, output_names: tuple[str, ...], path: s
     return data
 
 
-def export_predictor_graph(model: GVDepthModel, max_depth_m: float = 80.0, calibration: dict | None = None) -> bytes:
-    """The graph a :class:`~gvdepth_core.predictor.Predictor` runs (model/graph.py's PredictionGraph), quantized to
-    INT8 from ``calibration`` (a record of :func:`gvdepth_core.quantize.read_calibration`) when one is given."""
-    from .model.graph import PredictionGraph
+def export_predictor_graph(model: GVDepthModel, max_depth_m: float = 80.0) -> bytes:
+    """The fp32 graph a :class:`~gvdepth_core.inference.predictor.Predictor` runs (model/graph.py's PredictionGraph);
+    :func:`gvdepth_core.inference.quantize.quantized_predictor_graph` is its INT8 form."""
+    from ..model.graph import PredictionGraph
 
-    graph = export_graph(PredictionGraph(model, max_depth_m).cpu(), ("maps",))
-    if calibration is None:
-        return graph
-    from .quantize import quantize_graph
-
-    return quantize_graph(graph, calibration)
+    return export_graph(PredictionGraph(model, max_depth_m).cpu(), ("maps",))
 
 
 _log = logging.getLogger("gvdepth.export")
-#: the sources whose code shapes an exported graph: a change to any of them changes the cache key
-_GRAPH_SOURCES = ("model/network.py", "model/encoders.py", "geometry.py", "predictor.py", "export.py", "quantize.py")
+#: the sources whose code shapes an exported graph (relative to gvdepth_core): a change to any of them changes the
+#: cache key
+_GRAPH_SOURCES = ("model/network.py", "model/encoders.py", "geometry/formulas.py", "inference/predictor.py",
+                  "inference/export.py", "inference/quantize.py")
 
 
 def graph_key(module: torch.nn.Module, output_names: tuple[str, ...], *settings: object) -> str:
@@ -98,7 +95,7 @@ def graph_key(module: torch.nn.Module, output_names: tuple[str, ...], *settings:
     for name, tensor in list(state.items()) + [(f"buffer:{n}", b) for n, b in module.named_buffers() if n not in state]:
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]
     for source in _GRAPH_SOURCES:
         digest.update((here / source).read_bytes())
     digest.update(repr((output_names, settings, ONNX_OPSET, torch.__version__, onnx.__version__,
@@ -119,7 +116,7 @@ def checkpoint_graph_key(checkpoint: str | Path, *settings: object) -> str:
             return "none"
     digest = hashlib.blake2b(digest_size=16)
     digest.update(Path(checkpoint).read_bytes())
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]
     for source in _GRAPH_SOURCES + ("model/graph.py",):
         digest.update((here / source).read_bytes())
     digest.update(repr((settings, ONNX_OPSET, installed("torch"), installed("onnx"), installed("onnxruntime"))).encode())

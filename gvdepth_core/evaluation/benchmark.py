@@ -16,9 +16,9 @@ import torch
 import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
-from . import DEFAULT_CAMERA_HEIGHT_M
-from .geometry import Camera
-from .model import GVDepthModel, OnnxWrapper
+from .. import DEFAULT_CAMERA_HEIGHT_M
+from ..geometry.formulas import Camera
+from ..model import GVDepthModel, OnnxWrapper
 
 DEFAULT_RESOLUTIONS = ((96, 320), (192, 640), (384, 1280))
 DEFAULT_BACKENDS = ("eager", "torchscript", "onnxruntime")
@@ -76,14 +76,14 @@ def _runner(backend: str, model: GVDepthModel, image: torch.Tensor, camera: torc
     if backend in ("onnxruntime", "onnxruntime-int8"):  # the graph the Predictor runs, as it runs it
         import onnxruntime as ort
 
-        from .export import export_predictor_graph
+        from ..inference.quantize import quantized_predictor_graph
 
         if backend == "onnxruntime-int8" and calibration is None:
             raise ValueError("onnxruntime-int8 is timed with the checkpoint's INT8 calibration (gvdepth quantize)")
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
-        graph = export_predictor_graph(model, calibration=calibration if backend == "onnxruntime-int8" else None)
+        graph = quantized_predictor_graph(model, calibration=calibration if backend == "onnxruntime-int8" else None)
         session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
         feeds = {"image": image.numpy(), "camera": camera.numpy()}
         return lambda: session.run(None, feeds)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera
+from ..geometry.camera import Camera
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .geometry import Camera
-from .predictor import Prediction
-from .scoring import CUES
+from ..geometry.formulas import Camera
+from ..inference.predictor import Prediction
+from ..evaluation.scoring import CUES
 
 #: blue: B exceeds R by this much (8-bit), B ≥ G, and B above a floor (a dark blue car is not sky)
 BLUE_MARGIN = 15
