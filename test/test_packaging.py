@@ -69,8 +69,9 @@ def import_chain(start: str, forbidden: str) -> list[str] | None:
     return None
 
 
-INFERENCE_PATH = sorted(f"inference.{p.stem}" for p in (REPO / "gvdepth_core" / "inference").glob("*.py")
-                        if p.stem != "__init__") + ["geometry.camera", "geometry.transforms"]
+INFERENCE_PATH = sorted(f"{room}.{p.stem}" for room in ("inference", "temporal")
+                        for p in (REPO / "gvdepth_core" / room).glob("*.py") if p.stem != "__init__") + \
+    ["geometry.camera", "geometry.transforms"]
 
 
 @pytest.mark.parametrize("module", INFERENCE_PATH)
