@@ -149,11 +149,26 @@ class Prediction:
 
     @property
     def sigma(self) -> np.ndarray:
-        """Σ of the fused depth (m), from the cues' Σ by :func:`fused_sigma`; computed once (the node's depth and
-        points gates both read it: it was 9% of the node's CPU at 10 Hz computed twice)."""
+        """Σ of the fused depth (m), from the cues' Σ by :func:`fused_sigma` (or the filter's, see :meth:`filtered`);
+        computed once (the node's depth and points gates both read it: it was 9% of the node's CPU at 10 Hz
+        computed twice)."""
         if self._sigma is None:
-            self._sigma = fused_sigma(self.sigma_focal, self.sigma_vertical)
+            self._sigma = self.map("sigma") if "sigma" in self._low else fused_sigma(self.sigma_focal, self.sigma_vertical)
         return self._sigma
+
+    def network_sigma(self) -> np.ndarray:
+        """Σ of the fused depth at the network's resolution."""
+        low = self._low
+        return low["sigma"] if "sigma" in low else fused_sigma(low["sigma_focal"], low["sigma_vertical"])
+
+    def filtered(self, depth: np.ndarray, sigma: np.ndarray) -> "Prediction":
+        """This prediction with the fused depth and its Σ replaced by ``depth`` and ``sigma`` (network resolution):
+        what the temporal filter publishes. The cues (``depth_focal``, ``depth_vertical`` and their Σ) stay the
+        frame's own."""
+        if depth.shape != self._low["depth"].shape or sigma.shape != depth.shape:
+            raise ValueError(f"filtered maps {depth.shape} / {sigma.shape} are not the network's {self._low['depth'].shape}")
+        return Prediction({**self._low, "depth": depth, "sigma": sigma}, self.camera, self.network_camera,
+                          self.inference_ms)
 
     @property
     def relative_uncertainty(self) -> np.ndarray:
@@ -175,7 +190,7 @@ class Prediction:
         if max_relative_uncertainty <= 0:
             return depth
         with np.errstate(invalid="ignore", divide="ignore"):
-            relative = fused_sigma(self._low["sigma_focal"], self._low["sigma_vertical"]) / depth
+            relative = self.network_sigma() / depth
             return np.where(relative <= max_relative_uncertainty, depth, np.float32(np.nan))
 
     depth = property(*_map_accessors("depth"))
