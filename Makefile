@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run screened-tall-final clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run screened-tall-final sky360-run clean
 
 venv: $(STAMP)
 
@@ -157,6 +157,12 @@ SCREENED_TALL_MODEL = runs/gvdepth_lite0_screened_tall_long/final_mean.pt
 SCREENED_TALL_FINAL = 8b4569913319e456e1f14ee64f1d005557878000
 screened-tall-final:
 	$(call restore,$(SCREENED_TALL_MODEL),$(SCREENED_TALL_FINAL))
+
+# Issue 42's run (configs/gvdepth_lite0_sky360.yaml): the third run's final model continued with KITTI-360, a
+# stronger sky term and raised mountings; its state is the one in the tree (resumes exactly).
+SKY360_STATE = runs/gvdepth_lite0_sky360/state.pt
+sky360-run: venv screened-tall-final
+	$(call train_session,configs/gvdepth_lite0_sky360.yaml,$(SKY360_STATE),out/train_sky360,--name sky360 --out docs/results/sky360_curve)
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json

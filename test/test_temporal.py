@@ -7,7 +7,7 @@ import pytest
 from gvdepth_core.geometry.camera import Camera
 from gvdepth_core.temporal.depth_filter import DepthFilter, FilterConfig
 from gvdepth_core.temporal.forward_warp import forward_warp
-from gvdepth_core.temporal.motion_stereo import Keyframe, MotionStereo, StereoConfig
+from gvdepth_core.temporal.motion_stereo import MotionStereo, StereoConfig
 from gvdepth_core.temporal.visual_motion import VisualMotion
 
 from scenes import pose, render, road, wall
@@ -64,15 +64,16 @@ def test_the_forward_warp_is_the_identity_without_motion_and_refuses_bad_input()
 
 
 # ---- the filter ------------------------------------------------------------------------------------------------
-def drive(scene, frames, speed_m=0.5, relative_sigma=0.1, config=None, seed=0, gray=False):
-    """Single-frame predictions (truth with independent log-normal noise) of a forward drive, and the filter's."""
+def drive(scene, frames, speed_m=0.5, relative_sigma=0.1, config=None, seed=0, gray=False, bias=1.0):
+    """Single-frame predictions (truth times ``bias`` with independent log-normal noise) of a forward drive, and
+    the filter's."""
     rng = np.random.default_rng(seed)
     flt = DepthFilter(config or FilterConfig(stereo=None))
     out = []
     for k in range(frames):
         p = pose(z=k * speed_m)
         image, truth = render(CAMERA, p, scene)
-        single = noisy(truth, rng, relative_sigma)
+        single = noisy(truth * bias, rng, relative_sigma)
         step = flt.update(single, relative_sigma * single, CAMERA, k * STEP_NS, p, image if gray else None)
         out.append((truth, single, step))
     return out
@@ -172,9 +173,9 @@ def test_motion_stereo_pulls_a_biased_prior_to_the_true_depth():
     key_image, _ = render(CAMERA, pose(), scene)
     here = pose(x=0.5)
     image, truth = render(CAMERA, here, scene)
-    stereo = MotionStereo(StereoConfig())
-    stereo.add_keyframe(Keyframe(key_image, CAMERA, pose()))
-    prior = np.log(truth * 1.12).astype(np.float32)
+    stereo = MotionStereo(StereoConfig(scale=1))
+    stereo.remember(key_image, CAMERA, pose())
+    prior = np.log(truth * 1.25).astype(np.float32)  # the network's bias on the city's near obstacles
     variance = np.full(truth.shape, 0.1 ** 2, np.float32)
     valid = np.isfinite(truth)
     out, out_variance, pixels, baseline = stereo.refine(prior, variance, valid, image, CAMERA, here)
@@ -194,7 +195,7 @@ def test_pure_rotation_and_a_still_camera_add_no_motion_stereo_update(motion):
     here = pose(yaw_deg=3.0) if motion == "rotation" else pose()
     image, truth = render(CAMERA, here, scene)
     stereo = MotionStereo(StereoConfig())
-    stereo.add_keyframe(Keyframe(key_image, CAMERA, pose()))
+    stereo.remember(key_image, CAMERA, pose())
     prior = np.log(truth * 1.1).astype(np.float32)
     out, _, pixels, _ = stereo.refine(prior, np.full(truth.shape, 0.01, np.float32), np.isfinite(truth), image,
                                       CAMERA, here)
@@ -206,8 +207,8 @@ def test_near_the_epipole_of_a_forward_move_motion_stereo_does_not_update():
     key_image, _ = render(CAMERA, pose(), scene)
     here = pose(z=0.5)
     image, truth = render(CAMERA, here, scene)
-    stereo = MotionStereo(StereoConfig())
-    stereo.add_keyframe(Keyframe(key_image, CAMERA, pose()))
+    stereo = MotionStereo(StereoConfig(scale=1))
+    stereo.remember(key_image, CAMERA, pose())
     prior = np.log(truth).astype(np.float32)
     ok = stereo.match(prior, np.full(truth.shape, 0.05 ** 2, np.float32), np.isfinite(truth), image, CAMERA,
                       stereo._frames[0], relative(pose(), here))[2]
@@ -216,14 +217,28 @@ def test_near_the_epipole_of_a_forward_move_motion_stereo_does_not_update():
     assert not ok[near_epipole].any()
 
 
-def test_the_filter_with_motion_stereo_beats_the_filter_alone_on_a_textured_drive():
-    scene = [road(), wall(14.0, seed=9, bounds=((-6, -1), (-4, 1.65))), wall(30.0, seed=4)]
-    alone = drive(scene, 6, speed_m=0.4, relative_sigma=0.1, seed=5)
-    both = drive(scene, 6, speed_m=0.4, relative_sigma=0.1, seed=5, gray=True, config=FilterConfig())
+@pytest.mark.parametrize("scale, at_most", [(1, 0.6), (2, 0.85)])  # at scale 2 a 320x120 scene matches on 160x60
+def test_the_filter_with_motion_stereo_fixes_what_the_filter_alone_cannot_a_biased_network(scale, at_most):
+    # the network's errors repeat frame to frame (a bias): averaging frames keeps it, triangulation does not
+    scene = [road(), wall(9.0, seed=9, bounds=((-6, -1), (-4, 1.65))), wall(12.0, seed=4, bounds=((1, 6), (-4, 1.65)))]
+    alone = drive(scene, 6, speed_m=0.4, relative_sigma=0.1, seed=5, bias=1.25)
+    both = drive(scene, 6, speed_m=0.4, relative_sigma=0.1, seed=5, gray=True, bias=1.25,
+                 config=FilterConfig(stereo=StereoConfig(scale=scale)))
     error_alone = np.mean([log_error(s.depth, t) for t, _, s in alone[2:]])
     error_both = np.mean([log_error(s.depth, t) for t, _, s in both[2:]])
     assert both[-1][2].stereo_pixels > 0 and both[-1][2].keyframe_baseline_m >= 0.3
-    assert error_both < 0.85 * error_alone, (error_both, error_alone)
+    assert error_both < at_most * error_alone, (error_both, error_alone)
+
+
+def test_the_keyframe_is_the_latest_far_enough_and_a_far_one_joins_it():
+    stereo = MotionStereo(StereoConfig(scale=1, far_baseline_m=1.0))
+    image = np.zeros((CAMERA.height, CAMERA.width), np.float32)
+    for k in range(6):
+        stereo.remember(image, CAMERA, pose(z=0.4 * k))
+    here = pose(z=2.4)
+    assert stereo.keyframe_for(here, CAMERA).world_from_camera[2, 3] == pytest.approx(2.0)
+    assert stereo.keyframe_for(here, CAMERA, 1.0).world_from_camera[2, 3] == pytest.approx(1.2)
+    assert stereo.keyframe_for(pose(z=9.0), CAMERA) is None  # every kept frame beyond max_baseline_m
 
 
 # ---- ego-motion from the camera alone -------------------------------------------------------------------------

@@ -16,9 +16,10 @@ def dataset_formats() -> dict[str, Callable[..., DepthDataset]]:
     from .ddad import DDADScene
     from .folder import DepthFolder, KittiDepth
     from .kitti import KittiObject, KittiRaw
+    from .kitti360 import Kitti360
     from .synthetic import SyntheticWorld
 
-    readers = (SyntheticWorld, KittiObject, KittiRaw, KittiDepth, DepthFolder, DDADScene)
+    readers = (SyntheticWorld, KittiObject, KittiRaw, Kitti360, KittiDepth, DepthFolder, DDADScene)
     return {**{cls.format_name: cls for cls in readers}, **EXTRA_FORMATS}
 
 

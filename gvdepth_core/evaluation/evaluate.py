@@ -40,9 +40,11 @@ def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, gar
             **({"temporal": temporal_info} if temporal_info is not None else {})}
 
 
-def temporal_hook(temporal: TemporalDepth, track=None) -> Callable[[Sample, Prediction], tuple[Prediction, dict]]:
+def temporal_hook(temporal: TemporalDepth, track=None, pose_source: str = "tf"
+                  ) -> Callable[[Sample, Prediction], tuple[Prediction, dict]]:
     """``score_sample``'s ``temporal``: each sample's prediction through ``temporal`` with its pose from ``track``
-    (a :class:`~gvdepth_core.data.egomotion.PoseTrack`; None or a stamp it does not cover: no pose)."""
+    (a :class:`~gvdepth_core.data.egomotion.PoseTrack`; None or a stamp it does not cover: no pose), given as
+    ``pose_source`` ("tf" or "odom")."""
     from ..data.egomotion import EgoMotionError
 
     def run(sample: Sample, pred: Prediction) -> tuple[Prediction, dict]:
@@ -52,7 +54,7 @@ def temporal_hook(temporal: TemporalDepth, track=None) -> Callable[[Sample, Pred
                 pose = track.at(sample.stamp_ns)
             except EgoMotionError:
                 pose = None
-        frame = temporal.update(pred, sample.stamp_ns, sample.image, pose, "tf")
+        frame = temporal.update(pred, sample.stamp_ns, sample.image, pose, pose_source)
         return frame.prediction, frame.diagnostics()
     return run
 
@@ -69,17 +71,18 @@ def evaluation_summary(per_frame: list[dict[str, Any]], board: ScoreBoard) -> di
 def evaluate(predictor: Predictor, dataset: DepthDataset, *, garg_crop: bool = False, min_depth_m: float = 1e-3,
              max_depth_m: float = 80.0, progress: Callable[[int], None] | None = None,
              on_frame: Callable[[Sample, Prediction, np.ndarray], None] | None = None,
-             temporal: TemporalDepth | None = None) -> tuple[dict[str, Any], ScoreBoard]:
+             temporal: TemporalDepth | None = None, pose_source: str = "tf") -> tuple[dict[str, Any], ScoreBoard]:
     """Score ``predictor`` on every frame of ``dataset``. ``on_frame(sample, prediction, mask)`` sees each frame
     with its scored-pixel mask, for analyses beyond the standard report (ground pixels, sky). A dataset with
     ego-motion is scored on video too (:func:`~gvdepth_core.data.base.with_neighbours`). With ``temporal`` the
     frames, in order, go through the temporal filter and its depth is what is scored; the dataset's ego-motion
-    (OXTS: what a bag carries as /tf) is its pose, unless ``temporal.ego_motion`` is ``visual``."""
+    (OXTS: what a bag carries as /tf; a LiDAR track: odometry) is its pose as ``pose_source``, unless
+    ``temporal.ego_motion`` is ``visual``."""
     board = ScoreBoard(min_depth_m, max_depth_m)
     track = dataset.ego_motion() if temporal is not None and hasattr(dataset, "ego_motion") else None
     dataset = with_neighbours(dataset)
     sequence = SequenceScorer(max_depth_m)
-    hook = temporal_hook(temporal, track) if temporal is not None else None
+    hook = temporal_hook(temporal, track, pose_source) if temporal is not None else None
     per_frame = []
     for i, sample in enumerate(dataset):
         per_frame.append(score_sample(predictor, board, sample, garg_crop=garg_crop, on_frame=on_frame,

@@ -13,21 +13,24 @@ repeat the network's error) and the single-frame depth is published too.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..geometry.camera import Camera
 from .forward_warp import forward_warp
-from .motion_stereo import Keyframe, MotionStereo, StereoConfig
+from .motion_stereo import MotionStereo, StereoConfig
 
 
 @dataclass
 class FilterConfig:
     #: relative σ added (in quadrature) to every pixel's history per second: how fast old evidence fades
     process_noise_per_s: float = 0.05
-    #: an innovation beyond this many σ (history and prediction combined) restarts the pixel
-    reset_sigmas: float = 3.0
+    #: an innovation beyond this many σ (history and prediction combined) restarts the pixel: wide, because motion
+    #: stereo moves a pixel's history away from the network's biased prediction (3σ put the city's near obstacles
+    #: back at the network's depth every few frames: A.Rel 0.263 against 0.243 at 5σ)
+    reset_sigmas: float = 5.0
     #: the whole state restarts when consecutive frames are further apart than this (s) ...
     max_gap_s: float = 0.5
     #: ... or the camera turned by more than this between them (degrees)
@@ -38,11 +41,19 @@ class FilterConfig:
     min_relative_sigma: float = 0.02
     #: motion stereo (None: the filter alone)
     stereo: StereoConfig | None = field(default_factory=StereoConfig)
+    #: a prediction fused into a pixel with history counts this much less than an independent measurement (its
+    #: variance times this): the network's errors on a surface repeat frame to frame (v2 puts the city's near
+    #: obstacles ~25% too far on every frame), so n predictions are not n measurements
+    repeat_variance_factor: float = 1.0
+    #: carry each pixel's history into the next frame; False leaves motion stereo on each frame's own prediction
+    #: (the ablation that tells the two apart)
+    propagate: bool = True
 
     def __post_init__(self) -> None:
         checks = {"process_noise_per_s": self.process_noise_per_s >= 0, "reset_sigmas": self.reset_sigmas > 0,
                   "max_gap_s": self.max_gap_s > 0, "max_rotation_deg": 0 < self.max_rotation_deg <= 180,
-                  "still_translation_m": self.still_translation_m >= 0, "min_relative_sigma": self.min_relative_sigma > 0}
+                  "still_translation_m": self.still_translation_m >= 0, "min_relative_sigma": self.min_relative_sigma > 0,
+                  "repeat_variance_factor": self.repeat_variance_factor >= 1}
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"FilterConfig: out of range: {', '.join(f'{n}={getattr(self, n)}' for n in bad)}")
@@ -67,11 +78,14 @@ class FilterStep:
     keyframe_baseline_m: float = 0.0
     #: the camera counted as still: the prediction is published as it is
     still: bool = False
+    #: time motion stereo took this frame (ms; part of the filter's)
+    stereo_ms: float = 0.0
 
     def diagnostics(self) -> dict[str, float | int | str]:
         return {"reset": self.reset, "history_share": round(self.history_share, 4), "pixel_resets": self.pixel_resets,
                 "stereo_pixels": self.stereo_pixels, "keyframe_baseline_m": round(self.keyframe_baseline_m, 3),
-                "still": self.still, "mean_age": float(np.mean(self.age)) if self.age.size else 0.0}
+                "still": self.still, "mean_age": float(np.mean(self.age)) if self.age.size else 0.0,
+                "stereo_ms": round(self.stereo_ms, 2)}
 
 
 def rotation_deg(transform: np.ndarray) -> float:
@@ -122,28 +136,36 @@ class DepthFilter:
         if np.linalg.norm(relative[:3, 3]) < cfg.still_translation_m and rotation_deg(relative) < 0.5:
             out = FilterStep(depth, sigma, np.zeros(depth.shape, np.int16), "", 0.0, 0, still=True)
             return out
+        if not cfg.propagate:  # every pixel starts afresh; motion stereo still refines it below
+            prior_depth = np.full(depth.shape, np.nan, np.float32)
+            prior_variance = prior_age = prior_depth
+        else:
+            prior_depth, (prior_variance, prior_age) = forward_warp(np.exp(self._log_depth), self._camera, relative,
+                                                                    self._variance, self._age.astype(np.float32))
         dt = (stamp_ns - self._stamp_ns) * 1e-9
-        prior_depth, (prior_variance, prior_age) = forward_warp(np.exp(self._log_depth), self._camera, relative,
-                                                                self._variance, self._age.astype(np.float32))
         with np.errstate(invalid="ignore", divide="ignore"):
             prior = np.log(prior_depth)
             prior_variance = prior_variance + (cfg.process_noise_per_s ** 2) * dt
             innovation = measured - prior
             has_prior = np.isfinite(prior) & valid
             agree = has_prior & (np.abs(innovation) <= cfg.reset_sigmas * np.sqrt(prior_variance + variance))
-            gain = np.where(agree, prior_variance / (prior_variance + variance), 0.0)
+            repeated = variance * cfg.repeat_variance_factor
+            gain = np.where(agree, prior_variance / (prior_variance + repeated), 0.0)
             log_depth = np.where(agree, prior + gain * innovation, measured)
-            post_variance = np.where(agree, prior_variance * variance / (prior_variance + variance), variance)
+            post_variance = np.where(agree, prior_variance * repeated / (prior_variance + repeated), variance)
         post_variance = np.maximum(post_variance, cfg.min_relative_sigma ** 2)
         age = np.where(agree, np.nan_to_num(prior_age) + 1, 0).astype(np.int16)
-        stereo_pixels, baseline = 0, 0.0
+        stereo_pixels, baseline, stereo_ms = 0, 0.0, 0.0
         if self.stereo is not None and gray is not None:
+            start = time.perf_counter()
             log_depth, post_variance, stereo_pixels, baseline = self.stereo.refine(
                 log_depth, post_variance, valid, gray, camera, world_from_camera)
+            stereo_ms = (time.perf_counter() - start) * 1e3
         self._keep(log_depth, post_variance, age, valid, camera, stamp_ns, world_from_camera)
         count = max(int(valid.sum()), 1)
         return FilterStep(*self._published(log_depth, post_variance, valid), age, "",
-                          float(agree.sum()) / count, int((has_prior & ~agree).sum()), stereo_pixels, baseline)
+                          float(agree.sum()) / count, int((has_prior & ~agree).sum()), stereo_pixels, baseline,
+                          stereo_ms=stereo_ms)
 
     # ---- the state ------------------------------------------------------------------------------------------
     def _restart_reason(self, camera: Camera, stamp_ns: int, world_from_camera: np.ndarray | None) -> str:
@@ -171,7 +193,7 @@ class DepthFilter:
         if world_from_camera is not None:
             self._keep(measured, variance, age, valid, camera, stamp_ns, world_from_camera)
             if self.stereo is not None and gray is not None:
-                self.stereo.add_keyframe(Keyframe(gray, camera, world_from_camera))
+                self.stereo.remember(gray, camera, world_from_camera)
         return FilterStep(depth, sigma, age, reason, 0.0, 0)  # the prediction itself: nothing stale
 
     def _keep(self, log_depth, variance, age, valid, camera, stamp_ns, world_from_camera) -> None:

@@ -6,6 +6,7 @@ frame's own. Where no pose is given and ``ego_motion`` allows it, the camera's o
 (:mod:`~gvdepth_core.temporal.visual_motion`). Everything runs at the network's resolution."""
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -26,9 +27,12 @@ class TemporalFrame:
     #: the motion's source this frame ("tf", "odom", "visual"; "none" where there was none)
     source: str
     visual: VisualStep | None = None
+    #: time each stage took this frame (ms): "visual" (the camera's own motion), "filter" (with motion stereo)
+    stage_ms: dict[str, float] | None = None
 
     def diagnostics(self) -> dict[str, float | int | str]:
-        out = {"ego_motion": self.source, **self.step.diagnostics()}
+        out = {"ego_motion": self.source, **self.step.diagnostics(),
+               **{f"{stage}_ms": round(ms, 2) for stage, ms in (self.stage_ms or {}).items()}}
         if self.visual is not None:
             out.update(visual_status=self.visual.status, visual_ground_points=self.visual.ground_points,
                        visual_inlier_share=round(self.visual.inlier_share, 3))
@@ -45,6 +49,8 @@ class TemporalDepth:
         self._visual_pose: np.ndarray | None = None  # the camera's pose chained from its images, from the first
         self.frames = 0
         self.sources: dict[str, int] = {}
+        #: the latest frame's result (diagnostics for whoever feeds frames through a loop it does not own)
+        self.last: TemporalFrame | None = None
 
     def reset(self) -> None:
         self.filter.reset()
@@ -56,6 +62,8 @@ class TemporalDepth:
         """One frame: its prediction, stamp, RGB image (input size; for motion stereo and the visual motion) and
         the camera's pose from ``pose_source`` ("tf" or "odom"; None where the robot does not know it)."""
         camera = prediction.network_camera
+        start = time.perf_counter()
+        stage_ms = {"visual": 0.0}
         gray = None
         if image_rgb8 is not None:
             small = cv2.resize(image_rgb8, (camera.width, camera.height), interpolation=cv2.INTER_AREA) \
@@ -67,7 +75,9 @@ class TemporalDepth:
         if world_from_camera is not None and wants_given:
             pose, source = np.asarray(world_from_camera, np.float64), pose_source
         elif self.ego_motion in ("auto", "visual") and gray is not None:
+            visual_start = time.perf_counter()
             visual = self.visual.update((gray * 255).astype(np.uint8), camera, depth)
+            stage_ms["visual"] = (time.perf_counter() - visual_start) * 1e3
             if visual.current_from_previous is not None:
                 previous = self._visual_pose if self._visual_pose is not None else np.eye(4)
                 self._visual_pose = previous @ np.linalg.inv(visual.current_from_previous)
@@ -75,7 +85,11 @@ class TemporalDepth:
             elif visual.status == "first frame":
                 self._visual_pose = np.eye(4)
                 pose, source = self._visual_pose, "visual"
+        filter_start = time.perf_counter()
         step = self.filter.update(depth, prediction.network_sigma(), camera, stamp_ns, pose, gray)
+        stage_ms["filter"] = (time.perf_counter() - filter_start) * 1e3
+        stage_ms["temporal"] = (time.perf_counter() - start) * 1e3
         self.frames += 1
         self.sources[source] = self.sources.get(source, 0) + 1
-        return TemporalFrame(prediction.filtered(step.depth, step.sigma), step, source, visual)
+        self.last = TemporalFrame(prediction.filtered(step.depth, step.sigma), step, source, visual, stage_ms)
+        return self.last
