@@ -666,6 +666,8 @@ def scoring_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import settings
+
     parser = argparse.ArgumentParser(prog="gvdepth", description="GVDepth: metric monocular depth for ground vehicles.",
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="examples:\n" + "\n".join(f"  {e}" for e in EXAMPLES.values()))
@@ -715,6 +717,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs (several bags: a folder "
                                        "with one output bag per input bag)")
     node_options(p, ("depth_max_relative_uncertainty",))  # the output bag's depth; scoring stays ungated
+    node_options(p, settings.TEMPORAL_PARAMETERS)  # what the output bag's depth is, and what is scored beside single frames
     node_options(p, ("scan_min_height", "scan_max_height", "scan_angle_increment", "scan_range_min", "scan_range_max",
                      "scan_frame_id"))  # the output bag's obstacle scan and its score
     p.set_defaults(func=cmd_replay)

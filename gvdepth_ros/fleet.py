@@ -39,11 +39,11 @@ def bag_image_stamps(path: str, image_topic: str | None = None) -> list[int]:
     return stamps
 
 
-def _merge_boards(run: FleetRun, min_depth_m: float, max_depth_m: float) -> ScoreBoard:
+def _merge_boards(run: FleetRun, min_depth_m: float, max_depth_m: float, key: str = "board") -> ScoreBoard:
     board = ScoreBoard(min_depth_m, max_depth_m)
     for result in run.results:
         if result.ok:
-            board.add_state(result.payload["board"])
+            board.add_state(result.payload[key])
     return board
 
 
@@ -113,6 +113,7 @@ class ReplayJob(FleetJob):
                         source=shard.source).run(progress=progress, write_bag=part,
                                                  preview_frames=preview_frames(shard))
         return ShardResult(shard, {"frames": replay.frames, "board": replay.board.state(),
+                                   "single_board": replay.single_board.state() if replay.single_board else None,
                                    "read_errors": replay.read_errors, "video_unavailable": replay.video_unavailable},
                            frames=len(replay.frames))
 
@@ -138,7 +139,9 @@ class ReplayJob(FleetJob):
         board = _merge_boards(run, self.options.min_depth_m, self.options.max_depth_m)
         unavailable = next((r.payload.get("video_unavailable") for r in run.results
                             if r.ok and r.payload.get("video_unavailable")), "")
-        summary = replay_summary(frames, board, read_errors, unavailable)
+        single = _merge_boards(run, self.options.min_depth_m, self.options.max_depth_m, "single_board") \
+            if self.options.temporal is not None else None
+        summary = replay_summary(frames, board, read_errors, unavailable, single)
         summary["sources"] = source_table(summary["per_frame"], fleet_sources(run), source_errors(run))
         summary["fleet"] = fleet_facts(run)
         return summary, frames, board

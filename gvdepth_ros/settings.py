@@ -86,6 +86,21 @@ PARAMETERS: tuple[Spec, ...] = (
          "camera); empty = '<image frame_id>_ground'"),
     Spec("publish_scan_tf", True, "publish the optical frame -> scan frame transform on /tf_static (needs tf2_msgs; "
          "without it, publish that transform yourself: docs/node.md)", read_only=True),
+    Spec("temporal", False, "fuse each frame with the ones before through the camera's motion (a per-pixel depth "
+         "filter and motion stereo, docs/temporal.md): 'depth', 'points' and 'obstacle_scan' carry the filtered depth "
+         "and σ, 'depth_focal' / 'depth_vertical' stay the frame's own cues; it restarts on a time jump, a lost pose "
+         "or a sharp turn"),
+    Spec("ego_motion", "auto", "where temporal takes the camera's motion from: tf (temporal_world_frame -> the "
+         "image's frame on /tf, needs tf2_msgs), odom (the pose of nav_msgs/Odometry on 'odom' with the camera's "
+         "mounting), visual (the camera's images, scaled by the h/θ ground), auto (the first of them a frame has)",
+         choices=("auto", "tf", "odom", "visual"), read_only=True),
+    Spec("temporal_world_frame", "odom", "the fixed frame whose /tf chain to the camera gives temporal's motion",
+         read_only=True),
+    Spec("temporal_min_baseline", 0.3, "motion stereo's keyframe: the latest frame at least this far (m) from the "
+         "current one", 0.05, 5.0),
+    Spec("temporal_reset_sigmas", 5.0, "a pixel whose prediction disagrees with its history by more than this many "
+         "σ restarts from the prediction (a moving object, an occlusion)", 1.0, 20.0),
+    Spec("temporal_max_gap", 0.5, "frames further apart than this (s) restart the filter", 0.05, 10.0),
     Spec("sync_slop", 0.0, "largest image/CameraInfo stamp difference that still pairs (s); 0 = exact", 0.0, 1.0),
     Spec("camera_info_wait", 0.5, "how long (s, in stamps) an image waits for its CameraInfo before it is dropped",
          0.0, 10.0),
@@ -123,6 +138,18 @@ def scan_config(settings):
 
     return ScanConfig(settings.scan_min_height, settings.scan_max_height, settings.scan_angle_increment,
                       settings.scan_range_min, settings.scan_range_max)
+
+
+def temporal_config(settings):
+    """The :class:`~gvdepth_core.temporal.depth_filter.FilterConfig` of the ``temporal_*`` parameters."""
+    from dataclasses import replace as with_values
+
+    from gvdepth_core.temporal.depth_filter import FilterConfig
+
+    base = FilterConfig()
+    return with_values(base, reset_sigmas=settings.temporal_reset_sigmas, max_gap_s=settings.temporal_max_gap,
+                       stereo=with_values(base.stereo, min_baseline_m=settings.temporal_min_baseline,
+                                          max_baseline_m=max(base.stereo.max_baseline_m, settings.temporal_min_baseline)))
 
 
 #: the σ/D gates: -1 (the model's recommended gate), 0 (off) or a positive σ/D
@@ -206,6 +233,9 @@ TOOL_PARAMETERS = CAMERA_PARAMETERS + ("odometry_timeout", "odometry_rest_pitch"
                                        "odometry_max_pitch_change", "sync_slop", "depth_max_relative_uncertainty",
                                        "scan_min_height", "scan_max_height", "scan_angle_increment", "scan_range_min",
                                        "scan_range_max", "scan_frame_id")
+#: the temporal filter's parameters, which replay applies as the node does
+TEMPORAL_PARAMETERS = ("temporal", "ego_motion", "temporal_min_baseline", "temporal_reset_sigmas", "temporal_max_gap")
+TOOL_PARAMETERS += TEMPORAL_PARAMETERS
 
 
 def tool_settings(params_file: str | Path | None = None, **flags: Any):

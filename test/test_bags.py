@@ -222,7 +222,6 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     """--max-relative-uncertainty puts NaN in /gvdepth/depth where σ/D exceeds it (the cues stay whole); the
     scores stay those of the ungated depth, and the summary carries the sparsification and gate tables."""
     from gvdepth_ros.bags.sample import sample_world, write_sample_bag
-    from gvdepth_ros.conversions import image_to_array
 
     path = write_sample_bag(tmp_path / "sample", frames=2, width=160)
     plain = Replay([path], predictor).run(write_bag=tmp_path / "plain").summary()
@@ -232,12 +231,7 @@ def test_replay_gates_the_output_bags_depth_by_relative_uncertainty_and_reports_
     assert gated.summary()["metrics"] == plain["metrics"]
     assert {"ause_abs_rel", "aurg_abs_rel", "curves", "gate"} <= set(plain["uncertainty"]["fused"])
 
-    def maps(bag, topic):
-        from rosbags.highlevel import AnyReader
-
-        with AnyReader([bag]) as reader:
-            conns = [c for c in reader.connections if c.topic == topic]
-            return [image_to_array(reader.deserialize(raw, c.msgtype))[0] for c, _, raw in reader.messages(connections=conns)]
+    maps = maps_of
     for ungated, cut in zip(maps(tmp_path / "plain", "/gvdepth/depth"), maps(tmp_path / "gated", "/gvdepth/depth")):
         kept = np.isfinite(cut)
         assert 0 < kept.sum() < np.isfinite(ungated).sum()
@@ -323,3 +317,48 @@ def test_replay_of_a_drive_with_ego_motion_reports_the_photometric_error_and_tae
     plain = tmp_path / "plain"
     write_samples(FrameRange(drive, 30, 31), plain)
     assert Replay([plain], predictor).run().summary()["video"] == {}
+
+
+def test_replay_with_temporal_publishes_the_filtered_depth_and_scores_single_frames_beside_it(tmp_path, predictor,
+                                                                                              kitti_city_drive):
+    """The city drive's bag with /tf: each frame after the first fuses its history (motion from /tf); the output
+    bag's depth is the filtered one, its cues the frame's own; the report scores the single frames on the same
+    pixels; the settings come from the node's parameters."""
+    from gvdepth_core.data.base import FrameRange
+    from gvdepth_core.data.kitti import KittiRaw
+    from gvdepth_core.evaluation.scoring import format_report
+    from gvdepth_ros.settings import tool_settings
+
+    drive = KittiRaw(kitti_city_drive)
+    path = tmp_path / "city"
+    write_samples(FrameRange(drive, 40, 44), path, ego_motion=drive.ego_motion(),
+                  camera_mount=np.linalg.inv(drive.camera_from_imu()))
+    options = ReplayOptions.from_settings(tool_settings(temporal=True, temporal_reset_sigmas=4.0))
+    assert options.temporal.reset_sigmas == 4.0 and options.ego_motion == "auto"
+    summary = Replay([path], predictor, options).run(write_bag=tmp_path / "out").summary()
+    steps = [f["temporal"] for f in summary["per_frame"]]
+    assert steps[0]["reset"] == "first frame" and all(s["ego_motion"] == "tf" and not s["reset"] for s in steps[1:])
+    assert all(s["history_share"] > 0.5 for s in steps[1:])
+    single = summary["single_frame"]
+    assert single["metrics"]["fused"]["abs_rel"] != summary["metrics"]["fused"]["abs_rel"]
+    assert single["video"]["tae_frames"] == summary["video"]["tae_frames"] == 4
+    assert "Temporal (the depth above) against single frames" in format_report(summary)
+
+    published, focal = (maps_of(tmp_path / "out", t) for t in ("/gvdepth/depth", "/gvdepth/depth_focal"))
+    plain = Replay([path], predictor).run(write_bag=tmp_path / "plain")
+    single_depth, single_focal = (maps_of(tmp_path / "plain", t) for t in ("/gvdepth/depth", "/gvdepth/depth_focal"))
+    np.testing.assert_array_equal(published[0], single_depth[0])  # a restart publishes the prediction itself
+    assert all(not np.array_equal(a, b, equal_nan=True) for a, b in zip(published[1:], single_depth[1:]))
+    for a, b in zip(focal, single_focal):  # the cues stay the frame's own
+        np.testing.assert_array_equal(a, b)
+    assert plain.summary().get("single_frame") is None
+
+
+def maps_of(bag, topic):
+    from rosbags.highlevel import AnyReader
+
+    from gvdepth_ros.conversions import image_to_array
+
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [image_to_array(reader.deserialize(raw, c.msgtype))[0] for c, _, raw in reader.messages(connections=conns)]

@@ -142,7 +142,11 @@ TOOL_CASES = {"camera_height": (1.7, 2.1, "height_m"), "camera_pitch": (-0.01, 0
               "scan_min_height": (0.3, 0.25, None), "scan_max_height": (2.5, 1.5, None),
               "scan_angle_increment": (0.005, 0.01, None), "scan_range_min": (0.5, 0.4, None),
               "scan_range_max": (30.0, 50.0, None), "scan_frame_id": ("ground", "base_scan", "scan_frame_id"),
-              "ground_frame": ("base_footprint", "base_link", "ground_frame")}
+              "ground_frame": ("base_footprint", "base_link", "ground_frame"),
+              # temporal: ReplayOptions.temporal (a FilterConfig, None when off) and ego_motion
+              "temporal": (True, False, None), "ego_motion": ("visual", "odom", "ego_motion"),
+              "temporal_min_baseline": (0.5, 0.4, None), "temporal_reset_sigmas": (4.0, 6.0, None),
+              "temporal_max_gap": (1.0, 0.3, None)}
 
 
 def flag_args(name: str, value) -> list[str]:
@@ -180,6 +184,10 @@ def test_every_tool_takes_the_nodes_settings_with_explicit_flags_winning_over_th
         options = ReplayOptions.from_settings(parse("--params", str(params), *flag_args(name, in_flag)))
         if field is not None:  # (the file's odometry_rest_from_first is false, so the rest pitch is the one given)
             assert getattr(options, field) == in_flag, name
+    # the filter's settings reach its config (the file turns temporal on); off, there is none
+    filtered = ReplayOptions.from_settings(parse("--params", str(params), "--temporal-reset-sigmas", "6"))
+    assert (filtered.temporal.reset_sigmas, filtered.temporal.max_gap_s, filtered.temporal.stereo.min_baseline_m) == (6.0, 1.0, 0.5)
+    assert ReplayOptions.from_settings(parse("--params", str(params), "--no-temporal")).temporal is None
     # the rest pitch is the first odometry message's unless odometry_rest_from_first is false
     assert ReplayOptions.from_settings(parse("--params", str(params), "--odometry-rest-from-first")).odometry_rest_pitch is None
     with pytest.raises(ValueError, match="--camera-height: camera_height=50.0 is outside"):

@@ -462,6 +462,8 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
                   "ego-motion, A.Rel, both ways):", "",
                   "| photometric, whole image | photometric, above the LiDAR's top row | TAE |", "|---|---|---|",
                   f"| {cell('photometric')} | {cell('photometric_above_lidar')} | {cell('tae')} |"]
+    if summary.get("single_frame"):
+        lines += temporal_comparison(summary)
     if summary.get("video_unavailable"):
         lines += ["", f"Video metrics: not scored, the ego-motion does not reach the camera ({summary['video_unavailable']})."]
     if summary.get("sources"):
@@ -482,6 +484,32 @@ def format_report(summary: dict[str, Any], title: str = "GVDepth report") -> str
     if summary.get("read_errors"):
         lines += ["", "Read errors:", ""] + [f"- {e}" for e in summary["read_errors"][:20]]
     return "\n".join(lines) + "\n"
+
+
+def temporal_comparison(summary: dict[str, Any]) -> list[str]:
+    """Report lines: the temporal filter's depth (the report's) beside the single frames' on the same pixels."""
+    def row(name: str, part: dict[str, Any]) -> str:
+        regions, scan, video = part.get("regions") or {}, part.get("scan") or {}, part.get("video") or {}
+        cells = [part.get("metrics", {}).get("fused", {}).get("abs_rel")]
+        cells += [(regions.get(r) or {}).get("fused", {}).get("abs_rel") for r in REGIONS]
+        cells += [scan.get("missed_share"), scan.get("phantom_share"), video.get("tae")]
+        text = ["-" if c is None or c != c else (f"{c:.1%}" if i in (4, 5) else f"{c:.3f}") for i, c in enumerate(cells)]
+        return f"| {name} | " + " | ".join(text) + " |"
+
+    sources: dict[str, int] = {}
+    resets: dict[str, int] = {}
+    for f in summary.get("per_frame", []):
+        t = f.get("temporal") or {}
+        if t:
+            sources[t.get("ego_motion", "none")] = sources.get(t.get("ego_motion", "none"), 0) + 1
+            if t.get("reset"):
+                resets[t["reset"]] = resets.get(t["reset"], 0) + 1
+    return ["", "Temporal (the depth above) against single frames, the same pixels (fused A.Rel; scan: missed / "
+            "phantom bearings; TAE on video):", "",
+            "| depth | all | ground | obstacles | near obstacles | scan missed | scan phantoms | TAE |",
+            "|---|---|---|---|---|---|---|---|", row("temporal", summary), row("single frame", summary["single_frame"]),
+            "", "Motion per frame: " + (", ".join(f"{k} {v}" for k, v in sources.items()) or "none")
+            + "; restarts: " + (", ".join(f"{k} {v}" for k, v in resets.items()) or "none") + "."]
 
 
 def skipped_reasons(per_frame: list[dict[str, Any]]) -> dict[str, int]:

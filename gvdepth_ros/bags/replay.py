@@ -30,10 +30,12 @@ from gvdepth_core.inference.predictor import InputError, Prediction, Predictor, 
 from ..odometry import PitchHistory
 from gvdepth_core import DEFAULT_CAMERA_HEIGHT_M
 from gvdepth_core.inference.rectify import RectifierCache
+from gvdepth_core.temporal.depth_filter import FilterConfig
+from gvdepth_core.temporal.temporal_depth import TemporalDepth
 
 from ..conversions import (DEPTH_CAMERA_INFO_TOPIC, DEPTH_TOPICS, POINTS_TOPIC, SCAN_TOPIC, depth_topic_map,
                            frame_input, prediction_points, scan_frame_name)
-from ..settings import scan_config
+from ..settings import scan_config, temporal_config
 from ..sync import StampSync, stamp_to_ns
 from .frames import SHARD_MARGIN_NS, BagContext, BagError, camera_info_topic_of, pick_topic, widen
 from .io import BagReader, BagWriter
@@ -76,6 +78,11 @@ class ReplayOptions:
     #: same scan of the LiDAR and written to the output bag in ``scan_frame_id`` (empty: ``<optical frame>_ground``)
     scan: ScanConfig = field(default_factory=ScanConfig)
     scan_frame_id: str = ""
+    #: the node's ``temporal``: each frame fused with the ones before (None: single frames); what is published and
+    #: scored is the filtered depth, and the single frame is scored beside it (``single_frame`` in the report)
+    temporal: FilterConfig | None = None
+    #: the node's ``ego_motion``: the bag's /tf (or odometry, with --odom-topic), or the camera's images
+    ego_motion: str = "auto"
 
     @classmethod
     def from_settings(cls, settings, **options: Any) -> "ReplayOptions":
@@ -87,7 +94,9 @@ class ReplayOptions:
                    odometry_rest_pitch=None if settings.odometry_rest_from_first else settings.odometry_rest_pitch,
                    odometry_max_pitch_change=settings.odometry_max_pitch_change, sync_slop=settings.sync_slop,
                    depth_max_relative_uncertainty=settings.depth_max_relative_uncertainty,
-                   scan=scan_config(settings), scan_frame_id=settings.scan_frame_id, **options)
+                   scan=scan_config(settings), scan_frame_id=settings.scan_frame_id,
+                   temporal=temporal_config(settings) if settings.temporal else None, ego_motion=settings.ego_motion,
+                   **options)
 
 
 @dataclass
@@ -103,6 +112,11 @@ class FrameResult:
     bag: str = ""  # the source it came from: frames of two bags with the same stamps stay apart
     #: on a bag with ego-motion: the photometric error and TAE (gvdepth_core.evaluation.video_metrics), else empty
     video: dict[str, float | None] = field(default_factory=dict)
+    #: with temporal on: the single frame's metrics and video metrics beside the filtered ones, and what the
+    #: filter did (its source of motion, restarts, history, motion stereo)
+    single_metrics: dict[str, dict[str, float]] = field(default_factory=dict)
+    single_video: dict[str, float | None] = field(default_factory=dict)
+    temporal: dict[str, Any] = field(default_factory=dict)
 
     def row(self) -> dict[str, Any]:
         out = {"bag": self.bag, "stamp": self.stamp_ns, "status": self.status, "reason": self.reason, "gt_points": self.gt_points,
@@ -138,6 +152,12 @@ class Replay:
         self._gt: dict[int, np.ndarray] = {}
         self._sequence = SequenceScorer(self.options.max_depth_m)
         self._rectifiers = RectifierCache()
+        #: with temporal on, the single frame scored beside the filtered depth
+        self.single_board = ScoreBoard(self.options.min_depth_m, self.options.max_depth_m, preview_frames=0) \
+            if self.options.temporal is not None else None
+        self._single_sequence = SequenceScorer(self.options.max_depth_m)
+        self._temporal = TemporalDepth(self.options.temporal, self.options.ego_motion) \
+            if self.options.temporal is not None else None
 
     def run(self, progress: Callable[[int], None] | None = None,
             write_bag: str | Path | None = None, preview_frames: int = 3) -> "Replay":
@@ -248,8 +268,13 @@ class Replay:
         except InputError as err:
             result.reason = str(err)
             return
+        single = pred
+        rgb = image_to_rgb8(array, encoding) if self._motion is not None or self._temporal is not None else None
+        if self._temporal is not None:
+            pred = self._temporal_step(result, pair, rgb, pred)
         if self._motion is not None:
-            self._queue_video((result, pair.image.header.frame_id, image_to_rgb8(array, encoding), camera, pred.depth))
+            self._queue_video((result, pair.image.header.frame_id, rgb, camera, pred.depth,
+                               single.depth if single is not pred else None))
         if writer is not None:
             self._write_outputs(writer, pair, array, encoding, pred,
                                 applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate),
@@ -258,9 +283,24 @@ class Replay:
             result.reason = "no LiDAR scan in the bag"
             return
         # LiDAR projection and scoring run on the other core while the next frame is predicted
-        self._pending.append(self._scorer.submit(self._score, result, pair, frame, pred))
+        self._pending.append(self._scorer.submit(self._score, result, pair, frame, pred, single))
 
-    def _score(self, result: FrameResult, pair, frame, pred: Prediction) -> None:
+    def _temporal_step(self, result: FrameResult, pair, rgb: np.ndarray, pred: Prediction) -> Prediction:
+        """The frame through the temporal filter, in stamp order, its pose from the bag's ego-motion (/tf, or
+        odometry with --odom-topic) where it has one for the frame."""
+        from gvdepth_core.data.egomotion import EgoMotionError
+
+        pose, source = None, "odom" if self.options.odom_topic else "tf"
+        if self._motion is not None and self.options.ego_motion in ("auto", source):
+            try:
+                pose = self._motion(pair.image.header.frame_id, pair.stamp_ns)
+            except (EgoMotionError, TfError):
+                pose = None  # the filter restarts (or the camera's images carry it): said in the frame's diagnostics
+        step = self._temporal.update(pred, pair.stamp_ns, rgb, pose, source)
+        result.temporal = step.diagnostics()
+        return step.prediction
+
+    def _score(self, result: FrameResult, pair, frame, pred: Prediction, single: Prediction | None = None) -> None:
         array, encoding, camera = frame.array, frame.encoding, frame.camera
         opts, context = self.options, self._context
         nearest, result.lidar_offset_ms = context.nearest_scan(pair.stamp_ns)
@@ -290,10 +330,15 @@ class Replay:
         result.status = "scored"
         result.metrics = self.board.score(pred, gt, mask, image_to_rgb8(array, encoding), camera,
                                           self.predictor.layout_prior)
+        if self.single_board is not None and single is not None:
+            result.single_metrics = self.single_board.score(single, gt, mask, None, camera, self.predictor.layout_prior)
         # the scan the node would publish (gated depth) against the same scan of the LiDAR's returns
         gate = applied_gate(opts.depth_max_relative_uncertainty, self.predictor.recommended_gate)
-        published = obstacle_scan(pred.network_gated_depth(gate), pred.network_camera, opts.scan)
-        self.board.scans.add(score_scan(published, obstacle_scan(np.where(mask, gt, np.nan), camera, opts.scan)))
+        reference = obstacle_scan(np.where(mask, gt, np.nan), camera, opts.scan)
+        for board, scored in ((self.board, pred), (self.single_board, single)):
+            if board is not None and scored is not None:
+                published = obstacle_scan(scored.network_gated_depth(gate), scored.network_camera, opts.scan)
+                board.scans.add(score_scan(published, reference))
 
     # ---- on video: a frame is scored once its next frame has been predicted --------------------------------------
     def _ego_motion(self, reader: BagReader):
@@ -340,7 +385,7 @@ class Replay:
         from gvdepth_core.data.base import Sample, SourceFrame
         from gvdepth_core.data.egomotion import EgoMotionError, relative_motion
 
-        result, frame_id, rgb, camera, depth = current
+        result, frame_id, rgb, camera, depth, single_depth = current
         try:
             pose = self._motion(frame_id, result.stamp_ns)
             sources = [SourceFrame(n[2], n[3], relative_motion(pose, self._motion(n[1], n[0].stamp_ns)), offset,
@@ -353,6 +398,8 @@ class Replay:
         sample = Sample(str(result.stamp_ns), rgb, camera, gt if gt is not None else np.full(depth.shape, np.nan, np.float32),
                         result.stamp_ns, sources=sources)
         result.video = self._sequence.score(sample, depth)
+        if single_depth is not None:
+            result.single_video = self._single_sequence.score(sample, single_depth)
 
     def _write_static_tf(self, writer: BagWriter) -> None:
         """The input's static transforms, so that a viewer can place the points (stamped at the first frame)."""
@@ -383,29 +430,38 @@ class Replay:
 
     # ---- results --------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        return replay_summary(self.frames, self.board, self.read_errors, self.video_unavailable)
+        return replay_summary(self.frames, self.board, self.read_errors, self.video_unavailable, self.single_board)
 
     def write_reports(self, out_dir: str | Path) -> dict[str, Path]:
         return write_replay_reports(self.summary(), self.frames, self.board, out_dir)
 
 
 def replay_summary(frames: Sequence[FrameResult], board: ScoreBoard, read_errors: Sequence[str],
-                   video_unavailable: str = "") -> dict[str, Any]:
+                   video_unavailable: str = "", single_board: ScoreBoard | None = None) -> dict[str, Any]:
     """metrics.json of a replay: frames are pooled (a mean over every scored frame, pixels pooled), whichever
-    bags and shards they came from."""
+    bags and shards they came from. With temporal on (``single_board``), ``single_frame`` scores the single frames
+    on the same pixels, beside the filtered depth the rest of the report scores."""
     scored = [f for f in frames if f.status == "scored"]
     per_frame = [{"bag": f.bag, "stamp": f.stamp_ns, "status": f.status, "reason": f.reason, "gt_points": f.gt_points,
                   "lidar_offset_ms": None if math.isnan(f.lidar_offset_ms) else f.lidar_offset_ms,
                   "pitch_rad": None if math.isnan(f.pitch_rad) else f.pitch_rad, "pose_source": f.pose_source,
-                  **{cue: f.metrics.get(cue) for cue in CUES}, **({"video": f.video} if f.video else {})}
+                  **{cue: f.metrics.get(cue) for cue in CUES}, **({"video": f.video} if f.video else {}),
+                  **({"temporal": f.temporal} if f.temporal else {})}
                  for f in frames]
+    single = {}
+    if single_board is not None:
+        single_video = [{"video": f.single_video} for f in frames if f.single_video]
+        single = {"single_frame": {
+            "metrics": single_board.mean_metrics([f.single_metrics for f in scored if f.single_metrics]),
+            "regions": single_board.region_table(), "scan": single_board.scans.summary(),
+            "video": video_summary(single_video)}}
     return {"frames_total": len(frames), "frames_scored": len(scored),
             "frames_skipped": len(frames) - len(scored), "skipped_reasons": skipped_reasons(per_frame),
             "read_errors": list(dict.fromkeys(read_errors)),
             "metrics": board.mean_metrics([f.metrics for f in scored]), "depth_bins": board.depth_bins(),
             "uncertainty": board.uncertainty(), "regions": board.region_table(), "scan": board.scans.summary(),
             "video": video_summary(per_frame), **({"video_unavailable": video_unavailable} if video_unavailable else {}),
-            "per_frame": per_frame}
+            **single, "per_frame": per_frame}
 
 
 def write_replay_reports(summary: dict[str, Any], frames: Sequence[FrameResult], board: ScoreBoard,
