@@ -31,8 +31,9 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan, Point
 
 from gvdepth_core.inference.checkpoint import CheckpointError, bundled_checkpoint
 from gvdepth_core.inference.gate import applied_gate
-from gvdepth_core.inference.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, usable_backend,
-                                    responsive_gil)
+from gvdepth_core.inference.predictor import (SUPPORTED_ENCODINGS, InputError, Prediction, Predictor, image_to_rgb8,
+                                             responsive_gil, usable_backend)
+from gvdepth_core.temporal.temporal_depth import TemporalDepth
 from gvdepth_core.inference.colour import colorize_depth
 from gvdepth_core.inference.rectify import RectifierCache
 from gvdepth_core.inference.scan import ground_from_optical, obstacle_scan
@@ -44,8 +45,9 @@ from .conversions import (DEPTH_CAMERA_INFO_TOPIC, DEPTH_TOPICS, POINTS_TOPIC, S
                           UndecodableImage, UnsupportedLens, camera_info_fields, depth_topic_map, is_compressed,
                           laser_scan_fields, message_to_array, pointcloud2_fields, prediction_points, rectified_input,
                           scan_frame_name, static_transform_message)
-from .odometry import PitchHistory
-from .settings import PARAMETERS, SPECS, NodeSettings, scan_config, validate
+from .motion import camera_pose
+from .odometry import PitchHistory, PoseHistory
+from .settings import PARAMETERS, SPECS, NodeSettings, scan_config, temporal_config, validate
 from .stats import FrameStats
 from .sync import StampSync, stamp_to_ns
 from .workers import WorkerPool
@@ -118,6 +120,11 @@ class DepthPipeline:
         self._rectifiers = RectifierCache()
         self._transforms = TransformBuffer()
         self._roll = float("nan")
+        self._poses = PoseHistory()  # odometry's full pose, for the temporal filter's motion
+        self._temporal: dict[str, TemporalDepth] = {}  # per camera frame: each stream's own history
+        self._temporal_last: dict[str, str] = {}  # the latest frame's temporal diagnostics
+        self._temporal_resets = 0
+        self._tf_motion = False  # /tf is subscribed for the temporal filter
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default, _descriptor(spec))
         self.add_pre_set_parameters_callback(self._count_bad_parameters)
@@ -138,6 +145,11 @@ class DepthPipeline:
             raise ValueError("invalid parameters: " + "; ".join(problems))
         if settings.ground_frame:
             tf_message_type()  # before the model: say at once what is missing
+        if settings.temporal and settings.ego_motion == "tf":
+            try:
+                tf_message_type()
+            except RuntimeError as err:
+                raise RuntimeError("ego_motion is tf: " + str(err).replace("ground_frame is set, but ", "", 1)) from err
         predictor = build_predictor(settings, self.get_logger().warning)
         with self._lock:
             self._settings, self._predictor = settings, predictor
@@ -195,9 +207,11 @@ class DepthPipeline:
         else:
             image = self.create_subscription(Image, "image", self._on_image, qos)
         self._inputs = [image, self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)]
-        if s.use_odometry_pitch:
+        wants_odometry = s.temporal and s.ego_motion in ("auto", "odom")
+        if s.use_odometry_pitch or wants_odometry:
             self._inputs.append(self.create_subscription(Odometry, "odom", self._on_odometry, qos))
-        if s.ground_frame:
+        self._tf_motion = s.temporal and s.ego_motion in ("auto", "tf") and self._tf_available()
+        if s.ground_frame or self._tf_motion:
             TFMessage = tf_message_type()
             static = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -211,7 +225,17 @@ class DepthPipeline:
             f"{s.image_transport} images, "
             + (f"h and pitch from tf ({s.ground_frame} -> the image's frame)" if s.ground_frame
                else f"h={s.camera_height} m, pitch={s.camera_pitch} rad")
-            + (", odometry pitch on" if s.use_odometry_pitch else ""))
+            + (", odometry pitch on" if s.use_odometry_pitch else "")
+            + (f", temporal on (motion: {s.ego_motion}{'' if self._tf_motion or s.ego_motion != 'auto' else ', no /tf: odometry, then the camera'})"
+               if s.temporal else ""))
+
+    @staticmethod
+    def _tf_available() -> bool:
+        try:
+            tf_message_type()
+        except RuntimeError:
+            return False
+        return True
 
     def _close_inputs(self) -> None:
         """No new frames: subscriptions go, and frames still in flight are dropped as ``inactive`` (counted)."""
@@ -219,6 +243,7 @@ class DepthPipeline:
         for subscription in self._inputs:
             self.destroy_subscription(subscription)
         self._inputs = []
+        self._temporal.clear()  # an active node again starts each stream afresh
 
     def _close_outputs(self) -> None:
         self.stop()
@@ -284,6 +309,9 @@ class DepthPipeline:
                     (self._settings.odometry_rest_from_first, self._settings.odometry_rest_pitch,
                      self._settings.odometry_max_pitch_change):
                 self._odometry = self._make_odometry(new)
+            if temporal_config(new) != temporal_config(self._settings) or new.temporal != self._settings.temporal \
+                    or new.predictor_key() != self._settings.predictor_key():
+                self._temporal.clear()  # a new filter (or model) starts every stream's history afresh
             self._settings, self._predictor = new, predictor
         self.get_logger().info("parameters changed: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
         return SetParametersResult(successful=True)
@@ -310,8 +338,12 @@ class DepthPipeline:
 
     def _on_odometry(self, msg: Odometry) -> None:
         self.stats.odometry_received()
+        s = self._settings
         try:
-            self._odometry.add(msg)
+            if s.use_odometry_pitch:
+                self._odometry.add(msg)
+            if s.temporal and s.ego_motion in ("auto", "odom"):
+                self._poses.add(msg)
         except InputError as err:
             self._reject_odometry(str(err))
 
@@ -406,10 +438,18 @@ class DepthPipeline:
             raise FrameRejected("no_subscribers", "")
         pred = predictor.predict(array, camera, encoding)
         gate = applied_gate(s.depth_max_relative_uncertainty, predictor.recommended_gate)
-        if gate > 0:  # every output that shows the fused depth shows the gated one
-            pred.depth = depth_topic_map(pred, "depth", gate)
-        depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
+        depth = None
+        if not s.temporal:
+            if gate > 0:  # every output that shows the fused depth shows the gated one
+                pred.depth = depth_topic_map(pred, "depth", gate)
+            depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None  # before the wait
+        rgb = image_to_rgb8(array, encoding) if s.temporal else None
         with self._workers.turn(ticket):
+            if s.temporal:  # in arrival order: each frame's history is the frames before it
+                pred = self._temporal_step(s, msg.header.frame_id, stamp, rgb, pred)
+                if gate > 0:
+                    pred.depth = depth_topic_map(pred, "depth", gate)
+                depth = image_bytes(msg.header, pred.depth, "32FC1") if "depth" in wanted else None
             if depth is not None:  # first, so that latency is inference plus one message
                 self._depth_pubs["depth"].publish(depth)
             if want_info:  # the (rectified) pinhole camera of every depth map, for depth_image_proc and RViz
@@ -421,6 +461,27 @@ class DepthPipeline:
             points_gate = applied_gate(s.points_max_relative_uncertainty, predictor.recommended_gate)
             self._outbox.put((msg, pred, array, encoding, s, [t for t in wanted if t != "depth"], want_points,
                               points_gate, want_preview, want_scan, gate, latency_ms, stamp_latency_ms))
+
+    def _temporal_step(self, s: NodeSettings, frame_id: str, stamp: int, rgb: np.ndarray, pred: Prediction) -> Prediction:
+        """The frame through its camera's temporal filter, with the camera's pose from /tf or odometry where the
+        robot has one for the stamp (else the camera's images, or a restart)."""
+        temporal = self._temporal.get(frame_id)
+        if temporal is None:
+            temporal = self._temporal[frame_id] = TemporalDepth(temporal_config(s), s.ego_motion)
+        with self._lock:
+            pose, source, why = camera_pose(s.ego_motion, frame_id, stamp, pred.network_camera,
+                                            self._transforms if self._tf_motion else None,
+                                            self._poses if s.ego_motion in ("auto", "odom") else None,
+                                            s.temporal_world_frame, s.odometry_timeout)
+        step = temporal.update(pred, stamp, rgb, pose, source if pose is not None else "tf")
+        diagnostics = step.diagnostics()
+        if step.step.reset:
+            self._temporal_resets += 1
+        self._temporal_last = {f"temporal.{k}": str(v) for k, v in diagnostics.items()
+                               if k in ("ego_motion", "reset", "history_share", "stereo_pixels", "keyframe_baseline_m",
+                                        "temporal_ms", "pixel_resets")}
+        self._temporal_last["temporal.no_pose"] = why
+        return step.prediction
 
     def _publish_outputs(self) -> None:
         while (job := self._outbox.get()) is not None:
@@ -496,6 +557,9 @@ class DepthPipeline:
                       camera_roll="" if self._roll != self._roll else f"{self._roll:.6f}", image_transport=s.image_transport,
                       backend=(self._predictor or s).backend, queue_policy=s.queue_policy, scan_frame_tf=self._scan_tf,
                       active=str(self._active).lower())
+        values["temporal"] = "on" if s.temporal else "off"
+        if s.temporal:
+            values.update(self._temporal_last, **{"temporal.restarts": str(self._temporal_resets)})
         predictor = self._predictor
         if predictor is None:
             return

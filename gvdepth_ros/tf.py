@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
 from gvdepth_core.geometry.transforms import rigid_transform
 
 
@@ -73,21 +75,40 @@ class StaticTfTree:
 class TransformBuffer:
     """/tf_static with the newest /tf of each edge above it: what the node and the bag tools look up the camera's
     mounting in (``ground_frame``). Static edges stay; a dynamic edge (a pan-tilt, a body that pitches on its
-    suspension) is replaced by its newest message."""
+    suspension) is replaced by its newest message. The recent messages of each dynamic edge are kept by stamp
+    too (``history`` of them), for the camera's pose at an image's stamp (:meth:`camera_pose`)."""
 
-    def __init__(self) -> None:
+    def __init__(self, history: int = 100) -> None:
         self.static = StaticTfTree()
         self._dynamic: dict[tuple[str, str], np.ndarray] = {}
+        self._history: dict[tuple[str, str], deque[tuple[int, np.ndarray]]] = {}
+        self._history_size = history
 
     def add_static(self, msg: Any) -> int:
         return self.static.add_message(msg)
 
     def add_dynamic(self, msg: Any) -> int:
+        from .sync import stamp_to_ns
+
         for stamped in msg.transforms:
             t, q = stamped.transform.translation, stamped.transform.rotation
             key = (stamped.header.frame_id.lstrip("/"), stamped.child_frame_id.lstrip("/"))
-            self._dynamic[key] = rigid_transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+            transform = rigid_transform((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+            self._dynamic[key] = transform
+            edge = self._history.setdefault(key, deque(maxlen=self._history_size))
+            stamp = stamp_to_ns(stamped.header.stamp)
+            if edge and stamp <= edge[-1][0]:  # out of order or repeated: keep the track's stamps increasing
+                continue
+            edge.append((stamp, transform))
         return len(msg.transforms)
+
+    def camera_pose(self, camera_frame: str, stamp_ns: int, world_frame: str = "") -> np.ndarray:
+        """``world_from_camera`` at ``stamp_ns`` (the dynamic chain above the camera, interpolated between its
+        messages, up to ``world_frame`` or the chain's root); EgoMotionError where /tf does not cover the stamp
+        or does not reach the camera."""
+        tracks = {key: PoseTrack(tuple(s for s, _ in edge), tuple(t for _, t in edge), f"/tf {key[0]} -> {key[1]}")
+                  for key, edge in self._history.items() if edge}
+        return tf_camera_track(tracks, self.static, camera_frame, [stamp_ns], world_frame).at(stamp_ns)
 
     def lookup(self, target: str, source: str) -> np.ndarray:
         """4x4 ``T_target_source`` over static and the newest dynamic edges (TfError where they do not connect)."""
@@ -99,3 +120,31 @@ class TransformBuffer:
         for (parent, child), transform in self._dynamic.items():
             tree.add(parent, child, transform)
         return tree.lookup(target, source)
+
+
+def tf_camera_track(dynamic: dict[tuple[str, str], PoseTrack], static: StaticTfTree, camera_frame: str,
+                    stamps_ns: Sequence[int], world_frame: str = "") -> PoseTrack:
+    """``world_from_camera`` at each image stamp: from the camera up through the static transforms to the first
+    frame a dynamic edge moves, then up the dynamic chain to ``world_frame`` (empty, or not on the chain: its root,
+    the world: odom, map, ...). Stopping at odom keeps a localiser's map -> odom corrections out of the motion."""
+    camera_frame = camera_frame.lstrip("/")
+    parent_of = {child: (parent, track) for (parent, child), track in dynamic.items()}
+    moved, mount = (camera_frame, np.eye(4)) if camera_frame in parent_of else (None, None)
+    for frame in (f for f in static.frames if f in parent_of and moved is None):
+        try:
+            moved, mount = frame, static.lookup(frame, camera_frame)  # T_moved_camera
+        except TfError:
+            continue
+    if moved is None:
+        raise EgoMotionError(f"/tf moves no frame that /tf_static connects to {camera_frame!r} (it moves: "
+                             f"{', '.join(sorted(parent_of)) or 'nothing'})")
+    poses = []
+    for stamp in stamps_ns:
+        pose, frame, seen = mount, moved, set()
+        while frame in parent_of and frame not in seen and frame != world_frame:
+            seen.add(frame)
+            parent, track = parent_of[frame]
+            pose = track.at(stamp) @ pose
+            frame = parent
+        poses.append(pose)
+    return PoseTrack(tuple(int(s) for s in stamps_ns), tuple(poses), f"/tf ({frame} -> {camera_frame})")

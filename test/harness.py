@@ -95,12 +95,20 @@ def camera_info_message(camera: Camera, stamp_ns: int, frame_id: str = "camera_o
     return msg
 
 
-def odometry_message(pitch_nose_up_rad: float, stamp_ns: int) -> Odometry:
-    """Odometry whose orientation is a pure pitch (REP-103: rotation about +y is nose down)."""
+def odometry_message(pitch_nose_up_rad: float, stamp_ns: int, pose: np.ndarray | None = None) -> Odometry:
+    """Odometry whose orientation is a pure pitch (REP-103: rotation about +y is nose down), or whose pose is
+    ``pose`` (4x4 odom_from_base_link)."""
     msg = Odometry()
-    half = -pitch_nose_up_rad / 2.0
-    msg.pose.pose.orientation.y, msg.pose.pose.orientation.w = float(np.sin(half)), float(np.cos(half))
-    msg.header.stamp, msg.header.frame_id = stamp(stamp_ns), "odom"
+    if pose is None:
+        half = -pitch_nose_up_rad / 2.0
+        msg.pose.pose.orientation.y, msg.pose.pose.orientation.w = float(np.sin(half)), float(np.cos(half))
+    else:
+        from gvdepth_core.geometry.transforms import quaternion_from_matrix
+
+        position, orientation = msg.pose.pose.position, msg.pose.pose.orientation
+        position.x, position.y, position.z = (float(v) for v in pose[:3, 3])
+        orientation.x, orientation.y, orientation.z, orientation.w = (float(v) for v in quaternion_from_matrix(pose[:3, :3]))
+    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp(stamp_ns), "odom", "base_link"
     return msg
 
 

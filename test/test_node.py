@@ -52,7 +52,7 @@ def ros(tiny_checkpoint):
         peer = Peer(domain)
         started.append((node, peer))
         try:
-            peer.wait_connected(odometry=bool(params.get("use_odometry_pitch")),
+            peer.wait_connected(odometry=bool(params.get("use_odometry_pitch") or params.get("temporal")),
                                 compressed=params.get("image_transport") == "compressed")
         except TimeoutError:
             pytest.fail("node did not connect; its output:\n" + node.output())
@@ -235,6 +235,48 @@ def test_odometry_pitch_moves_the_vertical_cue_and_stale_odometry_falls_back(ros
     peer.odom_pub.publish(odometry_message(0.01 + 0.6, t0 + 4 * SEC))  # implausible: 0.6 rad from rest
     peer.wait_diagnostics(lambda d: d.get("rejected.odometry") == "2" and d.get("odometry_in") == "4",
                           what="2 rejected odometry messages, all 4 counted in")
+
+
+def test_temporal_publishes_the_filtered_depth_with_the_motion_from_odometry(ros, kitti_frame, tiny_checkpoint):
+    """A drive 0.5 m a frame with its odometry: after the first frame the node publishes the temporal filter's
+    depth (the core's, on the same predictions and poses), the cues stay the frame's own; a jump in time and a
+    frame without odometry restart the filter and publish the prediction itself; diagnostics say which."""
+    from gvdepth_core.inference.scan import ground_from_optical
+    from gvdepth_core.temporal.temporal_depth import TemporalDepth
+    from gvdepth_ros.settings import NodeSettings, temporal_config
+
+    image, camera = kitti_frame
+    node, peer = ros(temporal=True, ego_motion="odom", odometry_timeout=0.2)
+    reference = TemporalDepth(temporal_config(NodeSettings(temporal=True)), "odom")
+    t0 = 200 * SEC
+    stamps = [t0, t0 + SEC // 10, t0 + 2 * SEC // 10, t0 + 3 * SEC]  # the last 2.7 s later: a jump in time
+    rgb = image[..., ::-1]
+    for k, stamp_ns in enumerate(stamps):
+        body = np.eye(4)
+        body[0, 3] = 0.5 * k  # base_link drives along odom's x
+        peer.odom_pub.publish(odometry_message(0.0, stamp_ns, pose=body))
+        peer.wait_diagnostics(lambda d: d.get("odometry_in") == str(k + 1), what=f"odometry {k + 1}")
+        depth = depth_of(send_and_wait(peer, image, camera, stamp_ns, "depth"))
+        of_frame = lambda: [m for m in peer.received["depth_focal"]  # noqa: E731
+                            if m.header.stamp.sec * SEC + m.header.stamp.nanosec == stamp_ns]
+        peer.wait_for(of_frame, 30, "depth_focal")
+        focal = depth_of(of_frame()[0])
+        single = expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01)
+        pose = body @ ground_from_optical(single.network_camera)  # the parameters' mounting under base_link
+        want = reference.update(single, stamp_ns, rgb, pose, "odom")
+        np.testing.assert_allclose(depth, want.prediction.depth, rtol=1e-4, equal_nan=True)
+        np.testing.assert_allclose(focal, single.depth_focal, rtol=1e-5, equal_nan=True)
+        if k in (0, 3):  # a (re)start publishes the prediction itself
+            np.testing.assert_allclose(depth, single.depth, rtol=1e-5, equal_nan=True)
+        else:
+            assert not np.allclose(depth, single.depth, rtol=1e-3, equal_nan=True)
+    diag = peer.wait_diagnostics(lambda d: d.get("temporal.reset") == "time jump", what="the time jump's restart")
+    assert diag["temporal"] == "on" and diag["temporal.ego_motion"] == "odom" and diag["temporal.restarts"] == "2"
+    depth = depth_of(send_and_wait(peer, image, camera, t0 + 5 * SEC, "depth"))  # no odometry near this stamp
+    np.testing.assert_allclose(depth, expected(tiny_checkpoint, image, camera, height_m=1.65, pitch_rad=-0.01).depth,
+                               rtol=1e-5, equal_nan=True)
+    diag = peer.wait_diagnostics(lambda d: d.get("temporal.reset") == "no motion", what="no pose: a restart")
+    assert "odometry" in diag["temporal.no_pose"]
 
 
 def test_every_bad_input_is_counted_while_valid_frames_keep_flowing(ros, kitti_frame):

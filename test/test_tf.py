@@ -7,15 +7,16 @@ from gvdepth_core.geometry.formulas import rigid_transform, transform_points
 from gvdepth_ros.tf import StaticTfTree, TfError
 
 
-def tf_message(*edges):
-    """A rosbags-typed tf2_msgs/TFMessage with (parent, child, translation, quaternion) edges."""
+def tf_message(*edges, stamp_ns: int = 0):
+    """A rosbags-typed tf2_msgs/TFMessage with (parent, child, translation, quaternion) edges, stamped ``stamp_ns``."""
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     transforms = [T["geometry_msgs/msg/TransformStamped"](
-        header=Header(stamp=Time(sec=0, nanosec=0), frame_id=parent), child_frame_id=child,
+        header=Header(stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=parent),
+        child_frame_id=child,
         transform=T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
                                                    rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
         for parent, child, t, q in edges]
@@ -129,3 +130,21 @@ def test_the_transform_buffer_takes_the_newest_dynamic_edge_over_the_static_chai
         buffer.add_dynamic(tf_message(("base_link", "camera_link", (0.2, 0.0, 1.0), quaternion_from_matrix(R))))
     h, pitch, _ = mounting_from_transform(buffer.lookup("base_footprint", "camera_optical_frame"))
     assert h == pytest.approx(1.3) and math.degrees(pitch) == pytest.approx(-6.0)
+
+
+def test_the_buffer_gives_the_cameras_pose_at_a_stamp_between_tf_messages_up_to_the_world_frame():
+    from gvdepth_core.data.egomotion import EgoMotionError
+    from gvdepth_ros.tf import TransformBuffer
+
+    buffer = TransformBuffer()
+    buffer.add_static(tf_message(("base_link", "camera_optical", (0.5, 0.0, 1.5), OPTICAL)))
+    for k in range(3):  # odom -> base_link 1 m along x every 0.1 s; map -> odom a localiser's fixed correction
+        buffer.add_dynamic(tf_message(("odom", "base_link", (1.0 * k, 0.0, 0.0), (0, 0, 0, 1)),
+                                      ("map", "odom", (100.0, 0.0, 0.0), (0, 0, 0, 1)), stamp_ns=k * 100_000_000))
+    pose = buffer.camera_pose("camera_optical", 150_000_000, "odom")  # halfway between the 2nd and 3rd messages
+    np.testing.assert_allclose(pose[:3, 3], [2.0, 0.0, 1.5], atol=1e-9)
+    assert buffer.camera_pose("camera_optical", 150_000_000)[0, 3] == pytest.approx(102.0)  # the chain's root: map
+    with pytest.raises(EgoMotionError, match="outside"):
+        buffer.camera_pose("camera_optical", 2_000_000_000, "odom")
+    with pytest.raises(EgoMotionError, match="moves no frame"):
+        buffer.camera_pose("other_optical", 150_000_000, "odom")

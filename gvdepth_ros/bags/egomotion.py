@@ -4,8 +4,6 @@ from an odometry topic (nav_msgs/Odometry: the child frame's pose, then ``/tf_st
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
@@ -35,33 +33,6 @@ def read_dynamic_tf(reader: BagReader, topic: str = TF_TOPIC) -> dict[tuple[str,
             edges.setdefault(key, {})[stamp_to_ns(stamped.header.stamp)] = _pose(t.translation, t.rotation)
     return {key: PoseTrack(tuple(sorted(poses)), tuple(poses[s] for s in sorted(poses)), f"{topic} {key[0]} -> {key[1]}")
             for key, poses in edges.items()}
-
-
-def tf_camera_track(dynamic: dict[tuple[str, str], PoseTrack], static: StaticTfTree, camera_frame: str,
-                    stamps_ns: Sequence[int]) -> PoseTrack:
-    """``world_from_camera`` at each image stamp: from the camera up through the static transforms to the first
-    frame a dynamic edge moves, then up the dynamic chain to its root (the world: odom, map, ...)."""
-    camera_frame = camera_frame.lstrip("/")
-    parent_of = {child: (parent, track) for (parent, child), track in dynamic.items()}
-    moved, mount = (camera_frame, np.eye(4)) if camera_frame in parent_of else (None, None)
-    for frame in (f for f in static.frames if f in parent_of and moved is None):
-        try:
-            moved, mount = frame, static.lookup(frame, camera_frame)  # T_moved_camera
-        except TfError:
-            continue
-    if moved is None:
-        raise EgoMotionError(f"{TF_TOPIC} moves no frame that /tf_static connects to {camera_frame!r} (it moves: "
-                             f"{', '.join(sorted(parent_of)) or 'nothing'})")
-    poses = []
-    for stamp in stamps_ns:
-        pose, frame, seen = mount, moved, set()
-        while frame in parent_of and frame not in seen:
-            seen.add(frame)
-            parent, track = parent_of[frame]
-            pose = track.at(stamp) @ pose
-            frame = parent
-        poses.append(pose)
-    return PoseTrack(tuple(int(s) for s in stamps_ns), tuple(poses), f"{TF_TOPIC} ({frame} -> {camera_frame})")
 
 
 def odometry_camera_track(reader: BagReader, topic: str, static: StaticTfTree, camera_frame: str) -> PoseTrack:

@@ -372,7 +372,8 @@ class BagSamples(DepthDataset):
     def ego_motion(self):
         """The camera's pose track at the frames' stamps: from ``odom_topic``, else ``/tf`` (with ``/tf_static``
         down to the camera); None where the bag has neither. An unusable source raises EgoMotionError naming it."""
-        from .egomotion import TF_TOPIC, odometry_camera_track, read_dynamic_tf, tf_camera_track
+        from ..tf import tf_camera_track
+        from .egomotion import TF_TOPIC, odometry_camera_track, read_dynamic_tf
 
         if self._track is not None or not self.names:
             return self._track

@@ -343,7 +343,8 @@ class Replay:
     # ---- on video: a frame is scored once its next frame has been predicted --------------------------------------
     def _ego_motion(self, reader: BagReader):
         """``pose_at(frame_id, stamp)`` of the camera (the bag's /tf, or --odom-topic with /tf_static), or None."""
-        from .egomotion import TF_TOPIC, odometry_camera_track, read_dynamic_tf, tf_camera_track
+        from ..tf import tf_camera_track
+        from .egomotion import TF_TOPIC, odometry_camera_track, read_dynamic_tf
 
         if not (self.options.odom_topic or TF_TOPIC in reader.topics):
             return None
