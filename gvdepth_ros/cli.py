@@ -295,7 +295,7 @@ def calibrate_without_lidar(args: argparse.Namespace, params: dict):
     """``calibrate --no-lidar``: the ground plane from each source's ego-motion and images, in this process (a frame
     is paired with a later one, which a fleet's shards would part)."""
     from gvdepth_core.calibrate import calibrate_from_motion, calibration_from_fits
-    from gvdepth_core.data.egomotion import EgoMotionError
+    from gvdepth_core.geometry.poses import EgoMotionError
 
     from .bags.frames import BagError
     from .sources import expand_sources, frame_range, open_dataset
@@ -434,7 +434,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     frames."""
     import gvdepth_ros.bags  # noqa: F401  (registers the bag format)
     from gvdepth_core.adapt import AdaptError, adapt
-    from gvdepth_core.data.egomotion import EgoMotionError
+    from gvdepth_core.geometry.poses import EgoMotionError
     from gvdepth_core.training import build_dataset
 
     from .bags.egomotion import TF_TOPIC

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvdepth_core.data.egomotion import EgoMotionError
+from gvdepth_core.geometry.poses import EgoMotionError
 from gvdepth_core.geometry.camera import Camera
 from gvdepth_core.inference.scan import ground_from_optical
 

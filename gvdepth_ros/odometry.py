@@ -84,7 +84,7 @@ class PoseHistory:
     def at(self, stamp_ns: int, timeout_s: float) -> np.ndarray | None:
         """The pose at ``stamp_ns``, interpolated between the messages around it (None where none is within
         ``timeout_s``: the filter then has no motion for the frame)."""
-        from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
+        from gvdepth_core.geometry.poses import EgoMotionError, PoseTrack
 
         with self._lock:
             samples = list(self._samples)

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
+from gvdepth_core.geometry.poses import EgoMotionError, PoseTrack
 from gvdepth_core.geometry.transforms import rigid_transform
 
 

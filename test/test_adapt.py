@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from gvdepth_core.adapt import AdaptError, split_frames
-from gvdepth_core.data.egomotion import PoseTrack
+from gvdepth_core.geometry.poses import PoseTrack
 from gvdepth_core.data.synthetic import SyntheticWorld
 from gvdepth_core.geometry.formulas import rigid_transform
 from gvdepth_ros.bags.convert import write_samples

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gvdepth_core.data.base import VideoFrames
-from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
+from gvdepth_core.geometry.poses import EgoMotionError, PoseTrack
 from gvdepth_core.data.synthetic import SyntheticWorld
 from gvdepth_core.geometry.formulas import rigid_transform
 from gvdepth_ros.bags.convert import write_samples

@@ -145,7 +145,7 @@ def ground_video(height_m: float, pitch_rad: float, frames: int = 6, step_m: flo
 @pytest.mark.parametrize("height_m, pitch_deg", [(1.65, 0.0), (1.2, -2.0), (2.0, 1.0)])
 def test_the_ground_plane_from_motion_recovers_height_and_pitch_without_a_lidar(height_m, pitch_deg):
     from gvdepth_core.calibrate import calibrate_from_motion
-    from gvdepth_core.data.egomotion import PoseTrack
+    from gvdepth_core.geometry.poses import PoseTrack
 
     samples, poses = ground_video(height_m, math.radians(pitch_deg))
     track = PoseTrack(tuple(s.stamp_ns for s in samples), tuple(poses))
@@ -157,7 +157,7 @@ def test_the_ground_plane_from_motion_recovers_height_and_pitch_without_a_lidar(
 
 def test_without_enough_motion_every_frame_says_why():
     from gvdepth_core.calibrate import calibrate_from_motion
-    from gvdepth_core.data.egomotion import PoseTrack
+    from gvdepth_core.geometry.poses import PoseTrack
 
     samples, poses = ground_video(1.5, 0.0, frames=4, step_m=0.01)
     track = PoseTrack(tuple(s.stamp_ns for s in samples), tuple(poses))

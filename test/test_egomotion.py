@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from gvdepth_core.data.base import VideoFrames
-from gvdepth_core.data.egomotion import (EARTH_RADIUS_M, EgoMotionError, PoseTrack, oxts_camera_track, oxts_imu_poses,
-                                         read_kitti_transform, read_oxts, relative_motion)
+from gvdepth_core.data.egomotion import EARTH_RADIUS_M, oxts_camera_track, oxts_imu_poses, read_kitti_transform, read_oxts
+from gvdepth_core.geometry.poses import EgoMotionError, PoseTrack, relative_motion
 from gvdepth_core.geometry.formulas import rigid_transform
 
 

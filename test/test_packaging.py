@@ -97,6 +97,20 @@ def test_the_node_imports_nothing_from_training_or_evaluation():
             assert chain is None, " -> ".join(chain)
 
 
+def test_the_node_starts_without_torch_or_the_dataset_readers():
+    """What the node imports at start-up, in a fresh process: not torch (its default backend is onnxruntime; torch
+    alone costs seconds and a few hundred MB, and its import frees large blocks that raise glibc's mmap threshold,
+    which :func:`~gvdepth_ros.node.tune_heap` is tested against) and not the dataset readers."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("rclpy", reason="rclpy (ros-jazzy-rclpy wheels) not installed")
+    script = ("import sys, gvdepth_ros.node; "
+              "print(' '.join(m for m in ('torch', 'gvdepth_core.data', 'gvdepth_core.training') if m in sys.modules))")
+    loaded = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.split()
+    assert loaded == [], loaded
+
+
 def test_the_core_has_at_most_ten_top_level_modules_and_no_import_circle():
     top = sorted(p.stem for p in (REPO / "gvdepth_core").glob("*.py"))
     assert len(top) <= 10, top

@@ -133,7 +133,7 @@ def test_the_transform_buffer_takes_the_newest_dynamic_edge_over_the_static_chai
 
 
 def test_the_buffer_gives_the_cameras_pose_at_a_stamp_between_tf_messages_up_to_the_world_frame():
-    from gvdepth_core.data.egomotion import EgoMotionError
+    from gvdepth_core.geometry.poses import EgoMotionError
     from gvdepth_ros.tf import TransformBuffer
 
     buffer = TransformBuffer()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from gvdepth_core.data.egomotion import interpolate_pose
+from gvdepth_core.geometry.poses import interpolate_pose
 from gvdepth_core.geometry.formulas import Camera, rigid_transform
 from gvdepth_core.training.losses import (UNSEEN_ERROR, ViewSynthesisConfig, photometric_error, reprojection_errors,
                                          smoothness_loss, view_synthesis_loss)

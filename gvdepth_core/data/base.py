@@ -113,7 +113,7 @@ class DepthDataset(Sequence[Sample]):
         raise NotImplementedError
 
     def ego_motion(self):
-        """The camera's :class:`~gvdepth_core.data.egomotion.PoseTrack` over this dataset's stamps, or None where the
+        """The camera's :class:`~gvdepth_core.geometry.poses.PoseTrack` over this dataset's stamps, or None where the
         dataset records no ego-motion."""
         return None
 

@@ -43,9 +43,9 @@ def score_sample(predictor: Predictor, board: ScoreBoard, sample: Sample, *, gar
 def temporal_hook(temporal: TemporalDepth, track=None, pose_source: str = "tf"
                   ) -> Callable[[Sample, Prediction], tuple[Prediction, dict]]:
     """``score_sample``'s ``temporal``: each sample's prediction through ``temporal`` with its pose from ``track``
-    (a :class:`~gvdepth_core.data.egomotion.PoseTrack`; None or a stamp it does not cover: no pose), given as
+    (a :class:`~gvdepth_core.geometry.poses.PoseTrack`; None or a stamp it does not cover: no pose), given as
     ``pose_source`` ("tf" or "odom")."""
-    from ..data.egomotion import EgoMotionError
+    from ..geometry.poses import EgoMotionError
 
     def run(sample: Sample, pred: Prediction) -> tuple[Prediction, dict]:
         pose = None

@@ -36,7 +36,7 @@ def write_samples(samples: Iterable[Sample], out: str | Path, storage: str = "mc
     and /tf_static entry, since a static TF cannot change over time (KITTI object frames come from drives
     with different calibrations). ``pitch_change(index)`` (nose up positive, rad), where the source has the
     vehicle's pose, is written as /odom 5 ms before each image. ``lidar=False`` leaves the scans out (a camera-only
-    bag). ``ego_motion`` (a :class:`~gvdepth_core.data.egomotion.PoseTrack` of the camera) goes out as /tf
+    bag). ``ego_motion`` (a :class:`~gvdepth_core.geometry.poses.PoseTrack` of the camera) goes out as /tf
     ``odom -> base_link`` at each image's stamp, with ``base_link -> camera`` on /tf_static (``camera_mount``:
     T_base_camera, e.g. the IMU-to-camera calibration; identity if not given), as a robot's odometry would.
     ``image_format`` "jpeg" or "png": the images as image_transport's compressed plugin writes them, on

@@ -1,4 +1,4 @@
-"""A bag's ego-motion as the camera's pose track (:class:`gvdepth_core.data.egomotion.PoseTrack`), from ``/tf`` (the
+"""A bag's ego-motion as the camera's pose track (:class:`gvdepth_core.geometry.poses.PoseTrack`), from ``/tf`` (the
 dynamic chain above the camera, e.g. odom -> base_link, composed with ``/tf_static`` down to the optical frame) or
 from an odometry topic (nav_msgs/Odometry: the child frame's pose, then ``/tf_static`` to the camera).
 """
@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvdepth_core.data.egomotion import EgoMotionError, PoseTrack
+from gvdepth_core.geometry.poses import EgoMotionError, PoseTrack
 from gvdepth_core.geometry.formulas import rigid_transform
 
 from ..sync import stamp_to_ns

@@ -288,7 +288,7 @@ class Replay:
     def _temporal_step(self, result: FrameResult, pair, rgb: np.ndarray, pred: Prediction) -> Prediction:
         """The frame through the temporal filter, in stamp order, its pose from the bag's ego-motion (/tf, or
         odometry with --odom-topic) where it has one for the frame."""
-        from gvdepth_core.data.egomotion import EgoMotionError
+        from gvdepth_core.geometry.poses import EgoMotionError
 
         pose, source = None, "odom" if self.options.odom_topic else "tf"
         if self._motion is not None and self.options.ego_motion in ("auto", source):
@@ -384,7 +384,7 @@ class Replay:
 
     def _score_video(self, current, before, after) -> None:
         from gvdepth_core.data.base import Sample, SourceFrame
-        from gvdepth_core.data.egomotion import EgoMotionError, relative_motion
+        from gvdepth_core.geometry.poses import EgoMotionError, relative_motion
 
         result, frame_id, rgb, camera, depth, single_depth = current
         try:
