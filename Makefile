@@ -32,7 +32,7 @@ test-all: venv
 	$(PY) -m pytest $(PYTEST_ARGS) test
 
 # The bundled model's initialisation (the synthetic-only demo model), from git history: only the bundled model is
-# kept in the tree. Needed to retrain it (configs/gvdepth_lite0_kitti_real.yaml) and by bench/ablations.py.
+# kept in the tree. Needed to retrain it (configs/gvdepth_lite0_kitti_real.yaml).
 init-model:
 	mkdir -p out/init
 	git show 8529263:gvdepth_core/models/gvdepth_lite0_synthetic.pt > out/init/gvdepth_lite0_synthetic.pt
@@ -55,7 +55,7 @@ candidate-model: venv baseline-model
 	$(PY) bench/model_card.py out/train_fit_mixed/last.pt --bundle out/candidate/gvdepth_lite0_kitti_fit_mixed.pt \
 		--card out/candidate/MODEL_CARD.md --config configs/gvdepth_lite0_kitti_fit_mixed.yaml
 
-# The long run of issue 23 (configs/gvdepth_lite0_long_video.yaml) and issue 29's first run
+# The long video run (configs/gvdepth_lite0_long_video.yaml) and the stereo run
 # (configs/gvdepth_lite0_stereo_long.yaml) both ended at step 6000; their final states are in git history only (one
 # committed training state at a time: the latest run's, below, is the one in the tree), restored where every
 # config and bench looks for them.
@@ -86,15 +86,15 @@ endef
 long-run: venv long-run-state
 	$(call train_session,configs/gvdepth_lite0_long_video.yaml,$(LONG_RUN_STATE),out/train_long_video,--name long_video)
 
-# Issue 29's first run: the long run continued with the right camera as a view and a ground head.
+# The stereo run: the long run continued with the right camera as a view and a ground head.
 stereo-long-run: venv long-run-state stereo-long-state
-	$(call train_session,configs/gvdepth_lite0_stereo_long.yaml,$(STEREO_LONG_STATE),out/train_stereo_long,--name stereo_long --out docs/results/stereo_long_curve)
+	$(call train_session,configs/gvdepth_lite0_stereo_long.yaml,$(STEREO_LONG_STATE),out/train_stereo_long,--name stereo_long --out docs/results/history/stereo_long_curve)
 
-# Issue 29's second run (configs/gvdepth_lite0_screened_long.yaml): the first run's final model continued with the
+# The screened run (configs/gvdepth_lite0_screened_long.yaml): the first run's final model continued with the
 # LiDAR returns the camera cannot see left out of the labels; it ended at step 2500, its final state in git history.
 SCREENED_LONG_STATE = runs/gvdepth_lite0_screened_long/state.pt
 screened-long-run: venv stereo-long-final
-	$(call train_session,configs/gvdepth_lite0_screened_long.yaml,$(SCREENED_LONG_STATE),out/train_screened_long,--name screened_long --out docs/results/screened_long_curve)
+	$(call train_session,configs/gvdepth_lite0_screened_long.yaml,$(SCREENED_LONG_STATE),out/train_screened_long,--name screened_long --out docs/results/history/screened_long_curve)
 
 # Its final state and its final model (the mean of its weights at steps 2000-2500, gvdepth average; the step files
 # are not in git) were committed together, and are in git history only, restored here.
@@ -107,7 +107,7 @@ screened-long-final:
 
 # Bundled to out/candidate/ with its INT8 calibration, and its card written to docs/models/: the opt-in model of
 # README (not the default: the ground rule on sfnd and DDAD).
-SCREENED_LONG_NOTE = **Not the default** (v2 stays, \`gvdepth_core/models/gvdepth_lite0_kitti.pt\`): better than v2 and than issue 29's first run's model on all, obstacles and near obstacles of every held-out set, but its ground misses issue 29's rule (within 1.3x, or 0.02 above, the analytic h/θ depth) on sfnd (0.076 against 0.037) and DDAD (0.075 against 0.066; v2 0.050); its obstacle scan is better on the KITTI drives and worse on kitti_depth_gt (range A.Rel 0.311 against 0.237) and DDAD (25.2% phantom bearings against 1.0%: its sky at the image's top). Issue 29's second run: the first run's final model continued for 2500 steps with the LiDAR returns the camera cannot see left out of the labels. Opt in: \`-p checkpoint:=out/candidate/gvdepth_lite0_screened_long.pt\` for the node, \`--checkpoint\` on the CLI.
+SCREENED_LONG_NOTE = **Not the default** (v2 stays, \`gvdepth_core/models/gvdepth_lite0_kitti.pt\`): better than v2 and than the stereo run's model on all, obstacles and near obstacles of every held-out set, but its ground misses issue 29's rule (within 1.3x, or 0.02 above, the analytic h/θ depth) on sfnd (0.076 against 0.037) and DDAD (0.075 against 0.066; v2 0.050); its obstacle scan is better on the KITTI drives and worse on kitti_depth_gt (range A.Rel 0.311 against 0.237) and DDAD (25.2% phantom bearings against 1.0%: its sky at the image's top). Issue 29's second run: the first run's final model continued for 2500 steps with the LiDAR returns the camera cannot see left out of the labels. Opt in: \`-p checkpoint:=out/candidate/gvdepth_lite0_screened_long.pt\` for the node, \`--checkpoint\` on the CLI.
 screened-long-model: venv screened-long-final
 	$(PY) bench/model_card.py $(SCREENED_LONG_MODEL) --bundle out/candidate/gvdepth_lite0_screened_long.pt \
 		--card docs/models/gvdepth_lite0_screened_long.md --results docs/results/screened_long_accuracy.json \
@@ -123,11 +123,11 @@ screened-long-model: venv screened-long-final
 # final state: fp16, no optimizer, 8.7 MB, to out/candidate/, with its INT8 calibration.
 long-run-model: venv long-run-state
 	$(PY) bench/model_card.py $(LONG_RUN_STATE) --bundle out/candidate/gvdepth_lite0_long_video.pt \
-		--card out/candidate/MODEL_CARD.md --results docs/results/long_run_accuracy.json \
+		--card out/candidate/MODEL_CARD.md --results docs/results/history/long_run_accuracy.json \
 		--config configs/gvdepth_lite0_long_video.yaml --title "candidate model"
 	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_long_video.pt    # the node's INT8 backend
 
-# Issue 29's run's final model (docs/models/gvdepth_lite0_stereo_long.md; not the default: the ground rule on sfnd
+# The stereo run's final model (docs/models/gvdepth_lite0_stereo_long.md; not the default: the ground rule on sfnd
 # and DDAD): the mean of its weights at steps 5400-6000 (8.8 MB; the step files are not in git), in git history
 # only (the tree keeps one training state), restored by stereo-long-final and bundled to out/candidate/ with its
 # INT8 calibration.
@@ -138,19 +138,19 @@ stereo-long-final:
 
 stereo-long-model: venv stereo-long-final
 	$(PY) bench/model_card.py $(STEREO_LONG_MODEL) --bundle out/candidate/gvdepth_lite0_stereo_long.pt \
-		--card out/candidate/MODEL_CARD_stereo_long.md --results docs/results/stereo_long_accuracy.json \
+		--card out/candidate/MODEL_CARD_stereo_long.md --results docs/results/history/stereo_long_accuracy.json \
 		--config configs/gvdepth_lite0_stereo_long.yaml --title "candidate model" \
-		--note "**Not the default** (v2 stays, \`gvdepth_core/models/gvdepth_lite0_kitti.pt\`): better than v2 on all, obstacles and near obstacles of every held-out set, but its ground misses issue 29's rule (within 1.3x, or 0.02 above, the analytic h/θ depth) on sfnd and DDAD, and on DDAD it is worse than v2's (docs/results/ground_head.md); its obstacle scan is better on the KITTI drives and worse on kitti_depth_gt (range A.Rel 0.338 against 0.237) and DDAD (20.9% phantom bearings against 1.0%). Issue 29's run: the long run continued for 6000 steps (9.0 h on this CPU over five sessions) with drive 0005's right camera as a view and a ground head. Opt in: \`-p checkpoint:=out/candidate/gvdepth_lite0_stereo_long.pt\` for the node, \`--checkpoint\` on the CLI." \
+		--note "**Not the default** (v2 stays, \`gvdepth_core/models/gvdepth_lite0_kitti.pt\`): better than v2 on all, obstacles and near obstacles of every held-out set, but its ground misses issue 29's rule (within 1.3x, or 0.02 above, the analytic h/θ depth) on sfnd and DDAD, and on DDAD it is worse than v2's (docs/results/history/ground_head.md); its obstacle scan is better on the KITTI drives and worse on kitti_depth_gt (range A.Rel 0.338 against 0.237) and DDAD (20.9% phantom bearings against 1.0%). Issue 29's run: the long run continued for 6000 steps (9.0 h on this CPU over five sessions) with drive 0005's right camera as a view and a ground head. Opt in: \`-p checkpoint:=out/candidate/gvdepth_lite0_stereo_long.pt\` for the node, \`--checkpoint\` on the CLI." \
 		--reproduce "$$(printf '%s\n' 'make stereo-long-run MINUTES=130    # resumes the committed state; five sessions reached step 6000' \
 			'gvdepth average $$(ls out/train_stereo_long/step00*.pt | tail -7) --out $(STEREO_LONG_MODEL)    # steps 5400-6000; make stereo-long-final restores the one scored here' \
 			'make stereo-long-model')"
 	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_stereo_long.pt    # the node's INT8 backend
 
-# Issue 29's third run (configs/gvdepth_lite0_screened_tall_long.yaml): the second run's final model continued with
+# The screened-tall run (configs/gvdepth_lite0_screened_tall_long.yaml): the second run's final model continued with
 # the screen looking 8 rows above a return instead of 4; its state is the one in the tree.
 SCREENED_TALL_STATE = runs/gvdepth_lite0_screened_tall_long/state.pt
 screened-tall-run: venv screened-long-final
-	$(call train_session,configs/gvdepth_lite0_screened_tall_long.yaml,$(SCREENED_TALL_STATE),out/train_screened_tall_long,--name screened_tall_long --out docs/results/screened_tall_long_curve)
+	$(call train_session,configs/gvdepth_lite0_screened_tall_long.yaml,$(SCREENED_TALL_STATE),out/train_screened_tall_long,--name screened_tall_long --out docs/results/history/screened_tall_long_curve)
 
 # Its final model: the mean of its weights at steps 1200-1500 (gvdepth average), in git history only, restored here.
 SCREENED_TALL_MODEL = runs/gvdepth_lite0_screened_tall_long/final_mean.pt
@@ -158,7 +158,7 @@ SCREENED_TALL_FINAL = 8b4569913319e456e1f14ee64f1d005557878000
 screened-tall-final:
 	$(call restore,$(SCREENED_TALL_MODEL),$(SCREENED_TALL_FINAL))
 
-# Issue 42's run (configs/gvdepth_lite0_sky360.yaml): the third run's final model continued with KITTI-360, a
+# The sky and KITTI-360 run (configs/gvdepth_lite0_sky360.yaml): the third run's final model continued with KITTI-360, a
 # stronger sky term and raised mountings; its state is the one in the tree (resumes exactly).
 SKY360_STATE = runs/gvdepth_lite0_sky360/state.pt
 sky360-run: venv screened-tall-final

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """The learning curve of a training run: the validation points its checkpoint carries (every `validate_every` steps,
-kept across resumed sessions), as a table and a plot; writes docs/results/learning_curve.{md,png,json}.
+kept across resumed sessions), as a table and a plot; writes docs/results/history/learning_curve.{md,png,json}.
 
     python bench/learning_curve.py runs/gvdepth_lite0_long_video/state.pt [--compare out/probe/last.pt:name]
 
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--compare", action="append", default=[], metavar="PATH:NAME",
                         help="another run's checkpoint to draw beside it (dashed)")
     parser.add_argument("--name", default="run")
-    parser.add_argument("--out", default=str(REPO / "docs" / "results" / "learning_curve"))
+    parser.add_argument("--out", default=str(REPO / "docs" / "results" / "history" / "learning_curve"))
     args = parser.parse_args(argv)
     runs = {args.name: args.checkpoint, **{c.rsplit(":", 1)[1]: c.rsplit(":", 1)[0] for c in args.compare}}
     curves, facts = {}, {}

@@ -202,14 +202,14 @@ def speed(checkpoint: Path, baseline: Path | None, repeats: int = 15) -> dict[st
             "default_ms": med["default"], "baseline_ms": med["baseline"], "ratio": med["default"] / med["baseline"]}
 
 
-#: issue 29's rule for replacing the default model: on every held-out real set, better than the default on all,
+#: the rule for replacing the default model: on every held-out real set, better than the default on all,
 #: obstacles and near obstacles, and its fused ground within this factor of the analytic h/θ ground's A.Rel, or
 #: this much above it (whichever is larger)
 GROUND_RULE = (1.3, 0.02)
 
 
 def default_rule(report: dict[str, Any]) -> dict[str, Any] | None:
-    """Issue 29's rule, per held-out real set at the default height, for a report whose baseline is the bundled
+    """The rule for replacing the default model, per held-out real set at the default height, for a report whose baseline is the bundled
     default (None otherwise): whether the model may replace it."""
     baseline = report["models"].get(f"baseline {BUNDLED_CHECKPOINT.name}")
     model = next((rows for name, rows in report["models"].items() if name.startswith("model ")), None)
@@ -237,7 +237,7 @@ def default_rule_lines(report: dict[str, Any]) -> list[str]:
     if not rule:
         return []
     factor, margin = GROUND_RULE
-    lines = ["", "## Can it be the default? (issue 29's rule)", "",
+    lines = ["", "## Can it be the default?", "",
              f"On every held-out real set at {report['default_height']} rows: better than the bundled default "
              f"(`{BUNDLED_CHECKPOINT.name}`, the baseline here) on all, obstacles and near obstacles, and the fused "
              f"ground within max({factor:g}×, +{margin:g}) of the analytic h/θ ground. "
@@ -264,7 +264,7 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
         fused, obstacles = r["fused"]["abs_rel"], region(r, "obstacles", "fused")
         add(f"training fit: fused / obstacles, {r['set']}", f"{fused:.3f} / {obstacles:.3f}", "≤ 0.08 / ≤ 0.12",
             fused <= 0.08 and obstacles <= 0.12)
-    # issue 23's targets
+    # the accuracy a model of record must reach on the city's later frames and other drives
     for name, limits in (("kitti_city_later", (0.12, 0.20, 0.20)), ("kitti_depth_gt", (0.09, 0.14, 0.14))):
         r = at.get((name, default_height))
         if r:
@@ -279,7 +279,7 @@ def targets(rows: list[dict[str, Any]], default_height: str, speed_result: dict 
             add(f"obstacle scan: near bearings missed, {name}", f"{r['scan']['missed_share']:.1%}", "≤ 10%",
                 r["scan"]["missed_share"] <= 0.10)
     city = at.get(("kitti_city_later", default_height))
-    if city and city.get("stereo"):  # issue 29: where no return supervises
+    if city and city.get("stereo"):  # where no LiDAR return supervises: against stereo depth
         above = city["stereo"]["above_lidar"]["fused"]["abs_rel"]
         add("above the LiDAR's top row against stereo depth, kitti_city_later (fused A.Rel)", f"{above:.3f}", "≤ 0.25",
             above <= 0.25)
@@ -510,9 +510,9 @@ def markdown(report: dict[str, Any]) -> str:
         lines += ["", "## Speed", "", f"onnxruntime, 1 thread, 375×1242 input, medians of 15 alternating runs: the model "
                   f"({s['default_height']} rows) {s['default_ms']:.1f} ms, the baseline ({s['baseline_height']} rows) "
                   f"{s['baseline_ms']:.1f} ms, ratio {s['ratio']:.2f}."]
-    lines += ["", "## Recipe candidates", "", "What each training choice bought: `docs/results/recipe_candidates.md` "
-              "(`bench/ablations.py`, fine-tunes of one step budget with one choice changed, scored by the training fit "
-              "and on the same held-out frames); the previous recipe's: `docs/results/ablations.md`."]
+    lines += ["", "## Recipe candidates", "", "What each training choice bought: `docs/results/history/recipe_candidates.md` "
+              "(`bench/ablations.py`, in git history at 176484b: fine-tunes of one step budget with one choice changed, scored by the training fit "
+              "and on the same held-out frames); the previous recipe's: `docs/results/history/ablations.md`."]
     if report.get("notes"):
         lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
     return "\n".join(lines) + "\n"

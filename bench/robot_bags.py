@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Robot bags: real frames recorded as robots record them, replayed and calibrated (issue 30's targets).
+"""Robot bags: real frames recorded as robots record them, replayed and calibrated, against the targets a robot's bags must meet.
 
 For each source, real frames none of the bundled model was trained on are written three ways:
 - ``robot``: the frames as a raw camera with a real lens sees them (distorted with the named lens), JPEG

@@ -8,7 +8,7 @@ Each run is the user's command in a fresh process, timed by the fleet's own cloc
 - the small fleet (8 bags of 8 frames, bench/fleet_replay.py's row) on 2 Ray workers of a local cluster: Ray's
   own start-up, then the workers ready after it (cache warm), against 1 in-process worker.
 
-Medians over --rounds (the order alternates). Targets (issue 17): second start ≤ 3 s, Ray workers ≤ 5 s after Ray.
+Medians over --rounds (the order alternates). Targets: second start ≤ 3 s, Ray workers ≤ 5 s after Ray.
 
     python bench/startup.py --json docs/results/startup.json --md docs/results/startup.md
 """

@@ -1,8 +1,8 @@
-# Issue 29, the ground where h and θ put it: a ground head added to the long run's model and fit on its frozen
+# The ground where h and θ put it: a ground head added to the long run's model and fit on its frozen
 # features (train_only), on the long run's own data mix: ground = LiDAR (or synthetic) depth within 0.1 m of the
 # h/θ plane, not ground = 0.3 m or more above it, and the sky. Where the head is sure (p >= 0.9) the fused depth is
 # the analytic ground depth; everything else is the long run's model unchanged. The σ heads cannot be taught this
-# on frames the network fits (docs/results/finish_probes.md); a classifier of road pixels is a different question,
+# on frames the network fits (docs/results/history/finish_probes.md); a classifier of road pixels is a different question,
 # one that carries to frames never seen.
 #   gvdepth train --config configs/gvdepth_lite0_ground_head.yaml
 init: runs/gvdepth_lite0_long_video/state.pt

@@ -1,4 +1,4 @@
-# Issue-16 candidate 2: the recipe that fitted best at 250 steps (docs/results/recipe_candidates.md, `fit_only`)
+# Issue-16 candidate 2: the recipe that fitted best at 250 steps (docs/results/history/recipe_candidates.md, `fit_only`)
 # with the real sky labelled and sky replacement, run to full length. Against
 # configs/gvdepth_lite0_kitti_obstacles.yaml: one height (192 rows), no crops, flips, photometric changes,
 # synthetic frames or copy-paste; the obstacle term, the no-return sky labels and a labelled sky painted over the

@@ -1,5 +1,5 @@
 # Issue-16 candidate 3 (the full-length run of this session): the fit recipe (configs/gvdepth_lite0_kitti_fit.yaml,
-# docs/results/recipe_fit.md) with the ground term (weight 2: at 250 steps weight 1 bought 0.097 -> 0.090 on the
+# docs/results/history/recipe_fit.md) with the ground term (weight 2: at 250 steps weight 1 bought 0.097 -> 0.090 on the
 # drive's ground and 0.082 -> 0.076 on DDAD's, nothing lost) and the sky hinge at weight 1 (0.5 left 72% of DDAD's
 # real sky published). Same real training frames as v1: the shared drive's frames 0-54 and the 12 kitti_object
 # frames; no synthetic frames.

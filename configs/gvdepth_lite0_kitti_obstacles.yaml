@@ -1,10 +1,10 @@
-# Candidate bundled model (issue 16): the bundled model fine-tuned further with a recipe that fits its frames.
+# Candidate bundled model: the bundled model fine-tuned further with a recipe that fits its frames.
 # Against configs/gvdepth_lite0_kitti_real.yaml: a narrower band (160-224 rows) and milder crops (0.75-1.0), so a
 # frame's objects keep their size; mild photometric changes; real frames sampled 4:1 over synthetic ones; an
 # obstacle loss term on GT pixels >= 0.3 m above the ground plane; the real frames' no-return sky labelled for the
 # sky loss, and a labelled sky painted over the unobserved top of half the real samples; copy-paste of the
 # kitti_object cars and people onto other frames' ground (p 0.3). What each choice bought at 250 steps:
-# docs/results/recipe_candidates.md. Same training frames as v1: the shared drive's frames 0-54 and the 12
+# docs/results/history/recipe_candidates.md. Same training frames as v1: the shared drive's frames 0-54 and the 12
 # kitti_object frames, plus two synthetic setups.
 # Reproduce: gvdepth train --config configs/gvdepth_lite0_kitti_obstacles.yaml  (2-core CPU; see its model card)
 init: out/baseline/gvdepth_lite0_kitti_v1.pt  # the v1 bundled model; `make baseline-model` restores it from git history

@@ -1,7 +1,7 @@
 # Issue-16 candidate 5: the mixed recipe (configs/gvdepth_lite0_kitti_fit_mixed.yaml) with capacity where objects
 # are resolved: decoder 128/96/48 at strides 16-4 (v1: 64/48/32) and cue UNets 32/64/128 at strides 4-16 (v1:
 # 16/16/32); stride 2 unchanged. Widened from v1 (gvdepth_core/model/widen.py), so it starts computing what v1 does.
-# The 250-step probe: docs/results/recipe_fit.md, row `wide`.
+# The 250-step probe: docs/results/history/recipe_fit.md, row `wide`.
 # Reproduce: make baseline-model && gvdepth train --config configs/gvdepth_lite0_kitti_wide_mixed.yaml
 init: out/baseline/gvdepth_lite0_kitti_v1.pt
 data:

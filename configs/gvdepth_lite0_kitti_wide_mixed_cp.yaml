@@ -1,6 +1,6 @@
 # The bundled model's recipe (configs/gvdepth_lite0_kitti_wide_mixed.yaml) with geometry-aware copy-paste (p 0.3, up
 # to 3 objects: labelled kitti_object cars and people pasted at other depths on the ground, scale, contact row and
-# depth consistent with h/θ). At 250 steps (docs/results/recipe_fit.md, wide_copy_paste against wide) it bought DDAD
+# depth consistent with h/θ). At 250 steps (docs/results/history/recipe_fit.md, wide_copy_paste against wide) it bought DDAD
 # 0.583 -> 0.452 (near obstacles 1.091 -> 0.800) for a little on the KITTI sets.
 # At full length, trained twice (docs/results/real_accuracy_notes.txt): both runs better than v2 on both KITTI sets
 # and worse on DDAD; v2 stays the default.

@@ -1,9 +1,9 @@
-# Issue 23: the long, resumable run. v2's recipe (configs/gvdepth_lite0_kitti_wide_mixed.yaml) fine-tuned from the
+# The long, resumable video run. v2's recipe (configs/gvdepth_lite0_kitti_wide_mixed.yaml) fine-tuned from the
 # bundled v2 with the city drive 0005 added: its LiDAR on frames 0-89 and view synthesis from its neighbours
 # (t-1, t+1, OXTS ego-motion: photometric SSIM + L1, per-pixel minimum, auto-masking, edge-aware smoothness), the
 # signal that reaches above the LiDAR's top row, applied there only (photo_region: above_lidar: where the LiDAR
 # looks, it teaches; at 300 steps the photometric term on every pixel was behind the run without it on the LiDAR's
-# pixels, by no more than each run moved between checkpoints: docs/results/video_probe.md). Frames 90-109 of that
+# pixels, by no more than each run moved between checkpoints: docs/results/history/video_probe.md). Frames 90-109 of that
 # drive are never trained on (validation).
 # 6000 steps at 1 thread is about 6 h of this CPU, across sessions:
 #   gvdepth train --config configs/gvdepth_lite0_long_video.yaml --for-minutes 100       # the first session

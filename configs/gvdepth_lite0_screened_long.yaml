@@ -1,9 +1,9 @@
-# Issue 29, a second run: the stereo long run's recipe (configs/gvdepth_lite0_stereo_long.yaml) continued from its
+# The screened run: the stereo long run's recipe (configs/gvdepth_lite0_stereo_long.yaml) continued from its
 # final model (runs/gvdepth_lite0_stereo_long/final_mean.pt, `make stereo-long-final`) for 2500 steps with the LiDAR
 # returns the camera cannot see left out of every real entry's labels (drop_hidden_returns: the road seen over a car's
 # roof, which a raw projection puts on the roof line). In 300-step probes from the final model it was the one change
 # better than the plain continuation on the city at both seeds without costing sfnd, and DDAD better at both
-# (docs/results/final_model_probes.md). A learning rate between the long run's and the probes' (2e-5 -> 1e-6): long
+# (docs/results/history/final_model_probes.md). A learning rate between the long run's and the probes' (2e-5 -> 1e-6): long
 # enough to move the model, low enough that the tail's mean is a model.
 #   gvdepth train --config configs/gvdepth_lite0_screened_long.yaml --for-minutes 100 --keep-every 100
 #   gvdepth train --resume out/train_screened_long/last.pt --for-minutes 100 --keep-every 100

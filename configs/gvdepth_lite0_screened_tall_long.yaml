@@ -1,9 +1,9 @@
-# Issue 29, a third run: the second run's final model (runs/gvdepth_lite0_screened_long/final_mean.pt, `make
+# The screened-tall run: the second run's final model (runs/gvdepth_lite0_screened_long/final_mean.pt, `make
 # screened-long-final`) continued for 1500 steps with the screen of the labels looking farther up (8 rows above a
 # return for a nearer one, 4 columns either side: `drop_hidden_returns: {rows_above_px: 8}`). A sparse scan puts the
 # road seen over a roof more than 4 rows below the car's nearest return; on the city's held-out frames SGM stereo
 # disagrees with 64% of the returns the 8 rows add. In 300-step probes from the first run's final model
-# (docs/results/final_model_probes.md, screened_tall, seeds 7 and 8) it was better than the 4-row screen on the
+# (docs/results/history/final_model_probes.md, screened_tall, seeds 7 and 8) it was better than the 4-row screen on the
 # obstacles and near obstacles of every held-out set at both seeds (DDAD near 0.639 / 0.663 -> 0.621 / 0.601), at a
 # small cost on the ground (kitti_depth_gt 0.051 / 0.052 -> 0.053 / 0.053); the 8 px window (screened_wide) gained
 # more on the city and cost the ground more. lr 1e-5 -> 1e-6: the tail's mean is the model.

@@ -1,4 +1,4 @@
-# Issue 42's run: the third run's final model (runs/gvdepth_lite0_screened_tall_long/final_mean.pt, `make
+# The sky and KITTI-360 run: the screened-tall run's final model (runs/gvdepth_lite0_screened_tall_long/final_mean.pt, `make
 # screened-tall-final`: on the city's held-out frames 0.151 / 0.223 / 0.239 all / obstacles / near, the best so far)
 # continued with a second real car and camera (KITTI-360 drive 0000, its first 14 frames; the last 6 validate), the
 # sky term twice as strong (the candidate publishes DDAD's sky as near depth), and the city's frames re-rendered from

@@ -1,14 +1,14 @@
-# Issue 29, the long run with the new signals: the long run's recipe (configs/gvdepth_lite0_long_video.yaml)
+# The stereo run, the long run with the new signals: the long run's recipe (configs/gvdepth_lite0_long_video.yaml)
 # continued from its committed final state (step 6000), with
 # - drive 0005's right camera as a view-synthesis source at the 0.53 m baseline (stereo views: level with the
-#   baseline in a 150-step probe, docs/results/stereo_probes.md; a signal that needs hours, not a probe), and
-# - a ground head trained with the network (docs/results/ground_head.md: fit alone on the frozen long-run model,
+#   baseline in a 150-step probe, docs/results/history/stereo_probes.md; a signal that needs hours, not a probe), and
+# - a ground head trained with the network (docs/results/history/ground_head.md: fit alone on the frozen long-run model,
 #   it gives the ground back on every held-out set): where it is sure, the fused depth is the analytic h/θ ground.
 # SGM labels and rotation homographies stay out: each cost more held-out sets than it helped in its probe.
 # Its first session (steps 0-~1350, 2026-12-21) ran the ground head at stride 2; it runs at stride 4 since (the same
 # weights: a 3x3 conv does not care about the resolution; 14% of the model's time at stride 2, ~5% at stride 4), and
 # its validation points of that session snap without the agreement check (GROUND_HEAD_AGREEMENT came after it
-# started): kitti_depth_gt's obstacles read 0.25-0.28 there, ~0.19 with the check (docs/results/ground_head.md).
+# started): kitti_depth_gt's obstacles read 0.25-0.28 there, ~0.19 with the check (docs/results/history/ground_head.md).
 # 6000 steps at 1 thread is about 6 h of this CPU, across sessions:
 #   gvdepth train --config configs/gvdepth_lite0_stereo_long.yaml --for-minutes 100 --out-dir out/train_stereo_long
 #   gvdepth train --resume runs/gvdepth_lite0_stereo_long/state.pt --for-minutes 100 --out-dir out/train_stereo_long

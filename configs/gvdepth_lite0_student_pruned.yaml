@@ -1,8 +1,8 @@
 # Issue-24 probe: a student for speed. v2 (the bundled model) pruned back to v1's decoder and cue-UNet widths
-# (decoder 64/48/32/16, UNets 16/16/16/32: 0.68x v2's time in fp32, docs/results/frontier.md) by keeping the leading
+# (decoder 64/48/32/16, UNets 16/16/16/32: 0.68x v2's time in fp32, docs/results/history/frontier.md) by keeping the leading
 # channels of each widened layer (gvdepth_core/model/widen.py: narrowed, the inverse of the widening v2 started
 # from), then fine-tuned on v2's own recipe (its frames, losses and band) at v2's end learning rate scale.
-# The question: how close to v2 does a pruned student get in a few hundred steps (the 2% rule of issue 24)?
+# The question: how close to v2 does a pruned student get in a few hundred steps (within 2% of its accuracy)?
 #   gvdepth train --config configs/gvdepth_lite0_student_pruned.yaml
 init: gvdepth_core/models/gvdepth_lite0_kitti.pt
 data:

@@ -8,7 +8,7 @@ import pytest
 from conftest import load_bench
 
 REPO = Path(__file__).resolve().parents[1]
-STORED = REPO / "docs" / "results" / "stereo_check"  # a committed report of the current format
+STORED = REPO / "docs" / "results" / "history" / "stereo_check"  # a committed report of the current format
 
 
 def test_table_only_rewrites_the_markdown_with_new_notes(tmp_path):
@@ -83,7 +83,7 @@ def test_the_default_rule_wants_every_set_better_and_the_ground_near_the_analyti
     rule = bench.default_rule(_report(near_worse))
     assert not rule["met"] and not rule["sets"]["sfnd"]["met"] and rule["sets"]["ddad"]["met"]
     markdown_lines = "\n".join(bench.default_rule_lines(_report(near_worse)))
-    assert "## Can it be the default? (issue 29's rule)" in markdown_lines and "**No.**" in markdown_lines
+    assert "## Can it be the default?" in markdown_lines and "**No.**" in markdown_lines
     assert "| sfnd | 0.090 / 0.120 | 0.090 / 0.130 | 0.140 / 0.130 **worse** |" in markdown_lines
 
 

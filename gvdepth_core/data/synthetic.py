@@ -333,7 +333,7 @@ class SyntheticWorld(DepthDataset):
     is no longer the plane the vertical cue assumes. ``height_jitter_m`` mounts each frame's camera at a height
     drawn uniformly within that many metres of the preset's, so that the image row of the ground no longer tells
     the focal cue its depth, as it does with one height (the vertical cue is given the height; a probe for another
-    vehicle's camera, a tie at 150 steps: docs/results/finish_probes.md).
+    vehicle's camera, a tie at 150 steps: docs/results/history/finish_probes.md).
     """
 
     format_name = "synthetic"

@@ -1,7 +1,7 @@
 """INT8 for ONNX Runtime: the predictor's graph with the decoder and the cue UNets in INT8 and the encoder in fp32.
 
 Static QDQ quantization of the convolutions outside the encoder: per-channel s8 weights, u8 activations, MinMax
-ranges. Why that split (docs/results/quantize_probe.md): on a CPU without VNNI all of INT8's saving is in the decoder
+ranges. Why that split (docs/results/history/quantize_probe.md): on a CPU without VNNI all of INT8's saving is in the decoder
 and the UNets, while the encoder's depthwise-separable blocks save 3% and move the depth by 7-11%.
 
 The activation ranges are measured once per checkpoint, on frames of its own training data (:func:`calibrate`,

@@ -51,7 +51,7 @@ _LOG_SIGMA_RANGE = (-7.0, 2.0)
 # ground to within 1e-4 in h/d.
 _RELATIVE_ROW_SHARPNESS = 20.0
 _RELATIVE_ROW_INIT = -0.3
-# The fraction C_Y starts 2% of the way from each pixel's own row to the near bound (the issue-16 probe's start).
+# The fraction C_Y starts 2% of the way from each pixel's own row to the near bound (where the 250-step recipe probes started it).
 _FRACTION_ROW_INIT = 0.02
 #: A relative C_Y offset below this fraction of the pixel's own h/d (the contact is within ~3% of the depth of the
 #: ground seen at its own row) says "this pixel is ground": its vertical depth is then exactly the analytic one.
@@ -62,7 +62,7 @@ GROUND_HEAD_THRESHOLD = 0.9
 #: ... and where the fused depth is already within this (relative) of the analytic ground depth: the head knows
 #: what looks like ground, not whether it lies on the h/θ plane (a rail embankment 0.5 m above the road looks like
 #: ground, and its plane depth is 40% too far). At 0.2 it snapped 14% of kitti_depth_gt's obstacle pixels, at 0.1
-#: 3% (docs/results/ground_head.md)
+#: 3% (docs/results/history/ground_head.md)
 GROUND_HEAD_AGREEMENT = 0.1
 #: The ground head's bias at start (p = 0.018): a head added to a trained model changes nothing until it has learnt.
 _GROUND_HEAD_INIT_BIAS = -4.0
@@ -101,7 +101,7 @@ class ModelConfig:
     #: A ground head (fusion only): a small classifier of ground pixels (:class:`GroundHead`); where it is
     #: confident (:data:`GROUND_HEAD_THRESHOLD`) the fused depth is the analytic ground depth of h and θ, exact where
     #: the road is the plane, whatever the σ heads prefer (they learn the errors of the frames the network fits,
-    #: and on frames it never saw they trust the focal cue on the ground: docs/results/finish_probes.md).
+    #: and on frames it never saw they trust the focal cue on the ground: docs/results/history/finish_probes.md).
     ground_head: bool = False
 
     def __post_init__(self) -> None:

@@ -83,7 +83,7 @@ class StereoSignals(MappedSamples):
     terms the video already has); ``labels`` fills the pixels the LiDAR leaves empty with SGM depth that passes the
     left-right check at confidence 0.5 or more (:func:`~gvdepth_core.training.stereo.stereo_depth`): above the LiDAR's top
     row, far ground, moving objects, but not sky-blue pixels nor the LiDAR's no-return sky (SGM matches haze at
-    3-40 m and taught it as near: docs/results/stereo_probes.md). The LiDAR keeps its own pixels. ``surfaces`` keeps
+    3-40 m and taught it as near: docs/results/history/stereo_probes.md). The LiDAR keeps its own pixels. ``surfaces`` keeps
     the same LiDAR-with-SGM depth as ``Sample.surface_depth`` without making it a label: what re-rendering the frame
     at another height needs (``height_change_m``). The data entry ``stereo: {views: true, labels: true}`` builds it."""
 
@@ -129,7 +129,7 @@ class HiddenReturnsDropped(MappedSamples):
     the LiDAR sits above and behind the camera and sees the road over a car's roof where the camera sees the roof,
     so a raw projection labels the top edge of every car with the road's depth behind it (KITTI's annotated depth
     removes these points; the city's near-obstacle error is on exactly those top edges,
-    docs/results/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
+    docs/results/history/final_model_probes.md). The labels lose 3-8% of their ground pixels, all beside a nearer object.
     The data entry's ``drop_hidden_returns: true`` builds it; ``{window_px: N, rows_above_px: M}`` widens the window
     that looks for the nearer return (4 px either side, and as many rows above; beside a car the LiDAR, 27 cm behind
     the camera, also sees road the camera does not, and a sparse scan can put road seen over a roof more than 4 rows
