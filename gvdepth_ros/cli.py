@@ -501,6 +501,7 @@ def bag_spec(bags: list[str], settings, frames: str | None) -> dict:
 
     spec = {"format": "bag", "paths": list(bags), "height_m": settings.camera_height, "pitch_rad": settings.camera_pitch,
             "use_projection": settings.use_projection_matrix,
+            **({"rectified_input": True} if settings.rectified_input else {}),
             **({"ground_frame": settings.ground_frame} if settings.ground_frame else {})}
     if frames:
         spec["frames"] = list(parse_frame_range(frames))

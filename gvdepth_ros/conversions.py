@@ -253,20 +253,27 @@ class FrameInput:
 
 
 def frame_input(image: Any, info: Any, *, height_m: float, pitch_rad: float, use_projection: bool = False,
-                rectifiers: RectifierCache | None = None) -> FrameInput:
+                rectifiers: RectifierCache | None = None, rectified: bool = False) -> FrameInput:
     """The one path from an Image or CompressedImage and its CameraInfo to the network's input, for replay and bag
     samples (the node decodes first, to tell a bad image from a bad CameraInfo, then takes :func:`rectified_input`).
     Raises :class:`InputError` (:class:`UndecodableImage`, :class:`UnsupportedLens`, :class:`CameraInfoMismatch`,
     ...) saying why the frame cannot be used."""
     return rectified_input(*message_to_array(image), info, height_m=height_m, pitch_rad=pitch_rad,
-                           use_projection=use_projection, rectifiers=rectifiers)
+                           use_projection=use_projection, rectifiers=rectifiers, rectified=rectified)
 
 
 def rectified_input(array: np.ndarray, encoding: str, info: Any, *, height_m: float, pitch_rad: float,
-                    use_projection: bool = False, rectifiers: RectifierCache | None = None) -> FrameInput:
+                    use_projection: bool = False, rectifiers: RectifierCache | None = None,
+                    rectified: bool = False) -> FrameInput:
     """A decoded image and its CameraInfo -> :class:`FrameInput`: remapped to the pinhole camera of P where the
     CameraInfo has a lens (as image_proc's rectify does; maps from ``rectifiers``, built once per lens and size);
-    else as it is, with K (or P with ``use_projection``) at the image's own size."""
+    else as it is, with K (or P with ``use_projection``) at the image's own size. ``rectified``: the images are
+    already rectified (image_proc's ``image_rect``): P's camera, neither D nor R applied, as if R were the identity
+    (KITTI converters keep ``R_rect_00`` in CameraInfo.r for images that are rectified already)."""
+    if rectified:
+        camera = frame_camera(info, array.shape[1], array.shape[0], height_m=height_m, pitch_rad=pitch_rad,
+                              use_projection=True)
+        return FrameInput(array, encoding, camera, np.eye(3))
     lens = camera_info_lens(info)
     if lens is None:
         camera = frame_camera(info, array.shape[1], array.shape[0], height_m=height_m, pitch_rad=pitch_rad,

@@ -421,7 +421,8 @@ class DepthPipeline:
         self._pose = (height_m, pitch_rad, source)
         try:
             frame = rectified_input(array, encoding, info, height_m=height_m, pitch_rad=pitch_rad,
-                                    use_projection=s.use_projection_matrix, rectifiers=self._rectifiers)
+                                    use_projection=s.use_projection_matrix, rectifiers=self._rectifiers,
+                                    rectified=s.rectified_input)
         except CameraInfoMismatch as err:
             raise FrameRejected("camera_info_mismatch", str(err)) from err
         except UnsupportedLens as err:

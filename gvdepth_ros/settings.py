@@ -49,6 +49,9 @@ PARAMETERS: tuple[Spec, ...] = (
     Spec("camera_pitch", 0.0, "camera pitch (rad), negative looks down", -0.5, 0.5),
     Spec("use_projection_matrix", False, "read intrinsics from CameraInfo.p (rectified images) instead of .k; a "
          "CameraInfo with distortion (plumb_bob, rational_polynomial, equidistant) is always rectified to P's camera"),
+    Spec("rectified_input", False, "the images are already rectified (image_proc's image_rect): intrinsics from "
+         "CameraInfo.p, and neither its distortion nor its R is applied (a KITTI bag's CameraInfo keeps R_rect_00 for "
+         "images that are rectified already)"),
     Spec("image_transport", "raw", "the input image's transport: raw (sensor_msgs/Image on 'image') or compressed "
          "(sensor_msgs/CompressedImage, JPEG or PNG as image_transport's compressed plugin writes them, on "
          "'image/compressed')", choices=("raw", "compressed"), read_only=True),
@@ -226,7 +229,7 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
 
 
 #: What a bag's frames need beside the bag itself: its camera's h, θ and intrinsics source.
-CAMERA_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix", "ground_frame")
+CAMERA_PARAMETERS = ("camera_height", "camera_pitch", "use_projection_matrix", "rectified_input", "ground_frame")
 #: The node's parameters the offline tools (replay, evaluate, calibrate, train --bag) also apply, each settable
 #: by a params file and overridden by a flag of the same name (``--camera-height`` for ``camera_height``).
 TOOL_PARAMETERS = CAMERA_PARAMETERS + ("odometry_timeout", "odometry_rest_pitch", "odometry_rest_from_first",

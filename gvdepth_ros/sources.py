@@ -94,7 +94,8 @@ def open_dataset(source: str, params: dict | None = None, span: tuple[int, int] 
 
         camera = {**camera_values(NodeSettings()), **(params or {})}
         return BagSamples(bag, height_m=float(camera["camera_height"]), pitch_rad=float(camera["camera_pitch"]),
-                          use_projection=bool(camera["use_projection_matrix"]), span=span,
+                          use_projection=bool(camera["use_projection_matrix"]),
+                          rectified_input=bool(camera.get("rectified_input", False)), span=span,
                           ground_frame=str(camera.get("ground_frame") or ""), lidar=lidar, odom_topic=odom_topic)
     def opened(reader, root):
         import inspect

@@ -4,3 +4,5 @@ gvdepth_node:
   ros__parameters:
     camera_height: 1.659
     camera_pitch: -0.011589
+    # KITTI's images are rectified already; converters keep R_rect_00 in CameraInfo.r: take P, apply no R
+    rectified_input: true

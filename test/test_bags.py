@@ -362,3 +362,41 @@ def maps_of(bag, topic):
     with AnyReader([bag]) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
         return [image_to_array(reader.deserialize(raw, c.msgtype))[0] for c, _, raw in reader.messages(connections=conns)]
+
+
+def test_replay_with_rectified_input_of_a_bag_whose_camera_info_keeps_r_equals_the_bag_with_r_identity(tmp_path,
+                                                                                                      predictor):
+    """A kitti2mcap bag: images rectified, CameraInfo.r = R_rect_00. Replayed with rectified_input (what
+    params/kitti.yaml sets) it scores exactly as the same bag written with R = I; without it, the images are
+    rotated a second time and score otherwise."""
+    import cv2
+
+    from gvdepth_core.inference.rectify import Lens
+    from gvdepth_ros.bags.io import BagWriter
+    from gvdepth_ros.bags.sample import sample_world
+    from gvdepth_ros.settings import read_params_file, tool_settings
+    from conftest import REPO
+
+    R = cv2.Rodrigues(np.array([0.004, -0.002, np.radians(0.87)]))[0]
+    samples = sample_world(2, width=320)
+
+    def write(path, rotation):
+        with BagWriter(path) as bag:
+            for s in samples:
+                K = s.camera.K.ravel()
+                lens = Lens.from_arrays("plumb_bob", np.zeros(5), K, rotation.ravel(), K, s.camera.width, s.camera.height)
+                bag.static_transform("/tf_static", "camera_optical", "velodyne", s.lidar_to_camera, s.stamp_ns)
+                bag.image("/camera/image_raw", s.image, "rgb8", s.stamp_ns, "camera_optical")
+                bag.camera_info("/camera/camera_info", s.camera, s.stamp_ns, "camera_optical",
+                                lens=lens if not np.allclose(rotation, np.eye(3)) else None)
+                bag.point_cloud("/velodyne_points", lidar_points(s.lidar), s.stamp_ns - 10_000_000, "velodyne")
+    write(tmp_path / "kept_r", R)
+    write(tmp_path / "identity", np.eye(3))
+    assert read_params_file(REPO / "params" / "kitti.yaml")["rectified_input"] is True
+    options = ReplayOptions.from_settings(tool_settings(rectified_input=True))
+    given = Replay([tmp_path / "kept_r"], predictor, options).run().summary()
+    plain = Replay([tmp_path / "identity"], predictor).run().summary()
+    again = Replay([tmp_path / "kept_r"], predictor).run().summary()
+    assert given["frames_scored"] == plain["frames_scored"] == 2
+    assert given["metrics"] == plain["metrics"]
+    assert again["metrics"]["fused"]["abs_rel"] != plain["metrics"]["fused"]["abs_rel"]

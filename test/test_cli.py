@@ -143,6 +143,7 @@ TOOL_CASES = {"camera_height": (1.7, 2.1, "height_m"), "camera_pitch": (-0.01, 0
               "scan_angle_increment": (0.005, 0.01, None), "scan_range_min": (0.5, 0.4, None),
               "scan_range_max": (30.0, 50.0, None), "scan_frame_id": ("ground", "base_scan", "scan_frame_id"),
               "ground_frame": ("base_footprint", "base_link", "ground_frame"),
+              "rectified_input": (True, False, "rectified_input"),
               # temporal: ReplayOptions.temporal (a FilterConfig, None when off) and ego_motion
               "temporal": (True, False, None), "ego_motion": ("visual", "odom", "ego_motion"),
               "temporal_min_baseline": (0.5, 0.4, None), "temporal_reset_sigmas": (4.0, 6.0, None),

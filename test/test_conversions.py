@@ -239,6 +239,30 @@ def test_a_rectifying_rotation_carries_raw_frame_data_into_the_rectified_camera(
     np.testing.assert_allclose(frame.raw_to_camera(lidar_to_raw)[:3, 3], R @ [0.1, -0.2, 0.3])
 
 
+def test_rectified_input_takes_p_and_applies_neither_the_lens_nor_r():
+    """A KITTI converter's CameraInfo: R_rect_00 (0.87°, mostly roll) kept in R for images already rectified. With
+    rectified_input the image passes untouched in P's camera, as if R were the identity."""
+    from gvdepth_ros.conversions import frame_input
+
+    import cv2
+
+    R = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.87)]))[0]
+    info = distorted_info(d=(0.0,) * 5)
+    info.r = R.ravel().tolist()
+    identity = distorted_info(d=(0.0,) * 5)
+    identity.k = list(identity.p[:3]) + list(identity.p[4:7]) + list(identity.p[8:11])  # K = P's camera
+    image = smooth_colour(200, 320)
+    rotated = frame_input(rclpy_image(image, "bgr8"), info, height_m=1.6, pitch_rad=0.0)
+    assert rotated.rectified and not np.array_equal(rotated.array, image)  # without it: rotated a second time
+    given = frame_input(rclpy_image(image, "bgr8"), info, height_m=1.6, pitch_rad=0.0, rectified=True)
+    plain = frame_input(rclpy_image(image, "bgr8"), identity, height_m=1.6, pitch_rad=0.0)
+    assert not given.rectified and np.array_equal(given.array, image)
+    assert given.camera == plain.camera and (given.camera.fx, given.camera.cx) == (230.0, 158.0)
+    np.testing.assert_array_equal(given.raw_to_camera(np.eye(4)), np.eye(4))
+    distorted = frame_input(rclpy_image(image, "bgr8"), distorted_info(), height_m=1.6, pitch_rad=0.0, rectified=True)
+    assert np.array_equal(distorted.array, image)  # image_rect's camera_info still carries D: not applied
+
+
 def test_an_unknown_distortion_model_is_refused_never_a_silent_pinhole():
     from gvdepth_ros.conversions import UnsupportedLens, camera_info_lens, frame_input
 

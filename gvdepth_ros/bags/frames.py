@@ -218,7 +218,7 @@ class BagSamples(DepthDataset):
                  lidar_to_camera: np.ndarray | None = None, max_lidar_offset_s: float = 0.1,
                  use_projection: bool = False, span: tuple[int, int] | None = None, lidar: bool = True,
                  odom_topic: str | None = None, ground_frame: str = "", right_image_topic: str | None = None,
-                 right_camera_info_topic: str | None = None, right: bool = False):
+                 right_camera_info_topic: str | None = None, right: bool = False, rectified_input: bool = False):
         """``lidar=False``: a camera-only bag (depth all NaN: for view synthesis). The camera's ego-motion
         (:meth:`ego_motion`) comes from ``odom_topic`` where given, else from the bag's ``/tf``. ``ground_frame`` (a
         frame on the ground, z up): each frame's h and θ from the bag's TF between it and the image's frame
@@ -231,6 +231,7 @@ class BagSamples(DepthDataset):
         #: [start, stop) receive ns: only the images received in it (a fleet's shard), as in Replay
         self.span = span
         self.height_m, self.pitch_rad, self.use_projection = height_m, pitch_rad, use_projection
+        self.rectified_input = rectified_input  # the images are rectified already: P, no D, no R
         self.lidar_to_camera, self.max_lidar_offset_s = lidar_to_camera, max_lidar_offset_s
         self.skipped: list[tuple[str, str]] = []
         self.lidar, self.odom_topic, self._track = lidar, odom_topic, None
@@ -317,7 +318,8 @@ class BagSamples(DepthDataset):
         if self.mounting is not None:
             height_m, pitch_rad, _ = self.mounting.at(pair.image.header.frame_id, pair.stamp_ns)
         frame = frame_input(pair.image, pair.info, height_m=height_m, pitch_rad=pitch_rad,
-                            use_projection=self.use_projection, rectifiers=self._rectifiers)
+                            use_projection=self.use_projection, rectifiers=self._rectifiers,
+                            rectified=self.rectified_input)
         image, encoding, camera = frame.array, frame.encoding, frame.camera
         right = None
         if self.right_topic:
@@ -326,7 +328,8 @@ class BagSamples(DepthDataset):
             if right_pair.info is None:
                 raise InputError(f"right camera: {right_pair.reason}")
             right_frame = frame_input(right_pair.image, right_pair.info, height_m=height_m, pitch_rad=pitch_rad,
-                                      use_projection=self.use_projection, rectifiers=self._rectifiers)
+                                      use_projection=self.use_projection, rectifiers=self._rectifiers,
+                                      rectified=self.rectified_input)
             if right_frame.array.shape[:2] != image.shape[:2]:
                 raise InputError(f"the right image is {right_frame.array.shape[1]}x{right_frame.array.shape[0]}, "
                                  f"the left {image.shape[1]}x{image.shape[0]}: not one rectified pair")

@@ -62,6 +62,8 @@ class ReplayOptions:
     height_m: float = DEFAULT_CAMERA_HEIGHT_M
     pitch_rad: float = 0.0
     use_projection: bool = False
+    #: the node's rectified_input: P's camera, neither D nor R applied
+    rectified_input: bool = False
     #: a frame on the ground (z up): each frame's h and θ from the bag's TF between it and the image's frame
     ground_frame: str = ""
     #: largest image/CameraInfo stamp difference that still pairs (s), the node's sync_slop
@@ -89,7 +91,8 @@ class ReplayOptions:
         """The node's parameters the replay applies (:func:`~gvdepth_ros.settings.tool_settings`: defaults, a params
         file, flags), as the node applies them, plus the replay's own ``options`` (topics, scoring range...)."""
         return cls(height_m=settings.camera_height, pitch_rad=settings.camera_pitch,
-                   use_projection=settings.use_projection_matrix, ground_frame=settings.ground_frame,
+                   use_projection=settings.use_projection_matrix, rectified_input=settings.rectified_input,
+                   ground_frame=settings.ground_frame,
                    odometry_timeout_s=settings.odometry_timeout,
                    odometry_rest_pitch=None if settings.odometry_rest_from_first else settings.odometry_rest_pitch,
                    odometry_max_pitch_change=settings.odometry_max_pitch_change, sync_slop=settings.sync_slop,
@@ -262,7 +265,8 @@ class Replay:
         result.pitch_rad = pitch
         try:
             frame = frame_input(pair.image, pair.info, height_m=height, pitch_rad=pitch,
-                                use_projection=opts.use_projection, rectifiers=self._rectifiers)
+                                use_projection=opts.use_projection, rectifiers=self._rectifiers,
+                                rectified=opts.rectified_input)
             array, encoding, camera = frame.array, frame.encoding, frame.camera
             pred = self.predictor.predict(array, camera, encoding)
         except InputError as err:
