@@ -20,8 +20,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 demo: venv
 	rm -rf out/demo
 	$(VENV)/bin/gvdepth replay bags/sample_synthetic --params params/kitti.yaml --odom-topic /odom \
-		--out out/demo --write-bag out/demo/gvdepth_output
-	@echo "report: out/demo/report.md, plots: out/demo/*.png, output bag: out/demo/gvdepth_output"
+		--out out/demo --write-bag out/demo/gvdepth_output --brief
 
 # Default suite: everything but the tests marked slow (see pytest.ini).
 test: venv

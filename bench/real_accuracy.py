@@ -76,6 +76,7 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
     from gvdepth_core.data.ddad import DDADScene
     from gvdepth_core.data.folder import KittiDepth
     from gvdepth_core.data.kitti import KittiObject, KittiRaw
+    from gvdepth_core.data.kitti360 import Kitti360
     from gvdepth_core.data.synthetic import PRESETS, SyntheticWorld
 
     sets = [
@@ -88,6 +89,9 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
         ValidationSet("ddad_scene_01", "DDAD-format scene_01, 3 frames, h 1.459 m / θ -0.519° (zero-shot)", True,
                       lambda: DDADScene(SHARED / "ddad_format" / "test_scene" / "scene_01"),
                       SHARED / "ddad_format" / "test_scene" / "scene_01"),
+        ValidationSet("kitti360_14-19", "KITTI-360 drive 0000, its last 6 frames (another car and camera: 1408×376, "
+                      "~1.56 m, ~6° down; h/θ per frame from its LiDAR)", True,
+                      lambda: FrameRange(Kitti360(SHARED / "kitti360"), 14, 19), SHARED / "kitti360"),
     ]
     for preset in PRESETS:
         sets.append(ValidationSet(f"synthetic:{preset}", f"synthetic {preset}-like, {synthetic_frames} frames (seed 4242)",
@@ -98,7 +102,10 @@ def validation_sets(synthetic_frames: int) -> list[ValidationSet]:
                            lambda: KittiObject(SHARED / "kitti_object"), SHARED / "kitti_object", training=True),
              ValidationSet("train:kitti_city_0-89", "training frames of a model trained on the city drive: frames "
                            "0-89 (v2 never saw them)", True, lambda: FrameRange(KittiRaw(CITY, right=True), 0, 89), CITY,
-                           training=True, stereo=True)]
+                           training=True, stereo=True),
+             ValidationSet("train:kitti360_0-13", "training frames of a model trained on KITTI-360: its first 14 "
+                           "frames", True, lambda: FrameRange(Kitti360(SHARED / "kitti360"), 0, 13), SHARED / "kitti360",
+                           training=True)]
     return [s for s in sets if s.path is None or s.path.exists()]
 
 

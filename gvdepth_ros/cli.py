@@ -282,13 +282,44 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=2, default=float))
-    if args.out:
-        print("\n".join(f"{k}: {v}" for k, v in write_replay_reports(summary, frames, board, args.out).items()))
-    print(format_report(summary, "GVDepth replay report"))
-    for source, output in written.items():
-        print(f"output bag: {output}" + (f" (from {source})" if len(outputs) > 1 else ""))
+    paths = write_replay_reports(summary, frames, board, args.out) if args.out else {}
+    if args.brief:
+        print("\n".join(brief_replay_report(summary, sources, paths, written)))
+    else:
+        if paths:
+            print("\n".join(f"{k}: {v}" for k, v in paths.items()))
+        print(format_report(summary, "GVDepth replay report"))
+        for source, output in written.items():
+            print(f"output bag: {output}" + (f" (from {source})" if len(outputs) > 1 else ""))
     print(run.summary_line())
     return _exit_code(run, summary["frames_scored"])
+
+
+def brief_replay_report(summary: dict, sources: list[str], paths: dict, written: dict) -> list[str]:
+    """A replay in a few lines (``--brief``, what ``make demo`` ends with): what ran, the headline numbers, where
+    the report, plots and output bag are, and the next command to try."""
+    fused = summary["metrics"].get("fused", {})
+    regions, scan, video = summary.get("regions") or {}, summary.get("scan") or {}, summary.get("video") or {}
+    region = lambda name: (regions.get(name) or {}).get("fused", {}).get("abs_rel", float("nan"))  # noqa: E731
+    lines = [f"GVDepth replay of {', '.join(sources)}: {summary['frames_total']} frames, {summary['frames_scored']} "
+             f"scored against the LiDAR" + (f", {summary['frames_total'] - summary['frames_scored']} skipped (see the "
+                                            "report)" if summary['frames_total'] > summary['frames_scored'] else "")]
+    if fused:
+        lines.append(f"fused depth: A.Rel {fused['abs_rel']:.3f}, RMS {fused['rmse']:.2f} m, δ1 {fused['a1']:.3f}; "
+                     f"ground {region('ground'):.3f}, obstacles {region('obstacles'):.3f}, near obstacles "
+                     f"{region('near_obstacles'):.3f}")
+    extra = []
+    if scan:
+        extra.append(f"obstacle scan {scan['missed_share']:.0%} missed, {scan['phantom_share']:.0%} phantom bearings")
+    if "tae" in video:
+        extra.append(f"TAE {video['tae']:.3f}")
+    if extra:
+        lines.append("; ".join(extra))
+    if paths:
+        lines.append(f"report: {paths['report']} (every table), plots: {Path(paths['report']).parent}/*.png")
+    lines += [f"output bag: {output} (open its .mcap in Foxglove)" for output in written.values()]
+    lines.append("next: gvdepth replay YOUR_BAG --params params/template.yaml --out out/mine (docs/bag_tools.md)")
+    return lines
 
 
 def calibrate_without_lidar(args: argparse.Namespace, params: dict):
@@ -715,6 +746,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for report.md, metrics.json, frames.csv, plots and shards/ (finished shards, "
                                  "for --resume)")
     p.add_argument("--json", help="write metrics.json alone here")
+    p.add_argument("--brief", action="store_true", help="print a few lines (the headline numbers and where the "
+                                                          "outputs are) instead of the whole report")
     p.add_argument("--write-bag", help="rosbag2 MCAP with the inputs and GVDepth's outputs (several bags: a folder "
                                        "with one output bag per input bag)")
     node_options(p, ("depth_max_relative_uncertainty",))  # the output bag's depth; scoring stays ungated

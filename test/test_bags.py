@@ -173,6 +173,14 @@ def test_cli_convert_replay_calibrate(tmp_path, kitti_object, tiny_checkpoint, c
         assert (out / name).stat().st_size > 100, name
     topics = BagReader([tmp_path / "out"]).topics
     assert {"/gvdepth/depth", "/gvdepth/uncertainty_vertical", "/camera/image"} <= set(topics)
+    capsys.readouterr()
+    # --brief (what make demo ends with): a first screen of a few lines, the headline numbers the report's
+    assert main(["replay", str(bag), "--checkpoint", str(tiny_checkpoint), "--params", "params/kitti.yaml", "--brief",
+                 "--out", str(tmp_path / "brief"), "--inference-height", "96", "--threads", "1"]) == 0
+    screen = capsys.readouterr().out.strip().splitlines()
+    assert 4 <= len(screen) <= 15, screen
+    assert f"A.Rel {metrics['metrics']['fused']['abs_rel']:.3f}" in screen[1] and "report.md" in "".join(screen)
+    assert screen[-2].startswith("next: gvdepth replay")
     assert main(["calibrate", str(kitti_object), "--json", str(tmp_path / "cal.json"),
                  "--write-params", str(tmp_path / "cal.yaml")]) == 0
     cal = json.loads((tmp_path / "cal.json").read_text())
