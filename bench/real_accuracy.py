@@ -209,15 +209,28 @@ def speed(checkpoint: Path, baseline: Path | None, repeats: int = 15) -> dict[st
             "default_ms": med["default"], "baseline_ms": med["baseline"], "ratio": med["default"] / med["baseline"]}
 
 
-#: the rule for replacing the default model: on every held-out real set, better than the default on all,
-#: obstacles and near obstacles, and its fused ground within this factor of the analytic h/θ ground's A.Rel, or
-#: this much above it (whichever is larger)
+#: the rule for replacing the default model, on every held-out real set at the default height: no worse than the
+#: default on all, obstacles and near obstacles; the real sky published at the default σ/D gate at most
+#: SKY_RULE[0] of its pixels, or no more than the default's; scan phantoms at most PHANTOM_MARGIN above the
+#: default's share; and its fused ground within GROUND_RULE[0]x the analytic h/θ ground's A.Rel, or GROUND_RULE[1]
+#: above it (whichever is larger). A model better everywhere that paints the sky near is refused: a costmap fed by
+#: it marks obstacles that are not there.
 GROUND_RULE = (1.3, 0.02)
+SKY_RULE = (0.05, "0.2")  # (share, the σ/D gate both the default and the candidates recommend)
+PHANTOM_MARGIN = 0.02
+
+
+def published_sky(row: dict[str, Any]) -> float | None:
+    """The share of a set's real sky published at the default gate (None where the set has no real sky)."""
+    sky = row.get("sky") or {}
+    if not sky.get("sky_pixels"):
+        return None
+    return sky.get("published_fused_gated", {}).get(SKY_RULE[1], sky.get("published_fused"))
 
 
 def default_rule(report: dict[str, Any]) -> dict[str, Any] | None:
-    """The rule for replacing the default model, per held-out real set at the default height, for a report whose baseline is the bundled
-    default (None otherwise): whether the model may replace it."""
+    """The rule for replacing the default model (:data:`GROUND_RULE`'s comment), per held-out real set at the default
+    height, for a report whose baseline is the bundled default (None otherwise): whether the model may replace it."""
     baseline = report["models"].get(f"baseline {BUNDLED_CHECKPOINT.name}")
     model = next((rows for name, rows in report["models"].items() if name.startswith("model ")), None)
     if baseline is None or model is None:
@@ -228,13 +241,22 @@ def default_rule(report: dict[str, Any]) -> dict[str, Any] | None:
     for r in model:
         if r["height"] != height or not r["real"] or r["training"] or r["set"] not in base:
             continue
-        pairs = {"all": (r["fused"]["abs_rel"], base[r["set"]]["fused"]["abs_rel"]),
-                 **{which: (region(r, which, "fused"), region(base[r["set"]], which, "fused"))
+        b = base[r["set"]]
+        pairs = {"all": (r["fused"]["abs_rel"], b["fused"]["abs_rel"]),
+                 **{which: (region(r, which, "fused"), region(b, which, "fused"))
                     for which in ("obstacles", "near_obstacles")}}
         ground, analytic = region(r, "ground", "fused"), region(r, "ground", "analytic")
         limit = max(GROUND_RULE[0] * analytic, analytic + GROUND_RULE[1])
-        sets[r["set"]] = {**{k: list(v) for k, v in pairs.items()}, "ground": [ground, analytic, limit],
-                          "met": all(m < b for m, b in pairs.values()) and ground <= limit}
+        entry = {**{k: list(v) for k, v in pairs.items()}, "ground": [ground, analytic, limit]}
+        met = all(m <= b_ for m, b_ in pairs.values()) and ground <= limit
+        sky, base_sky = published_sky(r), published_sky(b)
+        if sky is not None:
+            entry["sky"] = [sky, base_sky if base_sky is not None else math.nan]
+            met &= sky <= max(SKY_RULE[0], base_sky if base_sky is not None else 0.0)
+        if (r.get("scan") or {}).get("phantom_share") is not None and (b.get("scan") or {}).get("phantom_share") is not None:
+            entry["phantoms"] = [r["scan"]["phantom_share"], b["scan"]["phantom_share"]]
+            met &= r["scan"]["phantom_share"] <= b["scan"]["phantom_share"] + PHANTOM_MARGIN
+        sets[r["set"]] = {**entry, "met": bool(met)}
     return {"sets": sets, "met": bool(sets) and all(s["met"] for s in sets.values())}
 
 
@@ -245,17 +267,28 @@ def default_rule_lines(report: dict[str, Any]) -> list[str]:
         return []
     factor, margin = GROUND_RULE
     lines = ["", "## Can it be the default?", "",
-             f"On every held-out real set at {report['default_height']} rows: better than the bundled default "
-             f"(`{BUNDLED_CHECKPOINT.name}`, the baseline here) on all, obstacles and near obstacles, and the fused "
-             f"ground within max({factor:g}×, +{margin:g}) of the analytic h/θ ground. "
-             f"**{'Yes' if rule['met'] else 'No'}.**", "",
-             "| set | all: model / default | obstacles | near obstacles | ground: fused / analytic (limit) | met |",
-             "|---|---|---|---|---|---|"]
+             f"On every held-out real set at {report['default_height']} rows: no worse than the bundled default "
+             f"(`{BUNDLED_CHECKPOINT.name}`, the baseline here) on all, obstacles and near obstacles; the real sky "
+             f"published at σ/D {SKY_RULE[1]} at most {SKY_RULE[0]:.0%} (or the default's share); scan phantoms at most "
+             f"{PHANTOM_MARGIN * 100:g} points above the default's; the fused ground within max({factor:g}×, +{margin:g}) "
+             f"of the analytic h/θ ground. **{'Yes' if rule['met'] else 'No'}.**", "",
+             "| set | all: model / default | obstacles | near obstacles | ground: fused / analytic (limit) | real sky published | scan phantoms | met |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, r in rule["sets"].items():
-        cells = [f"{m:.3f} / {b:.3f}" + ("" if m < b else " **worse**")
+        cells = [f"{m:.3f} / {b:.3f}" + ("" if m <= b else " **worse**")
                  for m, b in (r["all"], r["obstacles"], r["near_obstacles"])]
         ground, analytic, limit = r["ground"]
         cells.append(f"{ground:.3f} / {analytic:.3f} ({limit:.3f})" + ("" if ground <= limit else " **over**"))
+        if "sky" in r:
+            sky, base = r["sky"]
+            cells.append(f"{sky:.1%} / {base:.1%}" + ("" if sky <= max(SKY_RULE[0], 0.0 if base != base else base) else " **over**"))
+        else:
+            cells.append("-")
+        if "phantoms" in r:
+            mine, base = r["phantoms"]
+            cells.append(f"{mine:.1%} / {base:.1%}" + ("" if mine <= base + PHANTOM_MARGIN else " **over**"))
+        else:
+            cells.append("-")
         lines.append(f"| {name} | {' | '.join(cells)} | {'yes' if r['met'] else '**no**'} |")
     return lines
 

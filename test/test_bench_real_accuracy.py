@@ -51,10 +51,15 @@ def test_the_preview_caption_names_the_error_row_only_for_a_preview_that_has_it(
     assert row in bench.markdown({**report, "preview_error_row": True})
 
 
-def _row(name, fused, obstacles, near, ground, analytic, height="192", real=True, training=False):
-    return {"set": name, "height": height, "real": real, "training": training, "fused": {"abs_rel": fused},
-            "regions": {"obstacles": {"fused": {"abs_rel": obstacles}}, "near_obstacles": {"fused": {"abs_rel": near}},
-                        "ground": {"fused": {"abs_rel": ground}, "analytic": {"abs_rel": analytic}}}}
+def _row(name, fused, obstacles, near, ground, analytic, height="192", real=True, training=False, sky=None,
+         phantoms=None):
+    row = {"set": name, "height": height, "real": real, "training": training, "fused": {"abs_rel": fused},
+           "regions": {"obstacles": {"fused": {"abs_rel": obstacles}}, "near_obstacles": {"fused": {"abs_rel": near}},
+                       "ground": {"fused": {"abs_rel": ground}, "analytic": {"abs_rel": analytic}}},
+           "sky": {"sky_pixels": 1000, "published_fused": 0.5, "published_fused_gated": {"0.2": sky}} if sky is not None else {}}
+    if phantoms is not None:
+        row["scan"] = {"phantom_share": phantoms}
+    return row
 
 
 def _report(model_rows, baseline_name="gvdepth_lite0_kitti.pt"):
@@ -85,6 +90,21 @@ def test_the_default_rule_wants_every_set_better_and_the_ground_near_the_analyti
     markdown_lines = "\n".join(bench.default_rule_lines(_report(near_worse)))
     assert "## Can it be the default?" in markdown_lines and "**No.**" in markdown_lines
     assert "| sfnd | 0.090 / 0.120 | 0.090 / 0.130 | 0.140 / 0.130 **worse** |" in markdown_lines
+
+
+def test_the_default_rule_refuses_a_model_that_wins_everywhere_but_publishes_the_sky_or_phantoms():
+    bench = load_bench("real_accuracy")
+    base = [_row("sfnd", 0.12, 0.13, 0.13, 0.08, 0.017, phantoms=0.10),
+            _row("ddad", 0.5, 0.9, 1.0, 0.05, 0.046, sky=0.006, phantoms=0.01)]
+    report = lambda rows: {"default_height": 192, "models": {"model m.pt": rows, "baseline gvdepth_lite0_kitti.pt": base}}  # noqa: E731
+    better = lambda sky, phantoms: [_row("sfnd", 0.09, 0.09, 0.09, 0.03, 0.017, phantoms=0.11),  # noqa: E731
+                                    _row("ddad", 0.4, 0.6, 0.7, 0.06, 0.046, sky=sky, phantoms=phantoms)]
+    assert bench.default_rule(report(better(0.04, 0.02)))["met"]  # 4% of the sky, phantoms 1 point up: allowed
+    sky = bench.default_rule(report(better(0.08, 0.02)))  # better on every number, but 8% of the real sky near
+    assert not sky["met"] and not sky["sets"]["ddad"]["met"] and sky["sets"]["ddad"]["sky"] == [0.08, 0.006]
+    assert not bench.default_rule(report(better(0.04, 0.252)))["met"]  # the candidate's 25% phantom bearings
+    lines = "\n".join(bench.default_rule_lines(report(better(0.08, 0.02))))
+    assert "8.0% / 0.6% **over**" in lines and "**No.**" in lines
 
 
 def test_the_default_rule_needs_the_bundled_default_as_the_baseline():
