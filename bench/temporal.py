@@ -68,6 +68,8 @@ class FrameSet:
     modes: tuple[str, ...]
     #: frames the default model trained on (the fit, not accuracy)
     trained: bool = False
+    #: the camera's (height m, pitch rad); None: the reader's (KITTI's 1.65 m, level), as real_accuracy scores it
+    mounting: tuple[float, float] | None = None
 
 
 #: the validation stretches (later than every training frame) and a training stretch of v2 (sfnd 0-54)
@@ -75,6 +77,10 @@ SETS = {
     "city": FrameSet("city 90-109", CITY, 90, 109, ("single", "tf", "odom", "visual", "filter", "stereo")),
     "sfnd": FrameSet("sfnd 60-76", SFND, 60, 76, ("single", "odom", "visual")),
     "train": FrameSet("train: sfnd 35-54", SFND, 35, 54, ("single", "odom", "visual"), trained=True),
+    # the paper's calibration of KITTI's camera (params/kitti.yaml): 1.659 m, 0.664° down. The camera-alone scale
+    # comes from the ground's h/θ depth, which a level pitch puts 7-14% too far at 10-20 m
+    "city_calibrated": FrameSet("city 90-109, params/kitti.yaml's mounting", CITY, 90, 109, ("single", "tf", "visual"),
+                                mounting=(1.659, -0.011589)),
 }
 
 
@@ -109,7 +115,8 @@ class FrameTally:
 
 
 def run_mode(predictor: Predictor, frame_set: FrameSet, mode: Mode) -> dict:
-    dataset = FrameRange(KittiRaw(frame_set.drive, ego_motion=mode.track), frame_set.first, frame_set.last)
+    mounting = {} if frame_set.mounting is None else dict(zip(("height_m", "pitch_rad"), frame_set.mounting))
+    dataset = FrameRange(KittiRaw(frame_set.drive, ego_motion=mode.track, **mounting), frame_set.first, frame_set.last)
     if mode.config is not None and mode.ego_motion != "visual" and dataset.ego_motion() is None:
         return {"skipped": f"{frame_set.drive.name} records no {mode.track} ego-motion"}
     temporal = TemporalDepth(mode.config, mode.ego_motion) if mode.config is not None else None

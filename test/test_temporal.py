@@ -130,6 +130,33 @@ def test_a_still_camera_publishes_the_single_frame_and_fuses_nothing():
         step = flt.update(single, 0.1 * single, CAMERA, k * STEP_NS, pose(), image)
     assert step.still and step.stereo_pixels == 0
     assert np.array_equal(step.depth, single, equal_nan=True)
+    # a stop longer than max_gap_s (4 s at a light), then driving on: the history is kept, not restarted
+    for k in range(4, 44):
+        step = flt.update(noisy(truth, rng, 0.1), 0.1 * single, CAMERA, k * STEP_NS, pose(), image)
+    assert step.still and not step.reset
+    _, ahead = render(CAMERA, pose(z=0.4), [road(), wall(20.0)])
+    moved = flt.update(noisy(ahead, rng, 0.1), 0.1 * ahead, CAMERA, 44 * STEP_NS, pose(z=0.4), image)
+    assert moved.reset == "" and moved.history_share > 0.5
+
+
+def test_the_h_theta_ground_keeps_the_prediction_where_it_agrees_with_it():
+    """A road seen by a camera whose poses are off (20% too long a step: a warped road lands rows off): where the
+    prediction is the h/θ ground's depth the filter publishes it; with keep_ground off the bad history shows."""
+    scene = [road(), wall(25.0, seed=2)]
+    results = {}
+    for keep in (0.05, 0.0):
+        flt = DepthFilter(FilterConfig(stereo=None, keep_ground=keep))
+        for k in range(4):
+            _, truth = render(CAMERA, pose(z=0.5 * k), scene)
+            step = flt.update(truth, 0.05 * truth, CAMERA, k * STEP_NS, pose(z=0.6 * k))
+        results[keep] = (step, truth)
+    (kept, truth), (drifted, _) = results[0.05], results[0.0]
+    analytic = CAMERA.ground_depth(np.arange(CAMERA.height, dtype=np.float64))[:, None]
+    on_road = np.isfinite(truth) & (np.abs(truth / analytic - 1) < 0.01)
+    assert on_road.sum() > 1000
+    np.testing.assert_allclose(kept.depth[on_road], truth[on_road], rtol=1e-6)
+    assert np.median(np.abs(drifted.depth[on_road] / truth[on_road] - 1)) > 0.005  # the history's drift
+    assert kept.history_share > 0 and drifted.history_share > kept.history_share  # the wall keeps its history
 
 
 @pytest.mark.parametrize("case, expected", [("time jump", "time jump"), ("time back", "time went back"),

@@ -45,6 +45,11 @@ class FilterConfig:
     #: variance times this): the network's errors on a surface repeat frame to frame (v2 puts the city's near
     #: obstacles ~25% too far on every frame), so n predictions are not n measurements
     repeat_variance_factor: float = 1.0
+    #: where the prediction is within this share of the h/θ ground depth, the pixel is the vertical cue's ground:
+    #: it publishes the prediction and motion stereo leaves it alone (the analytic ground is surer than a warped
+    #: history, whose pose errors shift the road by rows, or than a match on texture-less road; with the city's
+    #: calibrated pitch the filter alone took its ground 0.082 -> 0.103); 0: none
+    keep_ground: float = 0.05
     #: carry each pixel's history into the next frame; False leaves motion stereo on each frame's own prediction
     #: (the ablation that tells the two apart)
     propagate: bool = True
@@ -53,7 +58,7 @@ class FilterConfig:
         checks = {"process_noise_per_s": self.process_noise_per_s >= 0, "reset_sigmas": self.reset_sigmas > 0,
                   "max_gap_s": self.max_gap_s > 0, "max_rotation_deg": 0 < self.max_rotation_deg <= 180,
                   "still_translation_m": self.still_translation_m >= 0, "min_relative_sigma": self.min_relative_sigma > 0,
-                  "repeat_variance_factor": self.repeat_variance_factor >= 1}
+                  "repeat_variance_factor": self.repeat_variance_factor >= 1, "keep_ground": 0 <= self.keep_ground < 1}
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"FilterConfig: out of range: {', '.join(f'{n}={getattr(self, n)}' for n in bad)}")
@@ -134,6 +139,9 @@ class DepthFilter:
                                  reason)
         relative = np.linalg.inv(world_from_camera) @ self._pose  # current from the state's camera
         if np.linalg.norm(relative[:3, 3]) < cfg.still_translation_m and rotation_deg(relative) < 0.5:
+            # the history waits where it is, as fresh as the last frame: a robot that stops at a light and drives
+            # on keeps it rather than restarting on the gap
+            self._stamp_ns = int(stamp_ns)
             out = FilterStep(depth, sigma, np.zeros(depth.shape, np.int16), "", 0.0, 0, still=True)
             return out
         if not cfg.propagate:  # every pixel starts afresh; motion stereo still refines it below
@@ -154,18 +162,30 @@ class DepthFilter:
             log_depth = np.where(agree, prior + gain * innovation, measured)
             post_variance = np.where(agree, prior_variance * repeated / (prior_variance + repeated), variance)
         post_variance = np.maximum(post_variance, cfg.min_relative_sigma ** 2)
+        ground = self._ground(measured, camera)
+        agree &= ~ground
+        log_depth = np.where(ground, measured, log_depth)
+        post_variance = np.where(ground, np.maximum(variance, cfg.min_relative_sigma ** 2), post_variance)
         age = np.where(agree, np.nan_to_num(prior_age) + 1, 0).astype(np.int16)
         stereo_pixels, baseline, stereo_ms = 0, 0.0, 0.0
         if self.stereo is not None and gray is not None:
             start = time.perf_counter()
             log_depth, post_variance, stereo_pixels, baseline = self.stereo.refine(
-                log_depth, post_variance, valid, gray, camera, world_from_camera)
+                log_depth, post_variance, valid, gray, camera, world_from_camera, fixed=ground)
             stereo_ms = (time.perf_counter() - start) * 1e3
         self._keep(log_depth, post_variance, age, valid, camera, stamp_ns, world_from_camera)
         count = max(int(valid.sum()), 1)
         return FilterStep(*self._published(log_depth, post_variance, valid), age, "",
                           float(agree.sum()) / count, int((has_prior & ~agree).sum()), stereo_pixels, baseline,
                           stereo_ms=stereo_ms)
+
+    def _ground(self, measured: np.ndarray, camera: Camera) -> np.ndarray:
+        """The pixels whose prediction is the h/θ ground's depth (within ``keep_ground``)."""
+        if self.config.keep_ground <= 0:
+            return np.zeros(measured.shape, bool)
+        analytic = np.log(camera.ground_depth(np.arange(measured.shape[0], dtype=np.float64)))[:, None]
+        with np.errstate(invalid="ignore"):
+            return np.abs(measured - analytic) < np.log1p(self.config.keep_ground)
 
     # ---- the state ------------------------------------------------------------------------------------------
     def _restart_reason(self, camera: Camera, stamp_ns: int, world_from_camera: np.ndarray | None) -> str:

@@ -52,13 +52,12 @@ class StereoConfig:
     #: a match that measures log depth worse than this (σ, from the local parallax) is dropped: near the epipole
     #: or far away the search spans pixels, yet the match's own depth barely moves the image
     max_sigma: float = 0.2
-    #: a match farther than this from the filter's log depth is dropped as a mismatch (log units; 1.2: 3.3x)
+    #: a match farther than this from the filter's log depth is dropped as a mismatch (log units; 1.2: 3.3x) ...
     max_innovation: float = 1.2
+    #: ... or farther than this many σ of the two combined (0: no such test)
+    gate_sigmas: float = 0.0
     #: match on the image reduced by this factor (2: a quarter of the pixels; each match then covers 2x2 pixels)
     scale: int = 2
-    #: pixels whose depth is within this share of the h/θ ground depth keep it (the vertical cue's ground is
-    #: surer than a match on texture-less road); 0: none
-    keep_ground: float = 0.05
 
     def __post_init__(self) -> None:
         if self.search not in ("wide", "band") or not 0 < self.depth_range_m[0] < self.depth_range_m[1]:
@@ -116,9 +115,11 @@ class MotionStereo:
         return None
 
     def refine(self, log_depth: np.ndarray, variance: np.ndarray, valid: np.ndarray, gray: np.ndarray,
-               camera: Camera, world_from_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, float]:
-        """``log_depth`` / ``variance`` updated where a keyframe match measures; the current frame is kept as a
-        keyframe for later frames. Returns (log depth, variance, pixels updated, baseline m)."""
+               camera: Camera, world_from_camera: np.ndarray, fixed: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, int, float]:
+        """``log_depth`` / ``variance`` updated where a keyframe match measures (never on ``fixed`` pixels: the
+        filter's h/θ ground); the current frame is kept as a keyframe for later frames. Returns (log depth,
+        variance, pixels updated, baseline m)."""
         gray = np.asarray(gray, np.float32)
         if gray.shape != log_depth.shape:
             raise ValueError(f"grey image {gray.shape} is not the depth's {log_depth.shape}")
@@ -133,13 +134,14 @@ class MotionStereo:
         updated = np.zeros(log_depth.shape, bool)
         for keyframe in keyframes:
             log_depth, variance, ok = self._fuse_match(log_depth, variance, valid, small_gray, small_camera, camera,
-                                                       keyframe, world_from_camera)
+                                                       keyframe, world_from_camera, fixed)
             updated |= ok
         baseline = float(np.linalg.norm(keyframes[0].world_from_camera[:3, 3] - world_from_camera[:3, 3])) \
             if keyframes else 0.0
         return log_depth, variance, int(updated.sum()), baseline
 
-    def _fuse_match(self, log_depth, variance, valid, small_gray, small_camera, camera, keyframe, world_from_camera):
+    def _fuse_match(self, log_depth, variance, valid, small_gray, small_camera, camera, keyframe, world_from_camera,
+                    fixed=None):
         """The match against one keyframe fused into ``log_depth`` / ``variance``; and where it was."""
         # the prior at the matching scale: means over whole, valid blocks
         weight, _ = self._reduced(valid.astype(np.float32), camera)
@@ -154,11 +156,13 @@ class MotionStereo:
             measured = cv2.resize(measured, full, interpolation=cv2.INTER_NEAREST)
             measured_variance = cv2.resize(measured_variance, full, interpolation=cv2.INTER_NEAREST)
             ok = cv2.resize(ok.astype(np.uint8), full, interpolation=cv2.INTER_NEAREST).astype(bool) & valid
+        if fixed is not None:
+            ok &= ~fixed
         with np.errstate(invalid="ignore", divide="ignore"):
-            ok &= np.abs(measured - log_depth) <= self.config.max_innovation
-            if self.config.keep_ground > 0:
-                ground = np.log(camera.ground_depth(np.arange(log_depth.shape[0], dtype=np.float64)))[:, None]
-                ok &= ~(np.abs(log_depth - ground) < np.log1p(self.config.keep_ground))
+            innovation = np.abs(measured - log_depth)
+            ok &= innovation <= self.config.max_innovation
+            if self.config.gate_sigmas > 0:
+                ok &= innovation <= self.config.gate_sigmas * np.sqrt(variance + measured_variance)
             gain = np.where(ok, variance / (variance + measured_variance), 0.0)
             out = np.where(ok, log_depth + gain * (measured - log_depth), log_depth).astype(np.float32)
             out_variance = np.where(ok, variance * measured_variance / (variance + measured_variance), variance)
