@@ -195,6 +195,52 @@ def table(report: dict) -> list[str]:
     return lines
 
 
+def targets(report: dict) -> list[str]:
+    """The issue's targets on the held-out city frames, each measured and met or missed."""
+    rows = []
+
+    def add(what, measured, target, met):
+        rows.append(f"| {what} | {measured} | {target} | {'yes' if met else '**no**'} |")
+
+    for set_name in ("city 90-109", "city 90-109, params/kitti.yaml's mounting"):
+        modes = report["sets"].get(set_name, {})
+        single, tf, visual = modes.get("single"), modes.get("tf"), modes.get("visual")
+        if not (single and tf):
+            continue
+        add(f"{set_name}, /tf: all", f"{tf['all']:.3f} (single {single['all']:.3f})", "≤ 0.15", tf["all"] <= 0.15)
+        add(f"{set_name}, /tf: near obstacles", f"{tf['near_obstacles']:.3f} (single {single['near_obstacles']:.3f})",
+            "≤ 0.28", tf["near_obstacles"] <= 0.28)
+        worse = sum(1 for a, b in zip(tf["near_per_frame"], single["near_per_frame"]) if a > b + 0.01)
+        add(f"{set_name}, /tf: frames whose near obstacles got worse (by > 0.01)", str(worse), "0", worse == 0)
+        add(f"{set_name}, /tf: TAE", f"{tf['tae']:.3f} (single {single['tae']:.3f})", "≤ 0.06", tf["tae"] <= 0.06)
+        add(f"{set_name}, /tf: LiDAR pixels published at the gate", f"{tf['published']:.1%} (single "
+            f"{single['published']:.1%})", "≥ single frame", tf["published"] >= single["published"])
+        if visual:
+            add(f"{set_name}, camera alone: all against /tf", f"{visual['all']:.3f} / {tf['all']:.3f}", "within 0.02",
+                abs(visual["all"] - tf["all"]) <= 0.02)
+            scale = visual.get("visual_scale")
+            if scale:
+                add(f"{set_name}, camera alone: distance against OXTS's", f"{scale['ratio']:.3f}", "within 5%",
+                    abs(scale["ratio"] - 1) <= 0.05)
+    if not rows:
+        return []
+    return ["", "## Targets", "", "| what | measured | target | met |", "|---|---|---|---|", *rows]
+
+
+def render(report: dict, threads: int) -> list[str]:
+    lines = ["# Temporal depth: the filter over the camera's motion against single frames", "",
+             f"Made by `python bench/temporal.py` at commit {report['commit']} ({report['date']}), model "
+             f"`{Path(report['checkpoint']).name}` at its default height and σ/D gate ({report['gate']}), {threads} "
+             "threads. Fused A.Rel, 1e-3-80 m, no median scaling; regions pooled over pixels (ground: within 0.15 m "
+             "of the h/θ plane; obstacles ≥ 0.3 m above it and < 40 m; near: < 20 m). `train:` frames are training "
+             "frames of the model (its fit, not accuracy); the others none was trained on. ms: median per frame."]
+    lines += targets(report)
+    lines += table(report)
+    if report.get("notes"):
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", default=str(BUNDLED_CHECKPOINT))
@@ -202,14 +248,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--modes", default=None, help=f"comma-separated subset of {', '.join(MODES)}")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--out", default=str(REPO / "docs" / "results" / "temporal"))
+    parser.add_argument("--notes", help="a text file of notes to add (one a line)")
+    parser.add_argument("--table-only", action="store_true", help="rewrite the markdown from the stored JSON and notes")
     args = parser.parse_args(argv)
+    out = Path(args.out)
+    notes = [n.strip() for n in Path(args.notes).read_text().splitlines() if n.strip()] if args.notes else None
+    if args.table_only:
+        report = json.loads(out.with_suffix(".json").read_text())
+        if notes is not None:
+            report["notes"] = notes
+            out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
+        out.with_suffix(".md").write_text("\n".join(render(report, report.get("threads", args.threads))) + "\n")
+        return 0
     unknown = [s for s in args.sets.split(",") if s not in SETS]
     if unknown:
         parser.error(f"unknown sets {unknown}: {', '.join(SETS)}")
     predictor = Predictor(args.checkpoint, threads=args.threads, warn=lambda _: None)
     wanted = set(args.modes.split(",")) if args.modes else set(MODES)
     report = {"checkpoint": str(args.checkpoint), "commit": head_commit(), "date": time.strftime("%Y-%m-%d"),
-              "gate": predictor.recommended_gate, "filter": repr(FILTER), "sets": {}}
+              "gate": predictor.recommended_gate, "filter": repr(FILTER), "threads": args.threads, "sets": {},
+              **({"notes": notes} if notes else {})}
     for key in args.sets.split(","):
         frame_set = SETS[key]
         if not frame_set.drive.exists():
@@ -224,14 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     if not report["sets"]:
         print("no KITTI raw drive under ../shared/data: nothing to measure")
         return 1
-    lines = ["# Temporal depth: the filter over the camera's motion against single frames", "",
-             f"Made by `python bench/temporal.py` at commit {report['commit']} ({report['date']}), model "
-             f"`{Path(args.checkpoint).name}` at its default height and σ/D gate ({report['gate']}), {args.threads} "
-             "threads. Fused A.Rel, 1e-3-80 m, no median scaling; regions pooled over pixels (ground: within 0.15 m "
-             "of the h/θ plane; obstacles ≥ 0.3 m above it and < 40 m; near: < 20 m). `train:` frames are training "
-             "frames of the model (its fit, not accuracy); the others none was trained on. ms: median per frame."]
-    lines += table(report)
-    out = Path(args.out)
+    lines = render(report, args.threads)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
