@@ -17,3 +17,14 @@ def head_commit(short: bool = True) -> str:
     except OSError:
         return "unknown"
     return done.stdout.strip() or "unknown"
+
+
+def write_report(out: str | Path, report: dict, lines: list[str]) -> None:
+    """A bench's results: ``out``.json (the numbers) and ``out``.md (the table), and the table printed."""
+    import json
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))

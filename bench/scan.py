@@ -11,14 +11,13 @@ missed (more than 1.5x too far or none) and phantom obstacles, the published dep
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from provenance import REPO, head_commit
+from provenance import REPO, head_commit, write_report
 
 from gvdepth_core.inference.checkpoint import BUNDLED_CHECKPOINT
 from gvdepth_core.data.base import FrameRange
@@ -75,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     commit = head_commit()
     report = {"checkpoint": str(args.checkpoint), "commit": commit, "date": time.strftime("%Y-%m-%d"), "gate": gate,
               "config": config.__dict__, "rows": rows, "per_set": per_set}
-    lines = [f"# The obstacle scan: cost and accuracy", "",
+    lines = ["# The obstacle scan: cost and accuracy", "",
              f"Made by `python bench/scan.py` at commit {commit} ({report['date']}), model `{Path(args.checkpoint).name}` "
              f"at its default height and σ/D gate ({gate}); heights {config.min_height_m}-{config.max_height_m} m, "
              f"{np.degrees(config.angle_increment_rad):.2f}° bearings, to {config.range_max_m:g} m. Frames: "
@@ -91,10 +90,7 @@ def main(argv: list[str] | None = None) -> int:
               "|---|---|---|---|---|"]
     lines += [f"| {n} | {t[1]['near_bearings']} | {t[1]['abs_rel']:.3f} | {t[1]['missed_share']:.1%} | "
               f"{t[1]['phantom_share']:.1%} |" for n, t in per_set.items()]
-    out = Path(args.out)
-    out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report(args.out, report, lines)
     return 0
 
 

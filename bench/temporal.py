@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from provenance import REPO, head_commit
+from provenance import REPO, head_commit, write_report
 
 from gvdepth_core.data.base import FrameRange
 from gvdepth_core.data.kitti import KittiRaw
@@ -282,11 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     if not report["sets"]:
         print("no KITTI raw drive under ../shared/data: nothing to measure")
         return 1
-    lines = render(report, args.threads)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(report, indent=1, default=float))
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report(out, report, render(report, args.threads))
     return 0
 
 

@@ -133,7 +133,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     from gvdepth_core.demo import kitti_like_camera, make_demo_frame
     from gvdepth_core.inference.predictor import PredictorSpec
-    from gvdepth_core.evaluation.preview import colorize_depth, side_by_side
+    from gvdepth_core.evaluation.preview import side_by_side
+    from gvdepth_core.inference.colour import colorize_depth
 
     camera = kitti_like_camera()
     frame = make_demo_frame(camera)

@@ -1,7 +1,8 @@
 import cv2
 import numpy as np
 
-from gvdepth_core.evaluation.preview import colorize_depth, side_by_side
+from gvdepth_core.evaluation.preview import side_by_side
+from gvdepth_core.inference.colour import colorize_depth
 
 TURBO = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0]
 

@@ -1,6 +1,4 @@
 """gvdepth_core.temporal on constructed scenes with exact depth (test/scenes.py)."""
-import math
-
 import numpy as np
 import pytest
 
@@ -195,13 +193,19 @@ def test_bad_configs_and_maps_are_refused():
 
 
 # ---- motion stereo ----------------------------------------------------------------------------------------------
-def test_motion_stereo_pulls_a_biased_prior_to_the_true_depth():
-    scene = [wall(8.0, seed=7)]
+def stereo_pair(scene, here, config):
+    """Motion stereo holding the scene seen from the origin as its keyframe, and the scene's image and depth from
+    ``here``."""
     key_image, _ = render(CAMERA, pose(), scene)
-    here = pose(x=0.5)
     image, truth = render(CAMERA, here, scene)
-    stereo = MotionStereo(StereoConfig(scale=1))
+    stereo = MotionStereo(config)
     stereo.remember(key_image, CAMERA, pose())
+    return stereo, image, truth
+
+
+def test_motion_stereo_pulls_a_biased_prior_to_the_true_depth():
+    here = pose(x=0.5)
+    stereo, image, truth = stereo_pair([wall(8.0, seed=7)], here, StereoConfig(scale=1))
     prior = np.log(truth * 1.25).astype(np.float32)  # the network's bias on the city's near obstacles
     variance = np.full(truth.shape, 0.1 ** 2, np.float32)
     valid = np.isfinite(truth)
@@ -217,12 +221,8 @@ def test_motion_stereo_pulls_a_biased_prior_to_the_true_depth():
 
 @pytest.mark.parametrize("motion", ["rotation", "still"])
 def test_pure_rotation_and_a_still_camera_add_no_motion_stereo_update(motion):
-    scene = [road(), wall(10.0, seed=7)]
-    key_image, _ = render(CAMERA, pose(), scene)
     here = pose(yaw_deg=3.0) if motion == "rotation" else pose()
-    image, truth = render(CAMERA, here, scene)
-    stereo = MotionStereo(StereoConfig())
-    stereo.remember(key_image, CAMERA, pose())
+    stereo, image, truth = stereo_pair([road(), wall(10.0, seed=7)], here, StereoConfig())
     prior = np.log(truth * 1.1).astype(np.float32)
     out, _, pixels, _ = stereo.refine(prior, np.full(truth.shape, 0.01, np.float32), np.isfinite(truth), image,
                                       CAMERA, here)
@@ -230,12 +230,8 @@ def test_pure_rotation_and_a_still_camera_add_no_motion_stereo_update(motion):
 
 
 def test_near_the_epipole_of_a_forward_move_motion_stereo_does_not_update():
-    scene = [wall(15.0, seed=8)]
-    key_image, _ = render(CAMERA, pose(), scene)
     here = pose(z=0.5)
-    image, truth = render(CAMERA, here, scene)
-    stereo = MotionStereo(StereoConfig(scale=1))
-    stereo.remember(key_image, CAMERA, pose())
+    stereo, image, truth = stereo_pair([wall(15.0, seed=8)], here, StereoConfig(scale=1))
     prior = np.log(truth).astype(np.float32)
     ok = stereo.match(prior, np.full(truth.shape, 0.05 ** 2, np.float32), np.isfinite(truth), image, CAMERA,
                       stereo._frames[0], relative(pose(), here))[2]

@@ -4,7 +4,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..inference.colour import colorize_depth  # noqa: F401 (the node's colour map, every preview's too)
 
 
 def side_by_side(*images: np.ndarray) -> np.ndarray:
