@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run screened-tall-final sky360-run clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run screened-tall-state screened-tall-final sky360-run clean
 
 venv: $(STAMP)
 
@@ -146,8 +146,12 @@ stereo-long-model: venv stereo-long-final
 	$(VENV)/bin/gvdepth quantize out/candidate/gvdepth_lite0_stereo_long.pt    # the node's INT8 backend
 
 # The screened-tall run (configs/gvdepth_lite0_screened_tall_long.yaml): the second run's final model continued with
-# the screen looking 8 rows above a return instead of 4; its state is the one in the tree.
+# the screen looking 8 rows above a return instead of 4.
+# It ended at step 1500; its final state is in git history (the tree keeps the newest run's), restored here.
 SCREENED_TALL_STATE = runs/gvdepth_lite0_screened_tall_long/state.pt
+SCREENED_TALL_STATE_FINAL = 8b4569913319e456e1f14ee64f1d005557878000
+screened-tall-state:
+	$(call restore,$(SCREENED_TALL_STATE),$(SCREENED_TALL_STATE_FINAL))
 screened-tall-run: venv screened-long-final
 	$(call train_session,configs/gvdepth_lite0_screened_tall_long.yaml,$(SCREENED_TALL_STATE),out/train_screened_tall_long,--name screened_tall_long --out docs/results/history/screened_tall_long_curve)
 
