@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run screened-tall-state screened-tall-final sky360-run clean
+.PHONY: venv demo test test-all bench init-model baseline-model bundled-model candidate-model long-run long-run-model long-run-state stereo-long-state stereo-long-run screened-long-run screened-long-final stereo-long-final stereo-long-model screened-long-model screened-long-state screened-tall-run screened-tall-state screened-tall-final sky360-run sky360-final clean
 
 venv: $(STAMP)
 
@@ -166,6 +166,12 @@ screened-tall-final:
 SKY360_STATE = runs/gvdepth_lite0_sky360/state.pt
 sky360-run: venv screened-tall-final
 	$(call train_session,configs/gvdepth_lite0_sky360.yaml,$(SKY360_STATE),out/train_sky360,--name sky360 --out docs/results/sky360_curve)
+
+# Its final model: the mean of its weights at steps 1200-1500 (gvdepth average), in git history only, restored here.
+SKY360_MODEL = runs/gvdepth_lite0_sky360/final_mean.pt
+SKY360_FINAL = e558a91688db0901d08780212a44bfe236cac116
+sky360-final:
+	$(call restore,$(SKY360_MODEL),$(SKY360_FINAL))
 
 bench: venv
 	$(VENV)/bin/gvdepth bench-model --json out/bench_model.json
