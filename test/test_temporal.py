@@ -158,8 +158,9 @@ def test_the_h_theta_ground_keeps_the_prediction_where_it_agrees_with_it():
 
 
 @pytest.mark.parametrize("case, expected", [("time jump", "time jump"), ("time back", "time went back"),
-                                            ("no pose", "no motion"), ("u-turn", "large rotation")])
-def test_the_state_restarts_on_a_jump_in_time_a_lost_pose_or_a_sharp_turn(case, expected):
+                                            ("no pose", "no motion"), ("u-turn", "large rotation"),
+                                            ("pose jump", "pose jump")])
+def test_the_state_restarts_on_a_jump_in_time_a_lost_pose_a_sharp_turn_or_a_jump_in_pose(case, expected):
     rng = np.random.default_rng(2)
     flt = DepthFilter(FilterConfig(stereo=None))
     scene = [road(), wall(20.0)]
@@ -173,6 +174,8 @@ def test_the_state_restarts_on_a_jump_in_time_a_lost_pose_or_a_sharp_turn(case, 
         stamp = STEP_NS
     elif case == "no pose":
         p = None
+    elif case == "pose jump":  # a localiser's correction, or a bag looping its poses
+        p = pose(z=1.5 + 30.0)
     else:
         p = pose(z=1.5, yaw_deg=90.0)
     _, truth = render(CAMERA, p if p is not None else pose(z=1.5), scene)

@@ -33,8 +33,10 @@ class FilterConfig:
     reset_sigmas: float = 5.0
     #: the whole state restarts when consecutive frames are further apart than this (s) ...
     max_gap_s: float = 0.5
-    #: ... or the camera turned by more than this between them (degrees)
+    #: ... or the camera turned by more than this between them (degrees) ...
     max_rotation_deg: float = 15.0
+    #: ... or moved farther than this (m: 5 m in 0.1 s is 180 km/h): a localiser's jump, a bag that loops
+    max_translation_m: float = 5.0
     #: below this translation (m) and rotation (0.5°) since the last fused frame the camera counts as still
     still_translation_m: float = 0.05
     #: the smallest relative σ a pixel's history may claim: the network's errors are not independent frame to frame
@@ -57,6 +59,7 @@ class FilterConfig:
     def __post_init__(self) -> None:
         checks = {"process_noise_per_s": self.process_noise_per_s >= 0, "reset_sigmas": self.reset_sigmas > 0,
                   "max_gap_s": self.max_gap_s > 0, "max_rotation_deg": 0 < self.max_rotation_deg <= 180,
+                  "max_translation_m": self.max_translation_m > 0,
                   "still_translation_m": self.still_translation_m >= 0, "min_relative_sigma": self.min_relative_sigma > 0,
                   "repeat_variance_factor": self.repeat_variance_factor >= 1, "keep_ground": 0 <= self.keep_ground < 1}
         bad = [name for name, ok in checks.items() if not ok]
@@ -201,8 +204,11 @@ class DepthFilter:
             return "time went back"
         if dt > self.config.max_gap_s:
             return "time jump"
-        if rotation_deg(np.linalg.inv(world_from_camera) @ self._pose) > self.config.max_rotation_deg:
+        moved = np.linalg.inv(world_from_camera) @ self._pose
+        if rotation_deg(moved) > self.config.max_rotation_deg:
             return "large rotation"
+        if np.linalg.norm(moved[:3, 3]) > self.config.max_translation_m:
+            return "pose jump"
         return ""
 
     def _restart(self, depth, sigma, measured, variance, valid, camera, stamp_ns, world_from_camera, gray,
