@@ -39,22 +39,24 @@ from gvdepth_ros.settings import SPECS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the node's DDS test peer
 from harness import (NodeProcess, Peer, camera_info_message, compressed_message, image_message,  # noqa: E402
-                     next_domain_id, ros_environment)
+                     next_domain_id, odometry_message, ros_environment)
 from harness import stamp as harness_stamp  # noqa: E402
 
 SEC = 1_000_000_000
 
 
 def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duration_s: float, base_ns: int,
-                  compressed: bool = False, lens=None) -> dict:
+                  compressed: bool = False, lens=None, drive: list[tuple[np.ndarray, np.ndarray]] | None = None) -> dict:
     """``compressed``: the image as a JPEG CompressedImage on image/compressed; ``lens``: the CameraInfo of a raw camera
-    with that :class:`~gvdepth_core.inference.rectify.Lens` (the node rectifies every frame)."""
+    with that :class:`~gvdepth_core.inference.rectify.Lens` (the node rectifies every frame); ``drive``: (BGR image,
+    odom_from_base_link) per frame, cycled, each frame's pose on ``odom`` just before its image (``image`` unused)."""
     sent: dict[int, float] = {}
     start_count = peer.count("depth")
     period = 1.0 / rate_hz
     # one message of each, restamped per frame: a camera driver does not rebuild frames in Python, and
     # this process shares the node's two cores
     image_msg = compressed_message(image, base_ns) if compressed else image_message(image, "bgr8", base_ns)
+    drive_msgs = [(image_message(frame, "bgr8", base_ns), body) for frame, body in drive] if drive else None
     info_msg = camera_info_message(camera, base_ns)
     if lens is not None:
         info_msg.distortion_model, info_msg.d, info_msg.k = lens.model, list(lens.d), list(lens.K)
@@ -63,6 +65,9 @@ def publish_phase(peer: Peer, image: np.ndarray, camera, rate_hz: float, duratio
     i = 0
     while time.perf_counter() - start < duration_s:
         stamp = base_ns + i * int(period * SEC)
+        if drive_msgs:  # the drive's next frame and its pose (looping back: a pose jump, the filter restarts)
+            image_msg, body = drive_msgs[i % len(drive_msgs)]
+            peer.odom_pub.publish(odometry_message(0.0, stamp, pose=body))
         info_msg.header.stamp = image_msg.header.stamp = harness_stamp(stamp)
         peer.info_pub.publish(info_msg)
         sent[stamp] = time.perf_counter()
@@ -163,13 +168,17 @@ def soak(args: argparse.Namespace) -> int:
                                 camera.width, camera.height)
         image = distort_image(image, lens)
     transport = {"image_transport": "compressed"} if args.compressed else {}
+    drive = None
+    if args.temporal:  # the city drive's held-out frames with their OXTS motion as odometry
+        drive, camera = city_drive()
+        given.update(temporal=True, ego_motion="odom")
     domain = next_domain_id()
     node = NodeProcess(domain, checkpoint=str(checkpoint), **given, **transport)
     peer = Peer(domain, count_only=("depth", "depth_focal", "depth_vertical", "uncertainty_focal", "uncertainty_vertical",
                                     "points", "depth_preview", "obstacle_scan", "depth/camera_info"))
-    inputs = {"compressed": args.compressed, "lens": lens}
+    inputs = {"compressed": args.compressed, "lens": lens, "drive": drive}
     try:
-        peer.wait_connected(timeout=120, compressed=args.compressed)
+        peer.wait_connected(timeout=120, compressed=args.compressed, odometry=args.temporal)
         publish_phase(peer, image, camera, 5.0, 3.0, 1 * SEC, **inputs)  # warm-up
         rss_start = rss_mb(node.process.pid)
         before = peer.diagnostics()
@@ -187,7 +196,8 @@ def soak(args: argparse.Namespace) -> int:
         node.stop()
     report = {"node_rss_parts_mb_end": rss_parts, "soak_s": args.soak, "rate_hz": args.rate, **given,
               "input": ("JPEG CompressedImage" if args.compressed else "raw Image")
-              + (", plumb_bob lens (rectified in the node)" if args.distorted else ""),
+              + (", plumb_bob lens (rectified in the node)" if args.distorted else "")
+              + (", temporal on: city drive 0005 frames 90-109 looped, OXTS motion on odom" if args.temporal else ""),
               "checkpoint": str(checkpoint), **phase,
               "frames_lost": phase["frames_sent"] - phase["frames_received"],
               "node_rss_mb_start": rss_start, "node_rss_mb_end": rss_end, "node_cores": node_cores,
@@ -212,6 +222,22 @@ def soak(args: argparse.Namespace) -> int:
     return 0
 
 
+def city_drive():
+    """KITTI city drive 0005's frames 90-109 (BGR) with base_link's odometry pose per frame (the OXTS camera track
+    under the node's default mounting), and their camera."""
+    from gvdepth_core.data.base import FrameRange
+    from gvdepth_core.data.kitti import KittiRaw
+    from gvdepth_core.inference.scan import ground_from_optical
+
+    raw = KittiRaw(Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_raw" / "2011_09_26" /
+                   "2011_09_26_drive_0005_sync")
+    track = raw.ego_motion()
+    samples = list(FrameRange(raw, 90, 109))
+    camera = samples[0].camera
+    mount = ground_from_optical(camera.with_pose(SPECS["camera_height"].default, SPECS["camera_pitch"].default))
+    return [(np.ascontiguousarray(s.image[..., ::-1]), track.at(s.stamp_ns) @ np.linalg.inv(mount)) for s in samples], camera
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", help="default: the bundled model, else the default (untrained) architecture")
@@ -232,6 +258,8 @@ def main(argv: list[str] | None = None) -> int:
                                                                    "compressed), decoded by the node")
     parser.add_argument("--distorted", action="store_true", help="--soak: a plumb_bob CameraInfo: the node rectifies "
                                                                   "every frame")
+    parser.add_argument("--temporal", action="store_true", help="--soak: temporal on, the city drive's frames with "
+                                                               "their motion on odom (looped)")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
     if args.echo_domain is not None:
