@@ -206,9 +206,10 @@ def stereo_pair(scene, here, config):
     return stereo, image, truth
 
 
-def test_motion_stereo_pulls_a_biased_prior_to_the_true_depth():
+@pytest.mark.parametrize("search", ["wide", "band"])  # band: the prior ± 2.5σ, which covers this bias
+def test_motion_stereo_pulls_a_biased_prior_to_the_true_depth(search):
     here = pose(x=0.5)
-    stereo, image, truth = stereo_pair([wall(8.0, seed=7)], here, StereoConfig(scale=1))
+    stereo, image, truth = stereo_pair([wall(8.0, seed=7)], here, StereoConfig(scale=1, search=search))
     prior = np.log(truth * 1.25).astype(np.float32)  # the network's bias on the city's near obstacles
     variance = np.full(truth.shape, 0.1 ** 2, np.float32)
     valid = np.isfinite(truth)

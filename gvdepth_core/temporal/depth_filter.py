@@ -43,10 +43,6 @@ class FilterConfig:
     min_relative_sigma: float = 0.02
     #: motion stereo (None: the filter alone)
     stereo: StereoConfig | None = field(default_factory=StereoConfig)
-    #: a prediction fused into a pixel with history counts this much less than an independent measurement (its
-    #: variance times this): the network's errors on a surface repeat frame to frame (v2 puts the city's near
-    #: obstacles ~25% too far on every frame), so n predictions are not n measurements
-    repeat_variance_factor: float = 1.0
     #: where the prediction is within this share of the h/θ ground depth, the pixel is the vertical cue's ground:
     #: it publishes the prediction and motion stereo leaves it alone (the analytic ground is surer than a warped
     #: history, whose pose errors shift the road by rows, or than a match on texture-less road; with the city's
@@ -61,7 +57,7 @@ class FilterConfig:
                   "max_gap_s": self.max_gap_s > 0, "max_rotation_deg": 0 < self.max_rotation_deg <= 180,
                   "max_translation_m": self.max_translation_m > 0,
                   "still_translation_m": self.still_translation_m >= 0, "min_relative_sigma": self.min_relative_sigma > 0,
-                  "repeat_variance_factor": self.repeat_variance_factor >= 1, "keep_ground": 0 <= self.keep_ground < 1}
+                  "keep_ground": 0 <= self.keep_ground < 1}
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"FilterConfig: out of range: {', '.join(f'{n}={getattr(self, n)}' for n in bad)}")
@@ -160,10 +156,9 @@ class DepthFilter:
             innovation = measured - prior
             has_prior = np.isfinite(prior) & valid
             agree = has_prior & (np.abs(innovation) <= cfg.reset_sigmas * np.sqrt(prior_variance + variance))
-            repeated = variance * cfg.repeat_variance_factor
-            gain = np.where(agree, prior_variance / (prior_variance + repeated), 0.0)
+            gain = np.where(agree, prior_variance / (prior_variance + variance), 0.0)
             log_depth = np.where(agree, prior + gain * innovation, measured)
-            post_variance = np.where(agree, prior_variance * repeated / (prior_variance + repeated), variance)
+            post_variance = np.where(agree, prior_variance * variance / (prior_variance + variance), variance)
         post_variance = np.maximum(post_variance, cfg.min_relative_sigma ** 2)
         ground = self._ground(measured, camera)
         agree &= ~ground

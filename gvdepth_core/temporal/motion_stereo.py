@@ -52,10 +52,9 @@ class StereoConfig:
     #: a match that measures log depth worse than this (σ, from the local parallax) is dropped: near the epipole
     #: or far away the search spans pixels, yet the match's own depth barely moves the image
     max_sigma: float = 0.2
-    #: a match farther than this from the filter's log depth is dropped as a mismatch (log units; 1.2: 3.3x) ...
+    #: a match farther than this from the filter's log depth is dropped as a mismatch (log units; 1.2: 3.3x); not a
+    #: test in σ: v2's σ is overconfident, and a 3σ test threw away the city's corrections (near 0.245 -> 0.362)
     max_innovation: float = 1.2
-    #: ... or farther than this many σ of the two combined (0: no such test)
-    gate_sigmas: float = 0.0
     #: match on the image reduced by this factor (2: a quarter of the pixels; each match then covers 2x2 pixels)
     scale: int = 2
 
@@ -159,10 +158,7 @@ class MotionStereo:
         if fixed is not None:
             ok &= ~fixed
         with np.errstate(invalid="ignore", divide="ignore"):
-            innovation = np.abs(measured - log_depth)
-            ok &= innovation <= self.config.max_innovation
-            if self.config.gate_sigmas > 0:
-                ok &= innovation <= self.config.gate_sigmas * np.sqrt(variance + measured_variance)
+            ok &= np.abs(measured - log_depth) <= self.config.max_innovation
             gain = np.where(ok, variance / (variance + measured_variance), 0.0)
             out = np.where(ok, log_depth + gain * (measured - log_depth), log_depth).astype(np.float32)
             out_variance = np.where(ok, variance * measured_variance / (variance + measured_variance), variance)

@@ -47,7 +47,7 @@ class TemporalDepth:
         self.filter = DepthFilter(config)
         self.visual = VisualMotion()
         self._visual_pose: np.ndarray | None = None  # the camera's pose chained from its images, from the first
-        self.frames = 0
+        #: frames per motion source ("tf", "odom", "visual", "none")
         self.sources: dict[str, int] = {}
         #: the latest frame's result (diagnostics for whoever feeds frames through a loop it does not own)
         self.last: TemporalFrame | None = None
@@ -64,11 +64,12 @@ class TemporalDepth:
         camera = prediction.network_camera
         start = time.perf_counter()
         stage_ms = {"visual": 0.0}
-        gray = None
-        if image_rgb8 is not None:
+        gray8 = gray = None
+        if image_rgb8 is not None:  # at the network's size: the tracks (8-bit) and motion stereo (0-1) read it
             small = cv2.resize(image_rgb8, (camera.width, camera.height), interpolation=cv2.INTER_AREA) \
                 if image_rgb8.shape[:2] != (camera.height, camera.width) else image_rgb8
-            gray = cv2.cvtColor(np.ascontiguousarray(small), cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+            gray8 = cv2.cvtColor(np.ascontiguousarray(small), cv2.COLOR_RGB2GRAY)
+            gray = gray8.astype(np.float32) / 255.0
         depth = prediction.network_map("depth")
         pose, source, visual = None, "none", None
         wants_given = self.ego_motion in ("auto", pose_source)
@@ -76,7 +77,7 @@ class TemporalDepth:
             pose, source = np.asarray(world_from_camera, np.float64), pose_source
         elif self.ego_motion in ("auto", "visual") and gray is not None:
             visual_start = time.perf_counter()
-            visual = self.visual.update((gray * 255).astype(np.uint8), camera, depth)
+            visual = self.visual.update(gray8, camera, depth)
             stage_ms["visual"] = (time.perf_counter() - visual_start) * 1e3
             if visual.current_from_previous is not None:
                 previous = self._visual_pose if self._visual_pose is not None else np.eye(4)
@@ -89,7 +90,6 @@ class TemporalDepth:
         step = self.filter.update(depth, prediction.network_sigma(), camera, stamp_ns, pose, gray)
         stage_ms["filter"] = (time.perf_counter() - filter_start) * 1e3
         stage_ms["temporal"] = (time.perf_counter() - start) * 1e3
-        self.frames += 1
         self.sources[source] = self.sources.get(source, 0) + 1
         self.last = TemporalFrame(prediction.filtered(step.depth, step.sigma), step, source, visual, stage_ms)
         return self.last
