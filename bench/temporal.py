@@ -132,7 +132,8 @@ def run_mode(predictor: Predictor, frame_set: FrameSet, mode: Mode) -> dict:
            "all": summary["metrics"]["fused"]["abs_rel"],
            **{region: regions.get(region, {}).get("fused", {}).get("abs_rel") for region in
               ("ground", "obstacles", "near_obstacles")},
-           "tae": summary["video"].get("tae"), "published": float(np.nanmean(tally.published)),
+           "tae": summary["video"].get("tae"), "photometric_above_lidar": summary["video"].get("photometric_above_lidar"),
+           "published": float(np.nanmean(tally.published)),
            "near_per_frame": tally.near, "published_per_frame": tally.published,
            "network_ms": float(np.median(tally.network_ms))}
     if temporal is not None:
@@ -173,11 +174,11 @@ def table(report: dict) -> list[str]:
     for set_name, rows in report["sets"].items():
         single = rows.get("single", {})
         lines += ["", f"### {set_name}", "",
-                  "| mode | all | ground | obstacles | near obstacles | TAE | published at the gate | near worse (frames) | ms: visual / filter (stereo) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| mode | all | ground | obstacles | near obstacles | TAE | photometric above the LiDAR | published at the gate | near worse (frames) | ms: visual / filter (stereo) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for key, row in rows.items():
             if "skipped" in row:
-                lines.append(f"| {MODES[key].name} | skipped: {row['skipped']} |||||||")
+                lines.append(f"| {MODES[key].name} | skipped: {row['skipped']} ||||||||")
                 continue
             worse = "–"
             if key != "single" and single:
@@ -186,7 +187,8 @@ def table(report: dict) -> list[str]:
             cost = "–" if row.get("filter_ms") is None else \
                 f"{fmt(row['visual_ms'], 1)} / {fmt(row['filter_ms'], 1)} ({fmt(row['stereo_ms'], 1)})"
             lines.append(f"| {row['mode']} | {fmt(row['all'])} | {fmt(row['ground'])} | {fmt(row['obstacles'])} | "
-                         f"{fmt(row['near_obstacles'])} | {fmt(row['tae'])} | {row['published']:.1%} | {worse} | {cost} |")
+                         f"{fmt(row['near_obstacles'])} | {fmt(row['tae'])} | {fmt(row.get('photometric_above_lidar'), 4)} | "
+                         f"{row['published']:.1%} | {worse} | {cost} |")
         scale = rows.get("visual", {}).get("visual_scale")
         if scale:
             lines += ["", f"Camera alone: {scale['steps']} steps, {scale['distance_m']:.2f} m against OXTS's "
